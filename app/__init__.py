@@ -1,0 +1,1 @@
+"""qstore: a model store for reinforcement learning."""

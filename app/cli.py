@@ -1,0 +1,151 @@
+"""``qstore``: serve, train, compose, demo, bench."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from collections.abc import Sequence
+
+DEFAULT_SERVER = "http://127.0.0.1:8000"
+
+
+def _serve(args: argparse.Namespace) -> None:
+    import uvicorn
+
+    from app.config import get_settings
+    from app.store.db import upgrade
+
+    if args.database_url:
+        os.environ["QSTORE_DATABASE_URL"] = args.database_url
+    get_settings.cache_clear()
+    upgrade(get_settings().database_url)
+    uvicorn.run(
+        "app.main:create_app", factory=True, host=args.host, port=args.port,
+        log_level=args.log_level, workers=args.workers,
+    )
+
+
+def _grid_from(args: argparse.Namespace):  # type: ignore[no-untyped-def]
+    from app.rl.grid import make_grid
+
+    return make_grid(args.size, moves=args.moves, hazard_seed=args.hazard_seed)
+
+
+def _train(args: argparse.Namespace) -> None:
+    from app.client import Client
+    from app.rl.agents import TabularConfig
+    from app.worker import StreamConfig, train_and_stream
+
+    mdp = _grid_from(args)
+    config = TabularConfig(
+        algorithm=args.algorithm, alpha=args.alpha, gamma=args.gamma, episodes=args.episodes,
+        seed=args.seed,
+    )
+    with Client(args.server) as client:
+        model = train_and_stream(
+            client, mdp, args.task, config, StreamConfig(batch_edges=args.batch_edges),
+            progress=not args.no_progress,
+        )
+    print(json.dumps(model, indent=2))
+
+
+def _parse_term(text: str) -> dict[str, float]:
+    model, _, weight = text.partition(":")
+    try:
+        return {"model": int(model), "weight": float(weight) if weight else 1.0}
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected MODEL_ID[:WEIGHT], got {text!r}") from None
+
+
+def _compose(args: argparse.Namespace) -> None:
+    from app.client import ApiError, Client
+
+    body: dict[str, object] = {"env": args.env, "terms": args.term, "solver": args.solver,
+                               "gamma": args.gamma}
+    for name in ("start", "horizon"):
+        if getattr(args, name) is not None:
+            body[name] = getattr(args, name)
+    with Client(args.server) as client:
+        try:
+            result = client.compose(body)
+        except ApiError as exc:
+            print(json.dumps(exc.problem, indent=2), file=sys.stderr)
+            raise SystemExit(1) from exc
+    print(json.dumps(result, indent=2))
+
+
+def _demo(args: argparse.Namespace) -> None:
+    from app.experiments.demo import run_demo
+
+    run_demo(size=args.size, out_dir=args.out, episodes=args.episodes, seed=args.seed)
+
+
+def _bench(args: argparse.Namespace) -> None:
+    from app.experiments.bench import run_bench
+
+    run_bench(args.which, out_dir=args.out, quick=args.quick)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="qstore", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("serve", help="run the API server (upgrades the schema first)")
+    p.add_argument("--database-url", help="default: QSTORE_DATABASE_URL or sqlite:///./qstore.db")
+    p.add_argument("--host", default="127.0.0.1")
+    p.add_argument("--port", type=int, default=8000)
+    p.add_argument("--workers", type=int, default=1, help="server processes")
+    p.add_argument("--log-level", default="info")
+    p.set_defaults(func=_serve)
+
+    p = sub.add_parser("train", help="a worker: train one task and stream its edges")
+    p.add_argument("--server", default=DEFAULT_SERVER)
+    p.add_argument("--env", default="grid", choices=["grid"])
+    p.add_argument("--size", type=int, default=8)
+    p.add_argument("--moves", type=int, default=2, choices=[2, 4])
+    p.add_argument("--hazard-seed", type=int, default=0)
+    p.add_argument("--task", required=True)
+    p.add_argument("--algorithm", default="q-learning", choices=["q-learning", "sarsa"])
+    p.add_argument("--episodes", type=int, default=1000)
+    p.add_argument("--alpha", type=float, default=0.1)
+    p.add_argument("--gamma", type=float, default=0.99)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--batch-edges", type=int, default=5000)
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=_train)
+
+    p = sub.add_parser("compose", help="ask a server for a composed policy")
+    p.add_argument("--server", default=DEFAULT_SERVER)
+    p.add_argument("--env", required=True)
+    p.add_argument("--term", type=_parse_term, action="append", required=True,
+                   metavar="MODEL[:WEIGHT]")
+    p.add_argument("--solver", default="exact")
+    p.add_argument("--gamma", type=float, default=1.0)
+    p.add_argument("--start", type=int)
+    p.add_argument("--horizon", type=int)
+    p.set_defaults(func=_compose)
+
+    p = sub.add_parser("demo", help="the whole loop on a fresh SQLite store")
+    p.add_argument("--size", type=int, default=8)
+    p.add_argument("--episodes", type=int, default=1000)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default="demo-out")
+    p.set_defaults(func=_demo)
+
+    p = sub.add_parser("bench", help="benchmarks (results as JSON and a table)")
+    p.add_argument("which", nargs="?", default="all", choices=["all", "compose", "graph", "ingest"])
+    p.add_argument("--out", default="bench/results")
+    p.add_argument("--quick", action="store_true", help="small sizes, for a smoke run")
+    p.set_defaults(func=_bench)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    args = build_parser().parse_args(argv)
+    args.func(args)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,27 @@
+"""The FastAPI application."""
+
+from __future__ import annotations
+
+from fastapi import FastAPI
+
+from app.api import compose, envs, health, models, problems
+from app.config import Settings, get_settings
+from app.store.db import make_engine, session_factory
+from app.store.subgraph import GraphCache
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    settings = settings or get_settings()
+    app = FastAPI(
+        title="qstore",
+        version="0.1.0",
+        summary="Store trained RL models as a graph; compose new tasks without training.",
+    )
+    app.state.settings = settings
+    app.state.engine = make_engine(settings.database_url)
+    app.state.sessions = session_factory(app.state.engine)
+    app.state.cache = GraphCache(settings.cache_max_edges)
+    problems.install(app)
+    for module in (health, envs, models, compose):
+        app.include_router(module.router)
+    return app

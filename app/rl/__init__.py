@@ -1,0 +1,1 @@
+"""The RL core: environments, tabular agents, the edge recorder, evaluation. No service code."""

@@ -1,0 +1,124 @@
+"""Tabular Q-learning and SARSA (paper Eqs. 1–2), seeded, recording every update as an edge.
+
+Q-learning: ``Q(s,a) ← Q(s,a) + α[r + γ max_a' Q(s',a') − Q(s,a)]``.
+SARSA:      ``Q(s,a) ← Q(s,a) + α[r + γ Q(s',a') − Q(s,a)]``, ``a'`` the action it takes next.
+Nothing is bootstrapped past a goal. Exploration is ε-greedy over the available actions, ε
+decaying per episode, greedy ties broken at random (with Q starting at 0, always taking the
+first action would make "greedy" mean "right").
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from app.rl.mdp import FloatArray, TabularMDP, TaskEnv
+from app.rl.recorder import EdgeRecorder
+
+Algorithm = Literal["q-learning", "sarsa"]
+ALGORITHMS: tuple[Algorithm, ...] = ("q-learning", "sarsa")
+
+
+@dataclass(frozen=True)
+class TabularConfig:
+    """Hyperparameters; the defaults are the paper's code's."""
+
+    algorithm: Algorithm = "q-learning"
+    """``q-learning`` (off-policy, Eq. 1) or ``sarsa`` (on-policy, Eq. 2)."""
+    alpha: float = 0.1
+    """Learning rate α."""
+    gamma: float = 0.99
+    """Discount γ used in training (the compose objective has its own)."""
+    episodes: int = 1000
+    """Episodes to train; each ends at a goal or after the env's horizon."""
+    epsilon_start: float = 1.0
+    """ε of the first episode."""
+    epsilon_decay: float = 0.99
+    """ε is multiplied by this after every episode..."""
+    epsilon_min: float = 0.01
+    """...and never drops below this."""
+    seed: int = 0
+    """Seeds every random choice: the same config on the same env trains the same Q."""
+
+    def __post_init__(self) -> None:
+        if self.algorithm not in ALGORITHMS:
+            raise ValueError(f"algorithm must be one of {ALGORITHMS}")
+        if not 0.0 < self.alpha <= 1.0:
+            raise ValueError("alpha must be in (0, 1]")
+        if not 0.0 <= self.gamma <= 1.0:
+            raise ValueError("gamma must be in [0, 1]")
+        if self.episodes < 0:
+            raise ValueError("episodes must be ≥ 0")
+
+
+EpisodeCallback = Callable[[int, float, FloatArray], None]
+"""Called after each episode with its index, its undiscounted return and the Q-table."""
+
+
+def train_tabular(
+    mdp: TabularMDP,
+    reward: FloatArray,
+    config: TabularConfig,
+    recorder: EdgeRecorder | None = None,
+    on_episode: EpisodeCallback | None = None,
+) -> FloatArray:
+    """Train on one reward table; returns the Q-table ``[n_states, n_actions]``."""
+    rng = np.random.default_rng(config.seed)
+    env = TaskEnv(mdp, reward)
+    q = np.zeros((mdp.n_states, mdp.n_actions), dtype=np.float64)
+    goal = np.zeros(mdp.n_states, dtype=bool)
+    goal[mdp.goals] = True
+    actions_at: dict[int, list[int]] = {}
+
+    def available(s: int) -> list[int]:
+        acts = actions_at.get(s)
+        if acts is None:
+            acts = np.flatnonzero(mdp.next_state[s] >= 0).tolist()
+            actions_at[s] = acts
+        return acts
+
+    def choose(s: int, epsilon: float) -> int:
+        acts = available(s)
+        if len(acts) == 1:
+            return acts[0]
+        if rng.random() < epsilon:
+            return acts[int(rng.integers(len(acts)))]
+        row = q[s]
+        vals = [row[a] for a in acts]
+        top = max(vals)
+        best = [a for a, v in zip(acts, vals, strict=True) if v == top]
+        return best[0] if len(best) == 1 else best[int(rng.integers(len(best)))]
+
+    sarsa = config.algorithm == "sarsa"
+    alpha, gamma = config.alpha, config.gamma
+    epsilon = config.epsilon_start
+    for episode in range(config.episodes):
+        s, _ = env.reset(seed=config.seed + episode)
+        if not available(s):
+            break
+        a = choose(s, epsilon)
+        total = 0.0
+        while True:
+            s2, r, terminated, truncated, _ = env.step(a)
+            total += r
+            acts2 = available(s2)
+            a2 = choose(s2, epsilon) if acts2 and not terminated else -1
+            if terminated or not acts2:
+                target = r
+            elif sarsa:
+                target = r + gamma * q[s2, a2]
+            else:
+                target = r + gamma * max(q[s2, b] for b in acts2)
+            q[s, a] += alpha * (target - q[s, a])
+            if recorder is not None:
+                recorder.record(s, a, s2, r)
+            if terminated or truncated or a2 < 0:
+                break
+            s, a = s2, a2
+        epsilon = max(config.epsilon_min, epsilon * config.epsilon_decay)
+        if on_episode is not None:
+            on_episode(episode, total, q)
+    return q

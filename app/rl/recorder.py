@@ -1,0 +1,81 @@
+"""The edge recorder (paper Algorithm 1): every Q update becomes an edge of the model's graph.
+
+It keeps, per ``(s, a)``, the destination, the latest observed reward and the visit count, and
+marks the pair dirty; :meth:`EdgeRecorder.drain` hands out the dirty edges with their latest
+q. Values are absolute (latest q, total visits), so sending a drained batch twice is harmless.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from app.rl.mdp import FloatArray, IntArray
+
+
+@dataclass(frozen=True)
+class EdgeBatch:
+    src: IntArray
+    action: IntArray
+    dst: IntArray
+    q: FloatArray
+    reward: FloatArray
+    visits: IntArray
+
+    def __len__(self) -> int:
+        return int(self.src.shape[0])
+
+    def to_ndjson(self) -> bytes:
+        """The wire format of ``POST /models/{id}/edges``: one JSON object a line.
+
+        Formatted directly (``repr`` of a float is JSON's shortest round-trip form): this is
+        the worker's hot path, and ``json.dumps`` per edge would triple its cost.
+        """
+        return "".join(
+            f'{{"src":{s},"action":{a},"dst":{d},"q":{q!r},"reward":{r!r},"visits":{v}}}\n'
+            for s, a, d, q, r, v in zip(
+                self.src.tolist(), self.action.tolist(), self.dst.tolist(),
+                self.q.tolist(), self.reward.tolist(), self.visits.tolist(), strict=True,
+            )
+        ).encode()
+
+
+class EdgeRecorder:
+    def __init__(self, n_states: int, n_actions: int) -> None:
+        shape = (n_states, n_actions)
+        self.dst = np.full(shape, -1, dtype=np.int64)
+        self.reward = np.zeros(shape, dtype=np.float64)
+        self.visits = np.zeros(shape, dtype=np.int64)
+        self._dirty = np.zeros(shape, dtype=bool)
+
+    def record(self, s: int, a: int, s2: int, r: float) -> None:
+        self.dst[s, a] = s2
+        self.reward[s, a] = r
+        self.visits[s, a] += 1
+        self._dirty[s, a] = True
+
+    @property
+    def pending(self) -> int:
+        return int(self._dirty.sum())
+
+    @property
+    def n_edges(self) -> int:
+        return int((self.visits > 0).sum())
+
+    def drain(self, q: FloatArray) -> EdgeBatch:
+        """The edges updated since the last drain, with their q from ``q`` now."""
+        s, a = np.nonzero(self._dirty)
+        self._dirty[s, a] = False
+        return self._batch(s, a, q)
+
+    def all_edges(self, q: FloatArray) -> EdgeBatch:
+        s, a = np.nonzero(self.visits > 0)
+        return self._batch(s, a, q)
+
+    def _batch(self, s: IntArray, a: IntArray, q: FloatArray) -> EdgeBatch:
+        s, a = s.astype(np.int64), a.astype(np.int64)
+        return EdgeBatch(
+            src=s, action=a, dst=self.dst[s, a], q=q[s, a].astype(np.float64),
+            reward=self.reward[s, a], visits=self.visits[s, a],
+        )

@@ -1,0 +1,180 @@
+"""The REST contract's bodies (DESIGN.md "The service"), shared by the API and its clients."""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+Name = Annotated[str, Field(min_length=1, max_length=200, pattern=r"^[A-Za-z0-9][\w.\-]*$")]
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+StateId = Annotated[int, Field(ge=0)]
+AlgorithmName = Literal["q-learning", "sarsa", "dqn", "external"]
+SolverName = Literal["exact"]
+
+
+class EnvCreate(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    name: Name
+    n_states: Annotated[int, Field(ge=1)]
+    n_actions: Annotated[int, Field(ge=1)]
+    action_names: list[str] | None = None
+    start: StateId = 0
+    goals: list[StateId] = Field(default_factory=list)
+    horizon: Annotated[int, Field(ge=1)] = 100
+    kind: str | None = None
+    params: dict[str, Any] | None = None
+
+    @model_validator(mode="after")
+    def _consistent(self) -> EnvCreate:
+        if self.action_names is not None and len(self.action_names) != self.n_actions:
+            raise ValueError(f"action_names has {len(self.action_names)} names for "
+                             f"{self.n_actions} actions")
+        if self.start >= self.n_states:
+            raise ValueError(f"start {self.start} is out of range 0..{self.n_states - 1}")
+        bad = [g for g in self.goals if g >= self.n_states]
+        if bad:
+            raise ValueError(f"goal {bad[0]} is out of range 0..{self.n_states - 1}")
+        self.goals = sorted(set(self.goals))
+        return self
+
+
+class EnvOut(BaseModel):
+    model_config = ConfigDict(from_attributes=True)
+
+    id: int
+    name: str
+    n_states: int
+    n_actions: int
+    action_names: list[str] | None
+    start: int
+    goals: list[int]
+    horizon: int
+    kind: str | None
+    params: dict[str, Any] | None
+    created_at: datetime
+
+
+class ModelCreate(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    task: Name
+    algorithm: AlgorithmName
+    gamma: Annotated[float, Field(ge=0.0, le=1.0)]
+    alpha: Annotated[float, Field(gt=0.0, le=1.0)] | None = None
+    episodes: Annotated[int, Field(ge=0)] | None = None
+    seed: int | None = None
+
+
+class ModelOut(BaseModel):
+    id: int
+    env: str
+    task: str
+    algorithm: str
+    gamma: float
+    alpha: float | None
+    episodes: int | None
+    seed: int | None
+    version: int
+    status: Literal["training", "ready"]
+    revision: int
+    n_edges: int
+    created_at: datetime
+    sealed_at: datetime | None
+
+
+class IngestResult(BaseModel):
+    model: int
+    accepted: int
+    """Lines stored (a line repeating an edge counts each time)."""
+
+
+class Term(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    model: Annotated[int, Field(ge=1)]
+    weight: Finite = 1.0
+
+
+class ComposeRequest(BaseModel):
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={
+            "examples": [{"env": "grid-8", "terms": [{"model": 1, "weight": 1.0},
+                                                     {"model": 2, "weight": 1.0}]}]
+        },
+    )
+
+    env: str
+    terms: list[Term]
+    start: StateId | None = None
+    """Default: the env's start."""
+    goals: list[StateId] | None = None
+    """Default: the env's goals."""
+    solver: SolverName = "exact"
+    k: Annotated[int, Field(ge=1)] | None = None
+    gamma: Annotated[float, Field(ge=0.0, le=1.0)] = 1.0
+    """The objective's discount (1.0: the paper's cumulative reward)."""
+    horizon: Annotated[int, Field(ge=0)] | None = None
+    """Most steps of the path. Default: the env's horizon."""
+
+
+class PathStep(BaseModel):
+    state: int
+    action: int
+    action_name: str | None
+    next_state: int
+    reward: float
+    """Composed reward of the step, undiscounted."""
+
+
+class TermReturn(BaseModel):
+    model_config = ConfigDict(populate_by_name=True)
+
+    model: int
+    task: str
+    weight: float
+    return_: float = Field(alias="return")
+
+
+class ComposeStats(BaseModel):
+    states: int
+    edges: int
+    """Edges every term recorded, reachable from the start: what the solver ran on."""
+    edges_per_term: list[int]
+    left_out: int
+    """Edges some term recorded and another did not (no composed reward exists for them)."""
+    conflicts: int
+    unreachable: int
+    rewards_recovered: list[bool]
+    max_residual: list[float | None]
+    is_dag: bool
+    method: str
+    iterations: int
+    cache_hit: bool
+    load_ms: float
+    solve_ms: float
+    total_ms: float
+
+
+class ComposeResponse(BaseModel):
+    model_config = ConfigDict(populate_by_name=True)
+
+    env: str
+    solver: str
+    start: int
+    gamma: float
+    horizon: int
+    path: list[PathStep]
+    return_: float = Field(alias="return")
+    term_returns: list[TermReturn]
+    reached_goal: bool
+    guarantee: str
+    stats: ComposeStats
+
+
+class Health(BaseModel):
+    status: Literal["ok"]
+    database: str

@@ -1,0 +1,93 @@
+"""What every solver takes and returns: an objective on a :class:`Graph`, and a path."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from app.graph import FloatArray, Graph, IntArray
+
+
+class NoPathError(ValueError):
+    """No path from the start reaches a goal within the horizon over the stored edges."""
+
+
+class SolverLimitError(ValueError):
+    """The solver would exceed one of its work limits; ``limit`` names it."""
+
+    def __init__(self, message: str, limit: str) -> None:
+        super().__init__(message)
+        self.limit = limit
+
+
+@dataclass(frozen=True)
+class Objective:
+    """Maximise ``Σ_t γ^t · Σ_i w_i r_i(s_t, a_t)`` over paths of at most ``horizon`` steps
+    from the graph's start that end on entering a goal (goals are absorbing)."""
+
+    weights: tuple[float, ...]
+    goals: IntArray
+    """Env state ids."""
+    horizon: int
+    gamma: float = 1.0
+
+    def goal_mask(self, graph: Graph) -> NDArray[np.bool_]:
+        mask = np.zeros(graph.n_states, dtype=bool)
+        local = graph.local(self.goals)
+        mask[local[local >= 0]] = True
+        return mask
+
+
+@dataclass(frozen=True)
+class Solution:
+    """A path (edge indices into the graph), its composed and per-term returns."""
+
+    edges: IntArray
+    states: IntArray
+    """Env state ids visited, ``len(edges) + 1`` of them."""
+    actions: IntArray
+    step_rewards: FloatArray
+    """Composed, undiscounted reward of each step."""
+    ret: float
+    term_returns: tuple[float, ...]
+    reached_goal: bool
+    solver: str
+    guarantee: str
+    stats: dict[str, float | int | str | bool | None] = field(default_factory=dict)
+
+
+def score_path(
+    graph: Graph,
+    edges: Sequence[int] | IntArray,
+    objective: Objective,
+    *,
+    solver: str,
+    guarantee: str,
+    stats: dict[str, float | int | str | bool | None] | None = None,
+) -> Solution:
+    """Turn a sequence of edge indices into a :class:`Solution` with its returns."""
+    idx = np.asarray(edges, dtype=np.int64)
+    discount = objective.gamma ** np.arange(len(idx), dtype=np.float64)
+    per_term = graph.reward[:, idx]
+    w = np.asarray(objective.weights, dtype=np.float64)
+    step_rewards = w @ per_term
+    src_local = np.searchsorted(graph.indptr, idx, side="right") - 1
+    local_states = np.concatenate([[graph.start], graph.dst[idx]]).astype(np.int64)
+    if len(idx):
+        assert np.array_equal(src_local, local_states[:-1]), "edges do not form a path"
+    last = int(local_states[-1])
+    return Solution(
+        edges=idx,
+        states=graph.states[local_states],
+        actions=graph.action[idx],
+        step_rewards=step_rewards,
+        ret=float(discount @ step_rewards),
+        term_returns=tuple(float(discount @ row) for row in per_term),
+        reached_goal=bool(objective.goal_mask(graph)[last]),
+        solver=solver,
+        guarantee=guarantee,
+        stats=dict(stats or {}),
+    )

@@ -1,0 +1,1 @@
+"""The store: tables, the database engine, the repository (all SQL), ingest, graph loading."""

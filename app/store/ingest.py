@@ -1,0 +1,220 @@
+"""Streaming NDJSON ingest: a request's edges, parsed and written a batch at a time.
+
+A request is all or nothing: every batch is written inside one transaction that commits
+only after the last line parsed, so a bad line anywhere, a contradicting ``dst``, or a body
+that ends early (the client went away) leaves nothing behind. The body is never held whole:
+lines are parsed and written ``batch_lines`` at a time.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import AsyncIterator, Sequence
+from dataclasses import dataclass
+from itertools import repeat
+from typing import Any
+
+from sqlalchemy.orm import Session, sessionmaker
+from starlette.concurrency import run_in_threadpool
+
+from app.errors import Conflict, Invalid, NotFound
+from app.store import repository as repo
+from app.store.db import IMMEDIATE
+
+FIELDS = frozenset({"src", "action", "dst", "q", "reward", "visits"})
+REQUIRED = ("src", "action", "dst", "q")
+
+
+class BadLine(Invalid):
+    """A line of the body that is not a valid edge; ``line`` is its 1-based number."""
+
+    def __init__(self, line: int, detail: str, field: str | None = None) -> None:
+        extra: dict[str, Any] = {"line": line}
+        if field is not None:
+            extra["field"] = field
+        super().__init__(f"line {line}: {detail}", **extra)
+
+
+@dataclass(frozen=True)
+class Bounds:
+    n_states: int
+    n_actions: int
+
+
+def _is_int(v: object) -> bool:
+    return type(v) is int
+
+
+def _is_number(v: object) -> bool:
+    return (type(v) is int or type(v) is float) and math.isfinite(v)  # type: ignore[arg-type]
+
+
+def _check_line(obj: object, line: int, bounds: Bounds) -> None:
+    """Raise :class:`BadLine` naming what is wrong with one decoded line, if anything."""
+    if not isinstance(obj, dict):
+        raise BadLine(line, "expected a JSON object {src, action, dst, q, reward?, visits?}")
+    unknown = sorted(obj.keys() - FIELDS)
+    if unknown:
+        raise BadLine(line, f"unknown field {unknown[0]!r}", unknown[0])
+    for name in REQUIRED:
+        if name not in obj:
+            raise BadLine(line, f"missing field {name!r}", name)
+    for name, limit in (("src", bounds.n_states), ("dst", bounds.n_states),
+                        ("action", bounds.n_actions)):
+        v = obj[name]
+        if not _is_int(v):
+            raise BadLine(line, f"{name} must be an integer, got {json.dumps(v)}", name)
+        if not 0 <= v < limit:
+            raise BadLine(line, f"{name} {v} is out of the env's range 0..{limit - 1}", name)
+    if not _is_number(obj["q"]):
+        raise BadLine(line, f"q must be a finite number, got {obj['q']!r}", "q")
+    reward = obj.get("reward")
+    if reward is not None and not _is_number(reward):
+        raise BadLine(line, f"reward must be a finite number or null, got {reward!r}", "reward")
+    visits = obj.get("visits", 0)
+    if not _is_int(visits) or visits < 0:
+        raise BadLine(line, f"visits must be a non-negative integer, got {visits!r}", "visits")
+
+
+def parse_lines(
+    lines: Sequence[bytes], numbers: Sequence[int], bounds: Bounds
+) -> list[tuple[int, int, int, float, float | None, int]]:
+    """Decode and validate a batch of non-blank lines into edge tuples.
+
+    The batch is decoded as one JSON array (one parser call instead of one per line) and
+    checked column by column; only when something is wrong does it go line by line to name
+    the first bad line.
+    """
+    try:
+        objs = json.loads(b"[" + b",".join(lines) + b"]")
+        ok = len(objs) == len(lines)
+    except ValueError:
+        ok = False
+    if ok:
+        try:
+            src = [o["src"] for o in objs]
+            action = [o["action"] for o in objs]
+            dst = [o["dst"] for o in objs]
+            q = [o["q"] for o in objs]
+            reward = [o.get("reward") for o in objs]
+            visits = [o.get("visits", 0) for o in objs]
+            ok = (
+                all(o.keys() <= FIELDS for o in objs)
+                and all(map(_is_int, src)) and all(map(_is_int, action))
+                and all(map(_is_int, dst)) and all(map(_is_int, visits))
+                and all(map(_is_number, q))
+                and all(r is None or _is_number(r) for r in reward)
+                and min(src) >= 0 and max(src) < bounds.n_states
+                and min(dst) >= 0 and max(dst) < bounds.n_states
+                and min(action) >= 0 and max(action) < bounds.n_actions
+                and min(visits) >= 0
+            )
+        except (TypeError, KeyError, AttributeError):
+            ok = False
+    if ok:
+        return list(zip(src, action, dst, q, reward, visits, strict=True))
+    for raw, line in zip(lines, numbers, strict=True):
+        try:
+            obj = json.loads(raw)
+        except ValueError as exc:
+            raise BadLine(line, f"not valid JSON ({exc.args[0] if exc.args else exc})") from exc
+        _check_line(obj, line, bounds)
+    raise AssertionError("a batch failed validation but no line did")  # pragma: no cover
+
+
+async def _batches(
+    chunks: AsyncIterator[bytes], batch_lines: int
+) -> AsyncIterator[tuple[list[bytes], list[int]]]:
+    """Group a byte stream into batches of non-blank lines with their 1-based numbers."""
+    tail = b""
+    lines: list[bytes] = []
+    numbers: list[int] = []
+    count = 0
+    async for chunk in chunks:
+        if not chunk:
+            continue
+        parts = (tail + chunk).split(b"\n")
+        tail = parts.pop()
+        for part in parts:
+            count += 1
+            if part.strip():
+                lines.append(part)
+                numbers.append(count)
+        if len(lines) >= batch_lines:
+            yield lines, numbers
+            lines, numbers = [], []
+    if tail.strip():
+        lines.append(tail)
+        numbers.append(count + 1)
+    if lines:
+        yield lines, numbers
+
+
+class _Request:
+    """The state of one ingest request, its transaction open on ``session``."""
+
+    def __init__(self, session: Session, model_id: int) -> None:
+        self.session = session
+        self.model_id = model_id
+        self.accepted = 0
+        self.bounds = Bounds(0, 0)
+
+    def begin(self) -> None:
+        self.session.connection(execution_options={IMMEDIATE: True})
+        found = repo.get_model(self.session, self.model_id)
+        if found is None:
+            raise NotFound(f"no model with id {self.model_id}", model=self.model_id)
+        model, env = found
+        if model.status != "training":
+            raise Conflict(
+                f"model {self.model_id} is sealed ({model.status}): it accepts no more edges",
+                model=self.model_id,
+            )
+        self.bounds = Bounds(int(env.n_states), int(env.n_actions))
+
+    def write(self, lines: list[bytes], numbers: list[int]) -> None:
+        edges = parse_lines(lines, numbers, self.bounds)
+        rows = [(m, *e) for m, e in zip(repeat(self.model_id), edges)]
+        written = repo.upsert_edges(self.session, rows)
+        if written != len(rows):
+            self._raise_contradiction(edges, numbers)
+        self.accepted += len(rows)
+
+    def _raise_contradiction(
+        self, edges: list[tuple[int, int, int, float, float | None, int]], numbers: list[int]
+    ) -> None:
+        stored = repo.stored_dst(self.session, self.model_id, [(e[0], e[1]) for e in edges])
+        for edge, have, line in zip(edges, stored, numbers, strict=True):
+            if have is not None and have != edge[2]:
+                raise BadLine(
+                    line,
+                    f"dst {edge[2]} contradicts the stored edge (src {edge[0]}, action "
+                    f"{edge[1]}) -> {have}: the env is deterministic",
+                    "dst",
+                )
+        raise AssertionError("a short write with no contradicting row")  # pragma: no cover
+
+    def commit(self) -> int:
+        repo.bump_revision(self.session, self.model_id)
+        self.session.commit()
+        return self.accepted
+
+
+async def ingest(
+    factory: sessionmaker[Session],
+    model_id: int,
+    chunks: AsyncIterator[bytes],
+    batch_lines: int,
+) -> int:
+    """Store one request's edges for a model in training; returns how many were accepted."""
+    with factory() as session:
+        request = _Request(session, model_id)
+        try:
+            await run_in_threadpool(request.begin)
+            async for lines, numbers in _batches(chunks, batch_lines):
+                await run_in_threadpool(request.write, lines, numbers)
+            return await run_in_threadpool(request.commit)
+        except BaseException:
+            await run_in_threadpool(session.rollback)
+            raise

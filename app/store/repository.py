@@ -1,0 +1,199 @@
+"""All of qstore's SQL. Functions take a Session; the caller owns the transaction."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from datetime import UTC, datetime
+from itertools import chain
+from typing import Any
+
+import numpy as np
+from sqlalchemy import bindparam, func, select, update
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import Session
+
+from app.errors import Conflict
+from app.graph import ModelEdges
+from app.store.tables import Edge, Env, Model
+
+EDGE_COLUMNS = ("src", "action", "dst", "q", "reward", "visits")
+
+
+# -- envs -------------------------------------------------------------------------------------
+
+
+def create_env(session: Session, **fields: Any) -> Env:
+    env = Env(**fields)
+    session.add(env)
+    try:
+        session.flush()
+    except IntegrityError as exc:
+        session.rollback()
+        raise Conflict(f"an env named {fields['name']!r} exists already", name=fields["name"]) from exc
+    return env
+
+
+def get_env(session: Session, name: str) -> Env | None:
+    return session.scalars(select(Env).where(Env.name == name)).one_or_none()
+
+
+def list_envs(session: Session) -> Sequence[Env]:
+    return session.scalars(select(Env).order_by(Env.id)).all()
+
+
+# -- models -----------------------------------------------------------------------------------
+
+
+def create_model(session: Session, env: Env, **fields: Any) -> Model:
+    """A new model of ``fields['task']``, one version past the task's newest."""
+    newest = session.scalar(
+        select(func.max(Model.version)).where(Model.env_id == env.id, Model.task == fields["task"])
+    )
+    model = Model(env_id=env.id, version=(newest or 0) + 1, status="training", revision=0, **fields)
+    session.add(model)
+    session.flush()
+    return model
+
+
+def get_model(session: Session, model_id: int) -> tuple[Model, Env] | None:
+    row = session.execute(
+        select(Model, Env).join(Env, Model.env_id == Env.id).where(Model.id == model_id)
+    ).one_or_none()
+    return None if row is None else (row[0], row[1])
+
+
+def get_models(session: Session, model_ids: Sequence[int]) -> dict[int, tuple[Model, Env]]:
+    rows = session.execute(
+        select(Model, Env).join(Env, Model.env_id == Env.id).where(Model.id.in_(model_ids))
+    ).all()
+    return {m.id: (m, e) for m, e in rows}
+
+
+def list_models(
+    session: Session, env: str | None = None, task: str | None = None, status: str | None = None
+) -> Sequence[tuple[Model, Env]]:
+    stmt = select(Model, Env).join(Env, Model.env_id == Env.id).order_by(Model.id)
+    if env is not None:
+        stmt = stmt.where(Env.name == env)
+    if task is not None:
+        stmt = stmt.where(Model.task == task)
+    if status is not None:
+        stmt = stmt.where(Model.status == status)
+    return [(m, e) for m, e in session.execute(stmt).all()]
+
+
+def count_edges(session: Session, model_ids: Sequence[int]) -> dict[int, int]:
+    rows = session.execute(
+        select(Edge.model_id, func.count())
+        .where(Edge.model_id.in_(model_ids))
+        .group_by(Edge.model_id)
+    ).all()
+    counts = {int(m): int(n) for m, n in rows}
+    return {m: counts.get(m, 0) for m in model_ids}
+
+
+def bump_revision(session: Session, model_id: int) -> None:
+    session.execute(
+        update(Model).where(Model.id == model_id).values(revision=Model.revision + 1)
+    )
+
+
+def seal_model(session: Session, model: Model) -> None:
+    model.status = "ready"
+    model.sealed_at = datetime.now(UTC)
+    model.revision = model.revision + 1
+    session.flush()
+
+
+# -- edges ------------------------------------------------------------------------------------
+
+
+_UPSERT = (
+    "INSERT INTO edges (model_id, src, action, dst, q, reward, visits)"
+    " VALUES ({p}, {p}, {p}, {p}, {p}, {p}, {p})"
+    " ON CONFLICT (model_id, src, action) DO UPDATE"
+    " SET q = excluded.q, reward = excluded.reward, visits = excluded.visits"
+    # A stored edge's dst never changes (the MDP is deterministic): a contradicting row
+    # becomes a no-op, which the caller sees as a short rowcount.
+    " WHERE edges.dst = excluded.dst"
+)
+
+
+def _placeholder(session: Session) -> str:
+    return "?" if session.get_bind().dialect.name == "sqlite" else "%s"
+
+
+def upsert_edges(session: Session, rows: Sequence[tuple[Any, ...]]) -> int:
+    """Insert or update edges ``(model_id, src, action, dst, q, reward, visits)``.
+
+    Returns how many rows were written: fewer than given means some row contradicted a
+    stored ``dst``. Runs on the driver's cursor: per-row parameter objects would cost more
+    than the database's own work.
+    """
+    if not rows:
+        return 0
+    cursor = session.connection().connection.cursor()
+    try:
+        cursor.executemany(_UPSERT.format(p=_placeholder(session)), rows)
+        return int(cursor.rowcount)
+    finally:
+        cursor.close()
+
+
+def stored_dst(session: Session, model_id: int, keys: Sequence[tuple[int, int]]) -> list[int | None]:
+    """The stored ``dst`` of each ``(src, action)``, ``None`` where there is none."""
+    stmt = select(Edge.dst).where(
+        Edge.model_id == model_id, Edge.src == bindparam("s"), Edge.action == bindparam("a")
+    )
+    return [session.scalar(stmt, {"s": s, "a": a}) for s, a in keys]
+
+
+_EDGE_SELECT = "SELECT e.src, e.action, e.dst, e.q, {reward}, e.visits FROM edges e"
+_NULL_REWARD = {"sqlite": "IFNULL(e.reward, 1e999)", "postgresql": "COALESCE(e.reward, 'Infinity')"}
+"""A NULL reward comes back as +inf (a stored reward is always finite) so that rows stay
+numeric and convert to numpy without a Python loop; it becomes NaN on arrival."""
+
+_WHOLE_MODEL = _EDGE_SELECT + " WHERE e.model_id = {p} ORDER BY e.src, e.action"
+_REACHABLE = (
+    "WITH RECURSIVE reach(state) AS ("
+    " SELECT CAST({p} AS BIGINT)"
+    " UNION"
+    " SELECT e.dst FROM edges e JOIN reach r ON e.src = r.state WHERE e.model_id = {p}"
+    ") " + _EDGE_SELECT + " JOIN reach r ON e.src = r.state"
+    " WHERE e.model_id = {p} ORDER BY e.src, e.action"
+)
+_FETCH_ROWS = 65_536
+
+
+def load_edges(
+    session: Session, model_id: int, gamma: float, start: int | None = None
+) -> ModelEdges:
+    """One model's edges; with ``start``, only those it reaches, by one recursive query.
+
+    Rows are read through the driver's own cursor into numpy a chunk at a time: building a
+    Row object per edge would cost more than the database's own work.
+    """
+    dialect = session.get_bind().dialect.name
+    p = _placeholder(session)
+    reward = _NULL_REWARD.get(dialect, _NULL_REWARD["postgresql"])
+    if start is None:
+        sql, params = _WHOLE_MODEL.format(p=p, reward=reward), (model_id,)
+    else:
+        sql, params = _REACHABLE.format(p=p, reward=reward), (start, model_id, model_id)
+    cursor = session.connection().connection.cursor()
+    try:
+        cursor.execute(sql, params)
+        chunks = []
+        while rows := cursor.fetchmany(_FETCH_ROWS):
+            flat = np.fromiter(chain.from_iterable(rows), dtype=np.float64, count=6 * len(rows))
+            chunks.append(flat.reshape(-1, 6))
+    finally:
+        cursor.close()
+    table = np.concatenate(chunks) if chunks else np.empty((0, 6))
+    as_int = table[:, [0, 1, 2, 5]].astype(np.int64)
+    rewards = np.ascontiguousarray(table[:, 4])
+    rewards[np.isposinf(rewards)] = np.nan
+    return ModelEdges(
+        src=as_int[:, 0], action=as_int[:, 1], dst=as_int[:, 2],
+        q=np.ascontiguousarray(table[:, 3]), reward=rewards, visits=as_int[:, 3], gamma=gamma,
+    )

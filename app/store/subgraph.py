@@ -1,0 +1,73 @@
+"""Loading the graph a compose needs, and caching it by the models' revisions.
+
+Every edge a worker records lies on an episode from the env's start, so from that start the
+reachable subgraph is the whole model and one indexed range scan loads it at the speed of a
+plain fetch; from any other start one recursive query loads only what that start reaches.
+:func:`app.graph.build_graph` then keeps exactly the part reachable over the common edges.
+
+A cached graph is keyed by ``(start, (model id, revision), …)``. A sealed model's revision
+never changes again and an ingest or seal bumps it, so a key can never name stale edges —
+across API processes too; eviction on ingest only frees memory sooner.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections import OrderedDict
+from collections.abc import Sequence
+
+import numpy as np
+from sqlalchemy.orm import Session
+
+from app.graph import Graph, build_graph
+from app.store import repository as repo
+from app.store.tables import Env, Model
+
+CacheKey = tuple[int, tuple[tuple[int, int], ...]]
+
+
+class GraphCache:
+    """A thread-safe LRU of graphs, bounded by their total number of edges."""
+
+    def __init__(self, max_edges: int) -> None:
+        self.max_edges = max_edges
+        self._graphs: OrderedDict[CacheKey, Graph] = OrderedDict()
+        self._edges = 0
+        self._lock = threading.Lock()
+
+    def get(self, key: CacheKey) -> Graph | None:
+        with self._lock:
+            graph = self._graphs.get(key)
+            if graph is not None:
+                self._graphs.move_to_end(key)
+            return graph
+
+    def put(self, key: CacheKey, graph: Graph) -> None:
+        with self._lock:
+            if key in self._graphs:
+                return
+            self._graphs[key] = graph
+            self._edges += graph.n_edges
+            while self._edges > self.max_edges and self._graphs:
+                _, old = self._graphs.popitem(last=False)
+                self._edges -= old.n_edges
+
+    def evict_model(self, model_id: int) -> None:
+        with self._lock:
+            for key in [k for k in self._graphs if any(m == model_id for m, _ in k[1])]:
+                self._edges -= self._graphs.pop(key).n_edges
+
+    def __len__(self) -> int:
+        return len(self._graphs)
+
+
+def cache_key(models: Sequence[Model], start: int) -> CacheKey:
+    return start, tuple((m.id, m.revision) for m in models)
+
+
+def load_graph(session: Session, env: Env, models: Sequence[Model], start: int) -> Graph:
+    """The common edges of ``models`` reachable from ``start``, built into a :class:`Graph`."""
+    from_start = None if start == env.start else start
+    terms = [repo.load_edges(session, m.id, m.gamma, from_start) for m in models]
+    goals = np.asarray(sorted(env.goals), dtype=np.int64)
+    return build_graph(terms, int(env.n_actions), start, goals)

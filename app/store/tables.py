@@ -1,0 +1,81 @@
+"""The schema (DESIGN.md "The data model"); Alembic's migrations create the same tables."""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Any
+
+from sqlalchemy import (
+    JSON,
+    BigInteger,
+    DateTime,
+    Float,
+    ForeignKey,
+    Index,
+    Integer,
+    String,
+    UniqueConstraint,
+    func,
+)
+from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
+
+
+class Base(DeclarativeBase):
+    pass
+
+
+class Env(Base):
+    __tablename__ = "envs"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    name: Mapped[str] = mapped_column(String(200), unique=True)
+    n_states: Mapped[int] = mapped_column(BigInteger)
+    n_actions: Mapped[int] = mapped_column(Integer)
+    action_names: Mapped[list[str] | None] = mapped_column(JSON)
+    start: Mapped[int] = mapped_column(BigInteger)
+    goals: Mapped[list[int]] = mapped_column(JSON)
+    horizon: Mapped[int] = mapped_column(Integer)
+    kind: Mapped[str | None] = mapped_column(String(50))
+    params: Mapped[dict[str, Any] | None] = mapped_column(JSON)
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), server_default=func.now())
+
+
+class Model(Base):
+    __tablename__ = "models"
+    __table_args__ = (UniqueConstraint("env_id", "task", "version"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    env_id: Mapped[int] = mapped_column(ForeignKey("envs.id", ondelete="CASCADE"), index=True)
+    task: Mapped[str] = mapped_column(String(200))
+    algorithm: Mapped[str] = mapped_column(String(50))
+    gamma: Mapped[float] = mapped_column(Float)
+    alpha: Mapped[float | None] = mapped_column(Float)
+    episodes: Mapped[int | None] = mapped_column(Integer)
+    seed: Mapped[int | None] = mapped_column(BigInteger)
+    version: Mapped[int] = mapped_column(Integer)
+    """1, 2, … per (env, task): training a task again makes a new version."""
+    status: Mapped[str] = mapped_column(String(20), default="training")
+    """``training`` (accepts edges) → ``ready`` (sealed: immutable, composable)."""
+    revision: Mapped[int] = mapped_column(BigInteger, default=0)
+    """Bumped by every ingest and the seal: a cached graph keyed by it is never stale."""
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), server_default=func.now())
+    sealed_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
+
+
+class Edge(Base):
+    __tablename__ = "edges"
+    __table_args__ = (
+        Index("ix_edges_src_dst_model", "src", "dst", "model_id"),
+        Index("ix_edges_model_dst", "model_id", "dst"),
+        {"sqlite_with_rowid": False},
+    )
+
+    model_id: Mapped[int] = mapped_column(
+        ForeignKey("models.id", ondelete="CASCADE"), primary_key=True
+    )
+    src: Mapped[int] = mapped_column(BigInteger, primary_key=True)
+    action: Mapped[int] = mapped_column(Integer, primary_key=True)
+    dst: Mapped[int] = mapped_column(BigInteger)
+    q: Mapped[float] = mapped_column(Float)
+    reward: Mapped[float | None] = mapped_column(Float)
+    visits: Mapped[int] = mapped_column(BigInteger, default=0)
