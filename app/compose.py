@@ -16,22 +16,23 @@ from app.store.subgraph import GraphCache, cache_key, load_graph
 
 def compose(session: Session, cache: GraphCache, request: ComposeRequest) -> ComposeResponse:
     t0 = time.perf_counter()
-    env = repo.get_env(session, request.env)
+    env = cache.envs.get(request.env)
     if env is None:
-        raise NotFound(f"no env named {request.env!r}", env=request.env)
+        env = repo.get_env(session, request.env)
+        if env is None:
+            raise NotFound(f"no env named {request.env!r}", env=request.env)
+        cache.envs[env.name] = env
     if not request.terms:
         raise Invalid("a compose needs at least one term", field="terms")
-    found = repo.get_models(session, [t.model for t in request.terms])
+    found = repo.get_model_refs(session, [t.model for t in request.terms])
     models = []
     for term in request.terms:
-        if term.model not in found:
+        model = found.get(term.model)
+        if model is None:
             raise NotFound(f"no model with id {term.model}", model=term.model)
-        model, model_env = found[term.model]
-        if model_env.id != env.id:
-            raise Invalid(
-                f"model {model.id} belongs to env {model_env.name!r}, not {env.name!r}",
-                model=model.id,
-            )
+        if model.env_id != env.id:
+            raise Invalid(f"model {model.id} belongs to another env than {env.name!r}",
+                          model=model.id)
         if model.status != "ready":
             raise Conflict(
                 f"model {model.id} is still {model.status}: seal it before composing",

@@ -101,6 +101,19 @@ class Graph:
         order = np.argsort(self.states)
         return self.states[order], order
 
+    @cached_property
+    def level_slices(self) -> list[tuple[int, int, int, int, IntArray]]:
+        """Per level above 0: ``(s0, s1, e0, e1, offsets)``, its states ``s0:s1``, its edges
+        ``e0:e1`` and each state's first edge relative to ``e0`` (for ``reduceat``)."""
+        if self.levels is None:
+            return []
+        out = []
+        for k in range(1, len(self.levels) - 1):
+            s0, s1 = int(self.levels[k]), int(self.levels[k + 1])
+            e0, e1 = int(self.indptr[s0]), int(self.indptr[s1])
+            out.append((s0, s1, e0, e1, self.indptr[s0:s1] - e0))
+        return out
+
     def local(self, env_states: Sequence[int] | IntArray) -> IntArray:
         """Local ids of env states, ``-1`` for those not in the graph."""
         env = np.asarray(env_states, dtype=np.int64)
@@ -244,7 +257,8 @@ def _gather(indptr: IntArray, targets: IntArray, frontier: IntArray) -> IntArray
     if total == 0:
         return np.empty(0, dtype=np.int64)
     offsets = np.repeat(lo - np.cumsum(counts) + counts, counts)
-    return targets[np.arange(total) + offsets]
+    gathered: IntArray = targets[np.arange(total) + offsets]
+    return gathered
 
 
 def _reachable(src: IntArray, dst: IntArray, n: int, start: int) -> NDArray[np.bool_]:

@@ -1,6 +1,6 @@
 from __future__ import annotations
 
-from fastapi import APIRouter
+from fastapi import APIRouter, Response
 
 from app.api.deps import CacheDep, SessionDep
 from app.compose import compose as run_compose
@@ -9,7 +9,10 @@ from app.schemas import ComposeRequest, ComposeResponse
 router = APIRouter(tags=["compose"])
 
 
-@router.post("/compose")
-def compose(body: ComposeRequest, session: SessionDep, cache: CacheDep) -> ComposeResponse:
+@router.post("/compose", response_model=ComposeResponse)
+def compose(body: ComposeRequest, session: SessionDep, cache: CacheDep) -> Response:
     """A policy for ``Σ w_i r_i`` from the stored models, without training."""
-    return run_compose(session, cache, body)
+    # Serialized here: FastAPI would validate the model we built once more, in another
+    # thread hop, on the path whose latency qstore is measured by.
+    result = run_compose(session, cache, body)
+    return Response(result.model_dump_json(by_alias=True), media_type="application/json")

@@ -25,7 +25,7 @@ def model_out(model: Model, env: Env, n_edges: int) -> ModelOut:
     return ModelOut(
         id=model.id, env=env.name, task=model.task, algorithm=model.algorithm,
         gamma=model.gamma, alpha=model.alpha, episodes=model.episodes, seed=model.seed,
-        version=model.version, status=model.status,  # type: ignore[arg-type]
+        version=model.version, status=model.status,
         revision=model.revision, n_edges=n_edges, created_at=model.created_at,
         sealed_at=model.sealed_at,
     )

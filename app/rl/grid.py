@@ -88,10 +88,8 @@ def make_grid(
         bit = gold_index[cell2]
         is_gold = ok & (bit >= 0)
         new_gold = is_gold & ((mask >> np.maximum(bit, 0)) & 1 == 0)
-        if moves == 4:
-            mask2 = np.where(is_gold, mask | (1 << np.maximum(bit, 0)), mask)
-        else:
-            mask2 = mask
+        # With right/down moves no cell is entered twice: the mask stays 0 and unneeded.
+        mask2 = np.where(is_gold, mask | (1 << np.maximum(bit, 0)), mask) if moves == 4 else mask
         next_state[:, a] = np.where(ok, mask2 * n_cells + cell2, -1)
         at_target = ok & (cell2 == target)
         step = np.where(ok, 1.0, 0.0)

@@ -33,22 +33,25 @@ GUARANTEE = (
 
 
 def _q_values(reward: FloatArray, gamma: float, v_dst: FloatArray) -> FloatArray:
-    """``r + γ·V(s')``, ``−∞`` where ``V(s')`` is (so γ = 0 cannot turn ``0·−∞`` into NaN)."""
-    feasible = np.isfinite(v_dst)
-    out = reward + gamma * np.where(feasible, v_dst, 0.0)
-    out[~feasible] = -np.inf
-    return out
+    """``r + γ·V(s')``, ``−∞`` where ``V(s')`` is. Rewards are finite, so for γ > 0 IEEE
+    arithmetic already gives ``−∞``; only γ = 0 would turn ``0·−∞`` into NaN."""
+    if gamma > 0.0:
+        return reward + gamma * v_dst
+    return np.where(np.isfinite(v_dst), reward, -np.inf)
 
 
 def _dag_values(graph: Graph, rc: FloatArray, goal: np.ndarray, gamma: float) -> FloatArray:
+    """One backward pass over the levels; each level's edges are one contiguous slice."""
     assert graph.levels is not None
     v = np.where(goal, 0.0, -np.inf)
-    levels, indptr, dst = graph.levels, graph.indptr, graph.dst
-    for k in range(1, len(levels) - 1):
-        s0, s1 = int(levels[k]), int(levels[k + 1])
-        e0, e1 = int(indptr[s0]), int(indptr[s1])
-        q = _q_values(rc[e0:e1], gamma, v[dst[e0:e1]])
-        v[s0:s1] = np.where(goal[s0:s1], 0.0, np.maximum.reduceat(q, indptr[s0:s1] - e0))
+    dst = graph.dst
+    goal_levels = set(np.searchsorted(graph.levels, np.flatnonzero(goal), "right").tolist())
+    # searchsorted(levels, i, "right") is k + 1 for a state i of level k.
+    for k, (s0, s1, e0, e1, offsets) in enumerate(graph.level_slices, start=2):
+        best = np.maximum.reduceat(_q_values(rc[e0:e1], gamma, v[dst[e0:e1]]), offsets)
+        if k in goal_levels:
+            best[goal[s0:s1]] = 0.0
+        v[s0:s1] = best
     return v
 
 
@@ -89,15 +92,15 @@ def _walk(
     """
     path: list[int] = []
     s = graph.start
+    indptr, dst = graph.indptr, graph.dst
     for t in range(budget):
         if goal[s]:
             break
-        e0, e1 = int(graph.indptr[s]), int(graph.indptr[s + 1])
+        e0, e1 = int(indptr[s]), int(indptr[s + 1])
         v = values[min(budget - t - 1, len(values) - 1)]
-        q = _q_values(rc[e0:e1], gamma, v[graph.dst[e0:e1]])
-        best = int(np.argmax(q))
-        path.append(e0 + best)
-        s = int(graph.dst[e0 + best])
+        best = e0 + int(np.argmax(_q_values(rc[e0:e1], gamma, v[dst[e0:e1]])))
+        path.append(best)
+        s = int(dst[best])
     return np.asarray(path, dtype=np.int64)
 
 

@@ -47,7 +47,7 @@ def _is_int(v: object) -> bool:
 
 
 def _is_number(v: object) -> bool:
-    return (type(v) is int or type(v) is float) and math.isfinite(v)  # type: ignore[arg-type]
+    return (type(v) is int or type(v) is float) and math.isfinite(v)
 
 
 def _check_line(obj: object, line: int, bounds: Bounds) -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 from datetime import UTC, datetime
 from itertools import chain
 from typing import Any
@@ -29,7 +30,8 @@ def create_env(session: Session, **fields: Any) -> Env:
         session.flush()
     except IntegrityError as exc:
         session.rollback()
-        raise Conflict(f"an env named {fields['name']!r} exists already", name=fields["name"]) from exc
+        name = fields["name"]
+        raise Conflict(f"an env named {name!r} exists already", name=name) from exc
     return env
 
 
@@ -62,11 +64,26 @@ def get_model(session: Session, model_id: int) -> tuple[Model, Env] | None:
     return None if row is None else (row[0], row[1])
 
 
-def get_models(session: Session, model_ids: Sequence[int]) -> dict[int, tuple[Model, Env]]:
+@dataclass(frozen=True)
+class ModelRef:
+    """What a compose needs of a model, read without the ORM (the compose hot path)."""
+
+    id: int
+    env_id: int
+    task: str
+    status: str
+    revision: int
+    gamma: float
+
+
+def get_model_refs(session: Session, model_ids: Sequence[int]) -> dict[int, ModelRef]:
+    t = Model.__table__
     rows = session.execute(
-        select(Model, Env).join(Env, Model.env_id == Env.id).where(Model.id.in_(model_ids))
+        select(t.c.id, t.c.env_id, t.c.task, t.c.status, t.c.revision, t.c.gamma).where(
+            t.c.id.in_(sorted(set(model_ids)))
+        )
     ).all()
-    return {m.id: (m, e) for m, e in rows}
+    return {int(r[0]): ModelRef(*r) for r in rows}
 
 
 def list_models(
@@ -140,7 +157,9 @@ def upsert_edges(session: Session, rows: Sequence[tuple[Any, ...]]) -> int:
         cursor.close()
 
 
-def stored_dst(session: Session, model_id: int, keys: Sequence[tuple[int, int]]) -> list[int | None]:
+def stored_dst(
+    session: Session, model_id: int, keys: Sequence[tuple[int, int]]
+) -> list[int | None]:
     """The stored ``dst`` of each ``(src, action)``, ``None`` where there is none."""
     stmt = select(Edge.dst).where(
         Edge.model_id == model_id, Edge.src == bindparam("s"), Edge.action == bindparam("a")
@@ -176,6 +195,7 @@ def load_edges(
     dialect = session.get_bind().dialect.name
     p = _placeholder(session)
     reward = _NULL_REWARD.get(dialect, _NULL_REWARD["postgresql"])
+    params: tuple[int, ...]
     if start is None:
         sql, params = _WHOLE_MODEL.format(p=p, reward=reward), (model_id,)
     else:

@@ -21,7 +21,8 @@ from sqlalchemy.orm import Session
 
 from app.graph import Graph, build_graph
 from app.store import repository as repo
-from app.store.tables import Env, Model
+from app.store.repository import ModelRef
+from app.store.tables import Env
 
 CacheKey = tuple[int, tuple[tuple[int, int], ...]]
 
@@ -31,6 +32,9 @@ class GraphCache:
 
     def __init__(self, max_edges: int) -> None:
         self.max_edges = max_edges
+        self.envs: dict[str, Env] = {}
+        """Envs by name. An env is never changed once registered, so a copy is always
+        current: the compose hot path reads only the models' rows."""
         self._graphs: OrderedDict[CacheKey, Graph] = OrderedDict()
         self._edges = 0
         self._lock = threading.Lock()
@@ -61,11 +65,11 @@ class GraphCache:
         return len(self._graphs)
 
 
-def cache_key(models: Sequence[Model], start: int) -> CacheKey:
+def cache_key(models: Sequence[ModelRef], start: int) -> CacheKey:
     return start, tuple((m.id, m.revision) for m in models)
 
 
-def load_graph(session: Session, env: Env, models: Sequence[Model], start: int) -> Graph:
+def load_graph(session: Session, env: Env, models: Sequence[ModelRef], start: int) -> Graph:
     """The common edges of ``models`` reachable from ``start``, built into a :class:`Graph`."""
     from_start = None if start == env.start else start
     terms = [repo.load_edges(session, m.id, m.gamma, from_start) for m in models]
