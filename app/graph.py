@@ -101,19 +101,6 @@ class Graph:
         order = np.argsort(self.states)
         return self.states[order], order
 
-    @cached_property
-    def level_slices(self) -> list[tuple[int, int, int, int, IntArray]]:
-        """Per level above 0: ``(s0, s1, e0, e1, offsets)``, its states ``s0:s1``, its edges
-        ``e0:e1`` and each state's first edge relative to ``e0`` (for ``reduceat``)."""
-        if self.levels is None:
-            return []
-        out = []
-        for k in range(1, len(self.levels) - 1):
-            s0, s1 = int(self.levels[k]), int(self.levels[k + 1])
-            e0, e1 = int(self.indptr[s0]), int(self.indptr[s1])
-            out.append((s0, s1, e0, e1, self.indptr[s0:s1] - e0))
-        return out
-
     def local(self, env_states: Sequence[int] | IntArray) -> IntArray:
         """Local ids of env states, ``-1`` for those not in the graph."""
         env = np.asarray(env_states, dtype=np.int64)
@@ -122,6 +109,11 @@ class Graph:
         sorted_states, order = self._by_state
         pos = np.minimum(np.searchsorted(sorted_states, env), self.n_states - 1)
         return np.where(sorted_states[pos] == env, order[pos], -1)
+
+    def src_of(self, edges: IntArray) -> IntArray:
+        """Local source state of each edge index."""
+        src: IntArray = np.searchsorted(self.indptr, edges, side="right") - 1
+        return src
 
     def composed_reward(self, weights: Sequence[float] | FloatArray) -> FloatArray:
         """``r_c = Σ w_i r_i`` on every edge."""

@@ -2,17 +2,30 @@
 
 from __future__ import annotations
 
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+
 from fastapi import FastAPI
+from starlette.concurrency import run_in_threadpool
 
 from app.api import compose, envs, health, models, problems
 from app.config import Settings, get_settings
+from app.solvers.exact import warm_up
 from app.store.db import make_engine, session_factory
 from app.store.subgraph import GraphCache
+
+
+@asynccontextmanager
+async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+    await run_in_threadpool(warm_up)  # the first compose should not pay for compiling
+    yield
+    app.state.engine.dispose()
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
     settings = settings or get_settings()
     app = FastAPI(
+        lifespan=lifespan,
         title="qstore",
         version="0.1.0",
         summary="Store trained RL models as a graph; compose new tasks without training.",

@@ -9,7 +9,12 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 Name = Annotated[str, Field(min_length=1, max_length=200, pattern=r"^[A-Za-z0-9][\w.\-]*$")]
 Finite = Annotated[float, Field(allow_inf_nan=False)]
-StateId = Annotated[int, Field(ge=0)]
+MAX_INT32 = 2**31 - 1
+"""The largest value of an INTEGER column on every supported database."""
+MAX_INT64 = 2**63 - 1
+"""The largest value of a BIGINT column."""
+StateId = Annotated[int, Field(ge=0, le=MAX_INT64)]
+Int32 = Annotated[int, Field(ge=0, le=MAX_INT32)]
 AlgorithmName = Literal["q-learning", "sarsa", "dqn", "external"]
 SolverName = Literal["exact"]
 
@@ -18,12 +23,12 @@ class EnvCreate(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     name: Name
-    n_states: Annotated[int, Field(ge=1)]
-    n_actions: Annotated[int, Field(ge=1)]
+    n_states: Annotated[int, Field(ge=1, le=MAX_INT64)]
+    n_actions: Annotated[int, Field(ge=1, le=MAX_INT32)]
     action_names: list[str] | None = None
     start: StateId = 0
     goals: list[StateId] = Field(default_factory=list)
-    horizon: Annotated[int, Field(ge=1)] = 100
+    horizon: Annotated[int, Field(ge=1, le=MAX_INT32)] = 100
     kind: str | None = None
     params: dict[str, Any] | None = None
 
@@ -32,6 +37,8 @@ class EnvCreate(BaseModel):
         if self.action_names is not None and len(self.action_names) != self.n_actions:
             raise ValueError(f"action_names has {len(self.action_names)} names for "
                              f"{self.n_actions} actions")
+        if self.n_states * self.n_actions > MAX_INT64:
+            raise ValueError(f"n_states × n_actions must be at most {MAX_INT64}")
         if self.start >= self.n_states:
             raise ValueError(f"start {self.start} is out of range 0..{self.n_states - 1}")
         bad = [g for g in self.goals if g >= self.n_states]
@@ -64,8 +71,8 @@ class ModelCreate(BaseModel):
     algorithm: AlgorithmName
     gamma: Annotated[float, Field(ge=0.0, le=1.0)]
     alpha: Annotated[float, Field(gt=0.0, le=1.0)] | None = None
-    episodes: Annotated[int, Field(ge=0)] | None = None
-    seed: int | None = None
+    episodes: Int32 | None = None
+    seed: Annotated[int, Field(ge=-MAX_INT64 - 1, le=MAX_INT64)] | None = None
 
 
 class ModelOut(BaseModel):
@@ -94,7 +101,7 @@ class IngestResult(BaseModel):
 class Term(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
-    model: Annotated[int, Field(ge=1)]
+    model: Annotated[int, Field(ge=1, le=MAX_INT32)]
     weight: Finite = 1.0
 
 
@@ -114,10 +121,10 @@ class ComposeRequest(BaseModel):
     goals: list[StateId] | None = None
     """Default: the env's goals."""
     solver: SolverName = "exact"
-    k: Annotated[int, Field(ge=1)] | None = None
+    k: Annotated[int, Field(ge=1, le=MAX_INT32)] | None = None
     gamma: Annotated[float, Field(ge=0.0, le=1.0)] = 1.0
     """The objective's discount (1.0: the paper's cumulative reward)."""
-    horizon: Annotated[int, Field(ge=0)] | None = None
+    horizon: Int32 | None = None
     """Most steps of the path. Default: the env's horizon."""
 
 

@@ -1,19 +1,20 @@
 from __future__ import annotations
 
-from typing import Literal
+from typing import Annotated, Literal
 
-from fastapi import APIRouter, Request, Response, status
+from fastapi import APIRouter, Path, Request, Response, status
 
 from app.api.deps import CacheDep, SessionDep, SessionsDep, SettingsDep, WriteSessionDep
 from app.api.envs import require_env
 from app.errors import Conflict, NotFound, QstoreError
-from app.schemas import IngestResult, ModelCreate, ModelOut
+from app.schemas import MAX_INT32, IngestResult, ModelCreate, ModelOut
 from app.store import repository as repo
 from app.store.ingest import ingest
 from app.store.tables import Env, Model
 
 router = APIRouter(tags=["models"])
 NDJSON = "application/x-ndjson"
+ModelId = Annotated[int, Path(ge=1, le=MAX_INT32)]
 
 
 class UnsupportedMediaType(QstoreError):
@@ -61,11 +62,11 @@ def create_model(
     },
 )
 async def post_edges(
-    model_id: int, request: Request, sessions: SessionsDep, cache: CacheDep,
+    model_id: ModelId, request: Request, sessions: SessionsDep, cache: CacheDep,
     settings: SettingsDep,
 ) -> IngestResult:
     """Stream edges in, one JSON object a line; all or nothing, idempotent."""
-    media = request.headers.get("content-type", "").split(";")[0].strip()
+    media = request.headers.get("content-type", "").split(";")[0].strip().lower()
     if media != NDJSON:
         raise UnsupportedMediaType(f"send edges as {NDJSON}, one edge a line; got {media!r}")
     accepted = await ingest(sessions, model_id, request.stream(), settings.ingest_batch_lines)
@@ -74,7 +75,7 @@ async def post_edges(
 
 
 @router.post("/models/{model_id}/seal")
-def seal(model_id: int, session: WriteSessionDep, cache: CacheDep) -> ModelOut:
+def seal(model_id: ModelId, session: WriteSessionDep, cache: CacheDep) -> ModelOut:
     """Mark a model ``ready``: it takes no more edges and can be composed."""
     model, env = _require_model(session, model_id)
     if model.status == "ready":
@@ -98,6 +99,6 @@ def list_models(
 
 
 @router.get("/models/{model_id}")
-def get_model(model_id: int, session: SessionDep) -> ModelOut:
+def get_model(model_id: ModelId, session: SessionDep) -> ModelOut:
     model, env = _require_model(session, model_id)
     return model_out(model, env, repo.count_edges(session, [model_id])[model_id])

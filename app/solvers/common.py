@@ -67,26 +67,28 @@ def score_path(
     solver: str,
     guarantee: str,
     stats: dict[str, float | int | str | bool | None] | None = None,
+    goal: NDArray[np.bool_] | None = None,
 ) -> Solution:
-    """Turn a sequence of edge indices into a :class:`Solution` with its returns."""
+    """Turn a sequence of edge indices into a :class:`Solution` with its returns
+    (``goal``: the objective's goal mask, if the caller has it already)."""
     idx = np.asarray(edges, dtype=np.int64)
+    local_states = np.empty(len(idx) + 1, dtype=np.int64)
+    local_states[0] = graph.start
+    local_states[1:] = graph.dst[idx]
+    if len(idx) and not np.array_equal(graph.src_of(idx), local_states[:-1]):
+        raise AssertionError(f"{solver}: its edges do not form a path from the start")
     discount = objective.gamma ** np.arange(len(idx), dtype=np.float64)
     per_term = graph.reward[:, idx]
-    w = np.asarray(objective.weights, dtype=np.float64)
-    step_rewards = w @ per_term
-    src_local = np.searchsorted(graph.indptr, idx, side="right") - 1
-    local_states = np.concatenate([[graph.start], graph.dst[idx]]).astype(np.int64)
-    if len(idx):
-        assert np.array_equal(src_local, local_states[:-1]), "edges do not form a path"
-    last = int(local_states[-1])
+    step_rewards = np.asarray(objective.weights, dtype=np.float64) @ per_term
+    goal = objective.goal_mask(graph) if goal is None else goal
     return Solution(
         edges=idx,
         states=graph.states[local_states],
         actions=graph.action[idx],
         step_rewards=step_rewards,
-        ret=float(discount @ step_rewards),
-        term_returns=tuple(float(discount @ row) for row in per_term),
-        reached_goal=bool(objective.goal_mask(graph)[last]),
+        ret=float(step_rewards @ discount),
+        term_returns=tuple((per_term @ discount).tolist()),
+        reached_goal=bool(goal[local_states[-1]]),
         solver=solver,
         guarantee=guarantee,
         stats=dict(stats or {}),

@@ -11,7 +11,8 @@ solved exactly, not bounded:
   after which every further ``V`` is the same, so stopping changes nothing.
 
 Goals are absorbing (``V = 0``); a state from which no goal can be reached has ``V = −∞``.
-Ties go to the lowest edge index (lowest action).
+Ties go to the lowest edge index (lowest action). The loops are compiled with numba: the
+same code in numpy pays a fixed cost per level or per step that dominates small graphs.
 """
 
 from __future__ import annotations
@@ -19,9 +20,13 @@ from __future__ import annotations
 import time
 
 import numpy as np
+from numba import njit
+from numpy.typing import NDArray
 
 from app.graph import FloatArray, Graph, IntArray
 from app.solvers.common import NoPathError, Objective, Solution, SolverLimitError, score_path
+
+BoolArray = NDArray[np.bool_]
 
 MAX_VALUE_TABLE = 50_000_000
 """Backward induction keeps ``V_k`` for every k to walk the path forward: cap ``H × |S|``."""
@@ -32,76 +37,85 @@ GUARANTEE = (
 )
 
 
-def _q_values(reward: FloatArray, gamma: float, v_dst: FloatArray) -> FloatArray:
-    """``r + γ·V(s')``, ``−∞`` where ``V(s')`` is. Rewards are finite, so for γ > 0 IEEE
-    arithmetic already gives ``−∞``; only γ = 0 would turn ``0·−∞`` into NaN."""
-    if gamma > 0.0:
-        return reward + gamma * v_dst
-    return np.where(np.isfinite(v_dst), reward, -np.inf)
+@njit(cache=True)
+def _best_edge(
+    s: int, indptr: IntArray, dst: IntArray, rc: FloatArray, gamma: float, v: FloatArray
+) -> tuple[int, float]:
+    """The edge out of ``s`` maximising ``r_c + γ·V(s')`` and that value; ``(−1, −∞)`` if no
+    successor reaches a goal. Ties go to the first edge (the lowest action)."""
+    best_e, best_q = -1, -np.inf
+    for e in range(indptr[s], indptr[s + 1]):
+        vd = v[dst[e]]
+        if vd == -np.inf:  # skipped, not added: with γ = 0, 0·−∞ would be NaN
+            continue
+        q = rc[e] + gamma * vd
+        if q > best_q:
+            best_e, best_q = e, q
+    return best_e, best_q
 
 
-def _dag_values(graph: Graph, rc: FloatArray, goal: np.ndarray, gamma: float) -> FloatArray:
-    """One backward pass over the levels; each level's edges are one contiguous slice."""
-    assert graph.levels is not None
-    v = np.where(goal, 0.0, -np.inf)
-    dst = graph.dst
-    goal_levels = set(np.searchsorted(graph.levels, np.flatnonzero(goal), "right").tolist())
-    # searchsorted(levels, i, "right") is k + 1 for a state i of level k.
-    for k, (s0, s1, e0, e1, offsets) in enumerate(graph.level_slices, start=2):
-        best = np.maximum.reduceat(_q_values(rc[e0:e1], gamma, v[dst[e0:e1]]), offsets)
-        if k in goal_levels:
-            best[goal[s0:s1]] = 0.0
-        v[s0:s1] = best
+@njit(cache=True)
+def _dag_values(
+    indptr: IntArray, dst: IntArray, rc: FloatArray, goal: BoolArray, gamma: float
+) -> FloatArray:
+    """One backward pass: on a DAG, :func:`app.graph.build_graph` numbers states so that every
+    edge goes to a lower id, so ascending ids is a reverse topological order."""
+    n = len(indptr) - 1
+    v = np.full(n, -np.inf)
+    for s in range(n):
+        v[s] = 0.0 if goal[s] else _best_edge(s, indptr, dst, rc, gamma, v)[1]
     return v
 
 
+@njit(cache=True)
 def _induction_values(
-    graph: Graph, rc: FloatArray, goal: np.ndarray, gamma: float, horizon: int
-) -> list[FloatArray]:
-    """``[V_0, V_1, …, V_K]``, K ≤ horizon, stopping at a fixed point."""
-    if (horizon + 1) * graph.n_states > MAX_VALUE_TABLE:
-        raise SolverLimitError(
-            f"horizon {horizon} × {graph.n_states} states exceeds the exact solver's value "
-            f"table of {MAX_VALUE_TABLE} entries on a graph with cycles; lower the horizon",
-            limit="horizon",
-        )
-    has_out = np.diff(graph.indptr) > 0
-    starts = graph.indptr[:-1][has_out]
-    values = [np.where(goal, 0.0, -np.inf)]
-    for _ in range(horizon):
-        prev = values[-1]
-        v = np.full(graph.n_states, -np.inf)
-        if len(starts):
-            v[has_out] = np.maximum.reduceat(_q_values(rc, gamma, prev[graph.dst]), starts)
-        v[goal] = 0.0
-        if np.array_equal(v, prev):
-            break
-        values.append(v)
+    indptr: IntArray, dst: IntArray, rc: FloatArray, goal: BoolArray, gamma: float,
+    horizon: int,
+) -> FloatArray:
+    """Rows ``V_0, V_1, …, V_K`` (K ≤ horizon) of the best return in at most k steps,
+    stopping at the first fixed point ``V_K = V_{K−1}``."""
+    n = len(indptr) - 1
+    values = np.empty((horizon + 1, n))
+    for s in range(n):
+        values[0, s] = 0.0 if goal[s] else -np.inf
+    for k in range(1, horizon + 1):
+        changed = False
+        for s in range(n):
+            v = 0.0 if goal[s] else _best_edge(s, indptr, dst, rc, gamma, values[k - 1])[1]
+            values[k, s] = v
+            changed |= v != values[k - 1, s]
+        if not changed:
+            return values[:k]
     return values
 
 
+@njit(cache=True)
 def _walk(
-    graph: Graph, rc: FloatArray, goal: np.ndarray, gamma: float, budget: int,
-    values: list[FloatArray],
+    indptr: IntArray, dst: IntArray, rc: FloatArray, goal: BoolArray, gamma: float,
+    start: int, values: FloatArray, budget: int,
 ) -> IntArray:
-    """Follow the argmax forward with ``V_{b−1}``, the budget b dropping by one each step.
-
-    ``V_k`` (best return in at most k steps) only grows with k, so starting from the least
-    budget whose value is already the optimum gives a shortest optimal path: with γ = 1 and
-    zero-reward cycles, a larger budget would let ties wander round a cycle.
-    """
-    path: list[int] = []
-    s = graph.start
-    indptr, dst = graph.indptr, graph.dst
+    """Follow the argmax forward with ``V_{b−1}``, the budget b dropping by one each step."""
+    path = np.empty(budget, dtype=np.int64)
+    last = len(values) - 1
+    s, n = start, 0
     for t in range(budget):
         if goal[s]:
             break
-        e0, e1 = int(indptr[s]), int(indptr[s + 1])
-        v = values[min(budget - t - 1, len(values) - 1)]
-        best = e0 + int(np.argmax(_q_values(rc[e0:e1], gamma, v[dst[e0:e1]])))
-        path.append(best)
-        s = int(dst[best])
-    return np.asarray(path, dtype=np.int64)
+        e = _best_edge(s, indptr, dst, rc, gamma, values[min(budget - t - 1, last)])[0]
+        path[n] = e
+        n += 1
+        s = dst[e]
+    return path[:n]
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) the kernels, so no request pays for it."""
+    indptr = np.array([0, 0, 1], dtype=np.int64)
+    dst, rc = np.array([0], dtype=np.int64), np.array([1.0])
+    goal = np.array([True, False])
+    values = _induction_values(indptr, dst, rc, goal, 1.0, 2)
+    _walk(indptr, dst, rc, goal, 1.0, 1, values, 1)
+    _dag_values(indptr, dst, rc, goal, 1.0)
 
 
 def exact(graph: Graph, objective: Objective) -> Solution:
@@ -109,35 +123,41 @@ def exact(graph: Graph, objective: Objective) -> Solution:
     t0 = time.perf_counter()
     rc = graph.composed_reward(objective.weights)
     goal = objective.goal_mask(graph)
-    h, gamma = objective.horizon, objective.gamma
+    h, gamma = int(objective.horizon), float(objective.gamma)
+    indptr, dst = graph.indptr, graph.dst
     if graph.levels is not None and graph.max_depth is not None and graph.max_depth <= h:
         method = "dag"
-        values = [_dag_values(graph, rc, goal, gamma)]
-        iterations = len(graph.levels) - 2
+        values = _dag_values(indptr, dst, rc, goal, gamma)[np.newaxis]
+        budget = h  # the DAG bounds the walk; V does not depend on the steps left
     else:
         method = "backward-induction"
-        values = _induction_values(graph, rc, goal, gamma, h)
-        iterations = len(values) - 1
-    top = values[min(h, len(values) - 1)]
-    if not np.isfinite(top[graph.start]):
+        if (h + 1) * graph.n_states > MAX_VALUE_TABLE:
+            raise SolverLimitError(
+                f"horizon {h} × {graph.n_states} states exceeds the exact solver's value "
+                f"table of {MAX_VALUE_TABLE} entries on a graph with cycles; lower the horizon",
+                limit="horizon",
+            )
+        values = _induction_values(indptr, dst, rc, goal, gamma, h)
+        # V_k only grows with k: the least budget already worth the optimum gives a shortest
+        # optimal path (with γ = 1, zero-reward cycles would let ties wander otherwise).
+        at_start = values[:, graph.start]
+        budget = int(np.argmax(at_start == at_start[-1]))
+    if not np.isfinite(values[-1, graph.start]):
         raise NoPathError(
             f"no path of at most {h} steps from the start reaches a goal over the "
             f"{graph.n_edges} edges every term recorded"
         )
-    optimum = top[graph.start]
-    budget = next(
-        (k for k, v in enumerate(values) if v[graph.start] == optimum), len(values) - 1
-    )
-    edges = _walk(graph, rc, goal, gamma, h if method == "dag" else budget, values)
+    edges = _walk(indptr, dst, rc, goal, gamma, graph.start, values, budget)
     return score_path(
         graph,
         edges,
         objective,
         solver="exact",
         guarantee=GUARANTEE.format(h=h),
+        goal=goal,
         stats={
             "method": method,
-            "iterations": iterations,
+            "iterations": len(values) - 1,
             "solve_ms": (time.perf_counter() - t0) * 1000.0,
         },
     )

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 from collections.abc import AsyncIterator, Sequence
 from dataclasses import dataclass
 from itertools import repeat
@@ -23,6 +24,10 @@ from app.store import repository as repo
 from app.store.db import IMMEDIATE
 
 FIELDS = frozenset({"src", "action", "dst", "q", "reward", "visits"})
+MAX_INT64 = 2**63 - 1
+"""The largest ``visits`` the store's BIGINT column holds."""
+MAX_FLOAT_INT = int(sys.float_info.max)
+"""The largest int a float holds: q and reward are stored as floats."""
 REQUIRED = ("src", "action", "dst", "q")
 
 
@@ -47,7 +52,10 @@ def _is_int(v: object) -> bool:
 
 
 def _is_number(v: object) -> bool:
-    return (type(v) is int or type(v) is float) and math.isfinite(v)
+    """A finite float, or an int that converts to one (``math.isfinite`` overflows past it)."""
+    if type(v) is float:
+        return math.isfinite(v)
+    return type(v) is int and -MAX_FLOAT_INT <= v <= MAX_FLOAT_INT
 
 
 def _check_line(obj: object, line: int, bounds: Bounds) -> None:
@@ -73,8 +81,9 @@ def _check_line(obj: object, line: int, bounds: Bounds) -> None:
     if reward is not None and not _is_number(reward):
         raise BadLine(line, f"reward must be a finite number or null, got {reward!r}", "reward")
     visits = obj.get("visits", 0)
-    if not _is_int(visits) or visits < 0:
-        raise BadLine(line, f"visits must be a non-negative integer, got {visits!r}", "visits")
+    if not _is_int(visits) or not 0 <= visits <= MAX_INT64:
+        raise BadLine(line, f"visits must be an integer in 0..{MAX_INT64}, got {visits!r}",
+                      "visits")
 
 
 def parse_lines(
@@ -86,8 +95,9 @@ def parse_lines(
     checked column by column; only when something is wrong does it go line by line to name
     the first bad line.
     """
+    joined = b"[" + b",".join(lines) + b"]"
     try:
-        objs = json.loads(b"[" + b",".join(lines) + b"]")
+        objs = json.loads(joined)
         ok = len(objs) == len(lines)
     except ValueError:
         ok = False
@@ -108,19 +118,46 @@ def parse_lines(
                 and min(src) >= 0 and max(src) < bounds.n_states
                 and min(dst) >= 0 and max(dst) < bounds.n_states
                 and min(action) >= 0 and max(action) < bounds.n_actions
-                and min(visits) >= 0
+                and min(visits) >= 0 and max(visits) <= MAX_INT64
+                and _one_object_a_line(joined, lines, objs)
             )
         except (TypeError, KeyError, AttributeError):
             ok = False
     if ok:
+        # q and reward are floats in the store: an int (``"q": 3``) goes in as one.
+        q = list(map(float, q))
+        reward = [r if r is None else float(r) for r in reward]
         return list(zip(src, action, dst, q, reward, visits, strict=True))
+    edges = []
     for raw, line in zip(lines, numbers, strict=True):
         try:
             obj = json.loads(raw)
         except ValueError as exc:
             raise BadLine(line, f"not valid JSON ({exc.args[0] if exc.args else exc})") from exc
         _check_line(obj, line, bounds)
-    raise AssertionError("a batch failed validation but no line did")  # pragma: no cover
+        r = obj.get("reward")
+        edges.append((obj["src"], obj["action"], obj["dst"], float(obj["q"]),
+                      None if r is None else float(r), obj.get("visits", 0)))
+    return edges
+
+
+def _one_object_a_line(joined: bytes, lines: Sequence[bytes], objs: list[dict[str, Any]]) -> bool:
+    """Whether the array the joined batch decoded to has exactly one object on each line.
+
+    Decoding the batch as one array does not see line boundaries: an object split over two
+    lines next to a line holding two objects decodes to the same count. Here every value is
+    a number or null and every key one of :data:`FIELDS`, so when the only quotes are those of
+    the keys (no duplicate key hid a string or a nested value), the only braces are the
+    objects' own; then one ``{`` and one ``}`` on every line puts each object on its own line.
+    Otherwise the caller decodes line by line.
+    """
+    n = len(lines)
+    return (
+        joined.count(b'"') == 2 * sum(map(len, objs))
+        and joined.count(b"{") == n and joined.count(b"}") == n
+        and all(map(bytes.__contains__, lines, repeat(b"{")))
+        and all(map(bytes.__contains__, lines, repeat(b"}")))
+    )
 
 
 async def _batches(

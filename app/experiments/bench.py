@@ -1,0 +1,261 @@
+"""``qstore bench``: compose against training from scratch, graph loading and the solver at
+10^6 edges per model, and ingest over HTTP — each against its own baseline in the same run.
+
+Every figure is a median of repeats, and every target is a ratio measured in one run, so
+that a shared, noisy machine moves both sides alike. Results go to ``OUT/<bench>.json`` and
+are printed as a table.
+"""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+import statistics
+import tempfile
+import time
+from collections.abc import Callable
+from functools import partial
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from app.client import Client
+from app.graph import build_graph
+from app.rl.agents import TabularConfig
+from app.rl.evaluate import train_from_scratch, true_optimum
+from app.rl.grid import make_grid
+from app.rl.recorder import EdgeBatch
+from app.server_process import running_server
+from app.solvers import Objective, exact
+from app.store import repository as repo
+from app.store.db import make_engine, session_factory, upgrade, write_session
+from app.store.subgraph import load_graph
+from app.store.tables import Model
+from app.worker import StreamConfig, env_create, train_and_stream
+
+WEIGHTS = {"path": 1.0, "gold": 1.0}
+
+
+def median_time(fn: Callable[[], object], repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def _sqlite_file(tmp: Path, name: str) -> tuple[str, Path]:
+    path = tmp / name
+    return f"sqlite:///{path}", path
+
+
+def bench_compose(sizes: list[int], repeats: int = 3) -> list[dict[str, Any]]:
+    """Compose ``path + gold`` with ``exact`` against training from scratch on the sum."""
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        url, _ = _sqlite_file(Path(tmp), "compose.db")
+        with running_server(url) as base, Client(base) as client:
+            engine = make_engine(url)
+            sessions = session_factory(engine)
+            for size in sizes:
+                mdp = make_grid(size)
+                config = TabularConfig()
+                models = [
+                    train_and_stream(client, mdp, task, TabularConfig(seed=i), StreamConfig(),
+                                     progress=False)
+                    for i, task in enumerate(WEIGHTS)
+                ]
+                body = {"env": mdp.name,
+                        "terms": [{"model": m["id"], "weight": 1.0} for m in models]}
+                result = client.compose(body)
+                http_s = median_time(partial(client.compose, body), 200)
+                with sessions() as session:
+                    env = repo.get_env(session, mdp.name)
+                    assert env is not None
+                    refs = repo.get_model_refs(session, [m["id"] for m in models])
+                    graph = load_graph(session, env, [refs[m["id"]] for m in models], env.start)
+                objective = Objective((1.0, 1.0), mdp.goals, mdp.horizon)
+                inproc_s = median_time(partial(exact, graph, objective), 200)
+                scratch = [train_from_scratch(mdp, WEIGHTS, TabularConfig(seed=s))
+                           for s in range(repeats)]
+                scratch_s = statistics.median(s.train_seconds + s.inference_seconds
+                                              for s in scratch)
+                optimum = true_optimum(mdp, WEIGHTS).ret
+                rows.append({
+                    "W": size,
+                    "edges": result["stats"]["edges"],
+                    "scratch_ms": scratch_s * 1000,
+                    "scratch_return": statistics.median(s.ret for s in scratch),
+                    "compose_return": result["return"],
+                    "optimum": optimum,
+                    "compose_inproc_ms": inproc_s * 1000,
+                    "compose_http_ms": http_s * 1000,
+                    "speedup_inproc": scratch_s / inproc_s,
+                    "speedup_http": scratch_s / http_s,
+                    "episodes": config.episodes,
+                })
+            engine.dispose()
+    return rows
+
+
+def _grid_edges(size: int, task: str, seed: int) -> EdgeBatch:
+    """Every edge of a right/down grid, with its true reward and a random q."""
+    mdp = make_grid(size)
+    s, a = np.nonzero(mdp.next_state >= 0)
+    s, a = s.astype(np.int64), a.astype(np.int64)
+    rng = np.random.default_rng(seed)
+    return EdgeBatch(s, a, mdp.next_state[s, a], rng.random(len(s)), mdp.rewards[task][s, a],
+                     np.ones(len(s), dtype=np.int64))
+
+
+def _rows(model_id: int, batch: EdgeBatch) -> list[tuple[Any, ...]]:
+    return list(zip([model_id] * len(batch), batch.src.tolist(), batch.action.tolist(),
+                    batch.dst.tolist(), batch.q.tolist(), batch.reward.tolist(),
+                    batch.visits.tolist(), strict=True))
+
+
+def _store_env_models(url: str, size: int, tasks: list[str]) -> tuple[Any, list[int]]:
+    """Register the grid env and one model per task; returns the env row and model ids."""
+    sessions = session_factory(make_engine(url))
+    with write_session(sessions) as session:
+        env = repo.create_env(session, **env_create(make_grid(size)).model_dump())
+        ids = [repo.create_model(session, env, task=t, algorithm="external", gamma=0.99).id
+               for t in tasks]
+    return env, ids
+
+
+def bench_graph(size: int, repeats: int = 3) -> dict[str, Any]:
+    """Load two 10^6-edge models and solve: against a raw ``sqlite3`` fetch of the same rows."""
+    with tempfile.TemporaryDirectory() as tmp:
+        url, path = _sqlite_file(Path(tmp), "graph.db")
+        upgrade(url)
+        env, ids = _store_env_models(url, size, list(WEIGHTS))
+        engine = make_engine(url)
+        sessions = session_factory(engine)
+        for model_id, (i, task) in zip(ids, enumerate(WEIGHTS), strict=True):
+            rows = _rows(model_id, _grid_edges(size, task, seed=i))
+            with write_session(sessions) as session:
+                for k in range(0, len(rows), 50_000):
+                    repo.upsert_edges(session, rows[k:k + 50_000])
+                repo.seal_model(session, session.get_one(Model, model_id))
+        n_rows = 2 * len(rows)
+
+        con = sqlite3.connect(path)
+        sql = ("SELECT src, action, dst, q, reward, visits FROM edges WHERE model_id = ? "
+               "ORDER BY src, action")
+
+        def raw_fetch() -> None:
+            for m in ids:
+                con.execute(sql, (m,)).fetchall()
+
+        def our_fetch() -> None:
+            with sessions() as session:
+                for m in ids:
+                    repo.load_edges(session, m, 0.99)
+
+        raw_s = median_time(raw_fetch, repeats)
+        ours_s = median_time(our_fetch, repeats)
+        con.close()
+        with sessions() as session:
+            refs = repo.get_model_refs(session, ids)
+            terms = [repo.load_edges(session, m, 0.99) for m in ids]
+            t0 = time.perf_counter()
+            graph = build_graph(terms, env.n_actions, env.start,
+                                np.asarray(env.goals, dtype=np.int64))
+            build_s = time.perf_counter() - t0
+            load_total_s = median_time(
+                lambda: load_graph(session, env, [refs[m] for m in ids], env.start), 1)
+        objective = Objective((1.0, 1.0), np.asarray(env.goals, dtype=np.int64), env.horizon)
+        solution = exact(graph, objective)
+        solve_s = median_time(lambda: exact(graph, objective), max(repeats, 5))
+        engine.dispose()
+    return {
+        "W": size,
+        "edges_per_model": n_rows // 2,
+        "raw_fetch_rows_per_s": n_rows / raw_s,
+        "load_rows_per_s": n_rows / ours_s,
+        "load_vs_raw": raw_s / ours_s,
+        "build_graph_ms": build_s * 1000,
+        "load_and_build_ms": load_total_s * 1000,
+        "solve_ms": solve_s * 1000,
+        "return": solution.ret,
+        "optimum": 3 * size + 195,
+    }
+
+
+def bench_ingest(size: int, repeats: int = 3, batch: int = 20_000) -> dict[str, Any]:
+    """One worker over HTTP against a raw ``sqlite3`` ``executemany`` of the same rows."""
+    edges = _grid_edges(size, "path", seed=0)
+    bodies = [
+        EdgeBatch(edges.src[k:k + batch], edges.action[k:k + batch], edges.dst[k:k + batch],
+                  edges.q[k:k + batch], edges.reward[k:k + batch],
+                  edges.visits[k:k + batch]).to_ndjson()
+        for k in range(0, len(edges), batch)
+    ]
+    http_times, raw_times = [], []
+    upsert = ("INSERT INTO edges (model_id, src, action, dst, q, reward, visits) "
+              "VALUES (?, ?, ?, ?, ?, ?, ?) ON CONFLICT (model_id, src, action) DO UPDATE "
+              "SET q = excluded.q, reward = excluded.reward, visits = excluded.visits "
+              "WHERE edges.dst = excluded.dst")
+    with tempfile.TemporaryDirectory() as tmp:
+        url, path = _sqlite_file(Path(tmp), "ingest.db")
+        upgrade(url)
+        _, ids = _store_env_models(url, size, ["path"] * (2 * repeats))
+        with running_server(url) as base, Client(base) as client:
+            for r in range(repeats):
+                http_id, raw_id = ids[2 * r], ids[2 * r + 1]
+                t0 = time.perf_counter()
+                for body in bodies:
+                    client.post_edges(http_id, body)
+                http_times.append(time.perf_counter() - t0)
+                rows = _rows(raw_id, edges)
+                con = sqlite3.connect(path, isolation_level=None)
+                con.execute("PRAGMA synchronous=NORMAL")
+                t0 = time.perf_counter()
+                for k in range(0, len(rows), batch):
+                    con.execute("BEGIN IMMEDIATE")
+                    con.executemany(upsert, rows[k:k + batch])
+                    con.execute("COMMIT")
+                raw_times.append(time.perf_counter() - t0)
+                con.close()
+    http_s, raw_s = statistics.median(http_times), statistics.median(raw_times)
+    return {
+        "W": size,
+        "edges": len(edges),
+        "batch_lines": batch,
+        "http_rows_per_s": len(edges) / http_s,
+        "raw_executemany_rows_per_s": len(edges) / raw_s,
+        "http_vs_raw": raw_s / http_s,
+    }
+
+
+def _table(rows: list[dict[str, Any]]) -> str:
+    keys = list(rows[0])
+    def fmt(v: Any) -> str:
+        if isinstance(v, float):
+            return f"{v:,.0f}" if abs(v) >= 100 else f"{v:.3g}"
+        return str(v)
+    lines = ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
+    lines += ["| " + " | ".join(fmt(r[k]) for k in keys) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def run_bench(which: str, out_dir: str = "bench/results", quick: bool = False) -> None:
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    results: dict[str, list[dict[str, Any]]] = {}
+    if which in ("all", "compose"):
+        print("compose vs training from scratch ...", flush=True)
+        results["compose"] = bench_compose([4, 8] if quick else [4, 8, 16, 32])
+    if which in ("all", "graph"):
+        print("graph load and solve at 10^6 edges per model ...", flush=True)
+        results["graph"] = [bench_graph(60 if quick else 707)]
+    if which in ("all", "ingest"):
+        print("ingest over HTTP vs raw executemany ...", flush=True)
+        results["ingest"] = [bench_ingest(60 if quick else 400)]
+    for name, rows in results.items():
+        (out / f"{name}.json").write_text(json.dumps(rows, indent=2) + "\n")
+        print(f"\n## {name}\n\n{_table(rows)}")
+    print(f"\nresults in {out}/")
