@@ -42,7 +42,8 @@ class GraphStats:
     edges_per_term: tuple[int, ...]
     """How many edges each term's model stored (reachable part, as loaded)."""
     left_out: int
-    """Edges some term recorded and another did not: no composed reward exists for them."""
+    """Distinct ``(src, action)`` some term recorded and another did not: no composed reward
+    exists for them."""
     conflicts: int
     """Edges whose ``dst`` differs between terms (inconsistent uploads): left out too."""
     unreachable: int
@@ -165,7 +166,10 @@ def build_graph(
     common = keyed[0][0]
     for key, _, _ in keyed[1:]:
         common = np.intersect1d(common, key, assume_unique=True)
-    left_out = sum(len(k) for k, _, _ in keyed) - len(common) * len(terms)
+    recorded = keyed[0][0]
+    for key, _, _ in keyed[1:]:
+        recorded = np.union1d(recorded, key)
+    left_out = len(recorded) - len(common)
 
     idx = [np.searchsorted(key, common) for key, _, _ in keyed]
     rows = [order[i] for (_, order, _), i in zip(keyed, idx, strict=True)]

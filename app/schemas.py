@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-from datetime import datetime
+from datetime import UTC, datetime
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validator
 
 Name = Annotated[str, Field(min_length=1, max_length=200, pattern=r"^[A-Za-z0-9][\w.\-]*$")]
 Finite = Annotated[float, Field(allow_inf_nan=False)]
@@ -15,6 +15,15 @@ MAX_INT64 = 2**63 - 1
 """The largest value of a BIGINT column."""
 StateId = Annotated[int, Field(ge=0, le=MAX_INT64)]
 Int32 = Annotated[int, Field(ge=0, le=MAX_INT32)]
+
+
+def _as_utc(value: datetime) -> datetime:
+    # SQLite keeps no time zone: its timestamps are UTC (CURRENT_TIMESTAMP, datetime.now(UTC)).
+    return value.replace(tzinfo=UTC) if value.tzinfo is None else value.astimezone(UTC)
+
+
+UtcDatetime = Annotated[datetime, AfterValidator(_as_utc)]
+"""A timestamp in responses: always with its zone, UTC, on every database."""
 AlgorithmName = Literal["q-learning", "sarsa", "dqn", "external"]
 SolverName = Literal["exact"]
 
@@ -61,7 +70,7 @@ class EnvOut(BaseModel):
     horizon: int
     kind: str | None
     params: dict[str, Any] | None
-    created_at: datetime
+    created_at: UtcDatetime
 
 
 class ModelCreate(BaseModel):
@@ -88,8 +97,8 @@ class ModelOut(BaseModel):
     status: Literal["training", "ready"]
     revision: int
     n_edges: int
-    created_at: datetime
-    sealed_at: datetime | None
+    created_at: UtcDatetime
+    sealed_at: UtcDatetime | None
 
 
 class IngestResult(BaseModel):

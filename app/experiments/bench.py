@@ -52,7 +52,10 @@ def _sqlite_file(tmp: Path, name: str) -> tuple[str, Path]:
 
 
 def bench_compose(sizes: list[int], repeats: int = 3) -> list[dict[str, Any]]:
-    """Compose ``path + gold`` with ``exact`` against training from scratch on the sum."""
+    """Compose ``path + gold`` with ``exact`` against training from scratch on the sum.
+
+    ``http_floor_ms`` is a ``GET /health`` round trip on the same connection: what any
+    request to the service costs before it does anything."""
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         url, _ = _sqlite_file(Path(tmp), "compose.db")
@@ -69,8 +72,11 @@ def bench_compose(sizes: list[int], repeats: int = 3) -> list[dict[str, Any]]:
                 ]
                 body = {"env": mdp.name,
                         "terms": [{"model": m["id"], "weight": 1.0} for m in models]}
-                result = client.compose(body)
+                t0 = time.perf_counter()
+                result = client.compose(body)  # cold: loads the graph from the store
+                cold_s = time.perf_counter() - t0
                 http_s = median_time(partial(client.compose, body), 200)
+                floor_s = median_time(client.health, 200)
                 with sessions() as session:
                     env = repo.get_env(session, mdp.name)
                     assert env is not None
@@ -92,6 +98,8 @@ def bench_compose(sizes: list[int], repeats: int = 3) -> list[dict[str, Any]]:
                     "optimum": optimum,
                     "compose_inproc_ms": inproc_s * 1000,
                     "compose_http_ms": http_s * 1000,
+                    "compose_http_cold_ms": cold_s * 1000,
+                    "http_floor_ms": floor_s * 1000,
                     "speedup_inproc": scratch_s / inproc_s,
                     "speedup_http": scratch_s / http_s,
                     "episodes": config.episodes,

@@ -47,10 +47,16 @@ def path_return(
     gamma: float = 1.0,
 ) -> float:
     """``Σ_t γ^t Σ_i w_i r_i(s_t, a_t)`` of a path, checked against the env's transitions."""
+    if len(states) != len(actions) + 1:
+        raise ValueError(f"a path of {len(actions)} actions visits {len(actions) + 1} states")
     reward = mdp.composed_reward(weights)
     total = 0.0
     for t, (s, a) in enumerate(zip(states, actions, strict=False)):
-        if int(mdp.next_state[s, a]) != states[t + 1]:
+        # range-checked first: numpy reads -1 as the last row or column, and an unavailable
+        # action's -1 must not pass for a next state of -1
+        ok = 0 <= s < mdp.n_states and 0 <= a < mdp.n_actions
+        s2 = int(mdp.next_state[s, a]) if ok else -1
+        if s2 < 0 or s2 != states[t + 1]:
             raise ValueError(f"step {t}: action {a} from {s} does not lead to {states[t + 1]}")
         total += gamma**t * float(reward[s, a])
     return total

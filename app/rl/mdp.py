@@ -91,7 +91,8 @@ class TaskEnv:
 
     def step(self, action: int) -> tuple[int, float, bool, bool, dict[str, Any]]:
         s = self._state
-        s2 = int(self.mdp.next_state[s, action])
+        # checked before indexing: numpy would read action -1 as the last action
+        s2 = int(self.mdp.next_state[s, action]) if 0 <= action < self.mdp.n_actions else -1
         if s2 < 0:
             raise ValueError(f"action {action} is not available in state {s}")
         r = float(self.reward[s, action])

@@ -34,6 +34,11 @@ class Objective:
     horizon: int
     gamma: float = 1.0
 
+    def __post_init__(self) -> None:
+        # the compiled solver kernels index V_0..V_horizon without bounds checks
+        if self.horizon < 0:
+            raise ValueError(f"horizon must be ≥ 0, got {self.horizon}")
+
     def goal_mask(self, graph: Graph) -> NDArray[np.bool_]:
         mask = np.zeros(graph.n_states, dtype=bool)
         local = graph.local(self.goals)

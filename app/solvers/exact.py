@@ -128,7 +128,9 @@ def exact(graph: Graph, objective: Objective) -> Solution:
     if graph.levels is not None and graph.max_depth is not None and graph.max_depth <= h:
         method = "dag"
         values = _dag_values(indptr, dst, rc, goal, gamma)[np.newaxis]
-        budget = h  # the DAG bounds the walk; V does not depend on the steps left
+        # the DAG bounds the walk; V does not depend on the steps left. Not ``h``: the walk
+        # allocates its path up front, and a horizon of 10^10 is a valid request.
+        budget = min(h, graph.max_depth)
     else:
         method = "backward-induction"
         if (h + 1) * graph.n_states > MAX_VALUE_TABLE:
@@ -157,7 +159,8 @@ def exact(graph: Graph, objective: Objective) -> Solution:
         goal=goal,
         stats={
             "method": method,
-            "iterations": len(values) - 1,
+            # backward passes over the graph: one on a DAG, K for backward induction
+            "iterations": 1 if method == "dag" else len(values) - 1,
             "solve_ms": (time.perf_counter() - t0) * 1000.0,
         },
     )

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from itertools import repeat
 from typing import Any
 
+import numpy as np
 from sqlalchemy.orm import Session, sessionmaker
 from starlette.concurrency import run_in_threadpool
 
@@ -29,6 +30,8 @@ MAX_INT64 = 2**63 - 1
 MAX_FLOAT_INT = int(sys.float_info.max)
 """The largest int a float holds: q and reward are stored as floats."""
 REQUIRED = ("src", "action", "dst", "q")
+MAX_LINE_BYTES = 64 * 1024
+"""An edge is a short line; a longer unfinished line is refused before it is held whole."""
 
 
 class BadLine(Invalid):
@@ -119,7 +122,7 @@ def parse_lines(
                 and min(dst) >= 0 and max(dst) < bounds.n_states
                 and min(action) >= 0 and max(action) < bounds.n_actions
                 and min(visits) >= 0 and max(visits) <= MAX_INT64
-                and _one_object_a_line(joined, lines, objs)
+                and _one_object_a_line(joined, lines)
             )
         except (TypeError, KeyError, AttributeError):
             ok = False
@@ -141,23 +144,30 @@ def parse_lines(
     return edges
 
 
-def _one_object_a_line(joined: bytes, lines: Sequence[bytes], objs: list[dict[str, Any]]) -> bool:
-    """Whether the array the joined batch decoded to has exactly one object on each line.
+def _one_object_a_line(joined: bytes, lines: Sequence[bytes]) -> bool:
+    """Whether the batch decoded as one array has exactly one object on each line.
 
-    Decoding the batch as one array does not see line boundaries: an object split over two
-    lines next to a line holding two objects decodes to the same count. Here every value is
-    a number or null and every key one of :data:`FIELDS`, so when the only quotes are those of
-    the keys (no duplicate key hid a string or a nested value), the only braces are the
-    objects' own; then one ``{`` and one ``}`` on every line puts each object on its own line.
-    Otherwise the caller decodes line by line.
+    Decoding the joined lines does not see where each line ends: an object split over two
+    lines next to a line holding two objects decodes to as many objects as lines. Every
+    object has its own ``{`` and ``}`` outside any string, so when the batch holds exactly
+    one ``{`` and one ``}`` per line, and the k-th of each lies on line k, those are all the
+    braces there are and object k lies on line k: each line on its own decodes to its
+    object. Otherwise (a brace inside a string too) the caller decodes line by line.
     """
     n = len(lines)
-    return (
-        joined.count(b'"') == 2 * sum(map(len, objs))
-        and joined.count(b"{") == n and joined.count(b"}") == n
-        and all(map(bytes.__contains__, lines, repeat(b"{")))
-        and all(map(bytes.__contains__, lines, repeat(b"}")))
-    )
+    text = np.frombuffer(joined, dtype=np.uint8)
+    opens = np.flatnonzero(text == ord("{"))
+    closes = np.flatnonzero(text == ord("}"))
+    if len(opens) != n or len(closes) != n:
+        return False
+    # line k is joined[first[k]:first[k] + len(line k)], after "[" and k commas
+    first = np.empty(n + 1, dtype=np.int64)
+    first[0] = 1
+    np.cumsum(np.fromiter(map(len, lines), dtype=np.int64, count=n) + 1, out=first[1:])
+    first[1:] += 1
+    lo, hi = first[:-1], first[1:] - 1
+    return bool(((opens >= lo) & (closes < hi) & (opens < closes)).all()
+                and (opens[1:] > closes[:-1]).all())
 
 
 async def _batches(
@@ -173,6 +183,11 @@ async def _batches(
             continue
         parts = (tail + chunk).split(b"\n")
         tail = parts.pop()
+        if len(tail) > MAX_LINE_BYTES or max(map(len, parts), default=0) > MAX_LINE_BYTES:
+            # a line that never ends would be held whole, and re-copied with every chunk
+            long = next((i for i, part in enumerate(parts) if len(part) > MAX_LINE_BYTES),
+                        len(parts))
+            raise BadLine(count + long + 1, f"longer than {MAX_LINE_BYTES} bytes: not an edge")
         for part in parts:
             count += 1
             if part.strip():

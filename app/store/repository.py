@@ -25,11 +25,11 @@ EDGE_COLUMNS = ("src", "action", "dst", "q", "reward", "visits")
 
 def create_env(session: Session, **fields: Any) -> Env:
     env = Env(**fields)
-    session.add(env)
     try:
-        session.flush()
+        # A savepoint: a taken name undoes this insert only, not the caller's transaction.
+        with session.begin_nested():
+            session.add(env)
     except IntegrityError as exc:
-        session.rollback()
         name = fields["name"]
         raise Conflict(f"an env named {name!r} exists already", name=name) from exc
     return env

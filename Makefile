@@ -1,0 +1,36 @@
+# The README's two commands: `make demo` and `make test`. Both create .venv on first use.
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed-$(shell cksum pyproject.toml | cut -d' ' -f1)
+
+.PHONY: demo test lint bench bench-quick serve clean
+
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet -e ".[dev,postgres]"
+	rm -f $(VENV)/.installed-*
+	touch $@
+
+demo: $(STAMP)
+	$(BIN)/qstore demo
+
+lint: $(STAMP)
+	$(BIN)/ruff check app tests migrations
+	$(BIN)/mypy app
+
+test: lint
+	$(BIN)/pytest -q
+
+bench: $(STAMP)
+	$(BIN)/qstore bench all --out bench/results
+
+bench-quick: $(STAMP)
+	$(BIN)/qstore bench all --quick --out /tmp/qstore-bench
+
+serve: $(STAMP)
+	$(BIN)/qstore serve
+
+clean:
+	rm -rf $(VENV) demo-out qstore.db qstore.db-wal qstore.db-shm
