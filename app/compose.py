@@ -7,6 +7,7 @@ import time
 import numpy as np
 from sqlalchemy.orm import Session
 
+from app.config import Settings
 from app.errors import Conflict, Invalid, NotFound
 from app.schemas import ComposeRequest, ComposeResponse, ComposeStats, PathStep, TermReturn
 from app.solvers import SOLVERS, NoPathError, Objective, SolverLimitError
@@ -14,7 +15,9 @@ from app.store import repository as repo
 from app.store.subgraph import GraphCache, cache_key, load_graph
 
 
-def compose(session: Session, cache: GraphCache, request: ComposeRequest) -> ComposeResponse:
+def compose(
+    session: Session, cache: GraphCache, request: ComposeRequest, settings: Settings
+) -> ComposeResponse:
     t0 = time.perf_counter()
     env = cache.envs.get(request.env)
     if env is None:
@@ -49,6 +52,11 @@ def compose(session: Session, cache: GraphCache, request: ComposeRequest) -> Com
     if not goals:
         raise Invalid("no goals: the env has none and the request names none", field="goals")
     horizon = env.horizon if request.horizon is None else request.horizon
+    if horizon > settings.max_horizon:
+        raise Invalid(
+            f"horizon {horizon} exceeds this server's limit of {settings.max_horizon} steps",
+            limit="max_horizon", field="horizon",
+        )
 
     key = cache_key(models, start)
     graph = cache.get(key)

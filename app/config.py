@@ -17,6 +17,10 @@ class Settings(BaseSettings):
     """NDJSON lines parsed and written per batch while a request streams in."""
     cache_max_edges: int = Field(default=20_000_000, ge=0)
     """The compose cache evicts least-recently-used graphs past this many edges in all."""
+    max_horizon: int = Field(default=10_000, ge=1)
+    """The longest path a compose may ask for (its cost on a graph with cycles is H·|E|)."""
+    ingest_idle_timeout: float = Field(default=60.0, gt=0)
+    """Seconds an ingest waits for the next piece of its body before answering 408."""
 
 
 @lru_cache

@@ -64,6 +64,16 @@ class Solution:
     stats: dict[str, float | int | str | bool | None] = field(default_factory=dict)
 
 
+def composed_rewards(graph: Graph, objective: Objective) -> FloatArray:
+    """``r_c`` on every edge, refusing weights so large that it overflows."""
+    rc = graph.composed_reward(objective.weights)
+    if not np.isfinite(rc).all():
+        raise SolverLimitError(
+            "the weighted rewards overflow a float64: scale the weights down", limit="overflow"
+        )
+    return rc
+
+
 def score_path(
     graph: Graph,
     edges: Sequence[int] | IntArray,

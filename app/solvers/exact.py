@@ -24,7 +24,14 @@ from numba import njit
 from numpy.typing import NDArray
 
 from app.graph import FloatArray, Graph, IntArray
-from app.solvers.common import NoPathError, Objective, Solution, SolverLimitError, score_path
+from app.solvers.common import (
+    NoPathError,
+    Objective,
+    Solution,
+    SolverLimitError,
+    composed_rewards,
+    score_path,
+)
 
 BoolArray = NDArray[np.bool_]
 
@@ -121,7 +128,7 @@ def warm_up() -> None:
 def exact(graph: Graph, objective: Objective) -> Solution:
     """The optimal path over the stored graph; raises :class:`NoPathError` if there is none."""
     t0 = time.perf_counter()
-    rc = graph.composed_reward(objective.weights)
+    rc = composed_rewards(graph, objective)
     goal = objective.goal_mask(graph)
     h, gamma = int(objective.horizon), float(objective.gamma)
     indptr, dst = graph.indptr, graph.dst
