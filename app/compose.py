@@ -10,7 +10,7 @@ from sqlalchemy.orm import Session
 from app.config import Settings
 from app.errors import Conflict, Invalid, NotFound
 from app.schemas import ComposeRequest, ComposeResponse, ComposeStats, PathStep, TermReturn
-from app.solvers import SOLVERS, NoPathError, Objective, SolverLimitError
+from app.solvers import SOLVERS, NoPathError, Objective, SolverLimitError, SolverOptions
 from app.store import repository as repo
 from app.store.subgraph import GraphCache, cache_key, load_graph
 
@@ -74,7 +74,7 @@ def compose(
         gamma=request.gamma,
     )
     try:
-        solution = SOLVERS[request.solver](graph, objective)
+        solution = SOLVERS[request.solver](graph, objective, SolverOptions(k=request.k))
     except NoPathError as exc:
         raise Invalid(str(exc), reason="no-path") from exc
     except SolverLimitError as exc:

@@ -8,7 +8,7 @@ the edge arrays; ``levels`` is ``None`` when the graph reachable from the start 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 
 import numpy as np
@@ -16,6 +16,20 @@ from numpy.typing import NDArray
 
 IntArray = NDArray[np.int64]
 FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class TermMeta:
+    """What a solver may need to know of how a term's model was trained."""
+
+    model_id: int | None = None
+    task: str | None = None
+    algorithm: str | None = None
+    """``q-learning``, ``sarsa``, ``dqn`` or ``external``."""
+    gamma: float | None = None
+    alpha: float | None = None
+    episodes: int | None = None
+    seed: int | None = None
 
 
 @dataclass(frozen=True)
@@ -30,6 +44,7 @@ class ModelEdges:
     visits: IntArray
     gamma: float
     """The model's own training discount: what recovering a reward from q needs."""
+    meta: TermMeta = field(default_factory=TermMeta)
 
     def __len__(self) -> int:
         return int(self.src.shape[0])
@@ -80,6 +95,8 @@ class Graph:
     max_depth: int | None
     """On a DAG: the most steps any path from the start can take."""
     stats: GraphStats = field(compare=False)
+    meta: tuple[TermMeta, ...] = ()
+    """Per term, how its model was trained (``gamma`` always set)."""
 
     @property
     def n_states(self) -> int:
@@ -235,6 +252,9 @@ def build_graph(
             unreachable=unreachable,
             recovered=tuple(recovered),
             max_residual=tuple(residuals),
+        ),
+        meta=tuple(
+            t.meta if t.meta.gamma is not None else replace(t.meta, gamma=t.gamma) for t in terms
         ),
     )
 

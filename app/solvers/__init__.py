@@ -3,11 +3,20 @@
 from collections.abc import Callable
 
 from app.graph import Graph
-from app.solvers.common import NoPathError, Objective, Solution, SolverLimitError
+from app.solvers.common import NoPathError, Objective, Solution, SolverLimitError, SolverOptions
 from app.solvers.exact import exact
 
-Solver = Callable[[Graph, Objective], Solution]
+Solver = Callable[[Graph, Objective, SolverOptions], Solution]
 
 SOLVERS: dict[str, Solver] = {"exact": exact}
 
-__all__ = ["SOLVERS", "NoPathError", "Objective", "Solution", "Solver", "SolverLimitError", "exact"]
+__all__ = [
+    "SOLVERS",
+    "NoPathError",
+    "Objective",
+    "Solution",
+    "Solver",
+    "SolverLimitError",
+    "SolverOptions",
+    "exact",
+]

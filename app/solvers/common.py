@@ -9,6 +9,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from app.graph import FloatArray, Graph, IntArray
+from app.rl.mdp import TabularMDP
 
 
 class NoPathError(ValueError):
@@ -44,6 +45,18 @@ class Objective:
         local = graph.local(self.goals)
         mask[local[local >= 0]] = True
         return mask
+
+
+@dataclass(frozen=True)
+class SolverOptions:
+    """Knobs some solvers take; each ignores what it does not use."""
+
+    k: int | None = None
+    """Greedy-k: actions kept per term at each state (default 1)."""
+    max_candidates: int = 100_000
+    """Enumerating solvers: the most paths they may enumerate before refusing."""
+    env: TabularMDP | None = None
+    """The env's full model when it is built in (training from scratch needs a simulator)."""
 
 
 @dataclass(frozen=True)

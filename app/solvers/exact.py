@@ -29,6 +29,7 @@ from app.solvers.common import (
     Objective,
     Solution,
     SolverLimitError,
+    SolverOptions,
     composed_rewards,
     score_path,
 )
@@ -125,7 +126,7 @@ def warm_up() -> None:
     _dag_values(indptr, dst, rc, goal, 1.0)
 
 
-def exact(graph: Graph, objective: Objective) -> Solution:
+def exact(graph: Graph, objective: Objective, options: SolverOptions | None = None) -> Solution:
     """The optimal path over the stored graph; raises :class:`NoPathError` if there is none."""
     t0 = time.perf_counter()
     rc = composed_rewards(graph, objective)

@@ -14,7 +14,7 @@ from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from app.errors import Conflict
-from app.graph import ModelEdges
+from app.graph import ModelEdges, TermMeta
 from app.store.tables import Edge, Env, Model
 
 EDGE_COLUMNS = ("src", "action", "dst", "q", "reward", "visits")
@@ -74,16 +74,27 @@ class ModelRef:
     status: str
     revision: int
     gamma: float
+    algorithm: str
+    alpha: float | None
+    episodes: int | None
+    seed: int | None
+
+    @property
+    def meta(self) -> TermMeta:
+        return TermMeta(model_id=self.id, task=self.task, algorithm=self.algorithm,
+                        gamma=self.gamma, alpha=self.alpha, episodes=self.episodes,
+                        seed=self.seed)
 
 
 def get_model_refs(session: Session, model_ids: Sequence[int]) -> dict[int, ModelRef]:
     t = Model.__table__
     rows = session.execute(
-        select(t.c.id, t.c.env_id, t.c.task, t.c.status, t.c.revision, t.c.gamma).where(
+        select(t.c.id, t.c.env_id, t.c.task, t.c.status, t.c.revision, t.c.gamma,
+               t.c.algorithm, t.c.alpha, t.c.episodes, t.c.seed).where(
             t.c.id.in_(sorted(set(model_ids)))
         )
     ).all()
-    return {int(r[0]): ModelRef(*r) for r in rows}
+    return {int(r.id): ModelRef(**r._asdict()) for r in rows}
 
 
 def list_models(
@@ -185,7 +196,8 @@ _FETCH_ROWS = 65_536
 
 
 def load_edges(
-    session: Session, model_id: int, gamma: float, start: int | None = None
+    session: Session, model_id: int, gamma: float, start: int | None = None,
+    meta: TermMeta | None = None,
 ) -> ModelEdges:
     """One model's edges; with ``start``, only those it reaches, by one recursive query.
 
@@ -216,4 +228,5 @@ def load_edges(
     return ModelEdges(
         src=as_int[:, 0], action=as_int[:, 1], dst=as_int[:, 2],
         q=np.ascontiguousarray(table[:, 3]), reward=rewards, visits=as_int[:, 3], gamma=gamma,
+        meta=meta or TermMeta(model_id=model_id, gamma=gamma),
     )

@@ -72,6 +72,6 @@ def cache_key(models: Sequence[ModelRef], start: int) -> CacheKey:
 def load_graph(session: Session, env: Env, models: Sequence[ModelRef], start: int) -> Graph:
     """The common edges of ``models`` reachable from ``start``, built into a :class:`Graph`."""
     from_start = None if start == env.start else start
-    terms = [repo.load_edges(session, m.id, m.gamma, from_start) for m in models]
+    terms = [repo.load_edges(session, m.id, m.gamma, from_start, m.meta) for m in models]
     goals = np.asarray(sorted(env.goals), dtype=np.int64)
     return build_graph(terms, int(env.n_actions), start, goals)
