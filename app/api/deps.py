@@ -6,11 +6,17 @@ from collections.abc import Iterator
 from typing import Annotated
 
 from fastapi import Depends, Request
+from sqlalchemy import Engine
 from sqlalchemy.orm import Session, sessionmaker
 
 from app.config import Settings
 from app.store.db import IMMEDIATE
 from app.store.subgraph import GraphCache
+
+
+def get_engine(request: Request) -> Engine:
+    engine: Engine = request.app.state.engine
+    return engine
 
 
 def get_sessions(request: Request) -> sessionmaker[Session]:
@@ -42,6 +48,6 @@ def get_app_settings(request: Request) -> Settings:
 
 SessionDep = Annotated[Session, Depends(get_session)]
 WriteSessionDep = Annotated[Session, Depends(get_write_session)]
-SessionsDep = Annotated[sessionmaker[Session], Depends(get_sessions)]
+EngineDep = Annotated[Engine, Depends(get_engine)]
 CacheDep = Annotated[GraphCache, Depends(get_cache)]
 SettingsDep = Annotated[Settings, Depends(get_app_settings)]

@@ -4,7 +4,7 @@ from typing import Annotated, Literal
 
 from fastapi import APIRouter, Path, Request, Response, status
 
-from app.api.deps import CacheDep, SessionDep, SessionsDep, SettingsDep, WriteSessionDep
+from app.api.deps import CacheDep, EngineDep, SessionDep, SettingsDep, WriteSessionDep
 from app.api.envs import require_env
 from app.errors import Conflict, NotFound, QstoreError
 from app.schemas import MAX_INT32, IngestResult, ModelCreate, ModelOut
@@ -62,14 +62,17 @@ def create_model(
     },
 )
 async def post_edges(
-    model_id: ModelId, request: Request, sessions: SessionsDep, cache: CacheDep,
+    model_id: ModelId, request: Request, engine: EngineDep, cache: CacheDep,
     settings: SettingsDep,
 ) -> IngestResult:
     """Stream edges in, one JSON object a line; all or nothing, idempotent."""
     media = request.headers.get("content-type", "").split(";")[0].strip().lower()
     if media != NDJSON:
         raise UnsupportedMediaType(f"send edges as {NDJSON}, one edge a line; got {media!r}")
-    accepted = await ingest(sessions, model_id, request.stream(), settings.ingest_batch_lines)
+    accepted = await ingest(
+        engine, model_id, request.stream(), settings.ingest_batch_lines,
+        settings.ingest_idle_timeout,
+    )
     cache.evict_model(model_id)
     return IngestResult(model=model_id, accepted=accepted)
 

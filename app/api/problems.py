@@ -8,6 +8,7 @@ from typing import Any
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
+from sqlalchemy.exc import OperationalError
 from starlette.exceptions import HTTPException
 from starlette.requests import ClientDisconnect
 
@@ -51,6 +52,18 @@ def install(app: FastAPI) -> None:
     async def _gone(request: Request, exc: ClientDisconnect) -> JSONResponse:
         log.info("client went away during %s: nothing stored", request.url.path)
         return problem(request, 400, "Client disconnected", "the request body ended early")
+
+    @app.exception_handler(OperationalError)
+    async def _database(request: Request, exc: OperationalError) -> JSONResponse:
+        if "database is locked" in str(exc.orig):
+            # SQLite's busy timeout ran out behind another writer: nothing was written, and
+            # the same request can simply be sent again.
+            response = problem(request, 503, "Service unavailable",
+                               "the store is busy with other writes; retry shortly")
+            response.headers["Retry-After"] = "1"
+            return response
+        log.exception("database error on %s", request.url.path)
+        return problem(request, 500, "Internal server error", "a database error occurred")
 
     @app.exception_handler(Exception)
     async def _unexpected(request: Request, exc: Exception) -> JSONResponse:

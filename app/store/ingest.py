@@ -1,26 +1,29 @@
-"""Streaming NDJSON ingest: a request's edges, parsed and written a batch at a time.
+"""Streaming NDJSON ingest: a request's edges, parsed and staged a batch at a time.
 
-A request is all or nothing: every batch is written inside one transaction that commits
-only after the last line parsed, so a bad line anywhere, a contradicting ``dst``, or a body
-that ends early (the client went away) leaves nothing behind. The body is never held whole:
-lines are parsed and written ``batch_lines`` at a time.
+A request is all or nothing: batches are staged in the connection's temporary table and
+merged into ``edges`` in one transaction only after the last line parsed and every check
+passed, so a bad line anywhere, a contradicting ``dst``, or a body that ends early (the
+client went away, or stalled past the idle timeout) leaves nothing behind. The body is never
+held whole: lines are parsed and staged ``batch_lines`` at a time. Staging takes no lock on
+the store, so a slow upload does not hold up other writers; the merge is the only write.
 """
 
 from __future__ import annotations
 
+import asyncio
 import json
 import math
 import sys
 from collections.abc import AsyncIterator, Sequence
 from dataclasses import dataclass
-from itertools import repeat
 from typing import Any
 
 import numpy as np
-from sqlalchemy.orm import Session, sessionmaker
+from sqlalchemy import Connection, Engine
+from sqlalchemy.orm import Session
 from starlette.concurrency import run_in_threadpool
 
-from app.errors import Conflict, Invalid, NotFound
+from app.errors import Conflict, Invalid, NotFound, QstoreError
 from app.store import repository as repo
 from app.store.db import IMMEDIATE
 
@@ -203,18 +206,41 @@ async def _batches(
         yield lines, numbers
 
 
-class _Request:
-    """The state of one ingest request, its transaction open on ``session``."""
+class RequestTimeout(QstoreError):
+    status = 408
+    title = "Request timeout"
 
-    def __init__(self, session: Session, model_id: int) -> None:
-        self.session = session
+
+async def with_idle_timeout(chunks: AsyncIterator[bytes], seconds: float) -> AsyncIterator[bytes]:
+    """The body's chunks, giving up when none arrives for ``seconds``: uvicorn itself never
+    times out a request body that stalls."""
+    iterator = aiter(chunks)
+    while True:
+        try:
+            chunk = await asyncio.wait_for(anext(iterator), seconds)
+        except StopAsyncIteration:
+            return
+        except TimeoutError:
+            raise RequestTimeout(
+                f"no part of the body arrived for {seconds:g} s: nothing was stored"
+            ) from None
+        yield chunk
+
+
+class _Request:
+    """One ingest request on one connection: check the model, stage every batch in the
+    connection's temporary table (no lock on the store while the body streams in), then
+    check and merge it all in one short write transaction."""
+
+    def __init__(self, conn: Connection, model_id: int) -> None:
+        self.conn = conn
         self.model_id = model_id
         self.accepted = 0
         self.bounds = Bounds(0, 0)
 
-    def begin(self) -> None:
-        self.session.connection(execution_options={IMMEDIATE: True})
-        found = repo.get_model(self.session, self.model_id)
+    def _require_training(self) -> None:
+        with Session(bind=self.conn) as session:
+            found = repo.get_model(session, self.model_id)
         if found is None:
             raise NotFound(f"no model with id {self.model_id}", model=self.model_id)
         model, env = found
@@ -225,48 +251,62 @@ class _Request:
             )
         self.bounds = Bounds(int(env.n_states), int(env.n_actions))
 
-    def write(self, lines: list[bytes], numbers: list[int]) -> None:
-        edges = parse_lines(lines, numbers, self.bounds)
-        rows = [(m, *e) for m, e in zip(repeat(self.model_id), edges)]
-        written = repo.upsert_edges(self.session, rows)
-        if written != len(rows):
-            self._raise_contradiction(edges, numbers)
-        self.accepted += len(rows)
+    def begin(self) -> None:
+        with self.conn.begin():
+            self._require_training()
+            repo.open_staging(self.conn)
 
-    def _raise_contradiction(
-        self, edges: list[tuple[int, int, int, float, float | None, int]], numbers: list[int]
-    ) -> None:
-        stored = repo.stored_dst(self.session, self.model_id, [(e[0], e[1]) for e in edges])
-        for edge, have, line in zip(edges, stored, numbers, strict=True):
-            if have is not None and have != edge[2]:
-                raise BadLine(
-                    line,
-                    f"dst {edge[2]} contradicts the stored edge (src {edge[0]}, action "
-                    f"{edge[1]}) -> {have}: the env is deterministic",
-                    "dst",
-                )
-        raise AssertionError("a short write with no contradicting row")  # pragma: no cover
+    def stage(self, lines: list[bytes], numbers: list[int]) -> None:
+        edges = parse_lines(lines, numbers, self.bounds)
+        with self.conn.begin():
+            repo.stage_edges(self.conn, [(n, *e) for n, e in zip(numbers, edges, strict=True)])
+        self.accepted += len(edges)
 
     def commit(self) -> int:
-        repo.bump_revision(self.session, self.model_id)
-        self.session.commit()
+        with self.conn.begin():
+            clash = repo.staged_self_contradiction(self.conn)
+        if clash is not None:
+            line, src, action, dst, earlier, earlier_dst = clash
+            raise BadLine(line, f"dst {dst} contradicts line {earlier} (src {src}, action "
+                                f"{action}) -> {earlier_dst}: the env is deterministic", "dst")
+        self.conn.execution_options(**{IMMEDIATE: True})
+        with self.conn.begin():
+            self._require_training()  # it may have been sealed while the body streamed in
+            stored = repo.staged_contradiction(self.conn, self.model_id)
+            if stored is not None:
+                line, src, action, dst, have = stored
+                raise BadLine(line, f"dst {dst} contradicts the stored edge (src {src}, action "
+                                    f"{action}) -> {have}: the env is deterministic", "dst")
+            repo.merge_staged(self.conn, self.model_id)
+            with Session(bind=self.conn) as session:
+                repo.bump_revision(session, self.model_id)
         return self.accepted
+
+    def discard(self) -> None:
+        """Empty the staging table, so the pooled connection carries nothing to its next use."""
+        if self.conn.in_transaction():
+            self.conn.rollback()
+        self.conn.execution_options(**{IMMEDIATE: False})
+        with self.conn.begin():
+            repo.open_staging(self.conn)
 
 
 async def ingest(
-    factory: sessionmaker[Session],
+    engine: Engine,
     model_id: int,
     chunks: AsyncIterator[bytes],
     batch_lines: int,
+    idle_timeout: float,
 ) -> int:
     """Store one request's edges for a model in training; returns how many were accepted."""
-    with factory() as session:
-        request = _Request(session, model_id)
-        try:
-            await run_in_threadpool(request.begin)
-            async for lines, numbers in _batches(chunks, batch_lines):
-                await run_in_threadpool(request.write, lines, numbers)
-            return await run_in_threadpool(request.commit)
-        except BaseException:
-            await run_in_threadpool(session.rollback)
-            raise
+    conn = await run_in_threadpool(engine.connect)
+    request = _Request(conn, model_id)
+    try:
+        await run_in_threadpool(request.begin)
+        async for lines, numbers in _batches(with_idle_timeout(chunks, idle_timeout),
+                                             batch_lines):
+            await run_in_threadpool(request.stage, lines, numbers)
+        return await run_in_threadpool(request.commit)
+    finally:
+        await run_in_threadpool(request.discard)
+        await run_in_threadpool(conn.close)

@@ -9,7 +9,7 @@ from itertools import chain
 from typing import Any
 
 import numpy as np
-from sqlalchemy import bindparam, func, select, update
+from sqlalchemy import Connection, func, select, update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
@@ -168,14 +168,97 @@ def upsert_edges(session: Session, rows: Sequence[tuple[Any, ...]]) -> int:
         cursor.close()
 
 
-def stored_dst(
-    session: Session, model_id: int, keys: Sequence[tuple[int, int]]
-) -> list[int | None]:
-    """The stored ``dst`` of each ``(src, action)``, ``None`` where there is none."""
-    stmt = select(Edge.dst).where(
-        Edge.model_id == model_id, Edge.src == bindparam("s"), Edge.action == bindparam("a")
+# -- ingest staging ----------------------------------------------------------------------------
+# An ingest request stages its rows in a temporary table of its own connection, then merges
+# them into ``edges`` in one short write transaction: a slow or stalled upload holds no lock
+# on the store (a SQLite temp table lives outside the main database file).
+
+_STAGING = "qstore_staging"
+
+
+def _cursor_executemany(conn: Connection, sql: str, rows: Sequence[tuple[Any, ...]]) -> None:
+    cursor = conn.connection.cursor()
+    try:
+        cursor.executemany(sql, rows)
+    finally:
+        cursor.close()
+
+
+def _p(conn: Connection) -> str:
+    return "?" if conn.dialect.name == "sqlite" else "%s"
+
+
+def open_staging(conn: Connection) -> None:
+    """Create (once per connection) and empty this connection's staging table."""
+    conn.exec_driver_sql(
+        f"CREATE TEMP TABLE IF NOT EXISTS {_STAGING} (line BIGINT NOT NULL, src BIGINT NOT NULL,"
+        " action BIGINT NOT NULL, dst BIGINT NOT NULL, q DOUBLE PRECISION NOT NULL,"
+        " reward DOUBLE PRECISION, visits BIGINT NOT NULL)"
     )
-    return [session.scalar(stmt, {"s": s, "a": a}) for s, a in keys]
+    conn.exec_driver_sql(f"DELETE FROM {_STAGING}")
+
+
+def stage_edges(conn: Connection, rows: Sequence[tuple[Any, ...]]) -> None:
+    """Add ``(line, src, action, dst, q, reward, visits)`` rows to the staging table."""
+    p = _p(conn)
+    _cursor_executemany(
+        conn, f"INSERT INTO {_STAGING} VALUES ({p}, {p}, {p}, {p}, {p}, {p}, {p})", rows
+    )
+
+
+def staged_self_contradiction(conn: Connection) -> tuple[int, int, int, int, int, int] | None:
+    """The first staged ``(src, action)`` given two different ``dst``: ``(line, src, action,
+    dst, earlier line, earlier dst)`` of its first contradicting line, or ``None``."""
+    key = conn.exec_driver_sql(
+        f"SELECT src, action FROM {_STAGING} GROUP BY src, action"
+        " HAVING MIN(dst) <> MAX(dst) ORDER BY MIN(line) LIMIT 1"
+    ).first()
+    if key is None:
+        return None
+    p = _p(conn)
+    lines = conn.exec_driver_sql(
+        f"SELECT line, dst FROM {_STAGING} WHERE src = {p} AND action = {p} ORDER BY line",
+        (key[0], key[1]),
+    ).all()
+    first_line, first_dst = lines[0]
+    line, dst = next((ln, d) for ln, d in lines if d != first_dst)
+    return int(line), int(key[0]), int(key[1]), int(dst), int(first_line), int(first_dst)
+
+
+def staged_contradiction(conn: Connection, model_id: int) -> tuple[int, int, int, int, int] | None:
+    """The first staged line whose ``dst`` contradicts the model's stored edge:
+    ``(line, src, action, dst, stored dst)``, or ``None``."""
+    p = _p(conn)
+    row = conn.exec_driver_sql(
+        f"SELECT s.line, s.src, s.action, s.dst, e.dst FROM {_STAGING} s"
+        f" JOIN edges e ON e.model_id = {p} AND e.src = s.src AND e.action = s.action"
+        " WHERE e.dst <> s.dst ORDER BY s.line LIMIT 1",
+        (model_id,),
+    ).first()
+    return None if row is None else (int(row[0]), int(row[1]), int(row[2]), int(row[3]),
+                                     int(row[4]))
+
+
+def merge_staged(conn: Connection, model_id: int) -> None:
+    """Upsert the staged rows into the model's edges; of a key staged twice the last line
+    wins (values are absolute). The caller has checked contradictions."""
+    p = _p(conn)
+    repeated = conn.exec_driver_sql(
+        f"SELECT 1 FROM {_STAGING} GROUP BY src, action HAVING COUNT(*) > 1 LIMIT 1"
+    ).first()
+    last_only = (
+        f" AND line IN (SELECT MAX(line) FROM {_STAGING} GROUP BY src, action)"
+        if repeated else ""
+    )
+    # `WHERE TRUE` keeps SQLite's parser from reading ON CONFLICT as a join constraint.
+    conn.exec_driver_sql(
+        "INSERT INTO edges (model_id, src, action, dst, q, reward, visits)"
+        f" SELECT {p}, src, action, dst, q, reward, visits FROM {_STAGING}"
+        f" WHERE TRUE{last_only} ORDER BY line"
+        " ON CONFLICT (model_id, src, action) DO UPDATE"
+        " SET q = excluded.q, reward = excluded.reward, visits = excluded.visits",
+        (model_id,),
+    )
 
 
 _EDGE_SELECT = "SELECT e.src, e.action, e.dst, e.q, {reward}, e.visits FROM edges e"

@@ -472,3 +472,44 @@ def test_content_length_body_of_a_finished_request(small, new_name):
 
 def test_ndjson_helper_round_trips():
     assert json.loads(ndjson([edge(1, 2, 3, 0.5)]).decode()) == edge(1, 2, 3, 0.5)
+
+
+# -- a stalled upload ------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def impatient_server(tmp_path_factory) -> Iterator[Server]:
+    url = f"sqlite:///{tmp_path_factory.mktemp('impatient') / 'qstore.db'}"
+    env = {"QSTORE_INGEST_BATCH_LINES": str(SMALL_BATCH), "QSTORE_INGEST_IDLE_TIMEOUT": "1.5"}
+    with running_server(url, env=env) as base:
+        yield Server(base, url)
+
+
+def test_a_stalled_upload_holds_up_no_other_write_and_times_out(impatient_server, new_name):
+    srv = impatient_server
+    with httpx.Client(base_url=srv.base_url, timeout=30) as http:
+        model = new_model(http, new_name("stall"), n_states=LINES + 1, n_actions=1)
+        other = new_model(http, new_name("other"), n_states=LINES + 1, n_actions=1)
+        before = stored_counts(srv.database_url)
+        address = urlsplit(srv.base_url)
+        body = chain_body(30)
+        with socket.create_connection((address.hostname, address.port), timeout=10) as sock:
+            sock.sendall(
+                f"POST /models/{model}/edges HTTP/1.1\r\nHost: {address.netloc}\r\n"
+                f"Content-Type: {NDJSON}\r\nContent-Length: {len(body) + 500}\r\n\r\n".encode()
+                + body
+            )
+            time.sleep(0.3)  # several batches staged; now the client goes quiet
+            # every other write goes ahead while the upload hangs
+            t0 = time.monotonic()
+            assert post_edges(http, other, ndjson([edge(0, 0, 1, 1.0)])).status_code == 200
+            assert http.post("/envs", json={"name": new_name("during"), "n_states": 2,
+                                            "n_actions": 1}).status_code == 201
+            assert time.monotonic() - t0 < 1.0
+            sock.settimeout(10)
+            reply = sock.recv(65536).decode()
+        assert reply.startswith("HTTP/1.1 408"), reply[:200]
+        assert "application/problem+json" in reply
+        after = stored_counts(srv.database_url)
+        assert after["edges"] == before["edges"] + 1  # only the other model's edge
+        assert stored_edges(srv.database_url, model) == []

@@ -125,7 +125,35 @@ def test_upsert_of_a_contradicting_dst_is_a_no_op(session, model):
         (1, 0, 2, 2.5, 1.0, 2),
         (2, 0, 3, 1.0, 1.0, 1),
     ]
-    assert repo.stored_dst(session, model.id, [(0, 0), (2, 0), (5, 1)]) == [1, 3, None]
+
+
+def test_staging_merges_with_the_last_line_winning(session, model):
+    conn = session.connection()
+    repo.open_staging(conn)
+    repo.stage_edges(conn, [(1, 0, 0, 1, 1.0, None, 1), (2, 1, 0, 2, 2.0, 0.5, 1),
+                            (5, 0, 0, 1, 3.0, 1.5, 4)])
+    assert repo.staged_self_contradiction(conn) is None
+    assert repo.staged_contradiction(conn, model.id) is None
+    repo.merge_staged(conn, model.id)
+    got = stored(session, model.id)
+    assert got[0][:3] == (0, 0, 1) and got[0][3:] == (3.0, 1.5, 4)  # line 5 beat line 1
+    assert got[1] == (1, 0, 2, 2.0, 0.5, 1)
+    repo.open_staging(conn)  # empties it
+    repo.merge_staged(conn, model.id)
+    assert stored(session, model.id) == got
+
+
+def test_staging_finds_contradictions_with_their_lines(session, model):
+    conn = session.connection()
+    repo.upsert_edges(session, rows_of(model.id, [(3, 1, 4, 1.0, 0.0, 1)]))
+    repo.open_staging(conn)
+    repo.stage_edges(conn, [(1, 0, 0, 1, 1.0, None, 1), (4, 3, 1, 4, 1.0, None, 1),
+                            (7, 3, 1, 5, 1.0, None, 1), (9, 0, 0, 2, 1.0, None, 1)])
+    # within the request: (0, 0) -> 1 on line 1, -> 2 on line 9; (3, 1) -> 4 then 5
+    assert repo.staged_self_contradiction(conn) == (9, 0, 0, 2, 1, 1)
+    repo.open_staging(conn)
+    repo.stage_edges(conn, [(2, 3, 1, 4, 1.0, None, 1), (6, 3, 1, 9, 1.0, None, 1)])
+    assert repo.staged_contradiction(conn, model.id) == (6, 3, 1, 9, 4)
 
 
 def test_contradiction_within_one_batch(session, model):
