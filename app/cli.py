@@ -1,4 +1,4 @@
-"""``qstore``: serve, train, compose, demo, bench."""
+"""``qstore``: serve, train, compose, demo, reproduce, bench."""
 
 from __future__ import annotations
 
@@ -82,6 +82,12 @@ def _demo(args: argparse.Namespace) -> None:
     run_demo(size=args.size, out_dir=args.out, episodes=args.episodes, seed=args.seed)
 
 
+def _reproduce(args: argparse.Namespace) -> None:
+    from app.experiments.reproduce import run_reproduce
+
+    run_reproduce(args.out, quick=args.quick)
+
+
 def _bench(args: argparse.Namespace) -> None:
     from app.experiments.bench import run_bench
 
@@ -133,6 +139,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="demo-out")
     p.set_defaults(func=_demo)
+
+    p = sub.add_parser("reproduce", help="the paper's experiments (CSV files and plots)")
+    p.add_argument("--out", default="reproduce-out")
+    p.add_argument("--quick", action="store_true", help="a small slice, in a few minutes")
+    p.set_defaults(func=_reproduce)
 
     p = sub.add_parser("bench", help="benchmarks (results as JSON and a table)")
     p.add_argument("which", nargs="?", default="all", choices=["all", "compose", "graph", "ingest"])
