@@ -13,35 +13,38 @@ from app.config import Settings
 from app.store.db import IMMEDIATE
 from app.store.subgraph import GraphCache
 
+# The accessors are async because they do no I/O: FastAPI runs a sync dependency in a worker
+# thread, and the hop costs more than the lookup on the compose path.
 
-def get_engine(request: Request) -> Engine:
+
+async def get_engine(request: Request) -> Engine:
     engine: Engine = request.app.state.engine
     return engine
 
 
-def get_sessions(request: Request) -> sessionmaker[Session]:
+def _sessions(request: Request) -> sessionmaker[Session]:
     factory: sessionmaker[Session] = request.app.state.sessions
     return factory
 
 
 def get_session(request: Request) -> Iterator[Session]:
-    with get_sessions(request)() as session:
+    with _sessions(request)() as session:
         yield session
 
 
 def get_write_session(request: Request) -> Iterator[Session]:
     """A session whose transaction takes the write lock first (SQLite: BEGIN IMMEDIATE)."""
-    with get_sessions(request)() as session:
+    with _sessions(request)() as session:
         session.connection(execution_options={IMMEDIATE: True})
         yield session
 
 
-def get_cache(request: Request) -> GraphCache:
+async def get_cache(request: Request) -> GraphCache:
     cache: GraphCache = request.app.state.cache
     return cache
 
 
-def get_app_settings(request: Request) -> Settings:
+async def get_app_settings(request: Request) -> Settings:
     settings: Settings = request.app.state.settings
     return settings
 

@@ -47,7 +47,9 @@ def _configure_sqlite(engine: Engine) -> None:
         # A write that starts as a read in WAL mode fails at once with SQLITE_BUSY if another
         # writer committed meanwhile; taking the write lock up front makes it wait instead.
         immediate = conn.get_execution_options().get(IMMEDIATE, False)
-        conn.exec_driver_sql("BEGIN IMMEDIATE" if immediate else "BEGIN")
+        # On the driver's connection: every request begins a transaction, and SQLAlchemy's
+        # own execution path costs several times what SQLite takes for a BEGIN.
+        conn.connection.driver_connection.execute("BEGIN IMMEDIATE" if immediate else "BEGIN")
 
 
 def session_factory(engine: Engine) -> sessionmaker[Session]:

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from datetime import UTC, datetime
 from itertools import chain
 from typing import Any
@@ -47,7 +47,13 @@ def list_envs(session: Session) -> Sequence[Env]:
 
 
 def create_model(session: Session, env: Env, **fields: Any) -> Model:
-    """A new model of ``fields['task']``, one version past the task's newest."""
+    """A new model of ``fields['task']``, one version past the task's newest.
+
+    Two writers creating a model of the same task at once would both read the same newest
+    version: the env's row is locked first (PostgreSQL; a SQLite write transaction holds the
+    database's one write lock already), so the second waits and reads the first's version.
+    """
+    session.execute(select(Env.id).where(Env.id == env.id).with_for_update(key_share=True))
     newest = session.scalar(
         select(func.max(Model.version)).where(Model.env_id == env.id, Model.task == fields["task"])
     )
@@ -57,10 +63,17 @@ def create_model(session: Session, env: Env, **fields: Any) -> Model:
     return model
 
 
-def get_model(session: Session, model_id: int) -> tuple[Model, Env] | None:
-    row = session.execute(
-        select(Model, Env).join(Env, Model.env_id == Env.id).where(Model.id == model_id)
-    ).one_or_none()
+def get_model(
+    session: Session, model_id: int, lock: bool = False
+) -> tuple[Model, Env] | None:
+    """A model and its env; with ``lock``, the model's row stays locked until the transaction
+    ends (``FOR NO KEY UPDATE`` on PostgreSQL, where a seal, an ingest's merge and a revision
+    bump of the same model then wait for each other; a SQLite write transaction holds the
+    database's write lock already)."""
+    stmt = select(Model, Env).join(Env, Model.env_id == Env.id).where(Model.id == model_id)
+    if lock:
+        stmt = stmt.with_for_update(of=Model.__table__, key_share=True)
+    row = session.execute(stmt).one_or_none()
     return None if row is None else (row[0], row[1])
 
 
@@ -86,15 +99,25 @@ class ModelRef:
                         seed=self.seed)
 
 
+_MODEL_REF_COLUMNS = tuple(f.name for f in fields(ModelRef))
+
+
 def get_model_refs(session: Session, model_ids: Sequence[int]) -> dict[int, ModelRef]:
-    t = Model.__table__
-    rows = session.execute(
-        select(t.c.id, t.c.env_id, t.c.task, t.c.status, t.c.revision, t.c.gamma,
-               t.c.algorithm, t.c.alpha, t.c.episodes, t.c.seed).where(
-            t.c.id.in_(sorted(set(model_ids)))
-        )
-    ).all()
-    return {int(r.id): ModelRef(**r._asdict()) for r in rows}
+    """The models' compose-relevant columns, by one query on the driver's cursor: this is on
+    every compose, and building the statement through SQLAlchemy costs more than running it."""
+    ids = sorted(set(model_ids))
+    if not ids:
+        return {}
+    p = _placeholder(session)
+    sql = (f"SELECT {', '.join(_MODEL_REF_COLUMNS)} FROM models"
+           f" WHERE id IN ({', '.join([p] * len(ids))})")
+    cursor = session.connection().connection.cursor()
+    try:
+        cursor.execute(sql, ids)
+        rows = cursor.fetchall()
+    finally:
+        cursor.close()
+    return {int(r[0]): ModelRef(*r) for r in rows}
 
 
 def list_models(
@@ -171,9 +194,21 @@ def upsert_edges(session: Session, rows: Sequence[tuple[Any, ...]]) -> int:
 # -- ingest staging ----------------------------------------------------------------------------
 # An ingest request stages its rows in a temporary table of its own connection, then merges
 # them into ``edges`` in one short write transaction: a slow or stalled upload holds no lock
-# on the store (a SQLite temp table lives outside the main database file).
+# on the store (a SQLite temp table lives outside the main database file; a PostgreSQL one is
+# private to its session and takes no lock that another session waits for).
+#
+# The table outlives a request: it is created once per pooled connection, emptied when a
+# request opens it and again when the request ends, and recreated if the transaction that
+# created it was rolled back (PostgreSQL drops it then). On PostgreSQL it is emptied with
+# TRUNCATE: autovacuum never visits temporary tables, so DELETE would leave every staged row
+# behind as a dead tuple for the life of the connection. A staged request spans several
+# transactions on one connection, so a PostgreSQL pooler in front of qstore must pool by
+# session (PgBouncer's ``pool_mode = session``), not by transaction.
 
 _STAGING = "qstore_staging"
+_STAGING_COLUMNS = "line, src, action, dst, q, reward, visits"
+_STAGING_TYPES = ("int8", "int8", "int8", "int8", "float8", "float8", "int8")
+"""PostgreSQL types of the staging columns, for a binary COPY."""
 
 
 def _cursor_executemany(conn: Connection, sql: str, rows: Sequence[tuple[Any, ...]]) -> None:
@@ -188,6 +223,10 @@ def _p(conn: Connection) -> str:
     return "?" if conn.dialect.name == "sqlite" else "%s"
 
 
+def _is_psycopg(conn: Connection) -> bool:
+    return conn.dialect.name == "postgresql" and conn.dialect.driver == "psycopg"
+
+
 def open_staging(conn: Connection) -> None:
     """Create (once per connection) and empty this connection's staging table."""
     conn.exec_driver_sql(
@@ -195,15 +234,56 @@ def open_staging(conn: Connection) -> None:
         " action BIGINT NOT NULL, dst BIGINT NOT NULL, q DOUBLE PRECISION NOT NULL,"
         " reward DOUBLE PRECISION, visits BIGINT NOT NULL)"
     )
-    conn.exec_driver_sql(f"DELETE FROM {_STAGING}")
+    if conn.dialect.name == "postgresql":
+        conn.exec_driver_sql(f"TRUNCATE {_STAGING}")
+    else:
+        conn.exec_driver_sql(f"DELETE FROM {_STAGING}")
 
 
 def stage_edges(conn: Connection, rows: Sequence[tuple[Any, ...]]) -> None:
-    """Add ``(line, src, action, dst, q, reward, visits)`` rows to the staging table."""
+    """Add ``(line, src, action, dst, q, reward, visits)`` rows to the staging table.
+
+    On PostgreSQL (psycopg 3) the rows go in by one binary ``COPY … FROM STDIN``: several
+    times the rows per second of ``executemany``, which costs a round of parameter binding
+    per row.
+    """
+    if _is_psycopg(conn):
+        cursor = conn.connection.cursor()
+        try:
+            with cursor.copy(
+                f"COPY {_STAGING} ({_STAGING_COLUMNS}) FROM STDIN (FORMAT BINARY)"
+            ) as copy:
+                copy.set_types(_STAGING_TYPES)
+                write = copy.write_row
+                for row in rows:
+                    write(row)
+        finally:
+            cursor.close()
+        return
     p = _p(conn)
     _cursor_executemany(
         conn, f"INSERT INTO {_STAGING} VALUES ({p}, {p}, {p}, {p}, {p}, {p}, {p})", rows
     )
+
+
+@dataclass(frozen=True)
+class Staged:
+    """What the staging table holds: its distinct ``(src, action)`` keys, whether a key was
+    staged more than once, and whether a key was given two different ``dst``."""
+
+    keys: int
+    repeated: bool
+    self_contradiction: bool
+
+
+def staged_summary(conn: Connection) -> Staged:
+    """One pass over the staging table (the common case needs no other)."""
+    row = conn.exec_driver_sql(
+        "SELECT COUNT(*), COALESCE(MAX(n), 0), COALESCE(SUM(CASE WHEN lo <> hi THEN 1 END), 0)"
+        f" FROM (SELECT COUNT(*) AS n, MIN(dst) AS lo, MAX(dst) AS hi FROM {_STAGING}"
+        " GROUP BY src, action) AS k"
+    ).one()
+    return Staged(keys=int(row[0]), repeated=int(row[1]) > 1, self_contradiction=int(row[2]) > 0)
 
 
 def staged_self_contradiction(conn: Connection) -> tuple[int, int, int, int, int, int] | None:
@@ -239,26 +319,39 @@ def staged_contradiction(conn: Connection, model_id: int) -> tuple[int, int, int
                                      int(row[4]))
 
 
-def merge_staged(conn: Connection, model_id: int) -> None:
+def merge_staged(conn: Connection, model_id: int, repeated: bool | None = None) -> int:
     """Upsert the staged rows into the model's edges; of a key staged twice the last line
-    wins (values are absolute). The caller has checked contradictions."""
+    wins (values are absolute). Returns how many keys were written.
+
+    A staged row whose ``dst`` contradicts the stored edge is not written (the conflict
+    arbiter's own probe finds it, at no extra cost), so fewer keys written than staged
+    means a contradiction: the caller finds it with :func:`staged_contradiction` and rolls
+    back. ``repeated`` is :attr:`Staged.repeated` when the caller knows it already.
+    """
     p = _p(conn)
-    repeated = conn.exec_driver_sql(
-        f"SELECT 1 FROM {_STAGING} GROUP BY src, action HAVING COUNT(*) > 1 LIMIT 1"
-    ).first()
+    if repeated is None:
+        repeated = conn.exec_driver_sql(
+            f"SELECT 1 FROM {_STAGING} GROUP BY src, action HAVING COUNT(*) > 1 LIMIT 1"
+        ).first() is not None
     last_only = (
         f" AND line IN (SELECT MAX(line) FROM {_STAGING} GROUP BY src, action)"
         if repeated else ""
     )
-    # `WHERE TRUE` keeps SQLite's parser from reading ON CONFLICT as a join constraint.
-    conn.exec_driver_sql(
+    # `WHERE TRUE` keeps SQLite's parser from reading ON CONFLICT as a join constraint. With
+    # one row per key (PostgreSQL refuses to update a row twice in one statement; lines are
+    # unique, so MAX(line) picks one row of each key), in key order: the index is written in
+    # order, and two merges into the same rows can never take their row locks in opposite
+    # orders (the caller holds the model's row lock as well).
+    result = conn.exec_driver_sql(
         "INSERT INTO edges (model_id, src, action, dst, q, reward, visits)"
         f" SELECT {p}, src, action, dst, q, reward, visits FROM {_STAGING}"
-        f" WHERE TRUE{last_only} ORDER BY line"
+        f" WHERE TRUE{last_only} ORDER BY src, action"
         " ON CONFLICT (model_id, src, action) DO UPDATE"
-        " SET q = excluded.q, reward = excluded.reward, visits = excluded.visits",
+        " SET q = excluded.q, reward = excluded.reward, visits = excluded.visits"
+        " WHERE edges.dst = excluded.dst",
         (model_id,),
     )
+    return int(result.rowcount)
 
 
 _EDGE_SELECT = "SELECT e.src, e.action, e.dst, e.q, {reward}, e.visits FROM edges e"
