@@ -27,7 +27,38 @@ def _serve(args: argparse.Namespace) -> None:
     )
 
 
-def _grid_from(args: argparse.Namespace):  # type: ignore[no-untyped-def]
+def _features(text: str | None) -> list[str] | None:
+    """``--features``: a count (the built-in list's first N) or keywords separated by commas."""
+    if text is None:
+        return None
+    from app.rl.query import features_for
+
+    if text.strip().isdigit():
+        return list(features_for(int(text)))
+    return [f.strip() for f in text.split(",") if f.strip()]
+
+
+def _target(text: str | None) -> int | str | None:
+    """``--target``: a review's index in the corpus, or a product's asin."""
+    if text is None:
+        return None
+    return int(text) if text.strip().isdigit() else text.strip()
+
+
+def _query_kwargs(args: argparse.Namespace) -> dict[str, object]:
+    return {
+        "features": _features(args.features), "corpus": args.corpus,
+        "target": _target(args.target), "actions": args.actions, "wrap": not args.no_wrap,
+        "goal_threshold": args.goal_threshold, "coverage_threshold": args.coverage_threshold,
+        "embeddings": args.embeddings,
+    }
+
+
+def _env_from(args: argparse.Namespace):  # type: ignore[no-untyped-def]
+    if args.env == "query":
+        from app.rl.query import make_query
+
+        return make_query(**_query_kwargs(args))  # type: ignore[arg-type]
     from app.rl.grid import make_grid
 
     return make_grid(args.size, moves=args.moves, hazard_seed=args.hazard_seed)
@@ -38,10 +69,13 @@ def _train(args: argparse.Namespace) -> None:
     from app.rl.agents import TabularConfig
     from app.worker import StreamConfig, train_and_stream
 
-    mdp = _grid_from(args)
+    try:
+        mdp = _env_from(args)
+    except ValueError as exc:  # a bad env setting, or a corpus that cannot be read
+        raise SystemExit(f"qstore train: {exc}") from exc
     config = TabularConfig(
         algorithm=args.algorithm, alpha=args.alpha, gamma=args.gamma, episodes=args.episodes,
-        seed=args.seed,
+        seed=args.seed, epsilon_decay=args.epsilon_decay,
     )
     with Client(args.server) as client:
         model = train_and_stream(
@@ -77,9 +111,21 @@ def _compose(args: argparse.Namespace) -> None:
 
 
 def _demo(args: argparse.Namespace) -> None:
+    if args.env == "query":
+        from app.experiments.demo import run_query_demo
+
+        try:
+            run_query_demo(
+                out_dir=args.out, episodes=args.episodes, seed=args.seed,
+                epsilon_decay=args.epsilon_decay, **_query_kwargs(args),  # type: ignore[arg-type]
+            )
+        except ValueError as exc:
+            raise SystemExit(f"qstore demo: {exc}") from exc
+        return
     from app.experiments.demo import run_demo
 
-    run_demo(size=args.size, out_dir=args.out, episodes=args.episodes, seed=args.seed)
+    run_demo(size=args.size, out_dir=args.out, episodes=args.episodes, seed=args.seed,
+             epsilon_decay=args.epsilon_decay)
 
 
 def _reproduce(args: argparse.Namespace) -> None:
@@ -92,6 +138,36 @@ def _bench(args: argparse.Namespace) -> None:
     from app.experiments.bench import run_bench
 
     run_bench(args.which, out_dir=args.out, quick=args.quick)
+
+
+def _grid_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("grid (--env grid)")
+    g.add_argument("--size", type=int, default=8)
+    g.add_argument("--moves", type=int, default=2, choices=[2, 4])
+    g.add_argument("--hazard-seed", type=int, default=0)
+
+
+def _query_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("query refinement (--env query)")
+    g.add_argument("--features", metavar="N|KW,KW,…",
+                   help="how many of the built-in keywords (default 7: the paper's), or a "
+                        "comma-separated keyword list (at most 11)")
+    g.add_argument("--corpus", metavar="PATH",
+                   help="reviews in the Amazon JSON-lines format, gzip or plain (default: the "
+                        "shipped camera corpus)")
+    g.add_argument("--target", metavar="INDEX|ASIN",
+                   help="the target review: its index in the corpus, or a product whose medoid "
+                        "review it is (default: the most-reviewed product's)")
+    g.add_argument("--actions", default="add-change",
+                   choices=["add-change", "add-only", "per-keyword"])
+    g.add_argument("--no-wrap", action="store_true",
+                   help="add-change without wrap-around: the graph is a DAG")
+    g.add_argument("--embeddings", choices=["tfidf", "minilm"],
+                   help="default: QSTORE_EMBEDDINGS, else tfidf")
+    g.add_argument("--goal-threshold", type=float,
+                   help="similarity to the target a goal's review needs (tfidf 0.35, minilm 0.65)")
+    g.add_argument("--coverage-threshold", type=float,
+                   help="similarity a feature needs to count as covered (tfidf 0.1, minilm 0.5)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -108,15 +184,17 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("train", help="a worker: train one task and stream its edges")
     p.add_argument("--server", default=DEFAULT_SERVER)
-    p.add_argument("--env", default="grid", choices=["grid"])
-    p.add_argument("--size", type=int, default=8)
-    p.add_argument("--moves", type=int, default=2, choices=[2, 4])
-    p.add_argument("--hazard-seed", type=int, default=0)
-    p.add_argument("--task", required=True)
+    p.add_argument("--env", default="grid", choices=["grid", "query"])
+    _grid_args(p)
+    _query_args(p)
+    p.add_argument("--task", required=True,
+                   help="grid: path, gold, hazard, step-cost; query: closeness, coverage")
     p.add_argument("--algorithm", default="q-learning", choices=["q-learning", "sarsa"])
     p.add_argument("--episodes", type=int, default=1000)
     p.add_argument("--alpha", type=float, default=0.1)
     p.add_argument("--gamma", type=float, default=0.99)
+    p.add_argument("--epsilon-decay", type=float, default=0.99,
+                   help="ε is multiplied by this after every episode (the paper's code: 0.99)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--batch-edges", type=int, default=5000)
     p.add_argument("--no-progress", action="store_true")
@@ -134,8 +212,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_compose)
 
     p = sub.add_parser("demo", help="the whole loop on a fresh SQLite store")
-    p.add_argument("--size", type=int, default=8)
+    p.add_argument("--env", default="grid", choices=["grid", "query"],
+                   help="grid: path + gold on Grid World; query: closeness + coverage on "
+                        "Query Refinement")
+    p.add_argument("--size", type=int, default=8, help="grid only")
+    _query_args(p)
     p.add_argument("--episodes", type=int, default=1000)
+    p.add_argument("--epsilon-decay", type=float, default=None,
+                   help="default: 0.99 on the grid (the paper's), 0.998 on query (see the "
+                        "demo's note)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="demo-out")
     p.set_defaults(func=_demo)

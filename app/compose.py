@@ -2,17 +2,86 @@
 
 from __future__ import annotations
 
+import json
+import math
 import time
+from dataclasses import replace
+from functools import lru_cache
+from typing import Any
 
 import numpy as np
 from sqlalchemy.orm import Session
 
 from app.config import Settings
 from app.errors import Conflict, Invalid, NotFound
-from app.schemas import ComposeRequest, ComposeResponse, ComposeStats, PathStep, TermReturn
+from app.rl.grid import make_grid
+from app.rl.mdp import TabularMDP
+from app.schemas import (
+    ComposeRequest,
+    ComposeResponse,
+    ComposeStats,
+    PathStep,
+    TermReturn,
+    TransferSource,
+)
 from app.solvers import SOLVERS, NoPathError, Objective, SolverLimitError, SolverOptions
 from app.store import repository as repo
 from app.store.subgraph import GraphCache, cache_key, load_graph
+from app.store.tables import Env
+
+NEEDS_SIMULATOR = frozenset({"scratch", "ex-nonzero-discount"})
+"""Solvers that use the env's full model (``SolverOptions.env``) when the env is built in:
+scratch trains in it; ex-nonzero-discount tightens its visit-count bounds with it."""
+
+
+@lru_cache(maxsize=8)
+def _built_in(kind: str, params_json: str, n_states: int, n_actions: int) -> TabularMDP | None:
+    """The full model of a built-in env from its registered kind and params, or ``None`` if
+    they do not build one of this shape (an env registered by hand under a built-in kind)."""
+    params: dict[str, Any] = json.loads(params_json)
+    try:
+        mdp = make_grid(**params) if kind == "grid" else None
+    except (TypeError, ValueError):
+        return None
+    if mdp is None or mdp.n_states != n_states or mdp.n_actions != n_actions:
+        return None
+    return mdp
+
+
+def simulator(env: Env) -> TabularMDP | None:
+    """The env's full model when it is a built-in env (``kind`` and ``params`` as a worker
+    registers them), cached per kind and params; ``None`` otherwise."""
+    if env.kind is None or env.params is None:
+        return None
+    mdp = _built_in(env.kind, json.dumps(env.params, sort_keys=True), int(env.n_states),
+                    int(env.n_actions))
+    return None if mdp is None else replace(mdp, name=env.name)
+
+
+Scalar = float | int | str | bool | None
+
+
+def _scalars(stats: dict[str, Any]) -> dict[str, Scalar]:
+    """A solver's stats as JSON scalars: numpy scalars unwrapped, anything else as text."""
+    out: dict[str, Scalar] = {}
+    for key, value in stats.items():
+        if isinstance(value, np.generic):
+            value = value.item()
+        out[key] = value if value is None or isinstance(value, float | int | str | bool) \
+            else str(value)
+    return out
+
+
+def _stat(stats: dict[str, Scalar], key: str) -> float | None:
+    value = stats.get(key)
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return None
+    return float(value) if math.isfinite(value) else None
+
+
+def _int_stat(stats: dict[str, Scalar], key: str) -> int | None:
+    value = _stat(stats, key)
+    return None if value is None else round(value)
 
 
 def compose(
@@ -73,8 +142,13 @@ def compose(
         horizon=horizon,
         gamma=request.gamma,
     )
+    options = SolverOptions(
+        k=request.k,
+        env=simulator(env) if request.solver in NEEDS_SIMULATOR else None,
+        **({} if request.max_candidates is None else {"max_candidates": request.max_candidates}),
+    )
     try:
-        solution = SOLVERS[request.solver](graph, objective, SolverOptions(k=request.k))
+        solution = SOLVERS[request.solver](graph, objective, options)
     except NoPathError as exc:
         raise Invalid(str(exc), reason="no-path") from exc
     except SolverLimitError as exc:
@@ -92,6 +166,11 @@ def compose(
         )
     ]
     gstats = graph.stats
+    sstats = _scalars(solution.stats)
+    source = None
+    won = _int_stat(sstats, "source_term")
+    if won is not None and 0 <= won < len(models):
+        source = TransferSource(model=models[won].id, task=models[won].task, term=won)
     return ComposeResponse(
         env=env.name,
         solver=solution.solver,
@@ -117,11 +196,18 @@ def compose(
             rewards_recovered=list(gstats.recovered),
             max_residual=list(gstats.max_residual),
             is_dag=graph.is_dag,
-            method=str(solution.stats.get("method", "")),
-            iterations=int(solution.stats.get("iterations") or 0),
+            method=str(sstats.get("method") or ""),
+            iterations=_int_stat(sstats, "iterations") or 0,
             cache_hit=hit,
             load_ms=load_ms,
-            solve_ms=float(solution.stats.get("solve_ms") or 0.0),
+            solve_ms=_stat(sstats, "solve_ms") or 0.0,
             total_ms=(time.perf_counter() - t0) * 1000.0,
+            k=_int_stat(sstats, "k"),
+            edges_kept=_int_stat(sstats, "edges_kept"),
+            candidates=_int_stat(sstats, "candidates"),
+            pruned_pct=_stat(sstats, "pruned_pct"),
+            train_ms=_stat(sstats, "train_ms"),
+            solver_stats=sstats,
         ),
+        source=source,
     )

@@ -1,11 +1,17 @@
-"""Settings, read from the environment with the prefix ``QSTORE_``."""
+"""Settings, read from the environment with the prefix ``QSTORE_``.
+
+Every cap a request can run into is one of these settings; the problem it gets back names the
+setting in its ``limit`` member.
+"""
 
 from __future__ import annotations
 
 from functools import lru_cache
 
-from pydantic import Field
+from pydantic import Field, SecretStr
 from pydantic_settings import BaseSettings, SettingsConfigDict
+
+MiB = 2**20
 
 
 class Settings(BaseSettings):
@@ -21,6 +27,38 @@ class Settings(BaseSettings):
     """The longest path a compose may ask for (its cost on a graph with cycles is H·|E|)."""
     ingest_idle_timeout: float = Field(default=60.0, gt=0)
     """Seconds an ingest waits for the next piece of its body before answering 408."""
+
+    # -- security ------------------------------------------------------------------------------
+    api_token: SecretStr | None = None
+    """When set, every write (POST, PUT, DELETE; not ``POST /compose``, which changes
+    nothing) needs ``Authorization: Bearer <token>``."""
+    read_token: SecretStr | None = None
+    """When set, reads (GET, ``POST /compose``) need it or the API token; ``/health``,
+    ``/ready`` and the API docs stay open."""
+
+    # -- limits --------------------------------------------------------------------------------
+    max_body_bytes: int = Field(default=1024 * MiB, ge=0)
+    """Bytes of one streamed ingest body (``POST /models/{id}/edges``), counted as they
+    arrive (413)."""
+    max_edges_per_request: int = Field(default=10_000_000, ge=1)
+    """Edge lines of one ingest request, and edges of one Q-table upload (413)."""
+    max_qtable_bytes: int = Field(default=256 * MiB, ge=0)
+    """Bytes of one ``PUT /models/{id}/qtable`` body, which is held whole (413)."""
+    max_json_bytes: int = Field(default=16 * MiB, ge=0)
+    """Bytes of any other request body (JSON, read whole) (413)."""
+    max_terms: int = Field(default=64, ge=1)
+    """Terms of one compose (422)."""
+    max_k: int = Field(default=1024, ge=1)
+    """The largest ``k`` of a greedy-k compose (422)."""
+    max_candidates: int = Field(default=10_000_000, ge=1)
+    """The largest enumeration budget (``max_candidates``) a compose may ask for (422)."""
+    solver_timeout: float = Field(default=60.0, gt=0)
+    """Seconds a solver may run before it is stopped with a 422 (checked inside the
+    enumeration of ex-nonzero-discount and the training of scratch, and between phases)."""
+    max_page_size: int = Field(default=10_000, ge=1)
+    """The largest ``limit`` of a paginated listing (422)."""
+    max_subgraph_edges: int = Field(default=100_000, ge=1)
+    """Edges (labels) ``GET /envs/{name}/subgraph`` may return before refusing (422)."""
 
 
 @lru_cache

@@ -12,6 +12,7 @@ from typing import Any
 class QstoreError(Exception):
     status = 400
     title = "Bad request"
+    headers: dict[str, str] = {}  # noqa: RUF012 - read only; set per instance when needed
 
     def __init__(self, detail: str, **extra: Any) -> None:
         super().__init__(detail)
@@ -37,3 +38,4 @@ class Invalid(QstoreError):
 class TooLarge(QstoreError):
     status = 413
     title = "Content too large"
+

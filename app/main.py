@@ -10,7 +10,7 @@ from starlette.concurrency import run_in_threadpool
 
 from app.api import compose, envs, health, models, problems
 from app.config import Settings, get_settings
-from app.solvers.exact import warm_up
+from app.solvers import warm_up
 from app.store.db import make_engine, session_factory
 from app.store.subgraph import GraphCache
 

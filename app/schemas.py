@@ -25,7 +25,12 @@ def _as_utc(value: datetime) -> datetime:
 UtcDatetime = Annotated[datetime, AfterValidator(_as_utc)]
 """A timestamp in responses: always with its zone, UTC, on every database."""
 AlgorithmName = Literal["q-learning", "sarsa", "dqn", "external"]
-SolverName = Literal["exact"]
+SolverName = Literal[
+    "exact", "ex-zero-discount", "ex-nonzero-discount", "greedy-k", "transfer", "gpi", "scratch"
+]
+"""``solver`` in ``POST /compose``: the keys of :data:`app.solvers.SOLVERS`."""
+MAX_CANDIDATES = 10_000_000
+"""The largest enumeration budget a compose may ask for."""
 
 
 class EnvCreate(BaseModel):
@@ -131,6 +136,10 @@ class ComposeRequest(BaseModel):
     """Default: the env's goals."""
     solver: SolverName = "exact"
     k: Annotated[int, Field(ge=1, le=MAX_INT32)] | None = None
+    """greedy-k: actions kept per term at each state (default 1)."""
+    max_candidates: Annotated[int, Field(ge=1, le=MAX_CANDIDATES)] | None = None
+    """Enumerating solvers (ex-nonzero-discount): the most paths they may enumerate before
+    refusing with a 422 naming the limit. Default: the solver's own (100 000)."""
     gamma: Annotated[float, Field(ge=0.0, le=1.0)] = 1.0
     """The objective's discount (1.0: the paper's cumulative reward)."""
     horizon: Int32 | None = None
@@ -173,6 +182,28 @@ class ComposeStats(BaseModel):
     load_ms: float
     solve_ms: float
     total_ms: float
+    k: int | None = None
+    """greedy-k: the k it ran with."""
+    edges_kept: int | None = None
+    """greedy-k: the edges left after keeping each term's top-k actions per state."""
+    candidates: int | None = None
+    """Paths (or policies) the solver scored or, for greedy-k on a DAG, that the paper's
+    enumeration would have."""
+    pruned_pct: float | None = None
+    """ex-nonzero-discount: the share of paths its bounds pruned."""
+    train_ms: float | None = None
+    """scratch: the training time (included in ``solve_ms``)."""
+    solver_stats: dict[str, float | int | str | bool | None] = Field(default_factory=dict)
+    """Everything the solver reported, by name."""
+
+
+class TransferSource(BaseModel):
+    """The source model whose policy a transfer answer follows."""
+
+    model: int
+    task: str
+    term: int
+    """Its index in the request's ``terms``."""
 
 
 class ComposeResponse(BaseModel):
@@ -189,6 +220,8 @@ class ComposeResponse(BaseModel):
     reached_goal: bool
     guarantee: str
     stats: ComposeStats
+    source: TransferSource | None = None
+    """transfer (and gpi when it falls back to it): the source whose policy won."""
 
 
 class Health(BaseModel):

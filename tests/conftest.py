@@ -1,32 +1,60 @@
 """Fixtures for the API, worker and store tests.
 
 ``server`` is one real uvicorn process on loopback for the whole session, on a fresh database
-that ``database_url`` names. ``database_url`` is the one place that picks the store: add a
-PostgreSQL param there (skipping when none is reachable) and every API test runs on both.
+that ``database_url`` names. ``databases`` is the one place that picks the store: it is
+parametrized with SQLite and PostgreSQL, so every test that uses a database (through
+``database_url``, ``server`` or ``databases`` itself) runs on both.
+
+PostgreSQL is the server ``QSTORE_TEST_POSTGRES_URL`` names (see ``tests/databases.py``);
+each session makes fresh ``qstore_test_<random>`` databases there and drops them at the end.
+When it is not reachable, a local run skips the postgresql half and says so in its summary;
+under CI (``CI=true``) the run fails at once instead.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator
-from pathlib import Path
 
 import pytest
 
 from app.client import Client
 from app.server_process import running_server
+from tests.databases import KINDS, Databases, in_ci, postgres_problem, skip_reason
 from tests.helpers import Server, unique_name
 
 
-def _sqlite_url(directory: Path) -> str:
-    return f"sqlite:///{directory / 'qstore.db'}"
+def pytest_sessionstart(session: pytest.Session) -> None:
+    if in_ci() and postgres_problem() is not None:
+        pytest.exit(f"CI needs PostgreSQL for the postgresql half of the suite: "
+                    f"{postgres_problem()}", returncode=3)
 
 
-@pytest.fixture(scope="session", params=["sqlite"])
-def database_url(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> str:
+def pytest_terminal_summary(terminalreporter: pytest.TerminalReporter) -> None:
+    skipped = [r for r in terminalreporter.stats.get("skipped", [])
+               if "skipped the postgresql half" in str(r.longrepr)]
+    if skipped:
+        terminalreporter.write_line(
+            f"NOTE: {skip_reason()} ({len(skipped)} tests); set QSTORE_TEST_POSTGRES_URL or "
+            "start PostgreSQL to run them.", yellow=True, bold=True)
+
+
+@pytest.fixture(scope="session", params=KINDS)
+def databases(
+    request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
+) -> Iterator[Databases]:
+    """Fresh, empty databases of one kind (SQLite files, or PostgreSQL databases)."""
+    kind: str = request.param
+    if kind == "postgresql" and postgres_problem() is not None:
+        pytest.skip(skip_reason())
+    factory = Databases(kind, tmp_path_factory.mktemp(f"db-{kind}"))
+    yield factory
+    factory.close()
+
+
+@pytest.fixture(scope="session")
+def database_url(databases: Databases) -> str:
     """A fresh, empty database for the session's server."""
-    if request.param == "sqlite":
-        return _sqlite_url(tmp_path_factory.mktemp("db"))
-    raise NotImplementedError(request.param)  # pragma: no cover
+    return databases.new("session")
 
 
 @pytest.fixture(scope="session")

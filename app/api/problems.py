@@ -12,6 +12,7 @@ from sqlalchemy.exc import OperationalError
 from starlette.exceptions import HTTPException
 from starlette.requests import ClientDisconnect
 
+from app.api.guard import BodyTooLarge
 from app.errors import QstoreError
 
 log = logging.getLogger("qstore")
@@ -32,7 +33,9 @@ def _location(loc: tuple[Any, ...]) -> str:
 def install(app: FastAPI) -> None:
     @app.exception_handler(QstoreError)
     async def _domain(request: Request, exc: QstoreError) -> JSONResponse:
-        return problem(request, exc.status, exc.title, exc.detail, **exc.extra)
+        response = problem(request, exc.status, exc.title, exc.detail, **exc.extra)
+        response.headers.update(exc.headers)
+        return response
 
     @app.exception_handler(RequestValidationError)
     async def _validation(request: Request, exc: RequestValidationError) -> JSONResponse:
@@ -43,6 +46,10 @@ def install(app: FastAPI) -> None:
         first = errors[0] if errors else {"field": "body", "message": "invalid request"}
         return problem(request, 422, "Unprocessable content",
                        f"{first['field']}: {first['message']}", errors=errors)
+
+    @app.exception_handler(BodyTooLarge)
+    async def _too_large(request: Request, exc: BodyTooLarge) -> JSONResponse:
+        return problem(request, 413, "Content too large", str(exc.detail), limit=exc.limit)
 
     @app.exception_handler(HTTPException)
     async def _http(request: Request, exc: HTTPException) -> JSONResponse:

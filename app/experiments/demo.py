@@ -1,27 +1,45 @@
 """``qstore demo``: the whole loop on a fresh SQLite store.
 
-Start the service, run two workers (``path``, ``gold``) that stream their edges while they
-train, compose ``path + gold`` with ``exact`` over HTTP, and set it beside the env's true
-optimum and training from scratch on the sum.
+Start the service, run one worker per task that streams its edges while it trains, compose the
+sum of the tasks with ``exact`` over HTTP, and set it beside the env's true optimum and
+training from scratch on the sum. Two envs:
+
+- ``grid`` (default): ``path + gold`` on Grid World, drawn as text and as a PNG;
+- ``query``: ``closeness + coverage`` on Query Refinement, printed as the sequence of queries
+  and the reviews they return.
 """
 
 from __future__ import annotations
 
 import statistics
+import textwrap
 import time
+from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from app.client import Client
 from app.experiments.render import grid_png, grid_text
 from app.rl.agents import TabularConfig
-from app.rl.evaluate import train_from_scratch, true_optimum
+from app.rl.corpus import Corpus, Review
+from app.rl.evaluate import ScratchResult, train_from_scratch, true_optimum
 from app.rl.grid import make_grid
+from app.rl.mdp import TabularMDP
+from app.rl.query import GOAL_BONUS, ActionSet, QueryEnv, build_query
 from app.server_process import running_server
+from app.solvers.common import Solution
 from app.worker import train_and_stream
 
-TASKS = ("path", "gold")
+GRID_TASKS = ("path", "gold")
+QUERY_TASKS = ("closeness", "coverage")
+GRID_EPSILON_DECAY = 0.99
+"""The paper's code's."""
+QUERY_EPSILON_DECAY = 0.998
+"""Slower than the paper's 0.99: with 0.99 each query source explores ~75% of the edges in
+reach and the two share only ~60%, and a composition can only use edges both recorded."""
+COMPOSE_REPEATS = 50
 
 
 def _fresh_sqlite(path: Path) -> str:
@@ -43,20 +61,50 @@ def time_compose(
     return result, statistics.median(times)
 
 
-def run_demo(size: int = 8, out_dir: str = "demo-out", episodes: int = 1000, seed: int = 0) -> None:
-    out = Path(out_dir)
+@dataclass(frozen=True)
+class LoopResult:
+    """What one run of the loop measured."""
+
+    models: list[dict[str, Any]]
+    result: dict[str, Any]
+    """The compose response."""
+    states: list[int]
+    """The composed path's states, start first."""
+    cold: float
+    """Seconds of the first compose (it loads the graph)."""
+    warm: float
+    """Median seconds of the next ones."""
+    optimum: Solution
+    scratch: ScratchResult
+    episodes: int
+
+    @property
+    def scratch_seconds(self) -> float:
+        return self.scratch.train_seconds + self.scratch.inference_seconds
+
+
+def run_loop(
+    mdp: TabularMDP,
+    tasks: Sequence[str],
+    out: Path,
+    episodes: int,
+    seed: int,
+    epsilon_decay: float,
+) -> LoopResult:
+    """Serve a fresh store, train and stream each task in its own worker, compose their sum
+    with ``exact`` over HTTP (timed), then the env's optimum and training from scratch."""
     out.mkdir(parents=True, exist_ok=True)
     url = _fresh_sqlite(out.resolve() / "qstore-demo.db")
-    mdp = make_grid(size)
-    weights = dict.fromkeys(TASKS, 1.0)
-    print(f"qstore demo: {size}×{size} Grid World, store {url}")
+    weights = dict.fromkeys(tasks, 1.0)
     with running_server(url) as base, Client(base) as client:
-        print(f"service up at {base}; training {', '.join(TASKS)} with two workers ...")
-        configs = [TabularConfig(episodes=episodes, seed=seed + i) for i in range(len(TASKS))]
-        with ThreadPoolExecutor(len(TASKS)) as pool:
+        print(f"service up at {base} (store {url}); training {', '.join(tasks)} with "
+              f"{len(tasks)} workers ...")
+        configs = [TabularConfig(episodes=episodes, seed=seed + i, epsilon_decay=epsilon_decay)
+                   for i in range(len(tasks))]
+        with ThreadPoolExecutor(len(tasks)) as pool:
             models = list(pool.map(
-                lambda i: train_and_stream(Client(base), mdp, TASKS[i], configs[i], position=i),
-                range(len(TASKS)),
+                lambda i: train_and_stream(Client(base), mdp, tasks[i], configs[i], position=i),
+                range(len(tasks)),
             ))
         for m in models:
             print(f"  model {m['id']}: {m['task']} v{m['version']}, {m['n_edges']} edges, "
@@ -65,33 +113,135 @@ def run_demo(size: int = 8, out_dir: str = "demo-out", episodes: int = 1000, see
         t0 = time.perf_counter()
         client.compose(body)
         cold = time.perf_counter() - t0
-        result, warm = time_compose(client, body, repeats=50)
-
+        result, warm = time_compose(client, body, repeats=COMPOSE_REPEATS)
     states = [result["path"][0]["state"]] + [s["next_state"] for s in result["path"]]
     optimum = true_optimum(mdp, weights)
-    scratch = train_from_scratch(mdp, weights, TabularConfig(episodes=episodes, seed=seed))
-    scratch_s = scratch.train_seconds + scratch.inference_seconds
+    scratch = train_from_scratch(
+        mdp, weights, TabularConfig(episodes=episodes, seed=seed, epsilon_decay=epsilon_decay)
+    )
+    return LoopResult(models, result, states, cold, warm, optimum, scratch, episodes)
 
-    print()
-    print(grid_text(size, states))
-    print()
-    print(f"composed return (exact, path + gold): {result['return']:.1f}   "
+
+def print_summary(
+    loop: LoopResult, tasks: Sequence[str], optimum_note: str = "", digits: int = 1
+) -> None:
+    """The numbers every demo reports: composed, optimum, scratch, speed-up, graph."""
+    result, scratch = loop.result, loop.scratch
+    label = " + ".join(tasks)
+    print(f"composed return (exact, {label}): {result['return']:.{digits}f}   "
           f"reached goal: {result['reached_goal']}")
-    print("  per term: " + ", ".join(f"{t['task']} {t['return']:.1f}"
+    print("  per term: " + ", ".join(f"{t['task']} {t['return']:.{digits}f}"
                                       for t in result["term_returns"]))
-    print(f"true optimum of the env:              {optimum.ret:.1f}   (3W+195 = {3 * size + 195})")
-    print(f"training from scratch on the sum:     {scratch.ret:.1f}   in {scratch_s * 1000:.1f} ms "
-          f"({episodes} episodes, reached goal: {scratch.rollout.reached_goal})")
-    print(f"compose over HTTP:                    {warm * 1000:.2f} ms warm (median of 50), "
-          f"{cold * 1000:.2f} ms cold (loads the graph)")
-    print(f"speed-up (training + inference) / compose: {scratch_s / warm:.0f}× warm, "
-          f"{scratch_s / cold:.0f}× cold")
+    print(f"true optimum of the env: {loop.optimum.ret:.{digits}f}{optimum_note}")
+    print(f"training from scratch on the sum: {scratch.ret:.{digits}f}   in "
+          f"{loop.scratch_seconds * 1000:.1f} ms ({loop.episodes} episodes, reached goal: "
+          f"{scratch.rollout.reached_goal})")
+    print(f"compose over HTTP: {loop.warm * 1000:.2f} ms warm (median of {COMPOSE_REPEATS}), "
+          f"{loop.cold * 1000:.2f} ms cold (loads the graph)")
+    print(f"speed-up (training + inference) / compose: {loop.scratch_seconds / loop.warm:.0f}× "
+          f"warm, {loop.scratch_seconds / loop.cold:.0f}× cold")
     stats = result["stats"]
     print(f"graph: {stats['states']} states, {stats['edges']} edges every term recorded, "
           f"{stats['left_out']} left out (recorded by one term only)")
+
+
+def run_demo(
+    size: int = 8,
+    out_dir: str = "demo-out",
+    episodes: int = 1000,
+    seed: int = 0,
+    epsilon_decay: float | None = None,
+) -> None:
+    """``path + gold`` on a ``size``×``size`` Grid World."""
+    out = Path(out_dir)
+    mdp = make_grid(size)
+    print(f"qstore demo: {size}×{size} Grid World")
+    decay = GRID_EPSILON_DECAY if epsilon_decay is None else epsilon_decay
+    loop = run_loop(mdp, GRID_TASKS, out, episodes, seed, decay)
+    print()
+    print(grid_text(size, loop.states))
+    print()
+    print_summary(loop, GRID_TASKS, f"   (3W+195 = {3 * size + 195})")
     png = grid_png(
-        size, states, out / "demo-grid.png",
-        f"path + gold on {size}×{size}: composed {result['return']:.0f}, "
-        f"optimum {optimum.ret:.0f}, scratch {scratch.ret:.0f}",
+        size, loop.states, out / "demo-grid.png",
+        f"path + gold on {size}×{size}: composed {loop.result['return']:.0f}, "
+        f"optimum {loop.optimum.ret:.0f}, scratch {loop.scratch.ret:.0f}",
     )
     print(f"picture: {png}")
+
+
+# --- Query Refinement ------------------------------------------------------------------------
+
+
+def _snippet(review: Review | None, width: int = 90) -> str:
+    if review is None:
+        return "(no review)"
+    text = textwrap.shorten(review.text, width=width, placeholder=" …")
+    return f'[{review.asin}] ★{review.overall:.0f} "{review.summary}" — {text}'
+
+
+def query_transcript(env: QueryEnv, path: Sequence[dict[str, Any]]) -> list[str]:
+    """The composed path as a person reads it: each query, the review it returns, its
+    similarity to the target and the features it covers, and the step's reward."""
+    lines = []
+
+    def describe(step: int, state: int, head: str) -> None:
+        covered = ", ".join(env.covered_features(state)) or "none"
+        goal = "   ← goal" if env.mdp.is_goal(state) else ""
+        lines.append(f"{step:>3}. {head}query “{env.query(state)}”{goal}")
+        lines.append(f"       {_snippet(env.review(state))}")
+        lines.append(f"       similarity to target {env.similarity[state]:.3f}; covers "
+                     f"{env.coverage(state)}: {covered}")
+
+    if not path:
+        return lines
+    describe(0, int(path[0]["state"]), "")
+    for i, p in enumerate(path, start=1):
+        head = f"{env.mdp.action_names[int(p['action'])]} (reward {p['reward']:+.3f}) → "
+        describe(i, int(p["next_state"]), head)
+    return lines
+
+
+def run_query_demo(
+    out_dir: str = "demo-out",
+    episodes: int = 1000,
+    seed: int = 0,
+    epsilon_decay: float | None = None,
+    features: Sequence[str] | None = None,
+    corpus: Corpus | str | Path | None = None,
+    target: int | str | None = None,
+    actions: ActionSet = "add-change",
+    wrap: bool = True,
+    goal_threshold: float | None = None,
+    coverage_threshold: float | None = None,
+    embeddings: str | None = None,
+) -> None:
+    """``closeness + coverage`` on Query Refinement (the paper's Example 1)."""
+    t0 = time.perf_counter()
+    env = build_query(features, corpus, target, actions, wrap, goal_threshold,
+                      coverage_threshold, embeddings)
+    built = time.perf_counter() - t0
+    mdp, params = env.mdp, env.mdp.params
+    decay = QUERY_EPSILON_DECAY if epsilon_decay is None else epsilon_decay
+    print(f"qstore demo: Query Refinement {mdp.name}: {mdp.n_states} states, actions "
+          f"{', '.join(mdp.action_names)}; {'a DAG' if params['is_dag'] else 'has cycles'}")
+    print(f"  corpus {env.corpus.source} ({len(env.corpus)} reviews), {params['embeddings']} "
+          f"embeddings, built in {built * 1000:.0f} ms")
+    print(f"  target review #{env.target}: {_snippet(env.target_review)}")
+    print(f"  {len(mdp.goals)} goal queries (chosen review's similarity to the target ≥ "
+          f"{params['goal_threshold']}), +{GOAL_BONUS:g} closeness on entering one; a feature "
+          f"counts as covered at similarity ≥ {params['coverage_threshold']}; horizon "
+          f"{mdp.horizon}")
+    print(f"  ε decays by {decay} an episode" + (
+        " (the paper's 0.99 leaves the two sources sharing too few edges here)"
+        if epsilon_decay is None else ""))
+    loop = run_loop(mdp, QUERY_TASKS, Path(out_dir), episodes, seed, decay)
+    lines = query_transcript(env, loop.result["path"])
+    print()
+    print("the composed refinement, query by query:")
+    print("\n".join(lines))
+    print()
+    print_summary(loop, QUERY_TASKS, digits=3)
+    transcript = Path(out_dir) / "demo-query.txt"
+    transcript.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    print(f"transcript: {transcript}")

@@ -3,12 +3,34 @@
 from collections.abc import Callable
 
 from app.graph import Graph
+from app.solvers.baselines import gpi, scratch, transfer
 from app.solvers.common import NoPathError, Objective, Solution, SolverLimitError, SolverOptions
+from app.solvers import exact as _exact_module
+from app.solvers import nonzero_discount as _nonzero_module
 from app.solvers.exact import exact
+from app.solvers.greedy_k import greedy_k
+from app.solvers.nonzero_discount import ex_nonzero_discount
+from app.solvers.zero_discount import ex_zero_discount
 
 Solver = Callable[[Graph, Objective, SolverOptions], Solution]
 
-SOLVERS: dict[str, Solver] = {"exact": exact}
+SOLVERS: dict[str, Solver] = {
+    "exact": exact,
+    "ex-zero-discount": ex_zero_discount,
+    "ex-nonzero-discount": ex_nonzero_discount,
+    "greedy-k": greedy_k,
+    "transfer": transfer,
+    "gpi": gpi,
+    "scratch": scratch,
+}
+"""Every solver by its API name (``solver`` in ``POST /compose``)."""
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) every solver's kernels."""
+    _exact_module.warm_up()
+    _nonzero_module.warm_up()
+
 
 __all__ = [
     "SOLVERS",
@@ -18,5 +40,12 @@ __all__ = [
     "Solver",
     "SolverLimitError",
     "SolverOptions",
+    "ex_nonzero_discount",
+    "ex_zero_discount",
     "exact",
+    "gpi",
+    "greedy_k",
+    "scratch",
+    "transfer",
+    "warm_up",
 ]

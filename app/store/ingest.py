@@ -16,9 +16,12 @@ import math
 import sys
 from collections.abc import AsyncIterator, Sequence
 from dataclasses import dataclass
+from itertools import chain, repeat
+from operator import itemgetter
 from typing import Any
 
 import numpy as np
+import orjson
 from sqlalchemy import Connection, Engine
 from sqlalchemy.orm import Session
 from starlette.concurrency import run_in_threadpool
@@ -92,48 +95,79 @@ def _check_line(obj: object, line: int, bounds: Bounds) -> None:
                       "visits")
 
 
+_INT_TYPES = frozenset({int})
+_FLOAT_TYPES = frozenset({float})
+_NUMBER_TYPES = frozenset({int, float})
+_OPTIONAL_FLOAT_TYPES = frozenset({float, type(None)})
+_src, _action, _dst, _q = (itemgetter(name) for name in REQUIRED)
+
+
+def _all_ints(values: list[Any]) -> bool:
+    """Every value is an ``int`` (not a ``bool``, whose type differs)."""
+    return set(map(type, values)) <= _INT_TYPES
+
+
+def _all_finite_numbers(values: list[Any]) -> bool:
+    """Every value is a finite float or an int within float range (``None`` excluded).
+
+    All floats, the wire format of every worker, is one C-level sum: a NaN or an infinity
+    makes it non-finite (so does an overflowing sum of finite values, a false alarm that
+    sends the batch down the line-by-line path, which then accepts it).
+    """
+    types = set(map(type, values))
+    if types <= _FLOAT_TYPES:
+        return math.isfinite(sum(values))
+    return types <= _NUMBER_TYPES and all(map(_is_number, values))
+
+
 def parse_lines(
     lines: Sequence[bytes], numbers: Sequence[int], bounds: Bounds
-) -> list[tuple[int, int, int, float, float | None, int]]:
-    """Decode and validate a batch of non-blank lines into edge tuples.
+) -> list[tuple[int, int, int, int, float, float | None, int]]:
+    """Decode and validate a batch of non-blank lines into staging rows
+    ``(line, src, action, dst, q, reward, visits)``.
 
     The batch is decoded as one JSON array (one parser call instead of one per line) and
-    checked column by column; only when something is wrong does it go line by line to name
-    the first bad line.
+    checked column by column with C-level passes (this is the server's share of an ingest's
+    cost); only when something is wrong does it go line by line to name the first bad line.
     """
     joined = b"[" + b",".join(lines) + b"]"
     try:
-        objs = json.loads(joined)
-        ok = len(objs) == len(lines)
-    except ValueError:
+        # orjson: three times the stdlib's speed. Whatever it refuses or reads otherwise
+        # (NaN, integers past 64 bits, which it reads as floats) fails a check below, and the
+        # batch goes line by line through the stdlib, whose reading is the contract.
+        objs = orjson.loads(joined)
+        ok = type(objs) is list and len(objs) == len(lines)
+    except orjson.JSONDecodeError:
         ok = False
     if ok:
         try:
-            src = [o["src"] for o in objs]
-            action = [o["action"] for o in objs]
-            dst = [o["dst"] for o in objs]
-            q = [o["q"] for o in objs]
-            reward = [o.get("reward") for o in objs]
-            visits = [o.get("visits", 0) for o in objs]
+            src = list(map(_src, objs))
+            action = list(map(_action, objs))
+            dst = list(map(_dst, objs))
+            q = list(map(_q, objs))
+            reward = list(map(dict.get, objs, repeat("reward")))
+            visits = list(map(dict.get, objs, repeat("visits"), repeat(0)))
             ok = (
-                all(o.keys() <= FIELDS for o in objs)
-                and all(map(_is_int, src)) and all(map(_is_int, action))
-                and all(map(_is_int, dst)) and all(map(_is_int, visits))
-                and all(map(_is_number, q))
-                and all(r is None or _is_number(r) for r in reward)
+                FIELDS.issuperset(chain.from_iterable(objs))
+                and _all_ints(src) and _all_ints(action) and _all_ints(dst)
+                and _all_ints(visits)
+                and _all_finite_numbers(q)
+                and _all_finite_numbers([r for r in reward if r is not None])
                 and min(src) >= 0 and max(src) < bounds.n_states
                 and min(dst) >= 0 and max(dst) < bounds.n_states
                 and min(action) >= 0 and max(action) < bounds.n_actions
                 and min(visits) >= 0 and max(visits) <= MAX_INT64
                 and _one_object_a_line(joined, lines)
             )
-        except (TypeError, KeyError, AttributeError):
+        except (TypeError, KeyError, AttributeError, OverflowError):
             ok = False
     if ok:
         # q and reward are floats in the store: an int (``"q": 3``) goes in as one.
-        q = list(map(float, q))
-        reward = [r if r is None else float(r) for r in reward]
-        return list(zip(src, action, dst, q, reward, visits, strict=True))
+        if not set(map(type, q)) <= _FLOAT_TYPES:
+            q = list(map(float, q))
+        if not set(map(type, reward)) <= _OPTIONAL_FLOAT_TYPES:
+            reward = [r if r is None else float(r) for r in reward]
+        return list(zip(numbers, src, action, dst, q, reward, visits, strict=True))
     edges = []
     for raw, line in zip(lines, numbers, strict=True):
         try:
@@ -142,7 +176,7 @@ def parse_lines(
             raise BadLine(line, f"not valid JSON ({exc.args[0] if exc.args else exc})") from exc
         _check_line(obj, line, bounds)
         r = obj.get("reward")
-        edges.append((obj["src"], obj["action"], obj["dst"], float(obj["q"]),
+        edges.append((line, obj["src"], obj["action"], obj["dst"], float(obj["q"]),
                       None if r is None else float(r), obj.get("visits", 0)))
     return edges
 
@@ -238,9 +272,9 @@ class _Request:
         self.accepted = 0
         self.bounds = Bounds(0, 0)
 
-    def _require_training(self) -> None:
+    def _require_training(self, lock: bool = False) -> None:
         with Session(bind=self.conn) as session:
-            found = repo.get_model(session, self.model_id)
+            found = repo.get_model(session, self.model_id, lock=lock)
         if found is None:
             raise NotFound(f"no model with id {self.model_id}", model=self.model_id)
         model, env = found
@@ -257,27 +291,33 @@ class _Request:
             repo.open_staging(self.conn)
 
     def stage(self, lines: list[bytes], numbers: list[int]) -> None:
-        edges = parse_lines(lines, numbers, self.bounds)
+        rows = parse_lines(lines, numbers, self.bounds)
         with self.conn.begin():
-            repo.stage_edges(self.conn, [(n, *e) for n, e in zip(numbers, edges, strict=True)])
-        self.accepted += len(edges)
+            repo.stage_edges(self.conn, rows)
+        self.accepted += len(rows)
 
     def commit(self) -> int:
         with self.conn.begin():
-            clash = repo.staged_self_contradiction(self.conn)
+            staged = repo.staged_summary(self.conn)
+            clash = repo.staged_self_contradiction(self.conn) if staged.self_contradiction else None
         if clash is not None:
             line, src, action, dst, earlier, earlier_dst = clash
             raise BadLine(line, f"dst {dst} contradicts line {earlier} (src {src}, action "
                                 f"{action}) -> {earlier_dst}: the env is deterministic", "dst")
         self.conn.execution_options(**{IMMEDIATE: True})
         with self.conn.begin():
-            self._require_training()  # it may have been sealed while the body streamed in
-            stored = repo.staged_contradiction(self.conn, self.model_id)
-            if stored is not None:
+            # It may have been sealed while the body streamed in. The model's row stays locked
+            # until the merge commits, so a seal cannot slip in between this check and it.
+            self._require_training(lock=True)
+            written = repo.merge_staged(self.conn, self.model_id, staged.repeated)
+            if written != staged.keys:
+                # a staged dst contradicts a stored edge: raising rolls the merge back
+                stored = repo.staged_contradiction(self.conn, self.model_id)
+                if stored is None:  # pragma: no cover - the model's row lock rules it out
+                    raise RuntimeError(f"merged {written} of {staged.keys} staged edges")
                 line, src, action, dst, have = stored
                 raise BadLine(line, f"dst {dst} contradicts the stored edge (src {src}, action "
                                     f"{action}) -> {have}: the env is deterministic", "dst")
-            repo.merge_staged(self.conn, self.model_id)
             with Session(bind=self.conn) as session:
                 repo.bump_revision(session, self.model_id)
         return self.accepted

@@ -7,7 +7,7 @@ from datetime import datetime, timedelta
 import pytest
 
 from app.client import ApiError
-from tests.helpers import assert_problem, ndjson, post_edges, stored_counts
+from tests.helpers import assert_problem, kind_of, ndjson, post_edges, stored_counts
 
 
 def make_env(client, env_name, **extra):
@@ -22,11 +22,11 @@ def make_model(client, env, task="a", **extra):
     return response.json()
 
 
-def test_health_and_ready(client):
+def test_health_and_ready(client, server):
     for path in ("/health", "/ready"):
         response = client.http.get(path)
         assert response.status_code == 200
-        assert response.json() == {"status": "ok", "database": "sqlite"}
+        assert response.json() == {"status": "ok", "database": kind_of(server.database_url)}
 
 
 def test_create_get_list_env(client, new_name):

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import socket
-import sqlite3
 import time
 from collections.abc import Iterator
 from urllib.parse import urlsplit
@@ -18,9 +17,10 @@ from tests.helpers import (
     Server,
     assert_problem,
     eventually,
+    is_sqlite,
     ndjson,
     post_edges,
-    sqlite_path,
+    query,
     stored_counts,
     stored_edges,
 )
@@ -108,13 +108,11 @@ def test_blank_lines_crlf_null_reward_and_int_q(client, server, model):
     assert post_edges(client.http, model, body).json()["accepted"] == 2
     rows = stored_edges(server.database_url, model)
     assert rows == [(0, 0, 1, 2.0, None, 0), (1, 0, 2, 0.0, 3.0, 0)]
-    con = sqlite3.connect(sqlite_path(server.database_url))
-    try:  # q and reward are stored as floats even when sent as JSON integers
-        types = con.execute("SELECT DISTINCT typeof(q) FROM edges WHERE model_id = ?",
-                            (model,)).fetchall()
-    finally:
-        con.close()
-    assert types == [("real",)]
+    # q and reward are stored as floats even when sent as JSON integers
+    typeof = "typeof(q)" if is_sqlite(server.database_url) else "pg_typeof(q)::text"
+    types = query(server.database_url,
+                  f"SELECT DISTINCT {typeof} FROM edges WHERE model_id = ?", (model,))
+    assert types == [("real",) if is_sqlite(server.database_url) else ("double precision",)]
 
 
 def test_empty_body_accepts_nothing(client, server, model):
@@ -351,8 +349,8 @@ def test_wrong_content_type_is_415(client, server, model, content_type):
 
 
 @pytest.fixture(scope="module")
-def small_batch_server(tmp_path_factory) -> Iterator[Server]:
-    url = f"sqlite:///{tmp_path_factory.mktemp('small-batch') / 'qstore.db'}"
+def small_batch_server(databases) -> Iterator[Server]:
+    url = databases.new("small-batch")
     with running_server(url, env={"QSTORE_INGEST_BATCH_LINES": str(SMALL_BATCH)}) as base:
         yield Server(base, url)
 
@@ -478,8 +476,8 @@ def test_ndjson_helper_round_trips():
 
 
 @pytest.fixture(scope="module")
-def impatient_server(tmp_path_factory) -> Iterator[Server]:
-    url = f"sqlite:///{tmp_path_factory.mktemp('impatient') / 'qstore.db'}"
+def impatient_server(databases) -> Iterator[Server]:
+    url = databases.new("impatient")
     env = {"QSTORE_INGEST_BATCH_LINES": str(SMALL_BATCH), "QSTORE_INGEST_IDLE_TIMEOUT": "1.5"}
     with running_server(url, env=env) as base:
         yield Server(base, url)

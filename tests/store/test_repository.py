@@ -22,8 +22,8 @@ from app.store.tables import Env, Model
 
 
 @pytest.fixture(scope="module")
-def engine(tmp_path_factory) -> Iterator[Engine]:
-    url = f"sqlite:///{tmp_path_factory.mktemp('repo') / 'qstore.db'}"
+def engine(databases) -> Iterator[Engine]:
+    url = databases.new("repo")
     upgrade(url)
     engine = make_engine(url)
     yield engine

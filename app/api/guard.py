@@ -1,0 +1,151 @@
+"""In front of every route: bearer-token access and request-body caps (pure ASGI middleware).
+
+Access (``QSTORE_API_TOKEN``, ``QSTORE_READ_TOKEN``):
+
+- a write — ``POST``, ``PUT``, ``PATCH``, ``DELETE``, except ``POST /compose``, which only
+  reads the store — needs ``Authorization: Bearer <API token>`` when the API token is set
+  (and the read token when only that is set: a write is never less guarded than a read);
+- a read needs the read token or the API token when the read token is set, and is open
+  otherwise;
+- ``/health``, ``/ready`` and the API's own docs are always open (liveness probes).
+
+Tokens are compared in constant time (:func:`hmac.compare_digest`). A refusal is a 401
+problem with ``WWW-Authenticate: Bearer``, sent before the body is read.
+
+Body caps: a request whose ``Content-Length`` exceeds its route's cap is refused with a 413 at
+once; a body without one (chunked) is counted as it arrives and refused as soon as it passes
+the cap — the streamed ingest too, so nothing of it is stored. The problem's ``limit`` member
+names the setting.
+"""
+
+from __future__ import annotations
+
+import hmac
+import re
+
+from fastapi.responses import JSONResponse
+from pydantic import SecretStr
+from starlette.exceptions import HTTPException
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+from app.config import Settings
+
+PROBLEM = "application/problem+json"
+WRITE_METHODS = frozenset({"POST", "PUT", "PATCH", "DELETE"})
+READ_ONLY_WRITES = frozenset({("POST", "/compose")})
+"""Requests sent with a write method that change nothing: guarded as reads."""
+OPEN_PATHS = frozenset({"/health", "/ready", "/openapi.json", "/docs", "/docs/oauth2-redirect",
+                        "/redoc"})
+_INGEST = re.compile(r"^/models/[^/]+/edges/?$")
+_QTABLE = re.compile(r"^/models/[^/]+/qtable/?$")
+
+
+class BodyTooLarge(HTTPException):
+    """The body passed its cap while it was being read (an ``HTTPException``, so that FastAPI
+    passes it on from its own body parsing instead of turning it into a 400)."""
+
+    def __init__(self, detail: str, limit: str) -> None:
+        super().__init__(status_code=413, detail=detail)
+        self.limit = limit
+
+
+def problem_response(
+    scope: Scope, status: int, title: str, detail: str,
+    headers: dict[str, str] | None = None, **extra: object,
+) -> JSONResponse:
+    body = {"type": "about:blank", "title": title, "status": status, "detail": detail,
+            "instance": scope.get("path", ""), **extra}
+    return JSONResponse(body, status_code=status, media_type=PROBLEM, headers=headers)
+
+
+def body_cap(settings: Settings, method: str, path: str) -> tuple[int, str]:
+    """The cap on a request's body in bytes, and the setting that holds it."""
+    if method == "POST" and _INGEST.match(path):
+        return settings.max_body_bytes, "max_body_bytes"
+    if method == "PUT" and _QTABLE.match(path):
+        return settings.max_qtable_bytes, "max_qtable_bytes"
+    return settings.max_json_bytes, "max_json_bytes"
+
+
+def too_large_detail(cap: int, limit: str) -> str:
+    return f"the request body is larger than this server's limit of {cap} bytes ({limit})"
+
+
+def _matches(given: str, token: SecretStr | None) -> bool:
+    return token is not None and hmac.compare_digest(
+        given.encode(), token.get_secret_value().encode()
+    )
+
+
+def _bearer(scope: Scope) -> str | None:
+    for name, value in scope.get("headers", ()):
+        if name == b"authorization":
+            scheme, _, credentials = value.decode("latin-1").strip().partition(" ")
+            return credentials.strip() if scheme.lower() == "bearer" else ""
+    return None
+
+
+class Guard:
+    def __init__(self, app: ASGIApp, settings: Settings) -> None:
+        self.app = app
+        self.settings = settings
+
+    def _refusal(self, scope: Scope) -> JSONResponse | None:
+        """A 401 for a request without the token it needs, else ``None``."""
+        method, path = scope["method"], scope["path"]
+        api, read = self.settings.api_token, self.settings.read_token
+        if path in OPEN_PATHS or (api is None and read is None):
+            return None
+        write = method in WRITE_METHODS and (method, path.rstrip("/")) not in READ_ONLY_WRITES
+        accepted = [api or read] if write else ([read, api] if read is not None else [])
+        if not accepted:
+            return None
+        given = _bearer(scope)
+        if given and any(_matches(given, token) for token in accepted):
+            return None
+        what = "a write" if write else "a read"
+        if given is None:
+            detail, error = f"{what} needs Authorization: Bearer <token>", None
+        else:
+            detail, error = f"the bearer token is not valid for {what}", "invalid_token"
+        challenge = 'Bearer realm="qstore"' + (f', error="{error}"' if error else "")
+        return problem_response(scope, 401, "Unauthorized", detail,
+                                headers={"WWW-Authenticate": challenge})
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        refusal = self._refusal(scope)
+        if refusal is not None:
+            await refusal(scope, receive, send)
+            return
+        cap, limit = body_cap(self.settings, scope["method"], scope["path"])
+        length = _content_length(scope)
+        if length is not None and length > cap:
+            response = problem_response(scope, 413, "Content too large",
+                                        too_large_detail(cap, limit), limit=limit)
+            await response(scope, receive, send)
+            return
+        seen = 0
+
+        async def counted() -> Message:
+            nonlocal seen
+            message = await receive()
+            if message["type"] == "http.request":
+                seen += len(message.get("body", b""))
+                if seen > cap:
+                    raise BodyTooLarge(too_large_detail(cap, limit), limit)
+            return message
+
+        await self.app(scope, counted, send)
+
+
+def _content_length(scope: Scope) -> int | None:
+    for name, value in scope.get("headers", ()):
+        if name == b"content-length":
+            try:
+                return int(value)
+            except ValueError:
+                return None
+    return None

@@ -1,0 +1,151 @@
+"""Greedy-k (paper §4.2): keep, at every state, the top-k actions of each term's own Q there,
+and return the best start-to-goal path over what is kept.
+
+At each local state ``s`` and for each term ``i``, the ``k`` out-edges of ``s`` with the highest
+stored ``Q_i(s, a)`` are kept (ties to the lowest action, so the kept sets are nested in k);
+the union over terms is the restricted graph. The paper then enumerates every start-to-goal
+path over it and scores each by the composed return; the best of those paths is exactly the
+optimum of the composed MDP restricted to the kept edges, so qstore runs the exact dynamic
+program (:func:`app.solvers.exact.exact`) on the restricted graph instead: the same answer in
+``O(|E|)`` on a DAG (``O(H·|E|)`` with cycles) rather than the paper's ``O(k^|S|)``.
+
+Consequences: with ``k ≥ n_actions`` every edge is kept and Greedy-k *is* exact (on any graph,
+DAG or not); the return never decreases as k grows; with small k the restricted graph can lose
+the optimal path (k = 1 keeps at most m edges per state) or every path to a goal, in which case
+it raises :class:`~app.solvers.common.NoPathError`.
+
+The paper's public code reads the Q-values *at the start state* only, so the actions it keeps
+at every state it expands are the start state's top-k — a bug: a term's preferred actions
+differ from state to state. Here each state's top-k is read from that state's own Q-values.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+
+import numpy as np
+from numpy.typing import NDArray
+
+from app.graph import Graph, _longest_from
+from app.solvers.common import (
+    NoPathError,
+    Objective,
+    Solution,
+    SolverOptions,
+    composed_rewards,
+    score_path,
+)
+from app.solvers.exact import exact
+
+BoolArray = NDArray[np.bool_]
+
+GUARANTEE = (
+    "best path over the top-{k} actions of each term's Q at every state (no path of at most "
+    "{h} steps over those edges has a higher composed return); equals exact when k ≥ the "
+    "number of actions ({n}), otherwise it may miss the optimum"
+)
+
+
+def top_k_mask(graph: Graph, k: int) -> BoolArray:
+    """Per edge: is it among the top-k out-edges of its source by some term's Q?
+    Ties go to the lowest action (edges are stored by action within a state)."""
+    keep = np.zeros(graph.n_edges, dtype=bool)
+    if graph.n_edges == 0:
+        return keep
+    src = graph.src_of(np.arange(graph.n_edges, dtype=np.int64))
+    edge = np.arange(graph.n_edges, dtype=np.int64)
+    for i in range(graph.n_terms):
+        # sorted by state, then by Q descending, then by action: the first k of each state
+        order = np.lexsort((edge, -graph.q[i], src))
+        rank = np.arange(graph.n_edges, dtype=np.int64) - graph.indptr[src[order]]
+        keep[order[rank < k]] = True
+    return keep
+
+
+def restrict(graph: Graph, keep: BoolArray) -> Graph:
+    """The same states (same local ids, same levels) with only the kept edges.
+
+    Removing edges keeps every edge going to a lower level, so a DAG's levels stay valid as
+    long as no state of level ≥ 1 loses all its out-edges (true of :func:`top_k_mask`, which
+    keeps at least one edge wherever there is one); ``max_depth`` is recomputed.
+    """
+    src = graph.src_of(np.flatnonzero(keep))
+    indptr = np.searchsorted(src, np.arange(graph.n_states + 1)).astype(np.int64)
+    dst = graph.dst[keep]
+    max_depth = graph.max_depth
+    if graph.levels is not None:
+        max_depth = _longest_from(indptr, dst, graph.levels, graph.start)
+    return replace(
+        graph,
+        indptr=indptr,
+        action=graph.action[keep],
+        dst=dst,
+        reward=graph.reward[:, keep],
+        q=graph.q[:, keep],
+        visits=graph.visits[:, keep],
+        max_depth=max_depth,
+    )
+
+
+def _count_paths(graph: Graph, goal: BoolArray) -> float:
+    """Start-to-goal paths over a DAG's edges (the paths the paper's Greedy-k would score),
+    as a float: exact below 2^53, an estimate above."""
+    assert graph.levels is not None
+    count = np.where(goal, 1.0, 0.0)
+    levels, indptr = graph.levels, graph.indptr
+    for lv in range(1, len(levels) - 1):
+        s0, s1 = int(levels[lv]), int(levels[lv + 1])
+        e0, e1 = int(indptr[s0]), int(indptr[s1])
+        if e1 > e0:
+            # every state of level ≥ 1 has an out-edge, so no reduceat segment is empty
+            sums = np.add.reduceat(count[graph.dst[e0:e1]], indptr[s0:s1] - e0)
+            count[s0:s1] = np.where(goal[s0:s1], 1.0, sums)
+    return float(count[graph.start])
+
+
+def greedy_k(graph: Graph, objective: Objective, options: SolverOptions | None = None) -> Solution:
+    """The best path over each state's per-term top-k actions; ``k = options.k`` (default 1)."""
+    t0 = time.perf_counter()
+    k = 1 if options is None or options.k is None else int(options.k)
+    if k < 1:
+        raise ValueError(f"greedy-k needs k ≥ 1, got {k}")
+    composed_rewards(graph, objective)  # refuses overflowing weights before any work
+    keep = top_k_mask(graph, k)
+    sub = restrict(graph, keep)
+    goal = objective.goal_mask(graph)
+    try:
+        inner = exact(sub, objective)
+    except NoPathError as exc:
+        raise NoPathError(
+            f"no path of at most {objective.horizon} steps from the start reaches a goal over "
+            f"the {sub.n_edges} of {graph.n_edges} edges greedy-k keeps with k = {k}"
+            + ("" if k >= graph.n_actions else "; a larger k keeps more")
+        ) from exc
+    edges = np.flatnonzero(keep)[inner.edges]
+    candidates: float | None = None
+    if sub.levels is not None and sub.max_depth is not None and sub.max_depth <= objective.horizon:
+        candidates = _count_paths(sub, goal)
+    return score_path(
+        graph,
+        edges.astype(np.int64),
+        objective,
+        solver="greedy-k",
+        guarantee=GUARANTEE.format(k=k, h=objective.horizon, n=graph.n_actions),
+        goal=goal,
+        stats={
+            "k": k,
+            "edges_kept": int(sub.n_edges),
+            "edges_total": int(graph.n_edges),
+            "kept_pct": 100.0 * sub.n_edges / graph.n_edges if graph.n_edges else 100.0,
+            "candidates": int(candidates) if candidates is not None and candidates < 2**53
+            else candidates,
+            "method": inner.stats.get("method"),
+            "iterations": inner.stats.get("iterations"),
+            "solve_ms": (time.perf_counter() - t0) * 1000.0,
+        },
+    )
+
+
+__all__ = ["greedy_k", "restrict", "top_k_mask"]
+

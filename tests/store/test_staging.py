@@ -1,0 +1,260 @@
+"""The ingest staging table and the merge, on both databases: de-duplication, contradictions,
+and the temporary table's lifetime on pooled connections (PostgreSQL drops a temporary table
+whose creating transaction rolled back; autovacuum never visits one)."""
+
+from __future__ import annotations
+
+import random
+import threading
+import time
+from collections.abc import Iterator
+
+import pytest
+from sqlalchemy import Connection, Engine, text
+from sqlalchemy.orm import Session
+
+from app.store import repository as repo
+from app.store.db import make_engine, session_factory, upgrade, write_session
+from app.store.tables import Env, Model
+
+
+@pytest.fixture(scope="module")
+def url(databases) -> str:
+    url = databases.new("staging")
+    upgrade(url)
+    return url
+
+
+@pytest.fixture(scope="module")
+def engine(url) -> Iterator[Engine]:
+    engine = make_engine(url)
+    yield engine
+    engine.dispose()
+
+
+@pytest.fixture
+def model_id(engine, request) -> int:
+    sessions = session_factory(engine)
+    with write_session(sessions) as session:
+        env = repo.create_env(session, name=f"staging-{request.node.name}-{random.random()}",
+                              n_states=1000, n_actions=4, start=0, goals=[999], horizon=50)
+        return repo.create_model(session, env, task="t", algorithm="external", gamma=0.9).id
+
+
+def stored(conn: Connection, model_id: int) -> list[tuple]:
+    return [tuple(r) for r in conn.execute(
+        text("SELECT src, action, dst, q, reward, visits FROM edges WHERE model_id = :m"
+             " ORDER BY src, action"), {"m": model_id})]
+
+
+def staged_count(conn: Connection) -> int:
+    n = int(conn.exec_driver_sql("SELECT count(*) FROM qstore_staging").scalar_one())
+    conn.rollback()
+    return n
+
+
+def relation_size(conn: Connection) -> int:
+    n = int(conn.exec_driver_sql("SELECT pg_relation_size('qstore_staging')").scalar_one())
+    conn.rollback()
+    return n
+
+
+def stage(conn: Connection, rows: list[tuple]) -> None:
+    with conn.begin():
+        repo.open_staging(conn)
+        repo.stage_edges(conn, rows)
+
+
+def test_merge_of_many_repeated_keys_keeps_each_key_s_last_line(engine, model_id):
+    """ON CONFLICT DO UPDATE may not touch a row twice in one statement (PostgreSQL refuses):
+    of every key staged several times exactly one row, its last line's, is merged."""
+    rng = random.Random(5)
+    rows, line = [], 0
+    for _ in range(3000):
+        line += 1
+        src, action = rng.randrange(200), rng.randrange(4)
+        rows.append((line, src, action, (src * 7 + action) % 1000, float(line),
+                     rng.choice([None, float(-line)]), line))
+    expected = {}
+    for row in rows:  # lines in order: the last one of a key wins
+        expected[(row[1], row[2])] = row[1:]
+    with engine.connect() as conn:
+        # some keys are stored already, with the same dst: they are updated
+        with conn.begin():
+            repo.upsert_edges(Session(bind=conn), [
+                (model_id, s, a, (s * 7 + a) % 1000, -1.0, None, 0) for s in range(0, 200, 3)
+                for a in range(4)])
+        stage(conn, rows)
+        with conn.begin():
+            staged = repo.staged_summary(conn)
+            assert staged == repo.Staged(keys=len(expected), repeated=True,
+                                         self_contradiction=False)
+            assert repo.merge_staged(conn, model_id, staged.repeated) == len(expected)
+        got = {(r[0], r[1]): r for r in stored(conn, model_id) if r[3] != -1.0}
+        assert got == expected
+
+
+def test_merge_counts_a_contradiction_with_a_stored_edge_as_not_written(engine, model_id):
+    with engine.connect() as conn:
+        with conn.begin():
+            repo.upsert_edges(Session(bind=conn), [(model_id, 1, 0, 2, 1.0, 1.0, 1)])
+        stage(conn, [(1, 0, 0, 1, 1.0, None, 1), (2, 1, 0, 3, 9.0, 9.0, 9),
+                     (3, 2, 0, 3, 1.0, None, 1)])
+        with conn.begin():
+            staged = repo.staged_summary(conn)
+            assert (staged.keys, staged.repeated) == (3, False)
+            assert repo.merge_staged(conn, model_id) == 2  # short by the contradicting line
+            assert repo.staged_contradiction(conn, model_id) == (2, 1, 0, 3, 2)
+            conn.rollback()
+        assert stored(conn, model_id) == [(1, 0, 2, 1.0, 1.0, 1)]
+
+
+def test_summary_sees_a_self_contradiction(engine):
+    with engine.connect() as conn:
+        stage(conn, [(1, 0, 0, 1, 1.0, None, 1), (2, 0, 0, 2, 1.0, None, 1)])
+        with conn.begin():
+            assert repo.staged_summary(conn) == repo.Staged(1, True, True)
+            assert repo.staged_self_contradiction(conn) == (2, 0, 0, 2, 1, 1)
+        stage(conn, [])
+        with conn.begin():
+            assert repo.staged_summary(conn) == repo.Staged(0, False, False)
+
+
+def test_staging_is_private_to_its_connection(engine):
+    with engine.connect() as one, engine.connect() as two:
+        stage(one, [(1, 0, 0, 1, 1.0, None, 1)])
+        stage(two, [(1, 5, 0, 6, 1.0, None, 1), (2, 6, 0, 7, 1.0, None, 1)])
+        assert (staged_count(one), staged_count(two)) == (1, 2)
+
+
+def test_table_of_a_rolled_back_transaction_is_made_again(url, model_id):
+    """PostgreSQL drops a temporary table whose creating transaction rolls back; the next
+    request on the same pooled connection creates it again."""
+    pool = make_engine(url, pool_size=1, max_overflow=0)
+    try:
+        with pool.connect() as conn:
+            conn.exec_driver_sql("DROP TABLE IF EXISTS qstore_staging")
+            conn.commit()
+            with conn.begin():
+                repo.open_staging(conn)
+                repo.stage_edges(conn, [(1, 0, 0, 1, 1.0, None, 1)])
+                conn.rollback()
+            stage(conn, [(1, 3, 0, 4, 2.0, 1.0, 2)])
+            with conn.begin():
+                assert repo.merge_staged(conn, model_id) == 1
+            assert stored(conn, model_id) == [(3, 0, 4, 2.0, 1.0, 2)]
+    finally:
+        pool.dispose()
+
+
+def test_a_pooled_connection_carries_no_staged_rows_to_its_next_request(url):
+    """A request that ended without emptying the table (its process was interrupted
+    between statements) leaves rows on the connection; the next one to open it sees none."""
+    pool = make_engine(url, pool_size=1, max_overflow=0)
+    try:
+        with pool.connect() as first:
+            stage(first, [(1, 0, 0, 1, 1.0, None, 1), (2, 1, 0, 2, 1.0, None, 1)])
+            raw = first.connection.dbapi_connection
+        with pool.connect() as second:
+            assert second.connection.dbapi_connection is raw  # the same pooled connection
+            assert staged_count(second) == 2
+            with second.begin():
+                repo.open_staging(second)
+            assert staged_count(second) == 0
+    finally:
+        pool.dispose()
+
+
+def test_emptying_does_not_grow_the_table(engine, databases):
+    """PostgreSQL: staged rows are truncated, not deleted. Autovacuum never visits a temporary
+    table, so deleted rows would stay behind as dead tuples for the connection's life."""
+    if databases.kind != "postgresql":
+        pytest.skip("SQLite reuses the pages of deleted rows")
+    rows = [(i, i, 0, i + 1, 1.0, None, 1) for i in range(5000)]
+    with engine.connect() as conn:
+        stage(conn, rows)
+        one = relation_size(conn)
+        for _ in range(10):
+            stage(conn, rows)
+        after = relation_size(conn)
+    assert after <= one
+
+
+def test_the_psycopg_path_stages_by_copy(engine, databases):
+    """On PostgreSQL the rows arrive by COPY (a ``COPY`` shows in the server's statistics)."""
+    if databases.kind != "postgresql":
+        pytest.skip("PostgreSQL only")
+    rows = [(i + 1, i, 1, i + 1, 0.5 * i, None if i % 2 else float(i), 2**40 + i)
+            for i in range(1000)]
+    with engine.connect() as conn:
+        stage(conn, rows)
+        back = conn.exec_driver_sql(
+            "SELECT line, src, action, dst, q, reward, visits FROM qstore_staging ORDER BY line"
+        ).all()
+    assert [tuple(r) for r in back] == rows
+
+
+# -- locks: writers of the same env or model wait for each other -----------------------------
+
+
+def _in_thread(fn) -> tuple[threading.Thread, list]:
+    out: list = []
+
+    def run() -> None:
+        try:
+            out.append(fn())
+        except BaseException as exc:  # noqa: BLE001 - reported by the test
+            out.append(exc)
+
+    thread = threading.Thread(target=run, daemon=True)
+    thread.start()
+    return thread, out
+
+
+def test_concurrent_new_versions_of_a_task_wait_for_each_other(engine, url):
+    """Two writers creating a model of the same task: the second reads the first's version
+    (no duplicate version, no integrity error)."""
+    sessions = session_factory(engine)
+    with write_session(sessions) as session:
+        env = repo.create_env(session, name=f"versions-{random.random()}", n_states=3,
+                              n_actions=1, start=0, goals=[2], horizon=5)
+    env_id = env.id
+
+    def second() -> int:
+        with write_session(sessions) as session:
+            return repo.create_model(session, session.get_one(Env, env_id), task="a",
+                                     algorithm="external", gamma=0.5).version
+
+    with write_session(sessions) as session:
+        first = repo.create_model(session, session.get_one(Env, env_id), task="a",
+                                  algorithm="external", gamma=0.5)
+        thread, out = _in_thread(second)
+        time.sleep(0.5)
+        assert out == []  # waiting for the first writer's transaction
+    thread.join(30)
+    assert (first.version, out) == (1, [2])
+
+
+def test_a_locked_model_holds_up_its_seal(engine):
+    """An ingest's merge holds the model's row: a seal of it waits until the merge commits."""
+    sessions = session_factory(engine)
+    with write_session(sessions) as session:
+        env = repo.create_env(session, name=f"lock-{random.random()}", n_states=3, n_actions=1,
+                              start=0, goals=[2], horizon=5)
+        model_id = repo.create_model(session, env, task="a", algorithm="external",
+                                     gamma=0.5).id
+
+    def seal() -> str:
+        with write_session(sessions) as session:
+            model = session.get_one(Model, model_id)
+            repo.seal_model(session, model)
+            return model.status
+
+    with write_session(sessions) as session:
+        found = repo.get_model(session, model_id, lock=True)
+        assert found is not None and found[0].status == "training"
+        thread, out = _in_thread(seal)
+        time.sleep(0.5)
+        assert out == []
+    thread.join(30)
+    assert out == ["ready"]
