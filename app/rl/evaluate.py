@@ -7,6 +7,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 
 from app.graph import Graph, ModelEdges, build_graph
 from app.rl.agents import TabularConfig, train_tabular
@@ -22,12 +23,26 @@ class Rollout:
     reached_goal: bool
 
 
-def greedy_rollout(mdp: TabularMDP, q: FloatArray, start: int | None = None) -> Rollout:
-    """Follow ``argmax_a Q(s, a)`` over the available actions, ties to the lowest action."""
+def greedy_rollout(
+    mdp: TabularMDP,
+    q: FloatArray,
+    start: int | None = None,
+    *,
+    horizon: int | None = None,
+    goal: NDArray[np.bool_] | None = None,
+    stop_on_loop: bool = False,
+) -> Rollout:
+    """Follow ``argmax_a Q(s, a)`` over the available actions, ties to the lowest action,
+    until a goal (``goal``: a mask, default the env's goals), a dead end or ``horizon`` steps
+    (default the env's). With ``stop_on_loop`` it also stops on revisiting a state: a fixed
+    greedy policy that does so never leaves the loop."""
     s = mdp.start if start is None else start
-    states, actions = [s], []
-    for _ in range(mdp.horizon):
-        if mdp.is_goal(s):
+    if goal is None:
+        goal = np.zeros(mdp.n_states, dtype=bool)
+        goal[mdp.goals] = True
+    states, actions, seen = [s], [], {s}
+    for _ in range(mdp.horizon if horizon is None else horizon):
+        if goal[s]:
             break
         valid = mdp.next_state[s] >= 0
         if not valid.any():
@@ -36,7 +51,10 @@ def greedy_rollout(mdp: TabularMDP, q: FloatArray, start: int | None = None) -> 
         s = int(mdp.next_state[s, a])
         states.append(s)
         actions.append(a)
-    return Rollout(states, actions, mdp.is_goal(s))
+        if stop_on_loop and s in seen:
+            break
+        seen.add(s)
+    return Rollout(states, actions, bool(goal[s]))
 
 
 def path_return(

@@ -5,11 +5,11 @@ from collections.abc import Callable
 from app.graph import Graph
 from app.solvers.baselines import gpi, scratch, transfer
 from app.solvers.common import NoPathError, Objective, Solution, SolverLimitError, SolverOptions
-from app.solvers import exact as _exact_module
-from app.solvers import nonzero_discount as _nonzero_module
 from app.solvers.exact import exact
+from app.solvers.exact import warm_up as _warm_up_exact
 from app.solvers.greedy_k import greedy_k
 from app.solvers.nonzero_discount import ex_nonzero_discount
+from app.solvers.nonzero_discount import warm_up as _warm_up_nonzero
 from app.solvers.zero_discount import ex_zero_discount
 
 Solver = Callable[[Graph, Objective, SolverOptions], Solution]
@@ -28,8 +28,8 @@ SOLVERS: dict[str, Solver] = {
 
 def warm_up() -> None:
     """Compile (or load from numba's cache) every solver's kernels."""
-    _exact_module.warm_up()
-    _nonzero_module.warm_up()
+    _warm_up_exact()
+    _warm_up_nonzero()
 
 
 __all__ = [

@@ -31,6 +31,7 @@ from numpy.typing import NDArray
 
 from app.graph import FloatArray, Graph, IntArray, _gather
 from app.rl.agents import ALGORITHMS, Algorithm, TabularConfig, train_tabular
+from app.rl.evaluate import greedy_rollout
 from app.rl.mdp import TabularMDP
 from app.solvers.common import (
     Objective,
@@ -326,28 +327,6 @@ def graph_mdp(graph: Graph, rc: FloatArray, goal: BoolArray, horizon: int) -> Ta
     )
 
 
-def _greedy_path(mdp: TabularMDP, q: FloatArray, goal: BoolArray, horizon: int
-                 ) -> tuple[list[int], list[int]]:
-    """States and actions of ``argmax_a Q`` over the available actions (ties to the lowest),
-    stopping at a goal, a dead end, the horizon, or a revisited state (a loop)."""
-    s = mdp.start
-    states, actions, seen = [s], [], {s}
-    for _ in range(horizon):
-        if goal[s]:
-            break
-        valid = mdp.next_state[s] >= 0
-        if not valid.any():
-            break
-        a = int(np.argmax(np.where(valid, q[s], -np.inf)))
-        s = int(mdp.next_state[s, a])
-        states.append(s)
-        actions.append(a)
-        if s in seen:
-            break
-        seen.add(s)
-    return states, actions
-
-
 def _edge_ids(graph: Graph, local_src: IntArray, actions: IntArray) -> IntArray:
     """The graph edge of each ``(local src, action)``, ``-1`` where the graph has none."""
     if graph.n_edges == 0 or len(local_src) == 0:
@@ -418,7 +397,8 @@ def scratch(graph: Graph, objective: Objective, options: SolverOptions | None = 
     at_goal = bool(goal[mdp.start])
     q = (np.zeros(mdp.next_state.shape) if at_goal else train_tabular(mdp, reward, config))
     t2 = time.perf_counter()
-    states_l, actions_l = _greedy_path(mdp, q, goal, h)
+    rollout = greedy_rollout(mdp, q, horizon=h, goal=goal, stop_on_loop=True)
+    states_l, actions_l = rollout.states, rollout.actions
     states, actions = np.asarray(states_l, dtype=np.int64), np.asarray(actions_l, dtype=np.int64)
     stats: dict[str, float | int | str | bool | None] = {
         "method": config.algorithm,
