@@ -373,7 +373,7 @@ def summarize(quality: list[Row], weighted: list[Row], by_m: list[Row], pruning:
     """The headline numbers as Markdown tables, beside the paper's."""
 
     def recall_table(rows: list[Row], key: str) -> list[str]:
-        groups = sorted({r[key] for r in rows}, key=str)
+        groups = sorted({r[key] for r in rows}, key=lambda g: (isinstance(g, str), g))
         solvers = list(dict.fromkeys(r["solver"] for r in rows))
         lines = ["| solver | " + " | ".join(f"{key} {g}" for g in groups) + " |",
                  "|---|" + "---|" * len(groups)]
@@ -393,6 +393,20 @@ def summarize(quality: list[Row], weighted: list[Row], by_m: list[Row], pruning:
     out = ["# qstore reproduce: summary", "",
            "## RQ1 recall against training from scratch (paper: 100% for its exact solvers)", ""]
     out += recall_table(quality, "W")
+    out += ["", "## RQ1 mean regret against the env's true optimum (the paper has none)", ""]
+    sizes = sorted({r["W"] for r in quality})
+    out += ["| solver | " + " | ".join(f"W {w}" for w in sizes) + " |",
+            "|---|" + "---|" * len(sizes)]
+    for s in dict.fromkeys(r["solver"] for r in quality):
+        cells = []
+        for w in sizes:
+            rs = [r["regret"] for r in quality
+                  if r["solver"] == s and r["W"] == w and r["regret"] is not None]
+            failed = sum(1 for r in quality
+                         if r["solver"] == s and r["W"] == w and r["regret"] is None)
+            cells.append((f"{statistics.fmean(rs):.2f}" if rs else "–")
+                         + (f" ({failed} failed)" if failed else ""))
+        out.append(f"| {s} | " + " | ".join(cells) + " |")
     out += ["", "## RQ2 recall with weights (paper: ExNonZeroDiscount 100%)", ""]
     out += recall_table(weighted, "weights")
     out += ["", "## RQ2 recall by number of terms m", ""]
@@ -414,7 +428,7 @@ def summarize(quality: list[Row], weighted: list[Row], by_m: list[Row], pruning:
                 out.append(f"- greedy-k, {moves} moves, k = {k}: mean return "
                            f"{statistics.fmean(r['return'] for r in rs):.1f}, mean time "
                            f"{1000 * statistics.fmean(r['solve_s'] for r in rs):.2f} ms")
-    out += ["", "## RQ4 graph against Q-tables (8×8)", "",
+    out += ["", f"## RQ4 graph against Q-tables ({memory[0]['W']}×{memory[0]['W']})", "",
             "| tasks | stored graph MB | l Q-tables MB | build graph ms |", "|---|---|---|---|"]
     for m in sorted({r["tasks"] for r in memory}):
         rs = [r for r in memory if r["tasks"] == m]
