@@ -33,4 +33,4 @@ serve: $(STAMP)
 	$(BIN)/qstore serve
 
 clean:
-	rm -rf $(VENV) demo-out qstore.db qstore.db-wal qstore.db-shm
+	rm -rf $(VENV) demo-out qstore.db qstore.db-wal qstore.db-shm qstore.db.migrate-lock

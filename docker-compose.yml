@@ -18,7 +18,8 @@ services:
     build: .
     environment:
       QSTORE_DATABASE_URL: postgresql+psycopg://qstore:qstore@postgres:5432/qstore
-    command: ["qstore", "serve", "--host", "0.0.0.0", "--port", "8000"]
+    # two API processes on one port; the schema is upgraded once, before they start
+    command: ["qstore", "serve", "--host", "0.0.0.0", "--port", "8000", "--workers", "2"]
     ports:
       - "8000:8000"
     depends_on:

@@ -1,4 +1,4 @@
-"""``qstore``: serve, train, compose, demo, reproduce, bench."""
+"""``qstore``: serve, train, compose, models, edges, demo, reproduce, bench."""
 
 from __future__ import annotations
 
@@ -6,7 +6,13 @@ import argparse
 import json
 import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING, Any, TypeVar
+
+if TYPE_CHECKING:
+    from app.client import Client
+
+T = TypeVar("T")
 
 DEFAULT_SERVER = "http://127.0.0.1:8000"
 
@@ -73,11 +79,14 @@ def _train(args: argparse.Namespace) -> None:
         mdp = _env_from(args)
     except ValueError as exc:  # a bad env setting, or a corpus that cannot be read
         raise SystemExit(f"qstore train: {exc}") from exc
+    if args.algorithm == "dqn":
+        _train_dqn(args, mdp)
+        return
     config = TabularConfig(
         algorithm=args.algorithm, alpha=args.alpha, gamma=args.gamma, episodes=args.episodes,
         seed=args.seed, epsilon_decay=args.epsilon_decay,
     )
-    with Client(args.server) as client:
+    with Client(args.server, token=args.token) as client:
         model = train_and_stream(
             client, mdp, args.task, config, StreamConfig(batch_edges=args.batch_edges),
             progress=not args.no_progress,
@@ -85,12 +94,48 @@ def _train(args: argparse.Namespace) -> None:
     print(json.dumps(model, indent=2))
 
 
-def _parse_term(text: str) -> dict[str, float]:
+def _train_dqn(args: argparse.Namespace, mdp: object) -> None:
+    """``qstore train --algorithm dqn``: a DQN (extra ``deep``) streamed as a model."""
+    from app.rl.mdp import TabularMDP
+
+    assert isinstance(mdp, TabularMDP)
+    if args.task not in mdp.rewards:
+        raise SystemExit(f"qstore train: env {mdp.name} has no task {args.task!r}; it has "
+                         f"{', '.join(mdp.tasks)}")
+    try:
+        from app.rl.dqn import DQNConfig
+    except ImportError as exc:
+        raise SystemExit("qstore train --algorithm dqn needs the extra 'deep': "
+                         "pip install -e \".[deep]\"") from exc
+    from app.client import Client
+    from app.worker import StreamConfig, train_dqn_and_stream
+
+    defaults = DQNConfig()
+    try:
+        config = DQNConfig(
+            total_timesteps=args.timesteps or defaults.total_timesteps, gamma=args.gamma,
+            learning_rate=args.learning_rate or defaults.learning_rate, seed=args.seed,
+            observation=args.observation,
+        )
+    except ValueError as exc:
+        raise SystemExit(f"qstore train: {exc}") from exc
+    with Client(args.server, token=args.token) as client:
+        model = train_dqn_and_stream(
+            client, mdp, args.task, config, StreamConfig(batch_edges=args.batch_edges),
+            progress=not args.no_progress, edges=args.dqn_edges, curve_dir=args.curve,
+        )
+    print(json.dumps(model, indent=2))
+
+
+def _parse_term(text: str) -> dict[str, float | int | str]:
+    """``--term``: ``MODEL_ID[:WEIGHT]`` or ``TASK@ALIAS[:WEIGHT]`` (``path@latest:2``)."""
     model, _, weight = text.partition(":")
     try:
-        return {"model": int(model), "weight": float(weight) if weight else 1.0}
+        ref: int | str = model if "@" in model else int(model)
+        return {"model": ref, "weight": float(weight) if weight else 1.0}
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected MODEL_ID[:WEIGHT], got {text!r}") from None
+        raise argparse.ArgumentTypeError(
+            f"expected MODEL_ID[:WEIGHT] or TASK@ALIAS[:WEIGHT], got {text!r}") from None
 
 
 def _compose(args: argparse.Namespace) -> None:
@@ -101,13 +146,81 @@ def _compose(args: argparse.Namespace) -> None:
     for name in ("start", "horizon"):
         if getattr(args, name) is not None:
             body[name] = getattr(args, name)
-    with Client(args.server) as client:
+    with Client(args.server, token=args.token) as client:
         try:
             result = client.compose(body)
         except ApiError as exc:
             print(json.dumps(exc.problem, indent=2), file=sys.stderr)
             raise SystemExit(1) from exc
     print(json.dumps(result, indent=2))
+
+
+def print_table(headers: Sequence[str], rows: Sequence[Sequence[object]]) -> None:
+    """Rows under their headers, each column as wide as its widest cell."""
+    cells = [[str(h) for h in headers]] + [["" if v is None else str(v) for v in r] for r in rows]
+    widths = [max(len(row[i]) for row in cells) for i in range(len(headers))]
+    for n, row in enumerate(cells):
+        print("  ".join(c.rjust(w) if n and _numeric(c) else c.ljust(w)
+                        for c, w in zip(row, widths, strict=True)).rstrip())
+        if n == 0:
+            print("  ".join("-" * w for w in widths))
+
+
+def _numeric(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+def _api_call(args: argparse.Namespace, call: Callable[[Client], T]) -> T:
+    """Run ``call(client)``; a problem from the server goes to stderr as JSON, exit 1."""
+    from app.client import ApiError, Client
+
+    with Client(args.server, token=args.token) as client:
+        try:
+            return call(client)
+        except ApiError as exc:
+            print(json.dumps(exc.problem, indent=2), file=sys.stderr)
+            raise SystemExit(1) from exc
+
+
+def _models(args: argparse.Namespace) -> None:
+    from itertools import islice
+
+    def fetch(client: Client) -> list[dict[str, Any]]:
+        found = client.iter_models(env=args.env, task=args.task, status=args.status)
+        return list(islice(found, args.limit))
+
+    models = _api_call(args, fetch)
+    print_table(
+        ["id", "env", "task", "version", "status", "algorithm", "gamma", "edges", "aliases"],
+        [[m["id"], m["env"], m["task"], m["version"], m["status"], m["algorithm"], m["gamma"],
+          m["n_edges"], ",".join(m.get("aliases", []))] for m in models],
+    )
+
+
+def _edges(args: argparse.Namespace) -> None:
+    from itertools import islice
+
+    def fetch(client: Client) -> list[dict[str, Any]]:
+        found = client.iter_edges(args.model, src=args.src, dst=args.dst,
+                                  page_size=min(args.limit, 1000))
+        return list(islice(found, args.limit))
+
+    edges = _api_call(args, fetch)
+    print_table(["src", "action", "dst", "q", "reward", "visits"],
+                [[e["src"], e["action"], e["dst"], f"{e['q']:.6g}",
+                  None if e["reward"] is None else f"{e['reward']:.6g}", e["visits"]]
+                 for e in edges])
+
+
+def _token_arg(p: argparse.ArgumentParser, write: bool) -> None:
+    env_names = ["QSTORE_API_TOKEN"] if write else ["QSTORE_READ_TOKEN", "QSTORE_API_TOKEN"]
+    default = next((os.environ[n] for n in env_names if os.environ.get(n)), None)
+    p.add_argument("--token", default=default,
+                   help=f"bearer token for the server (default: {' or '.join(env_names)})")
 
 
 def _demo(args: argparse.Namespace) -> None:
@@ -131,7 +244,15 @@ def _demo(args: argparse.Namespace) -> None:
 def _reproduce(args: argparse.Namespace) -> None:
     from app.experiments.reproduce import run_reproduce
 
-    run_reproduce(args.out, quick=args.quick)
+    parts = [p.strip() for p in args.parts.split(",") if p.strip()]
+    try:
+        run_reproduce(args.out, quick=args.quick, parts=parts)
+    except ValueError as exc:
+        raise SystemExit(f"qstore reproduce: {exc}") from exc
+
+
+BENCHES = ("all", "compose", "graph", "ingest", "latency")
+"""What ``qstore bench`` runs (kept here so ``--help`` needs no heavy import)."""
 
 
 def _bench(args: argparse.Namespace) -> None:
@@ -189,8 +310,9 @@ def build_parser() -> argparse.ArgumentParser:
     _query_args(p)
     p.add_argument("--task", required=True,
                    help="grid: path, gold, hazard, step-cost; query: closeness, coverage")
-    p.add_argument("--algorithm", default="q-learning", choices=["q-learning", "sarsa"])
-    p.add_argument("--episodes", type=int, default=1000)
+    p.add_argument("--algorithm", default="q-learning", choices=["q-learning", "sarsa", "dqn"],
+                   help="dqn needs the extra 'deep' (stable-baselines3, torch)")
+    p.add_argument("--episodes", type=int, default=1000, help="tabular only")
     p.add_argument("--alpha", type=float, default=0.1)
     p.add_argument("--gamma", type=float, default=0.99)
     p.add_argument("--epsilon-decay", type=float, default=0.99,
@@ -198,18 +320,48 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--batch-edges", type=int, default=5000)
     p.add_argument("--no-progress", action="store_true")
+    d = p.add_argument_group("dqn (--algorithm dqn)")
+    d.add_argument("--timesteps", type=int, help="environment steps (default 10000)")
+    d.add_argument("--learning-rate", type=float, help="Adam's step size (default 1e-3)")
+    d.add_argument("--observation", default="onehot", choices=["onehot", "embedding"],
+                   help="one-hot states, or a vector per state (query: its TF-IDF embedding)")
+    d.add_argument("--dqn-edges", default="available", choices=["available", "visited"],
+                   help="export every available (s, a), or only those the replay buffer holds")
+    d.add_argument("--curve", metavar="DIR",
+                   help="write the learning curve there (CSV and PNG)")
+    _token_arg(p, write=True)
     p.set_defaults(func=_train)
 
     p = sub.add_parser("compose", help="ask a server for a composed policy")
     p.add_argument("--server", default=DEFAULT_SERVER)
     p.add_argument("--env", required=True)
     p.add_argument("--term", type=_parse_term, action="append", required=True,
-                   metavar="MODEL[:WEIGHT]")
+                   metavar="MODEL[:WEIGHT]", help="a model id or TASK@ALIAS (path@latest), "
+                   "with an optional weight (default 1)")
     p.add_argument("--solver", default="exact")
     p.add_argument("--gamma", type=float, default=1.0)
     p.add_argument("--start", type=int)
     p.add_argument("--horizon", type=int)
+    _token_arg(p, write=False)
     p.set_defaults(func=_compose)
+
+    p = sub.add_parser("models", help="list a server's models as a table")
+    p.add_argument("--server", default=DEFAULT_SERVER)
+    p.add_argument("--env")
+    p.add_argument("--task")
+    p.add_argument("--status", choices=["training", "ready"])
+    p.add_argument("--limit", type=int, default=1000, help="at most this many (default 1000)")
+    _token_arg(p, write=False)
+    p.set_defaults(func=_models)
+
+    p = sub.add_parser("edges", help="list a model's stored edges as a table")
+    p.add_argument("model", type=int, metavar="MODEL")
+    p.add_argument("--server", default=DEFAULT_SERVER)
+    p.add_argument("--src", type=int)
+    p.add_argument("--dst", type=int)
+    p.add_argument("--limit", type=int, default=100, help="at most this many (default 100)")
+    _token_arg(p, write=False)
+    p.set_defaults(func=_edges)
 
     p = sub.add_parser("demo", help="the whole loop on a fresh SQLite store")
     p.add_argument("--env", default="grid", choices=["grid", "query"],
@@ -228,10 +380,13 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("reproduce", help="the paper's experiments (CSV files and plots)")
     p.add_argument("--out", default="reproduce-out")
     p.add_argument("--quick", action="store_true", help="a small slice, in a few minutes")
+    p.add_argument("--parts", default="grid,query,dqn",
+                   help="comma-separated: grid (RQ1–RQ4), query (RQ1–RQ3), dqn (Figs. 7, 11; "
+                        "needs the extra 'deep', skipped without it)")
     p.set_defaults(func=_reproduce)
 
     p = sub.add_parser("bench", help="benchmarks (results as JSON and a table)")
-    p.add_argument("which", nargs="?", default="all", choices=["all", "compose", "graph", "ingest"])
+    p.add_argument("which", nargs="?", default="all", choices=BENCHES)
     p.add_argument("--out", default="bench/results")
     p.add_argument("--quick", action="store_true", help="small sizes, for a smoke run")
     p.set_defaults(func=_bench)

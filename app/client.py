@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Iterator
 from typing import Any
 
 import httpx
@@ -92,7 +93,16 @@ class Client:
         return int(result["accepted"])
 
     def seal(self, model_id: int) -> dict[str, Any]:
-        result: dict[str, Any] = self.request("POST", f"/models/{model_id}/seal")
+        """Seal a model; a retry whose first attempt did seal it finds it ready already."""
+        try:
+            result: dict[str, Any] = self.request("POST", f"/models/{model_id}/seal")
+        except ApiError as exc:
+            if exc.status != 409:
+                raise
+            model = self.get_model(model_id)
+            if model["status"] != "ready":
+                raise
+            return model
         return result
 
     def get_model(self, model_id: int) -> dict[str, Any]:
@@ -102,6 +112,49 @@ class Client:
     def compose(self, body: dict[str, Any]) -> dict[str, Any]:
         result: dict[str, Any] = self.request("POST", "/compose", json=body)
         return result
+
+    def iter_models(
+        self, *, env: str | None = None, task: str | None = None, status: str | None = None,
+        page_size: int = 500,
+    ) -> Iterator[dict[str, Any]]:
+        """Every model matching the filters, following the pages' cursors."""
+        params: dict[str, Any] = {k: v for k, v in
+                                  (("env", env), ("task", task), ("status", status)) if v}
+        yield from self._pages("/models", {**params, "limit": page_size})
+
+    def iter_edges(
+        self, model_id: int, *, src: int | None = None, dst: int | None = None,
+        page_size: int = 1000,
+    ) -> Iterator[dict[str, Any]]:
+        """A model's edges in ``(src, action)`` order, following the pages' cursors."""
+        params: dict[str, Any] = {k: v for k, v in (("src", src), ("dst", dst)) if v is not None}
+        yield from self._pages(f"/models/{model_id}/edges", {**params, "limit": page_size})
+
+    def _pages(self, url: str, params: dict[str, Any]) -> Iterator[dict[str, Any]]:
+        while True:
+            page = self.request("GET", url, params=params)
+            yield from page["items"]
+            if page["next_cursor"] is None:
+                return
+            params = {**params, "cursor": page["next_cursor"]}
+
+    def put_qtable(
+        self, model_id: int, body: bytes, content_type: str = "application/octet-stream",
+        seal: bool = False,
+    ) -> dict[str, Any]:
+        """Upload a Q-table (``.npy``/``.npz`` bytes, or JSON with ``application/json``)."""
+        result: dict[str, Any] = self.request(
+            "PUT", f"/models/{model_id}/qtable", content=body,
+            headers={"Content-Type": content_type}, params={"seal": "true"} if seal else None,
+        )
+        return result
+
+    def set_alias(self, model_id: int, alias: str) -> dict[str, Any]:
+        result: dict[str, Any] = self.request("PUT", f"/models/{model_id}/aliases/{alias}")
+        return result
+
+    def delete_model(self, model_id: int) -> None:
+        self.request("DELETE", f"/models/{model_id}")
 
 
 def wait_until_up(base_url: str, timeout: float = 30.0) -> None:

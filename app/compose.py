@@ -24,7 +24,15 @@ from app.schemas import (
     TermReturn,
     TransferSource,
 )
-from app.solvers import SOLVERS, NoPathError, Objective, SolverLimitError, SolverOptions
+from app.solvers import (
+    SOLVERS,
+    NoPathError,
+    Objective,
+    SolverLimitError,
+    SolverOptions,
+    dqn_note,
+)
+from app.store import catalog
 from app.store import repository as repo
 from app.store.subgraph import GraphCache, cache_key, load_graph
 from app.store.tables import Env
@@ -84,6 +92,45 @@ def _int_stat(stats: dict[str, Scalar], key: str) -> int | None:
     return None if value is None else round(value)
 
 
+def _check_limits(request: ComposeRequest, settings: Settings) -> None:
+    """The request's own caps (the horizon's needs the env, so it is checked later)."""
+    if len(request.terms) > settings.max_terms:
+        raise Invalid(f"{len(request.terms)} terms exceed this server's limit of "
+                      f"{settings.max_terms} terms a compose", limit="max_terms", field="terms")
+    if request.k is not None and request.k > settings.max_k:
+        raise Invalid(f"k = {request.k} exceeds this server's limit of {settings.max_k}",
+                      limit="max_k", field="k")
+    if request.max_candidates is not None and request.max_candidates > settings.max_candidates:
+        raise Invalid(f"max_candidates = {request.max_candidates} exceeds this server's limit "
+                      f"of {settings.max_candidates}", limit="max_candidates",
+                      field="max_candidates")
+
+
+def _split_ref(ref: str) -> tuple[str, str]:
+    task, _, alias = ref.partition("@")
+    return task, alias
+
+
+def _model_ids(session: Session, env: Env, request: ComposeRequest) -> list[int]:
+    """Each term's model id: as given, or its ``task@alias`` resolved within the env."""
+    refs = {t.model: _split_ref(t.model) for t in request.terms if isinstance(t.model, str)}
+    resolved = catalog.resolve_refs(session, env.id, list(refs.values())) if refs else {}
+    ids = []
+    for i, term in enumerate(request.terms):
+        if isinstance(term.model, int):
+            ids.append(term.model)
+            continue
+        task, alias = refs[term.model]
+        model_id = resolved.get((task, alias))
+        if model_id is None:
+            why = ("it has no ready version" if alias == catalog.LATEST
+                   else f"no model of task {task!r} has that alias")
+            raise Invalid(f"term {i}: no model {term.model!r} in env {env.name!r} ({why})",
+                          field=f"terms.{i}.model", term=i)
+        ids.append(model_id)
+    return ids
+
+
 def compose(
     session: Session, cache: GraphCache, request: ComposeRequest, settings: Settings
 ) -> ComposeResponse:
@@ -96,12 +143,14 @@ def compose(
         cache.envs[env.name] = env
     if not request.terms:
         raise Invalid("a compose needs at least one term", field="terms")
-    found = repo.get_model_refs(session, [t.model for t in request.terms])
+    _check_limits(request, settings)
+    ids = _model_ids(session, env, request)
+    found = repo.get_model_refs(session, ids)
     models = []
-    for term in request.terms:
-        model = found.get(term.model)
+    for model_id in ids:
+        model = found.get(model_id)
         if model is None:
-            raise NotFound(f"no model with id {term.model}", model=term.model)
+            raise NotFound(f"no model with id {model_id}", model=model_id)
         if model.env_id != env.id:
             raise Invalid(f"model {model.id} belongs to another env than {env.name!r}",
                           model=model.id)
@@ -145,6 +194,7 @@ def compose(
     options = SolverOptions(
         k=request.k,
         env=simulator(env) if request.solver in NEEDS_SIMULATOR else None,
+        deadline=time.monotonic() + settings.solver_timeout,
         **({} if request.max_candidates is None else {"max_candidates": request.max_candidates}),
     )
     try:
@@ -180,12 +230,14 @@ def compose(
         path=steps,
         return_=solution.ret,
         term_returns=[
-            TermReturn(model=m.id, task=m.task, weight=t.weight, return_=r)
+            TermReturn(model=m.id, task=m.task, weight=t.weight, return_=r,
+                       ref=t.model if isinstance(t.model, str) else None)
             for m, t, r in zip(models, request.terms, solution.term_returns, strict=True)
         ],
         reached_goal=solution.reached_goal,
         guarantee=solution.guarantee
-        + ("; rewards recovered from q by the Bellman residual" if any(gstats.recovered) else ""),
+        + ("; rewards recovered from q by the Bellman residual" if any(gstats.recovered) else "")
+        + dqn_note(graph, request.solver),
         stats=ComposeStats(
             states=graph.n_states,
             edges=graph.n_edges,

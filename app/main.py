@@ -8,7 +8,8 @@ from contextlib import asynccontextmanager
 from fastapi import FastAPI
 from starlette.concurrency import run_in_threadpool
 
-from app.api import compose, envs, health, models, problems
+from app.api import aliases, compose, docs, envs, health, models, problems
+from app.api.guard import Guard
 from app.config import Settings, get_settings
 from app.solvers import warm_up
 from app.store.db import make_engine, session_factory
@@ -35,6 +36,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.sessions = session_factory(app.state.engine)
     app.state.cache = GraphCache(settings.cache_max_edges)
     problems.install(app)
-    for module in (health, envs, models, compose):
+    for module in (health, envs, models, aliases, compose):
         app.include_router(module.router)
+    docs.install(app)
+    app.add_middleware(Guard, settings=settings)
     return app

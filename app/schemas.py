@@ -26,15 +26,48 @@ UtcDatetime = Annotated[datetime, AfterValidator(_as_utc)]
 """A timestamp in responses: always with its zone, UTC, on every database."""
 AlgorithmName = Literal["q-learning", "sarsa", "dqn", "external"]
 SolverName = Literal[
-    "exact", "ex-zero-discount", "ex-nonzero-discount", "greedy-k", "transfer", "gpi", "scratch"
+    "exact", "ex-zero-discount", "ex-nonzero-discount", "greedy-k", "dqn-greedy", "transfer",
+    "gpi", "scratch",
 ]
 """``solver`` in ``POST /compose``: the keys of :data:`app.solvers.SOLVERS`."""
 MAX_CANDIDATES = 10_000_000
 """The largest enumeration budget a compose may ask for."""
+ALIAS_PATTERN = r"^[A-Za-z0-9][\w.\-]*$"
+AliasName = Annotated[str, Field(min_length=1, max_length=200, pattern=ALIAS_PATTERN)]
+ModelRefText = Annotated[
+    str, Field(min_length=3, max_length=401, pattern=r"^[A-Za-z0-9][\w.\-]*@[A-Za-z0-9][\w.\-]*$")
+]
+"""A model named as ``task@alias`` (``path@latest``, ``gold@champion``) within an env."""
+
+
+def _examples(*examples: dict[str, Any]) -> ConfigDict:
+    return ConfigDict(json_schema_extra={"examples": list(examples)})
+
+
+GRID_PARAMS: dict[str, Any] = {"size": 8, "moves": 2, "hazard_seed": 0, "hazard_density": 0.2}
+ENV_EXAMPLE: dict[str, Any] = {
+    "id": 1, "name": "grid-8", "n_states": 64, "n_actions": 2,
+    "action_names": ["right", "down"], "start": 0, "goals": [63], "horizon": 100,
+    "kind": "grid", "params": GRID_PARAMS, "created_at": "2026-01-05T09:30:00Z",
+}
+MODEL_EXAMPLE: dict[str, Any] = {
+    "id": 1, "env": "grid-8", "task": "path", "algorithm": "q-learning", "gamma": 0.99,
+    "alpha": 0.1, "episodes": 1000, "seed": 0, "version": 1, "status": "ready",
+    "revision": 3, "n_edges": 112, "aliases": ["latest", "champion"],
+    "created_at": "2026-01-05T09:31:00Z", "sealed_at": "2026-01-05T09:31:04Z",
+}
+EDGE_EXAMPLE: dict[str, Any] = {"src": 0, "action": 1, "dst": 8, "q": 104.3, "reward": 1.0,
+                                "visits": 212}
 
 
 class EnvCreate(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={"examples": [
+            {k: v for k, v in ENV_EXAMPLE.items() if k not in ("id", "created_at")},
+            {"name": "chain-5", "n_states": 5, "n_actions": 2, "goals": [4], "horizon": 10},
+        ]},
+    )
 
     name: Name
     n_states: Annotated[int, Field(ge=1, le=MAX_INT64)]
@@ -63,7 +96,7 @@ class EnvCreate(BaseModel):
 
 
 class EnvOut(BaseModel):
-    model_config = ConfigDict(from_attributes=True)
+    model_config = ConfigDict(from_attributes=True, json_schema_extra={"examples": [ENV_EXAMPLE]})
 
     id: int
     name: str
@@ -79,7 +112,14 @@ class EnvOut(BaseModel):
 
 
 class ModelCreate(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={"examples": [
+            {"task": "path", "algorithm": "q-learning", "gamma": 0.99, "alpha": 0.1,
+             "episodes": 1000, "seed": 0},
+            {"task": "gold", "algorithm": "external", "gamma": 0.9},
+        ]},
+    )
 
     task: Name
     algorithm: AlgorithmName
@@ -90,6 +130,8 @@ class ModelCreate(BaseModel):
 
 
 class ModelOut(BaseModel):
+    model_config = _examples(MODEL_EXAMPLE)
+
     id: int
     env: str
     task: str
@@ -104,9 +146,157 @@ class ModelOut(BaseModel):
     n_edges: int
     created_at: UtcDatetime
     sealed_at: UtcDatetime | None
+    aliases: list[str] = Field(default_factory=list)
+    """Its aliases: ``latest`` if it is its task's newest ready version, and user-set ones."""
+
+
+class ModelPage(BaseModel):
+    """One page of ``GET /models``; pass ``next_cursor`` as ``cursor`` for the next."""
+
+    model_config = _examples({"items": [MODEL_EXAMPLE], "next_cursor": "eyJtIjoxfQ"})
+
+    items: list[ModelOut]
+    next_cursor: str | None
+    """``None`` on the last page."""
+
+
+class EdgeOut(BaseModel):
+    model_config = _examples(EDGE_EXAMPLE)
+
+    src: int
+    action: int
+    dst: int
+    q: float
+    reward: float | None
+    """``None``: not stored (a bare Q-table); the exact composer recovers it."""
+    visits: int
+
+
+class EdgePage(BaseModel):
+    """One page of ``GET /models/{id}/edges``, in ``(src, action)`` order."""
+
+    model_config = _examples({"model": 1, "items": [EDGE_EXAMPLE],
+                              "next_cursor": "eyJlIjpbMCwxXX0"})
+
+    model: int
+    items: list[EdgeOut]
+    next_cursor: str | None
+
+
+class AliasOut(BaseModel):
+    model_config = _examples({"env": "grid-8", "task": "gold", "alias": "champion",
+                              "model": 2, "version": 1, "status": "ready",
+                              "updated_at": "2026-01-05T10:00:00Z"})
+
+    env: str
+    task: str
+    alias: str
+    model: int
+    version: int
+    status: Literal["training", "ready"]
+    updated_at: UtcDatetime | None
+    """``None`` for ``latest``, which follows the newest ready version by itself."""
+
+
+class QTableJson(BaseModel):
+    """The JSON form of ``PUT /models/{id}/qtable`` (documentation: the route reads the body
+    itself, as JSON, ``.npy`` or ``.npz``)."""
+
+    model_config = _examples({"q": [[104.3, 102.9], [103.5, 101.0]],
+                              "next_state": [[1, 2], [-1, 3]], "reward": [[1.0, 1.0], [None, 1.0]]})
+
+    q: list[list[float]]
+    """``q[s][a]``, n_states × n_actions."""
+    next_state: list[list[int]] | None = None
+    """``next_state[s][a]``, ``-1`` where the action is not available; optional when the env
+    is built in."""
+    reward: list[list[float | None]] | None = None
+    """Optional; ``null`` entries are not known."""
+
+
+class SubgraphLabel(BaseModel):
+    """One model's ⟨task, action, q⟩ on an edge (the paper's triplet), with what it stored."""
+
+    model: int
+    task: str
+    version: int
+    action: int
+    action_name: str | None
+    q: float
+    reward: float | None
+    visits: int
+
+
+class SubgraphEdge(BaseModel):
+    src: int
+    dst: int
+    labels: list[SubgraphLabel]
+
+
+class SubgraphNode(BaseModel):
+    state: int
+    depth: int
+    """Fewest steps from ``start`` over any model's edges."""
+    goal: bool
+
+
+class SubgraphModel(BaseModel):
+    id: int
+    task: str
+    version: int
+    status: Literal["training", "ready"]
+
+
+class Subgraph(BaseModel):
+    """The union graph of an env's models reachable from ``start`` within ``depth`` steps,
+    every model's ⟨task, action, q⟩ on each edge (the paper's Fig. 2)."""
+
+    model_config = _examples({
+        "env": "grid-8", "start": 0, "depth": 1,
+        "models": [{"id": 1, "task": "path", "version": 1, "status": "ready"},
+                   {"id": 2, "task": "gold", "version": 1, "status": "ready"}],
+        "nodes": [{"state": 0, "depth": 0, "goal": False},
+                  {"state": 1, "depth": 1, "goal": False},
+                  {"state": 8, "depth": 1, "goal": False}],
+        "edges": [
+            {"src": 0, "dst": 1, "labels": [
+                {"model": 1, "task": "path", "version": 1, "action": 0, "action_name": "right",
+                 "q": 104.3, "reward": 1.0, "visits": 212},
+                {"model": 2, "task": "gold", "version": 1, "action": 0, "action_name": "right",
+                 "q": 96.2, "reward": 0.0, "visits": 190}]},
+            {"src": 0, "dst": 8, "labels": [
+                {"model": 1, "task": "path", "version": 1, "action": 1, "action_name": "down",
+                 "q": 104.3, "reward": 1.0, "visits": 201}]},
+        ],
+    })
+
+    env: str
+    start: int
+    depth: int
+    models: list[SubgraphModel]
+    nodes: list[SubgraphNode]
+    edges: list[SubgraphEdge]
+
+
+class Problem(BaseModel):
+    """An RFC 9457 problem: every error response. Extension members name what was wrong
+    (``field``, ``line``, ``index``, ``model``, ``term``, ``limit``, ``errors``)."""
+
+    model_config = ConfigDict(extra="allow", json_schema_extra={"examples": [{
+        "type": "about:blank", "title": "Unprocessable content", "status": 422,
+        "detail": "line 3: dst 12 is out of the env's range 0..9", "instance": "/models/1/edges",
+        "line": 3, "field": "dst"}]})
+
+    type: str
+    title: str
+    status: int
+    detail: str
+    instance: str | None = None
 
 
 class IngestResult(BaseModel):
+    model_config = _examples({"model": 1, "accepted": 5000})
+
     model: int
     accepted: int
     """Lines stored (a line repeating an edge counts each time)."""
@@ -115,7 +305,8 @@ class IngestResult(BaseModel):
 class Term(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
-    model: Annotated[int, Field(ge=1, le=MAX_INT32)]
+    model: Annotated[int, Field(ge=1, le=MAX_INT32)] | ModelRefText
+    """A model id, or ``task@alias`` within the compose's env (``path@latest``)."""
     weight: Finite = 1.0
 
 
@@ -123,8 +314,13 @@ class ComposeRequest(BaseModel):
     model_config = ConfigDict(
         extra="forbid",
         json_schema_extra={
-            "examples": [{"env": "grid-8", "terms": [{"model": 1, "weight": 1.0},
-                                                     {"model": 2, "weight": 1.0}]}]
+            "examples": [
+                {"env": "grid-8", "terms": [{"model": 1, "weight": 1.0},
+                                            {"model": 2, "weight": 1.0}]},
+                {"env": "grid-8", "terms": [{"model": "path@latest", "weight": 1.0},
+                                            {"model": "gold@champion", "weight": 2.0}],
+                 "solver": "greedy-k", "k": 2},
+            ]
         },
     )
 
@@ -162,6 +358,8 @@ class TermReturn(BaseModel):
     task: str
     weight: float
     return_: float = Field(alias="return")
+    ref: str | None = None
+    """The ``task@alias`` the request named the model by, if it did."""
 
 
 class ComposeStats(BaseModel):
@@ -206,8 +404,32 @@ class TransferSource(BaseModel):
     """Its index in the request's ``terms``."""
 
 
+COMPOSE_RESPONSE_EXAMPLE: dict[str, Any] = {
+    "env": "chain-5", "solver": "exact", "start": 0, "gamma": 1.0, "horizon": 10,
+    "path": [
+        {"state": 0, "action": 1, "action_name": None, "next_state": 2, "reward": 3.0},
+        {"state": 2, "action": 0, "action_name": None, "next_state": 4, "reward": 2.0},
+    ],
+    "return": 5.0,
+    "term_returns": [
+        {"model": 1, "task": "path", "weight": 1.0, "return": 2.0, "ref": None},
+        {"model": 2, "task": "gold", "weight": 1.0, "return": 3.0, "ref": "gold@champion"},
+    ],
+    "reached_goal": True,
+    "guarantee": "optimal over the stored graph (dynamic programming on a DAG)",
+    "stats": {
+        "states": 5, "edges": 6, "edges_per_term": [6, 6], "left_out": 0, "conflicts": 0,
+        "unreachable": 0, "rewards_recovered": [False, False], "max_residual": [None, None],
+        "is_dag": True, "method": "dag", "iterations": 1, "cache_hit": False, "load_ms": 0.8,
+        "solve_ms": 0.05, "total_ms": 1.9, "solver_stats": {"method": "dag"},
+    },
+    "source": None,
+}
+
+
 class ComposeResponse(BaseModel):
-    model_config = ConfigDict(populate_by_name=True)
+    model_config = ConfigDict(populate_by_name=True,
+                              json_schema_extra={"examples": [COMPOSE_RESPONSE_EXAMPLE]})
 
     env: str
     solver: str
@@ -225,5 +447,7 @@ class ComposeResponse(BaseModel):
 
 
 class Health(BaseModel):
+    model_config = _examples({"status": "ok", "database": "sqlite"})
+
     status: Literal["ok"]
     database: str

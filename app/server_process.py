@@ -22,12 +22,14 @@ def free_port() -> int:
 @contextmanager
 def running_server(
     database_url: str, port: int | None = None, env: dict[str, str] | None = None,
-    quiet: bool = True,
+    quiet: bool = True, workers: int = 1,
 ) -> Iterator[str]:
-    """Start a server on ``database_url``; yields its base URL, stops it on exit."""
+    """Start a server on ``database_url`` (``workers`` processes); yields its base URL, stops
+    it on exit."""
     port = port or free_port()
     cmd = [sys.executable, "-m", "app.cli", "serve", "--database-url", database_url,
-           "--host", "127.0.0.1", "--port", str(port), "--log-level", "warning"]
+           "--host", "127.0.0.1", "--port", str(port), "--log-level", "warning",
+           "--workers", str(workers)]
     out = subprocess.DEVNULL if quiet else None
     proc = subprocess.Popen(cmd, env={**os.environ, **(env or {})}, stdout=out, stderr=out)
     url = f"http://127.0.0.1:{port}"

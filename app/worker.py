@@ -1,17 +1,27 @@
-"""A training worker: train one task on a built-in env, streaming its edges while it learns."""
+"""A training worker: train one task on a built-in env, streaming its edges while it learns.
+
+Tabular agents (:func:`train_and_stream`) send the edges each episode updated; a DQN
+(:func:`train_dqn_and_stream`, extra ``deep``) sends a snapshot of every edge of the network
+every ``StreamConfig.every_steps`` steps and at the end (absolute values, so each snapshot
+simply overwrites the last).
+"""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from tqdm import tqdm
 
 from app.client import Client
 from app.rl.agents import TabularConfig, train_tabular
 from app.rl.mdp import FloatArray, TabularMDP
-from app.rl.recorder import EdgeRecorder
+from app.rl.recorder import EdgeBatch, EdgeRecorder
 from app.schemas import EnvCreate, ModelCreate
+
+if TYPE_CHECKING:
+    from app.rl.dqn import DQNConfig, DQNResult, EdgeSet
 
 
 @dataclass(frozen=True)
@@ -22,6 +32,8 @@ class StreamConfig:
     """Send as soon as this many edges changed..."""
     every_episodes: int = 100
     """...or after this many episodes, whichever comes first."""
+    every_steps: int = 5_000
+    """DQN: send a snapshot of every edge after this many environment steps."""
 
 
 def env_create(mdp: TabularMDP) -> EnvCreate:
@@ -74,4 +86,59 @@ def train_and_stream(
     q = train_tabular(mdp, mdp.rewards[task], config, recorder, on_episode)
     flush(q)
     bar.close()
+    return client.seal(model_id)
+
+
+def _post_batches(client: Client, model_id: int, batch: EdgeBatch, size: int) -> int:
+    sent = 0
+    for lo in range(0, len(batch), max(size, 1)):
+        part = EdgeBatch(batch.src[lo:lo + size], batch.action[lo:lo + size],
+                         batch.dst[lo:lo + size], batch.q[lo:lo + size],
+                         batch.reward[lo:lo + size], batch.visits[lo:lo + size])
+        sent += client.post_edges(model_id, part.to_ndjson())
+    return sent
+
+
+def train_dqn_and_stream(
+    client: Client,
+    mdp: TabularMDP,
+    task: str,
+    config: DQNConfig,
+    stream: StreamConfig | None = None,
+    progress: bool = True,
+    position: int = 0,
+    edges: EdgeSet = "available",
+    curve_dir: str | Path | None = None,
+) -> dict[str, Any]:
+    """Register the env (if new) and a model with ``algorithm: "dqn"``, train a DQN
+    (:mod:`app.rl.dqn`), stream its edges, seal; returns the sealed model (its ``alpha`` is
+    the network's learning rate, ``episodes`` unset: training is counted in steps). With
+    ``curve_dir`` the learning curve is written there as ``dqn-<env>-<task>.csv`` and
+    ``.png``."""
+    from app.rl.dqn import dqn_edges, rollout_return, train_dqn, write_curve
+
+    stream = stream or StreamConfig()
+    if task not in mdp.rewards:
+        raise ValueError(f"env {mdp.name} has no task {task!r}; it has {', '.join(mdp.tasks)}")
+    client.ensure_env(env_create(mdp))
+    model = client.create_model(
+        mdp.name,
+        ModelCreate(task=task, algorithm="dqn", gamma=config.gamma,
+                    alpha=config.learning_rate if config.learning_rate <= 1.0 else None,
+                    seed=config.seed),
+    )
+    model_id = int(model["id"])
+
+    def snapshot(result: DQNResult) -> None:
+        _post_batches(client, model_id, dqn_edges(result, edges), stream.batch_edges)
+
+    result = train_dqn(mdp, task, config, progress=progress, position=position,
+                       desc=f"{task} dqn (model {model_id})", on_progress=snapshot,
+                       progress_every=stream.every_steps)
+    snapshot(result)
+    if curve_dir is not None:
+        rollout = result.rollout()
+        write_curve(result.curve, curve_dir, f"dqn-{mdp.name}-{task}",
+                    title=f"DQN on {mdp.name}, task {task} (model {model_id})",
+                    references={"final greedy": rollout_return(mdp, rollout, mdp.rewards[task])})
     return client.seal(model_id)

@@ -19,7 +19,14 @@ import pytest
 
 from app.client import Client
 from app.server_process import running_server
-from tests.databases import KINDS, Databases, in_ci, postgres_problem, skip_reason
+from tests.databases import (
+    KINDS,
+    Databases,
+    drop_stale_postgres_databases,
+    in_ci,
+    postgres_problem,
+    skip_reason,
+)
 from tests.helpers import Server, unique_name
 
 
@@ -44,8 +51,10 @@ def databases(
 ) -> Iterator[Databases]:
     """Fresh, empty databases of one kind (SQLite files, or PostgreSQL databases)."""
     kind: str = request.param
-    if kind == "postgresql" and postgres_problem() is not None:
-        pytest.skip(skip_reason())
+    if kind == "postgresql":
+        if postgres_problem() is not None:
+            pytest.skip(skip_reason())
+        drop_stale_postgres_databases()
     factory = Databases(kind, tmp_path_factory.mktemp(f"db-{kind}"))
     yield factory
     factory.close()

@@ -84,6 +84,33 @@ def drop_postgres_database(url: str) -> None:
             sql.Identifier(name)))
 
 
+STALE_HOURS = 2
+
+
+def drop_stale_postgres_databases(prefix: str = "qstore_test") -> list[str]:
+    """Drop test databases that a killed session left behind: named ``<prefix>_…``, made
+    over ``STALE_HOURS`` ago, with no connection. Needs the right to read the data
+    directory's file dates (a superuser); otherwise drops nothing."""
+    import psycopg
+    from psycopg import sql
+
+    with psycopg.connect(libpq_url(postgres_admin_url()), autocommit=True) as pg:
+        try:
+            rows = pg.execute(
+                "SELECT d.datname FROM pg_database d WHERE d.datname LIKE %s"
+                " AND NOT EXISTS (SELECT 1 FROM pg_stat_activity a WHERE a.datid = d.oid)"
+                " AND (pg_stat_file('base/' || d.oid || '/PG_VERSION')).modification"
+                "     < now() - make_interval(hours => %s)",
+                (f"{prefix}\\_%", STALE_HOURS),
+            ).fetchall()
+        except psycopg.Error:
+            return []
+        for (name,) in rows:
+            pg.execute(sql.SQL("DROP DATABASE IF EXISTS {} WITH (FORCE)").format(
+                sql.Identifier(name)))
+    return [name for (name,) in rows]
+
+
 @dataclass
 class Databases:
     """Makes fresh databases of one kind; drops (PostgreSQL) what it made on ``close``."""

@@ -1,20 +1,39 @@
 from __future__ import annotations
 
+from collections.abc import AsyncIterator
 from typing import Annotated, Literal
 
-from fastapi import APIRouter, Path, Request, Response, status
+from fastapi import APIRouter, Path, Query, Request, Response, status
+from sqlalchemy.orm import Session, sessionmaker
+from starlette.concurrency import run_in_threadpool
 
+from app.api import cursors
 from app.api.deps import CacheDep, EngineDep, SessionDep, SettingsDep, WriteSessionDep
+from app.api.docs import problems
 from app.api.envs import require_env
-from app.errors import Conflict, NotFound, QstoreError
-from app.schemas import MAX_INT32, IngestResult, ModelCreate, ModelOut
+from app.compose import simulator
+from app.errors import Conflict, Invalid, NotFound, QstoreError, TooLarge
+from app.schemas import (
+    MAX_INT32,
+    MAX_INT64,
+    EdgeOut,
+    EdgePage,
+    IngestResult,
+    ModelCreate,
+    ModelOut,
+    ModelPage,
+    QTableJson,
+)
+from app.store import catalog
 from app.store import repository as repo
 from app.store.ingest import ingest
+from app.store.qtable import MEDIA_TYPES, parse_table, store_table
 from app.store.tables import Env, Model
 
 router = APIRouter(tags=["models"])
 NDJSON = "application/x-ndjson"
 ModelId = Annotated[int, Path(ge=1, le=MAX_INT32)]
+StateQuery = Annotated[int | None, Query(ge=0, le=MAX_INT64)]
 
 
 class UnsupportedMediaType(QstoreError):
@@ -22,24 +41,41 @@ class UnsupportedMediaType(QstoreError):
     title = "Unsupported media type"
 
 
-def model_out(model: Model, env: Env, n_edges: int) -> ModelOut:
+def model_out(model: Model, env: Env, n_edges: int, aliases: list[str] | None = None) -> ModelOut:
     return ModelOut(
         id=model.id, env=env.name, task=model.task, algorithm=model.algorithm,
         gamma=model.gamma, alpha=model.alpha, episodes=model.episodes, seed=model.seed,
         version=model.version, status=model.status,
         revision=model.revision, n_edges=n_edges, created_at=model.created_at,
-        sealed_at=model.sealed_at,
+        sealed_at=model.sealed_at, aliases=aliases or [],
     )
 
 
-def _require_model(session: SessionDep, model_id: int) -> tuple[Model, Env]:
+def full_model_out(session: Session, model: Model, env: Env) -> ModelOut:
+    """The model as ``GET /models/{id}`` shows it: with its edge count and aliases."""
+    return model_out(model, env, repo.count_edges(session, [model.id])[model.id],
+                     catalog.aliases_of(session, [model.id])[model.id])
+
+
+def _require_model(session: Session, model_id: int) -> tuple[Model, Env]:
     found = repo.get_model(session, model_id)
     if found is None:
         raise NotFound(f"no model with id {model_id}", model=model_id)
     return found
 
 
-@router.post("/envs/{name}/models", status_code=status.HTTP_201_CREATED)
+def _page_limit(limit: int, settings: SettingsDep) -> None:
+    if limit > settings.max_page_size:
+        raise Invalid(f"limit {limit} exceeds this server's page size limit of "
+                      f"{settings.max_page_size}", limit="max_page_size", field="limit")
+
+
+def _media(request: Request) -> str:
+    return request.headers.get("content-type", "").split(";")[0].strip().lower()
+
+
+@router.post("/envs/{name}/models", status_code=status.HTTP_201_CREATED,
+             responses=problems(404, 422))
 def create_model(
     name: str, body: ModelCreate, session: WriteSessionDep, response: Response
 ) -> ModelOut:
@@ -51,33 +87,116 @@ def create_model(
     return model_out(model, env, 0)
 
 
+async def _capped_lines(chunks: AsyncIterator[bytes], max_lines: int) -> AsyncIterator[bytes]:
+    """The body's chunks, refusing it (413, nothing stored) past ``max_lines`` lines."""
+    lines, open_line = 0, False
+    async for chunk in chunks:
+        lines += chunk.count(b"\n")
+        if chunk:
+            open_line = not chunk.endswith(b"\n")
+        if lines + open_line > max_lines:
+            raise TooLarge(f"the body has more than {max_lines} lines, this server's limit of "
+                           "edges a request: split it (nothing was stored)",
+                           limit="max_edges_per_request")
+        yield chunk
+
+
 @router.post(
     "/models/{model_id}/edges",
     openapi_extra={
         "requestBody": {
             "required": True,
             "content": {NDJSON: {"schema": {"type": "string"}, "example":
-                '{"src": 0, "action": 1, "dst": 8, "q": 1.9, "reward": 1.0, "visits": 3}\n'}},
+                '{"src": 0, "action": 1, "dst": 8, "q": 1.9, "reward": 1.0, "visits": 3}\n'
+                '{"src": 8, "action": 0, "dst": 9, "q": 0.9}\n'}},
         }
     },
+    responses=problems(400, 404, 408, 409, 413, 415, 422, 503),
 )
 async def post_edges(
     model_id: ModelId, request: Request, engine: EngineDep, cache: CacheDep,
     settings: SettingsDep,
 ) -> IngestResult:
     """Stream edges in, one JSON object a line; all or nothing, idempotent."""
-    media = request.headers.get("content-type", "").split(";")[0].strip().lower()
+    media = _media(request)
     if media != NDJSON:
         raise UnsupportedMediaType(f"send edges as {NDJSON}, one edge a line; got {media!r}")
     accepted = await ingest(
-        engine, model_id, request.stream(), settings.ingest_batch_lines,
-        settings.ingest_idle_timeout,
+        engine, model_id, _capped_lines(request.stream(), settings.max_edges_per_request),
+        settings.ingest_batch_lines, settings.ingest_idle_timeout,
     )
     cache.evict_model(model_id)
     return IngestResult(model=model_id, accepted=accepted)
 
 
-@router.post("/models/{model_id}/seal")
+def _upload(
+    sessions: sessionmaker[Session], engine: EngineDep, model_id: int, body: bytes,
+    media: str, max_edges: int, seal: bool,
+) -> ModelOut:
+    with sessions() as session:
+        model, env = _require_model(session, model_id)
+        if model.status != "training":
+            raise Conflict(f"model {model_id} is sealed ({model.status}): its edges are final",
+                           model=model_id)
+        mdp = simulator(env)
+        table = parse_table(body, media, int(env.n_states), int(env.n_actions),
+                            None if mdp is None else mdp.next_state, max_edges)
+    store_table(engine, model_id, table, seal)
+    with sessions() as session:
+        model, env = _require_model(session, model_id)
+        return full_model_out(session, model, env)
+
+
+@router.put(
+    "/models/{model_id}/qtable",
+    openapi_extra={
+        "requestBody": {
+            "required": True,
+            "content": {
+                "application/json": {
+                    "schema": {"$ref": "#/components/schemas/QTableJson"},
+                    "example": QTableJson.model_config["json_schema_extra"]["examples"][0],  # type: ignore[index]
+                },
+                "application/octet-stream": {
+                    "schema": {"type": "string", "format": "binary"},
+                    "example": "<the bytes of numpy.save(f, q) or numpy.savez(f, q=q, "
+                               "next_state=next_state, reward=reward)>",
+                },
+                "application/x-npy": {"schema": {"type": "string", "format": "binary"},
+                                      "example": "<the bytes of numpy.save(f, q)>"},
+                "application/x-npz": {"schema": {"type": "string", "format": "binary"},
+                                      "example": "<the bytes of numpy.savez(f, q=q, "
+                                                 "next_state=next_state)>"},
+            },
+        }
+    },
+    responses=problems(404, 409, 413, 415, 422, 503),
+)
+async def put_qtable(
+    model_id: ModelId, request: Request, engine: EngineDep, cache: CacheDep,
+    settings: SettingsDep, seal: bool = False,
+) -> ModelOut:
+    """Upload a dense Q-table ``q[s][a]`` as the model's edges, replacing any it had.
+
+    ``.npy`` (``q``; the env must be built in), ``.npz`` (``q``, ``next_state``, optional
+    ``reward``) or JSON ``{"q", "next_state", "reward"?}``. ``next_state[s][a] = -1``: not
+    available (skipped). Without rewards the edges store none and the exact composer recovers
+    them from the Bellman residual at the model's γ. All or nothing; ``seal=true`` seals the
+    model in the same transaction.
+    """
+    media = _media(request)
+    if media not in MEDIA_TYPES:
+        raise UnsupportedMediaType(
+            f"send the table as {', '.join(MEDIA_TYPES)}; got {media!r}")
+    body = await request.body()
+    sessions: sessionmaker[Session] = request.app.state.sessions
+    out = await run_in_threadpool(_upload, sessions, engine, model_id, body, media,
+                                  settings.max_edges_per_request, seal)
+    cache.evict_model(model_id)
+    return out
+
+
+@router.post("/models/{model_id}/seal", responses=problems(404, 409))
 def seal(model_id: ModelId, session: WriteSessionDep, cache: CacheDep) -> ModelOut:
     """Mark a model ``ready``: it takes no more edges and can be composed."""
     model, env = _require_model(session, model_id)
@@ -86,22 +205,74 @@ def seal(model_id: ModelId, session: WriteSessionDep, cache: CacheDep) -> ModelO
     repo.seal_model(session, model)
     session.commit()
     cache.evict_model(model_id)
-    return model_out(model, env, repo.count_edges(session, [model_id])[model_id])
+    return full_model_out(session, model, env)
 
 
-@router.get("/models")
+@router.get("/models", responses=problems(422))
 def list_models(
     session: SessionDep,
+    settings: SettingsDep,
     env: str | None = None,
     task: str | None = None,
     status: Literal["training", "ready"] | None = None,
-) -> list[ModelOut]:
-    rows = repo.list_models(session, env=env, task=task, status=status)
-    counts = repo.count_edges(session, [m.id for m, _ in rows]) if rows else {}
-    return [model_out(m, e, counts[m.id]) for m, e in rows]
+    limit: Annotated[int, Query(ge=1)] = 100,
+    cursor: Annotated[str | None, Query(max_length=200)] = None,
+) -> ModelPage:
+    """Models by id, filtered; a page at a time (pass ``next_cursor`` back as ``cursor``)."""
+    _page_limit(limit, settings)
+    after = None if cursor is None else cursors.decode(cursor, "m", 1)[0]
+    rows = catalog.page_models(session, env=env, task=task, status=status, after=after,
+                               limit=limit + 1)
+    more = len(rows) > limit
+    rows = rows[:limit]
+    ids = [m.id for m, _ in rows]
+    counts = repo.count_edges(session, ids) if ids else {}
+    aliases = catalog.aliases_of(session, ids) if ids else {}
+    items = [model_out(m, e, counts[m.id], aliases[m.id]) for m, e in rows]
+    return ModelPage(items=items,
+                     next_cursor=cursors.encode("m", [ids[-1]]) if more else None)
 
 
-@router.get("/models/{model_id}")
+@router.get("/models/{model_id}", responses=problems(404, 422))
 def get_model(model_id: ModelId, session: SessionDep) -> ModelOut:
     model, env = _require_model(session, model_id)
-    return model_out(model, env, repo.count_edges(session, [model_id])[model_id])
+    return full_model_out(session, model, env)
+
+
+@router.delete("/models/{model_id}", status_code=status.HTTP_204_NO_CONTENT,
+               responses=problems(404, 422, 503))
+def delete_model(model_id: ModelId, session: WriteSessionDep, cache: CacheDep) -> Response:
+    """Remove a model with its edges and aliases (sealed or not). Its id is never reused."""
+    if repo.get_model(session, model_id, lock=True) is None:
+        raise NotFound(f"no model with id {model_id}", model=model_id)
+    catalog.delete_model(session, model_id)
+    session.commit()
+    cache.evict_model(model_id)
+    return Response(status_code=status.HTTP_204_NO_CONTENT)
+
+
+@router.get("/models/{model_id}/edges", responses=problems(404, 422))
+def list_edges(
+    model_id: ModelId,
+    session: SessionDep,
+    settings: SettingsDep,
+    src: StateQuery = None,
+    dst: StateQuery = None,
+    limit: Annotated[int, Query(ge=1)] = 1000,
+    cursor: Annotated[str | None, Query(max_length=200)] = None,
+) -> EdgePage:
+    """A model's edges in ``(src, action)`` order, filtered by ``src`` and/or ``dst``; a page
+    at a time."""
+    _page_limit(limit, settings)
+    _require_model(session, model_id)
+    after = None if cursor is None else cursors.decode(cursor, "e", 2)
+    rows = catalog.page_edges(session, model_id, src=src, dst=dst,
+                              after=None if after is None else (after[0], after[1]),
+                              limit=limit + 1)
+    more = len(rows) > limit
+    items = [EdgeOut(src=s, action=a, dst=d, q=q, reward=r, visits=v)
+             for s, a, d, q, r, v in rows[:limit]]
+    last = items[-1] if more else None
+    return EdgePage(model=model_id, items=items,
+                    next_cursor=None if last is None else cursors.encode("e", [last.src,
+                                                                              last.action]))

@@ -8,7 +8,7 @@ from typing import Any
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
-from sqlalchemy.exc import OperationalError
+from sqlalchemy.exc import DataError, OperationalError
 from starlette.exceptions import HTTPException
 from starlette.requests import ClientDisconnect
 
@@ -28,6 +28,17 @@ def problem(request: Request, status: int, title: str, detail: str, **extra: Any
 def _location(loc: tuple[Any, ...]) -> str:
     parts = [str(p) for p in loc if p not in ("body", "query", "path")]
     return ".".join(parts) or "body"
+
+
+_RETRYABLE_SQLSTATES = frozenset({"40001", "40P01", "57P01", "08006", "08003", "08000"})
+"""PostgreSQL's serialization failure, deadlock, admin shutdown and lost connections."""
+
+
+def _transient(exc: OperationalError) -> bool:
+    """An error after which nothing was written and the same request may be sent again."""
+    if exc.connection_invalidated or "database is locked" in str(exc.orig):
+        return True
+    return getattr(exc.orig, "sqlstate", None) in _RETRYABLE_SQLSTATES
 
 
 def install(app: FastAPI) -> None:
@@ -60,13 +71,23 @@ def install(app: FastAPI) -> None:
         log.info("client went away during %s: nothing stored", request.url.path)
         return problem(request, 400, "Client disconnected", "the request body ended early")
 
+    @app.exception_handler(DataError)
+    async def _data(request: Request, exc: DataError) -> JSONResponse:
+        # A value the database refuses to take or compare: PostgreSQL text with a NUL
+        # character, a number out of a column's range. Nothing was written.
+        log.info("database refused a value on %s: %s", request.url.path, exc.orig)
+        return problem(request, 422, "Unprocessable content",
+                       "a value in the request cannot be used by the database (text with a "
+                       "NUL character, or a number out of range)")
+
     @app.exception_handler(OperationalError)
     async def _database(request: Request, exc: OperationalError) -> JSONResponse:
-        if "database is locked" in str(exc.orig):
-            # SQLite's busy timeout ran out behind another writer: nothing was written, and
-            # the same request can simply be sent again.
+        if _transient(exc):
+            # SQLite's busy timeout ran out behind another writer, PostgreSQL chose this
+            # transaction as a deadlock victim or lost its connection: nothing was written,
+            # and the same request can simply be sent again.
             response = problem(request, 503, "Service unavailable",
-                               "the store is busy with other writes; retry shortly")
+                               "the store is busy or briefly unreachable; retry shortly")
             response.headers["Retry-After"] = "1"
             return response
         log.exception("database error on %s", request.url.path)

@@ -250,19 +250,46 @@ def _table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+BENCHES = ("all", "compose", "graph", "ingest", "latency")
+"""The same names as ``app.cli.BENCHES`` (a test keeps them equal)."""
+"""What ``run_bench`` runs; ``graph`` and ``ingest`` include PostgreSQL when it is reachable
+(``QSTORE_BENCH_POSTGRES_URL``), ``latency`` runs on both databases."""
+
+
 def run_bench(which: str, out_dir: str = "bench/results", quick: bool = False) -> None:
+    from app.experiments import bench_latency, bench_postgres
+
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     results: dict[str, list[dict[str, Any]]] = {}
+    postgres_problem = bench_postgres.unreachable()
+    if postgres_problem is not None and which in ("all", "graph", "ingest"):
+        print(f"{postgres_problem}: the PostgreSQL benchmarks are skipped", flush=True)
     if which in ("all", "compose"):
         print("compose vs training from scratch ...", flush=True)
         results["compose"] = bench_compose([4, 8] if quick else [4, 8, 16, 32])
     if which in ("all", "graph"):
         print("graph load and solve at 10^6 edges per model ...", flush=True)
         results["graph"] = [bench_graph(60 if quick else 707)]
+        if postgres_problem is None:
+            print("graph load from PostgreSQL vs raw psycopg fetch ...", flush=True)
+            results["graph_postgres"] = [bench_postgres.bench_graph_postgres(
+                60 if quick else 707)]
     if which in ("all", "ingest"):
         print("ingest over HTTP vs raw executemany ...", flush=True)
         results["ingest"] = [bench_ingest(60 if quick else 400)]
+        print("8 concurrent workers into SQLite ...", flush=True)
+        results["ingest_sqlite_concurrent"] = [bench_postgres.bench_ingest_sqlite_concurrent(
+            60 if quick else 400)]
+        if postgres_problem is None:
+            print("ingest over HTTP into PostgreSQL vs raw psycopg COPY ...", flush=True)
+            results["ingest_postgres"] = [bench_postgres.bench_ingest_postgres(
+                60 if quick else 400, repeats=1 if quick else 3)]
+    if which in ("all", "latency"):
+        print("compose latency under load ...", flush=True)
+        results["latency"] = bench_latency.bench_latency(
+            sizes=(8, 40) if quick else (8, 317),
+            requests={8: 400, 40: 200} if quick else None)
     for name, rows in results.items():
         (out / f"{name}.json").write_text(json.dumps(rows, indent=2) + "\n")
         print(f"\n## {name}\n\n{_table(rows)}")

@@ -1,4 +1,6 @@
-"""``qstore reproduce``: the paper's experiments (§5) on Grid World, as CSV files and plots.
+"""``qstore reproduce``: the paper's experiments (§5) on Grid World, as CSV files and plots
+(Query Refinement: :mod:`app.experiments.reproduce_query`; DQN:
+:mod:`app.experiments.reproduce_dqn`; :func:`run_reproduce` runs all three).
 
 Every run trains the source models with the paper's hyperparameters (recording their edges as
 a worker would), builds the graph, runs every solver on it, and trains from scratch on the
@@ -318,10 +320,42 @@ def line_plot(path: Path, rows: list[Row], x: str, y: str, group: str, title: st
     plt.close(fig)
 
 
-def run_reproduce(out_dir: str, quick: bool = False) -> Path:
-    scale = QUICK if quick else FULL
+PARTS = ("grid", "query", "dqn")
+"""What ``qstore reproduce`` runs: Grid World (RQ1–RQ4, this module), Query Refinement
+(RQ1–RQ3, :mod:`app.experiments.reproduce_query`) and DQN (Figs. 7, 11,
+:mod:`app.experiments.reproduce_dqn`, only with the extra ``deep``)."""
+DQN_SKIPPED = ("DQN experiments skipped: stable-baselines3 is not installed "
+               "(pip install -e \".[deep]\")")
+
+
+def run_reproduce(out_dir: str, quick: bool = False, parts: Sequence[str] = PARTS) -> Path:
+    """Run ``parts`` into ``out_dir``: CSVs, PNGs and ``summary.md`` (also printed)."""
+    unknown = sorted(set(parts) - set(PARTS))
+    if unknown:
+        raise ValueError(f"unknown parts {', '.join(unknown)}; choose from {', '.join(PARTS)}")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    summary = run_grid(out, quick) if "grid" in parts else "# qstore reproduce: summary\n"
+    if "query" in parts:
+        from app.experiments.reproduce_query import run_query
+
+        summary += run_query(out, quick)
+    if "dqn" in parts:
+        from app.experiments import reproduce_dqn
+
+        if reproduce_dqn.available():
+            summary += reproduce_dqn.run_dqn(out, quick)
+        else:
+            print(DQN_SKIPPED)
+            summary += f"\n# Deep RL\n\n{DQN_SKIPPED}.\n"
+    (out / "summary.md").write_text(summary)
+    print(summary)
+    return out
+
+
+def run_grid(out: Path, quick: bool = False) -> str:
+    """Grid World's RQ1–RQ4 into ``out``; returns the summary's Markdown."""
+    scale = QUICK if quick else FULL
     n_cfg = len(_configs(scale))
     total = (len(scale.sizes) * n_cfg + 2 * n_cfg + len(scale.terms) * n_cfg
              + len(scale.sizes) * len(scale.gammas) * len(scale.seeds) + 2 * len(scale.seeds)
@@ -362,10 +396,7 @@ def run_reproduce(out_dir: str, quick: bool = False) -> Path:
               "RQ3 greedy-k: time against k (6×6)", "seconds")
     line_plot(out / "rq4_build_time.png", memory, "tasks", "build_graph_s", "W",
               "RQ4 time to build the graph, by number of tasks", "seconds")
-    summary = summarize(quality, weighted, by_m, pruning, greedy, memory)
-    (out / "summary.md").write_text(summary)
-    print(summary)
-    return out
+    return summarize(quality, weighted, by_m, pruning, greedy, memory)
 
 
 def summarize(quality: list[Row], weighted: list[Row], by_m: list[Row], pruning: list[Row],

@@ -5,6 +5,7 @@ from __future__ import annotations
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
@@ -12,8 +13,9 @@ from numpy.typing import NDArray
 from app.graph import Graph, ModelEdges, build_graph
 from app.rl.agents import TabularConfig, train_tabular
 from app.rl.mdp import FloatArray, TabularMDP
-from app.solvers.common import Objective, Solution
-from app.solvers.exact import exact
+
+if TYPE_CHECKING:
+    from app.solvers.common import Solution
 
 
 @dataclass(frozen=True)
@@ -100,6 +102,10 @@ def true_optimum(
     horizon: int | None = None,
 ) -> Solution:
     """The best path of the env itself (not of a stored graph): the yardstick for regret."""
+    # imported here: app.solvers (its baselines) imports this module
+    from app.solvers.common import Objective
+    from app.solvers.exact import exact
+
     tasks = list(weights)
     graph = full_graph(mdp, tasks)
     objective = Objective(

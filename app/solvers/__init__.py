@@ -4,7 +4,15 @@ from collections.abc import Callable
 
 from app.graph import Graph
 from app.solvers.baselines import gpi, scratch, transfer
-from app.solvers.common import NoPathError, Objective, Solution, SolverLimitError, SolverOptions
+from app.solvers.common import (
+    NoPathError,
+    Objective,
+    Solution,
+    SolverLimitError,
+    SolverOptions,
+    SolverTimeout,
+)
+from app.solvers.dqn_greedy import dqn_greedy, dqn_note
 from app.solvers.exact import exact
 from app.solvers.exact import warm_up as _warm_up_exact
 from app.solvers.greedy_k import greedy_k
@@ -19,6 +27,7 @@ SOLVERS: dict[str, Solver] = {
     "ex-zero-discount": ex_zero_discount,
     "ex-nonzero-discount": ex_nonzero_discount,
     "greedy-k": greedy_k,
+    "dqn-greedy": dqn_greedy,
     "transfer": transfer,
     "gpi": gpi,
     "scratch": scratch,
@@ -40,6 +49,9 @@ __all__ = [
     "Solver",
     "SolverLimitError",
     "SolverOptions",
+    "SolverTimeout",
+    "dqn_greedy",
+    "dqn_note",
     "ex_nonzero_discount",
     "ex_zero_discount",
     "exact",

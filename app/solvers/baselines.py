@@ -395,7 +395,14 @@ def scratch(graph: Graph, objective: Objective, options: SolverOptions | None = 
         )
     t1 = time.perf_counter()
     at_goal = bool(goal[mdp.start])
-    q = (np.zeros(mdp.next_state.shape) if at_goal else train_tabular(mdp, reward, config))
+    budget = options or SolverOptions()
+
+    def on_episode(episode: int, _total: float, _q: FloatArray) -> None:
+        budget.check_deadline("scratch", f"training, after {episode + 1} of "
+                                         f"{config.episodes} episodes")
+
+    q = (np.zeros(mdp.next_state.shape) if at_goal else train_tabular(
+        mdp, reward, config, on_episode=on_episode if budget.deadline is not None else None))
     t2 = time.perf_counter()
     rollout = greedy_rollout(mdp, q, horizon=h, goal=goal, stop_on_loop=True)
     states_l, actions_l = rollout.states, rollout.actions

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -22,6 +23,17 @@ class SolverLimitError(ValueError):
     def __init__(self, message: str, limit: str) -> None:
         super().__init__(message)
         self.limit = limit
+
+
+class SolverTimeout(SolverLimitError):
+    """The solver ran past :attr:`SolverOptions.deadline`."""
+
+    def __init__(self, solver: str, where: str) -> None:
+        super().__init__(
+            f"{solver} ran out of its time budget ({where}): lower the horizon, the "
+            "enumeration budget or the episodes, or use solver 'exact'",
+            limit="solver_timeout",
+        )
 
 
 @dataclass(frozen=True)
@@ -57,6 +69,14 @@ class SolverOptions:
     """Enumerating solvers: the most paths they may enumerate before refusing."""
     env: TabularMDP | None = None
     """The env's full model when it is built in (training from scratch needs a simulator)."""
+    deadline: float | None = None
+    """A :func:`time.monotonic` instant past which a solver stops with :class:`SolverTimeout`
+    (checked where cheap: inside ex-nonzero-discount's enumeration, every episode of scratch's
+    training, and between phases)."""
+
+    def check_deadline(self, solver: str, where: str) -> None:
+        if self.deadline is not None and time.monotonic() > self.deadline:
+            raise SolverTimeout(solver, where)
 
 
 @dataclass(frozen=True)

@@ -32,7 +32,7 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
+from numba import njit, objmode
 from numpy.typing import NDArray
 
 from app.graph import FloatArray, Graph, IntArray
@@ -51,6 +51,7 @@ from app.solvers.common import (
     Solution,
     SolverLimitError,
     SolverOptions,
+    SolverTimeout,
     composed_rewards,
     score_path,
 )
@@ -158,18 +159,25 @@ def count_paths(graph: Graph, goal: BoolArray, horizon: int) -> float | None:
     return _count_rolling(graph.indptr, graph.dst, goal, graph.start, h)
 
 
+CLOCK_EVERY = 1 << 14
+"""Enumeration steps between two looks at the clock (a look costs about a microsecond)."""
+
+
 @njit(cache=True)
 def _enumerate(
     indptr: IntArray, dst: IntArray, rc: FloatArray, goal: BoolArray, gamma: float,
     start: int, keep: BoolArray, count: FloatArray, depth_cap: int, layered: bool,
+    deadline: float = np.inf,
 ) -> tuple[IntArray, float, int]:
     """Every start-to-goal path over the kept edges, depth first, lowest edge first; returns
     the first best path, its return and how many paths were scored. Only edges into states
     from which a kept path reaches a goal in the steps left are followed, so every leaf is a
-    candidate and the work is O(candidates × depth)."""
+    candidate and the work is O(candidates × depth). Past ``deadline`` (a
+    :func:`time.monotonic` instant) it stops and returns ``found = -1``."""
     best_path = np.empty(0, dtype=np.int64)
     if goal[start]:
         return best_path, 0.0, 1
+    steps = 0
     path = np.empty(depth_cap + 1, dtype=np.int64)
     states = np.empty(depth_cap + 1, dtype=np.int64)
     ptr = np.empty(depth_cap + 1, dtype=np.int64)
@@ -180,6 +188,12 @@ def _enumerate(
     depth = 0
     states[0], ptr[0], prefix[0], discount[0] = start, indptr[start], 0.0, 1.0
     while depth >= 0:
+        steps += 1
+        if steps % CLOCK_EVERY == 0 and deadline < np.inf:
+            with objmode(now="float64"):
+                now = time.monotonic()
+            if now > deadline:
+                return best_path, best, -1
         s = states[depth]
         e = ptr[depth]
         left = depth_cap - depth  # steps left before taking this edge
@@ -357,10 +371,14 @@ def ex_nonzero_discount(
             "solver 'exact'",
             limit="max_candidates",
         )
+    options.check_deadline(NAME, "bounding and pruning")
     edges, _best, found = _enumerate(
         graph.indptr, graph.dst, rc, goal, float(objective.gamma), graph.start,
         analysis.keep, analysis.counts, analysis.depth_cap, analysis.layered,
+        np.inf if options.deadline is None else float(options.deadline),
     )
+    if found == -1:
+        raise SolverTimeout(NAME, f"enumerating {_count_text(analysis.survivors)} paths")
     if found != int(analysis.survivors):  # the DP and the DFS disagree: a bug, not a request
         raise AssertionError(f"{NAME}: counted {analysis.survivors} paths, enumerated {found}")
     # the widest row: the only one, or H steps left (none when H = 0)
@@ -399,4 +417,5 @@ def warm_up() -> None:
     _count_layered(indptr, dst, keep, goal, 1)
     _count_rolling(indptr, dst, goal, 1, 1)
     _enumerate(indptr, dst, rc, goal, 1.0, 1, keep, counts, 1, False)
+    _enumerate(indptr, dst, rc, goal, 1.0, 1, keep, counts, 1, False, 0.0)
     assert math.isfinite(float(counts[0, 1]))

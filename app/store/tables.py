@@ -42,7 +42,10 @@ class Env(Base):
 
 class Model(Base):
     __tablename__ = "models"
-    __table_args__ = (UniqueConstraint("env_id", "task", "version"),)
+    # AUTOINCREMENT: SQLite would otherwise give a deleted newest model's id to the next one,
+    # and an id must name one model forever (clients, aliases and cache keys hold them).
+    __table_args__ = (UniqueConstraint("env_id", "task", "version"),
+                      {"sqlite_autoincrement": True})
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     env_id: Mapped[int] = mapped_column(ForeignKey("envs.id", ondelete="CASCADE"), index=True)
@@ -79,3 +82,19 @@ class Edge(Base):
     q: Mapped[float] = mapped_column(Float)
     reward: Mapped[float | None] = mapped_column(Float)
     visits: Mapped[int] = mapped_column(BigInteger, default=0)
+
+
+class Alias(Base):
+    """A user-set name of one version of a task (``champion``), MLflow-style: setting it again
+    moves it. ``latest`` is implicit (the task's newest ready version) and never stored."""
+
+    __tablename__ = "aliases"
+    __table_args__ = (Index("ix_aliases_model_id", "model_id"),)
+
+    env_id: Mapped[int] = mapped_column(
+        ForeignKey("envs.id", ondelete="CASCADE"), primary_key=True
+    )
+    task: Mapped[str] = mapped_column(String(200), primary_key=True)
+    alias: Mapped[str] = mapped_column(String(200), primary_key=True)
+    model_id: Mapped[int] = mapped_column(ForeignKey("models.id", ondelete="CASCADE"))
+    updated_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), server_default=func.now())

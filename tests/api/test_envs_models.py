@@ -169,7 +169,9 @@ def test_get_and_list_models_with_filters(client, new_name):
     def ids(**params):
         response = client.http.get("/models", params={"env": env, **params})
         assert response.status_code == 200, response.text
-        return [m["id"] for m in response.json()]
+        page = response.json()
+        assert page["next_cursor"] is None
+        return [m["id"] for m in page["items"]]
 
     assert ids() == [a1["id"], b1["id"], a2["id"]]
     assert ids(task="a") == [a1["id"], a2["id"]]
@@ -178,9 +180,11 @@ def test_get_and_list_models_with_filters(client, new_name):
     assert ids(status="training") == [b1["id"], a2["id"]]
     assert ids(task="a", status="training") == [a2["id"]]
     assert ids(task="nope") == []
-    listed = {m["id"]: m for m in client.http.get("/models", params={"env": env}).json()}
+    listed = {m["id"]: m
+              for m in client.http.get("/models", params={"env": env}).json()["items"]}
     assert listed[a1["id"]]["n_edges"] == 2 and listed[b1["id"]]["n_edges"] == 0
-    assert client.http.get("/models", params={"env": "no-such-env"}).json() == []
+    assert client.http.get("/models", params={"env": "no-such-env"}).json() == {
+        "items": [], "next_cursor": None}
     assert_problem(client.http.get("/models", params={"status": "sealed"}), 422)
 
 

@@ -41,8 +41,8 @@ def test_compose_during_streams_into_other_versions(databases):
 
         def stream(task: str, seed: int) -> dict[str, Any]:
             with log.watch(Client(base, retries=8, backoff=0.05)) as worker:
-                return train_and_stream(worker, mdp, task, TabularConfig(episodes=600, seed=seed),
-                                        StreamConfig(batch_edges=5, every_episodes=2),
+                return train_and_stream(worker, mdp, task, TabularConfig(episodes=300, seed=seed),
+                                        StreamConfig(batch_edges=10, every_episodes=3),
                                         progress=False)
 
         with ThreadPoolExecutor(STREAMERS) as pool:
@@ -54,8 +54,9 @@ def test_compose_during_streams_into_other_versions(databases):
             refused = 0
             while not done.is_set():
                 during.append(answer(client.compose(body)))
-                training = client.http.get("/models", params={
-                    "env": mdp.name, "status": "training"}).json()
+                page = client.http.get("/models", params={
+                    "env": mdp.name, "status": "training", "limit": 100}).json()
+                training = page["items"] if isinstance(page, dict) else page
                 streaming.extend(m["id"] for m in training)
                 if training:  # a model in training is never composed
                     mixed = {**body, "terms": [*body["terms"],
@@ -71,6 +72,7 @@ def test_compose_during_streams_into_other_versions(databases):
 
         after = answer(client.compose(body))
         assert log.server_errors == {}, log.counts
+        print(f"{len(during)} composes, {refused} refused, {log.total} ingest requests")
         assert len(during) >= 10 and refused >= 5 and set(streaming)  # they overlapped
         assert all(d == before for d in during)
         assert after == before

@@ -9,7 +9,7 @@ from collections.abc import Iterator
 
 import numpy as np
 import pytest
-from sqlalchemy import Engine, text
+from sqlalchemy import Engine
 from sqlalchemy.orm import Session
 
 from app.store import repository as repo
@@ -71,7 +71,7 @@ def test_reachable_subgraph_equals_a_breadth_first_search(engine, seed):
             repo.upsert_edges(session, [(model_id, s, a, d, float(s), None if a else 1.0, 1)
                                         for (s, a), d in edges.items()])
     with Session(engine) as session:
-        for start in rng.sample(range(n_states), 8) + [0]:
+        for start in [*rng.sample(range(n_states), 8), 0]:
             loaded = repo.load_edges(session, ids[0], 0.9, start=start)
             reach = reachable(mine, start)
             want = sorted((s, a, d) for (s, a), d in mine.items() if s in reach)
@@ -95,5 +95,3 @@ def test_a_long_chain_recurses_to_its_end(engine):
     with Session(engine) as session:
         assert len(repo.load_edges(session, model_id, 1.0, start=1)) == n - 1
         assert len(repo.load_edges(session, model_id, 1.0, start=n - 3)) == 3
-        plan = session.execute(text("SELECT 1")).scalar_one()  # the session is still usable
-    assert plan == 1

@@ -66,13 +66,14 @@ def stored(session, model_id):
 
 def test_migrations_build_the_design_schema(engine):
     insp = inspect(engine)
-    assert {"envs", "models", "edges", "alembic_version"} <= set(insp.get_table_names())
+    assert {"envs", "models", "edges", "aliases", "alembic_version"} <= set(
+        insp.get_table_names())
     assert insp.get_pk_constraint("edges")["constrained_columns"] == ["model_id", "src", "action"]
     indexes = {i["name"]: i["column_names"] for i in insp.get_indexes("edges")}
     assert indexes["ix_edges_src_dst_model"] == ["src", "dst", "model_id"]
     assert indexes["ix_edges_model_dst"] == ["model_id", "dst"]
     with engine.connect() as con:
-        assert con.execute(text("SELECT version_num FROM alembic_version")).scalar_one() == "0001"
+        assert con.execute(text("SELECT version_num FROM alembic_version")).scalar_one() == "0002"
 
 
 def test_upgrade_is_idempotent(engine):

@@ -69,9 +69,8 @@ def test_merge_of_many_repeated_keys_keeps_each_key_s_last_line(engine, model_id
     """ON CONFLICT DO UPDATE may not touch a row twice in one statement (PostgreSQL refuses):
     of every key staged several times exactly one row, its last line's, is merged."""
     rng = random.Random(5)
-    rows, line = [], 0
-    for _ in range(3000):
-        line += 1
+    rows = []
+    for line in range(1, 3001):
         src, action = rng.randrange(200), rng.randrange(4)
         rows.append((line, src, action, (src * 7 + action) % 1000, float(line),
                      rng.choice([None, float(-line)]), line))
@@ -203,7 +202,7 @@ def _in_thread(fn) -> tuple[threading.Thread, list]:
     def run() -> None:
         try:
             out.append(fn())
-        except BaseException as exc:  # noqa: BLE001 - reported by the test
+        except BaseException as exc:  # reported by the test
             out.append(exc)
 
     thread = threading.Thread(target=run, daemon=True)

@@ -1,0 +1,338 @@
+"""PostgreSQL benchmarks: ingest over HTTP against raw psycopg ``COPY`` of the same rows into
+the same table, staging by ``COPY`` against ``executemany``, eight concurrent workers, and
+loading a 10^6-edge model against a raw psycopg fetch of the same rows — each ratio measured
+in one run.
+
+They run on a scratch database (``qstore_bench_<random>``) made on the server that
+``QSTORE_BENCH_POSTGRES_URL`` names (a role that may create databases; default
+``postgresql+psycopg://qstore:qstore@127.0.0.1:5432/postgres``) and dropped afterwards.
+"""
+
+from __future__ import annotations
+
+import os
+import statistics
+import threading
+import time
+import uuid
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from typing import Any
+
+import numpy as np
+from sqlalchemy import make_url
+
+from app.client import Client
+from app.graph import build_graph
+from app.rl.recorder import EdgeBatch
+from app.server_process import running_server
+from app.solvers import Objective, exact
+from app.store import repository as repo
+from app.store.db import make_engine, session_factory, upgrade, write_session
+from app.store.subgraph import load_graph
+from app.store.tables import Model
+
+DEFAULT_URL = "postgresql+psycopg://qstore:qstore@127.0.0.1:5432/postgres"
+EDGE_TYPES = ("int4", "int8", "int4", "int8", "float8", "float8", "int8")
+"""``edges (model_id, src, action, dst, q, reward, visits)`` for a binary COPY."""
+COPY_EDGES = ("COPY edges (model_id, src, action, dst, q, reward, visits)"
+              " FROM STDIN (FORMAT BINARY)")
+UPSERT = ("INSERT INTO edges (model_id, src, action, dst, q, reward, visits)"
+          " VALUES (%s, %s, %s, %s, %s, %s, %s) ON CONFLICT (model_id, src, action) DO UPDATE"
+          " SET q = excluded.q, reward = excluded.reward, visits = excluded.visits"
+          " WHERE edges.dst = excluded.dst")
+
+
+def admin_url() -> str:
+    return os.environ.get("QSTORE_BENCH_POSTGRES_URL", DEFAULT_URL)
+
+
+def libpq(url: str) -> str:
+    """The conninfo psycopg takes, of a SQLAlchemy URL."""
+    return make_url(url).set(drivername="postgresql").render_as_string(hide_password=False)
+
+
+def unreachable() -> str | None:
+    """Why the PostgreSQL benchmarks cannot run, or ``None``."""
+    try:
+        import psycopg
+    except ImportError:
+        return "psycopg is not installed (pip install -e '.[postgres]')"
+    try:
+        with psycopg.connect(libpq(admin_url()), connect_timeout=5):
+            return None
+    except psycopg.Error as exc:
+        shown = make_url(admin_url()).render_as_string(hide_password=True)
+        return f"PostgreSQL not reachable at {shown}: {str(exc).strip().splitlines()[0]}"
+
+
+@contextmanager
+def scratch_database() -> Iterator[str]:
+    """A fresh database at the newest schema; its SQLAlchemy URL. Dropped on exit."""
+    import psycopg
+    from psycopg import sql
+
+    admin = make_url(admin_url())
+    name = f"qstore_bench_{uuid.uuid4().hex[:10]}"
+    with psycopg.connect(libpq(admin_url()), autocommit=True) as pg:
+        pg.execute(sql.SQL("CREATE DATABASE {}").format(sql.Identifier(name)))
+    url = admin.set(database=name).render_as_string(hide_password=False)
+    try:
+        upgrade(url)
+        yield url
+    finally:
+        with psycopg.connect(libpq(admin_url()), autocommit=True) as pg:
+            pg.execute(sql.SQL("DROP DATABASE IF EXISTS {} WITH (FORCE)").format(
+                sql.Identifier(name)))
+
+
+def grid_edges(size: int, task: str, seed: int) -> EdgeBatch:
+    from app.experiments.bench import _grid_edges
+
+    return _grid_edges(size, task, seed)
+
+
+def edge_rows(model_id: int, batch: EdgeBatch) -> list[tuple[Any, ...]]:
+    return list(zip([model_id] * len(batch), batch.src.tolist(), batch.action.tolist(),
+                    batch.dst.tolist(), batch.q.tolist(), batch.reward.tolist(),
+                    batch.visits.tolist(), strict=True))
+
+
+def bodies_of(edges: EdgeBatch, batch: int) -> list[bytes]:
+    """The NDJSON requests a worker sends, ``batch`` edges each."""
+    return [EdgeBatch(edges.src[k:k + batch], edges.action[k:k + batch],
+                      edges.dst[k:k + batch], edges.q[k:k + batch], edges.reward[k:k + batch],
+                      edges.visits[k:k + batch]).to_ndjson()
+            for k in range(0, len(edges), batch)]
+
+
+def new_models(url: str, size: int, tasks: Sequence[str]) -> tuple[Any, list[int]]:
+    from app.experiments.bench import _store_env_models
+
+    return _store_env_models(url, size, list(tasks))
+
+
+def raw_copy(url: str, rows: list[tuple[Any, ...]], batch: int) -> float:
+    """Seconds for psycopg's binary ``COPY`` of ``rows`` straight into ``edges``, one
+    transaction per ``batch`` rows (as the HTTP path commits one per request)."""
+    import psycopg
+
+    with psycopg.connect(libpq(url)) as pg, pg.cursor() as cur:
+        t0 = time.perf_counter()
+        for k in range(0, len(rows), batch):
+            with cur.copy(COPY_EDGES) as copy:
+                copy.set_types(EDGE_TYPES)
+                for row in rows[k:k + batch]:
+                    copy.write_row(row)
+            pg.commit()
+        return time.perf_counter() - t0
+
+
+def raw_executemany(url: str, rows: list[tuple[Any, ...]], batch: int) -> float:
+    """Seconds for psycopg's ``executemany`` of the upsert, one transaction per batch."""
+    import psycopg
+
+    with psycopg.connect(libpq(url)) as pg, pg.cursor() as cur:
+        t0 = time.perf_counter()
+        for k in range(0, len(rows), batch):
+            cur.executemany(UPSERT, rows[k:k + batch])
+            pg.commit()
+        return time.perf_counter() - t0
+
+
+def staging_rates(url: str, edges: EdgeBatch, batch: int) -> dict[str, float]:
+    """Rows per second into the staging table: ``COPY`` (what ingest does) against
+    ``executemany`` of an INSERT, the same rows in the same batches."""
+    engine = make_engine(url)
+    rows = [(i + 1, *r[1:]) for i, r in enumerate(edge_rows(0, edges))]
+    out = {}
+    try:
+        with engine.connect() as conn:
+            for name, stage in (("copy", repo.stage_edges),
+                                ("executemany", _stage_by_executemany)):
+                t0 = time.perf_counter()
+                for k in range(0, len(rows), batch):
+                    with conn.begin():
+                        repo.open_staging(conn)
+                        stage(conn, rows[k:k + batch])
+                out[name] = len(rows) / (time.perf_counter() - t0)
+            with conn.begin():
+                repo.open_staging(conn)
+    finally:
+        engine.dispose()
+    return out
+
+
+def _stage_by_executemany(conn: Any, rows: Sequence[tuple[Any, ...]]) -> None:
+    cursor = conn.connection.cursor()
+    try:
+        cursor.executemany("INSERT INTO qstore_staging VALUES (%s, %s, %s, %s, %s, %s, %s)",
+                           rows)
+    finally:
+        cursor.close()
+
+
+def post_stream(base_url: str, model_id: int, bodies: Sequence[bytes]) -> None:
+    with Client(base_url) as client:
+        for body in bodies:
+            client.post_edges(model_id, body)
+
+
+def concurrent_posts(base_url: str, jobs: Sequence[tuple[int, Sequence[bytes]]]) -> float:
+    """Seconds for one thread per ``(model, bodies)`` to post all its bodies at once."""
+    errors: list[BaseException] = []
+
+    def run(model_id: int, bodies: Sequence[bytes]) -> None:
+        try:
+            post_stream(base_url, model_id, bodies)
+        except BaseException as exc:  # re-raised below
+            errors.append(exc)
+
+    threads = [threading.Thread(target=run, args=job) for job in jobs]
+    t0 = time.perf_counter()
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    if errors:
+        raise errors[0]
+    return time.perf_counter() - t0
+
+
+def bench_ingest_postgres(size: int, repeats: int = 3, batch: int = 20_000,
+                          workers: int = 8) -> dict[str, Any]:
+    """One worker over HTTP into PostgreSQL against raw psycopg COPY (and executemany) of
+    the same rows into the same table; staging by COPY against executemany; eight workers
+    at once into one server process and into ``--workers 2``."""
+    edges = grid_edges(size, "path", seed=0)
+    bodies = bodies_of(edges, batch)
+    n = len(edges)
+    with scratch_database() as url:
+        _, ids = new_models(url, size, ["path"] * (3 * repeats + 3 * workers))
+        http_s, copy_s, many_s, piped_s = [], [], [], []
+        with running_server(url) as base:
+            for r in range(repeats):
+                http_id, copy_id, many_id = ids[3 * r:3 * r + 3]
+                t0 = time.perf_counter()
+                post_stream(base, http_id, bodies)
+                http_s.append(time.perf_counter() - t0)
+                copy_s.append(raw_copy(url, edge_rows(copy_id, edges), batch))
+                if r == 0:
+                    many_s.append(raw_executemany(url, edge_rows(many_id, edges), batch))
+            # the same worker with two requests in flight (its next batch is sent while the
+            # last one merges): halves of the stream, two models
+            pair = ids[3 * repeats:3 * repeats + 2]
+            piped_s.append(concurrent_posts(base, [(pair[0], bodies[0::2]),
+                                                   (pair[1], bodies[1::2])]))
+            group = ids[3 * repeats + 2:3 * repeats + 2 + workers]
+            eight_s = concurrent_posts(base, [(m, bodies) for m in group])
+        group2 = ids[3 * repeats + 2 + workers:3 * repeats + 2 + 2 * workers]
+        with running_server(url, workers=2) as base:
+            eight2_s = concurrent_posts(base, [(m, bodies) for m in group2])
+        staging = staging_rates(url, edges, batch)
+    http, copy = statistics.median(http_s), statistics.median(copy_s)
+    return {
+        "W": size,
+        "edges": n,
+        "batch_lines": batch,
+        "http_rows_per_s": n / http,
+        "raw_copy_rows_per_s": n / copy,
+        "http_vs_raw_copy": copy / http,
+        "raw_executemany_rows_per_s": n / many_s[0],
+        "http_2_in_flight_rows_per_s": n / piped_s[0],
+        "staging_copy_rows_per_s": staging["copy"],
+        "staging_executemany_rows_per_s": staging["executemany"],
+        f"{workers}_workers_rows_per_s": workers * n / eight_s,
+        f"{workers}_workers_2_procs_rows_per_s": workers * n / eight2_s,
+    }
+
+
+def bench_ingest_sqlite_concurrent(size: int, batch: int = 20_000,
+                                   workers: int = 8) -> dict[str, Any]:
+    """Eight workers at once into one server on SQLite: the aggregate, for comparison."""
+    import tempfile
+    from pathlib import Path
+
+    edges = grid_edges(size, "path", seed=0)
+    bodies = bodies_of(edges, batch)
+    with tempfile.TemporaryDirectory() as tmp:
+        url = f"sqlite:///{Path(tmp) / 'eight.db'}"
+        upgrade(url)
+        _, ids = new_models(url, size, ["path"] * workers)
+        with running_server(url) as base:
+            seconds = concurrent_posts(base, [(m, bodies) for m in ids])
+    return {"W": size, "edges": len(edges), f"{workers}_workers_rows_per_s":
+            workers * len(edges) / seconds}
+
+
+def bench_graph_postgres(size: int, repeats: int = 3) -> dict[str, Any]:
+    """Two 10^6-edge models loaded from PostgreSQL against a raw psycopg fetch of the same
+    rows; the recursive query from another start; build and solve."""
+    import psycopg
+
+    from app.experiments.bench import WEIGHTS, median_time
+
+    with scratch_database() as url:
+        env, ids = new_models(url, size, list(WEIGHTS))
+        for model_id, (i, task) in zip(ids, enumerate(WEIGHTS), strict=True):
+            raw_copy(url, edge_rows(model_id, grid_edges(size, task, seed=i)), 200_000)
+        engine = make_engine(url)
+        sessions = session_factory(engine)
+        with write_session(sessions) as session:
+            for model_id in ids:
+                repo.seal_model(session, session.get_one(Model, model_id))
+        with psycopg.connect(libpq(url), autocommit=True) as pg:
+            pg.execute("VACUUM ANALYZE edges")
+            n_rows = int(pg.execute("SELECT count(*) FROM edges").fetchone()[0])  # type: ignore[index]
+
+        sql = ("SELECT src, action, dst, q, reward, visits FROM edges WHERE model_id = %s"
+               " ORDER BY src, action")
+        pg = psycopg.connect(libpq(url))
+
+        def raw_fetch() -> None:
+            for m in ids:
+                pg.execute(sql, (m,)).fetchall()
+            pg.rollback()
+
+        def our_fetch() -> None:
+            with sessions() as session:
+                for m in ids:
+                    repo.load_edges(session, m, 0.99)
+
+        def our_reach() -> None:
+            with sessions() as session:
+                for m in ids:
+                    repo.load_edges(session, m, 0.99, start=1)
+
+        raw_fetch()  # warm the buffer cache for both sides alike
+        raw_s = median_time(raw_fetch, repeats)
+        ours_s = median_time(our_fetch, repeats)
+        reach_s = median_time(our_reach, 1)
+        pg.close()
+        with sessions() as session:
+            refs = repo.get_model_refs(session, ids)
+            terms = [repo.load_edges(session, m, 0.99) for m in ids]
+            reach_rows = sum(len(repo.load_edges(session, m, 0.99, start=1)) for m in ids)
+            t0 = time.perf_counter()
+            graph = build_graph(terms, env.n_actions, env.start,
+                                np.asarray(env.goals, dtype=np.int64))
+            build_s = time.perf_counter() - t0
+            load_total_s = median_time(
+                lambda: load_graph(session, env, [refs[m] for m in ids], env.start), 1)
+        objective = Objective((1.0, 1.0), np.asarray(env.goals, dtype=np.int64), env.horizon)
+        solution = exact(graph, objective)
+        solve_s = median_time(lambda: exact(graph, objective), max(repeats, 5))
+        engine.dispose()
+    return {
+        "W": size,
+        "edges_per_model": n_rows // 2,
+        "raw_fetch_rows_per_s": n_rows / raw_s,
+        "load_rows_per_s": n_rows / ours_s,
+        "load_vs_raw": raw_s / ours_s,
+        "recursive_rows_per_s": reach_rows / reach_s,
+        "build_graph_ms": build_s * 1000,
+        "load_and_build_ms": load_total_s * 1000,
+        "solve_ms": solve_s * 1000,
+        "return": solution.ret,
+        "optimum": 3 * size + 195,
+    }

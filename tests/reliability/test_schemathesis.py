@@ -1,0 +1,114 @@
+"""Schemathesis against ``/openapi.json`` on both databases: generated requests for every
+operation, no 5xx, and every documented response matches its schema.
+
+Schemathesis's own pytest plugin does not run under pytest 9, so the test drives its Python
+API: each operation's case strategy under Hypothesis, each case sent to the live server and
+checked. Bounded: a few examples per operation and mode (``MAX_EXAMPLES``), no shrinking.
+The server has a database of its own, so random writes touch no other test's data.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterator
+from typing import Any
+
+import pytest
+import schemathesis
+from hypothesis import HealthCheck, Phase, given, settings
+from hypothesis.errors import Unsatisfiable
+from schemathesis import GenerationMode
+from schemathesis.checks import not_a_server_error
+from schemathesis.specs.openapi.checks import (
+    content_type_conformance,
+    response_schema_conformance,
+)
+
+from app.client import Client
+from app.server_process import running_server
+
+MAX_EXAMPLES = 25
+
+
+@schemathesis.serializer("application/x-ndjson")
+def _ndjson(ctx: Any, value: Any) -> bytes:
+    """The edges body is declared a string; anything else goes as one JSON line."""
+    if isinstance(value, bytes):
+        return value
+    if isinstance(value, str):
+        return value.encode("utf-8", "surrogatepass")
+    return json.dumps(value).encode() + b"\n"
+
+
+@pytest.fixture(scope="module")
+def api_server(databases) -> Iterator[str]:
+    with running_server(databases.new("schemathesis")) as base, Client(base) as client:
+        # something to find: an env, a sealed model with edges and one in training
+        client.http.post("/envs", json={"name": "st", "n_states": 4, "n_actions": 2,
+                                        "goals": [3]})
+        for _ in range(2):
+            client.http.post("/envs/st/models", json={"task": "t", "algorithm": "external",
+                                                      "gamma": 0.9})
+        client.post_edges(1, b'{"src":0,"action":0,"dst":3,"q":1.0,"reward":1.0,"visits":1}\n')
+        client.seal(1)
+        yield base
+
+
+PROBLEM = "application/problem+json"
+
+
+def conforms(ctx: Any, response: Any, case: Any) -> bool | None:
+    """A success matches its documented schema and media type; an error is an RFC 9457
+    problem whose ``status`` is the response's.
+
+    (FastAPI documents a 422 as its own ``HTTPValidationError`` in ``application/json``,
+    while qstore answers every error as a problem: see the report on the OpenAPI document.)
+    """
+    media = (response.headers.get("content-type") or [""])[0].split(";")[0].strip()
+    if response.status_code >= 400:
+        assert media == PROBLEM, f"{response.status_code} answered as {media!r}, not a problem"
+        body = json.loads(response.content)
+        assert isinstance(body, dict) and {"type", "title", "status", "detail"} <= body.keys()
+        assert body["status"] == response.status_code and isinstance(body["detail"], str)
+        return True
+    content_type_conformance(ctx, response, case)
+    return response_schema_conformance(ctx, response, case)
+
+
+CHECKS = [not_a_server_error, conforms]
+
+
+def run_operation(operation: Any, base_url: str, mode: GenerationMode, examples: int) -> int:
+    """Hypothesis-generated cases of one operation, each sent and checked; returns how many
+    were sent."""
+    sent = 0
+
+    @given(case=operation.as_strategy(generation_mode=mode))
+    @settings(max_examples=examples, deadline=None, derandomize=True, database=None,
+              phases=[Phase.explicit, Phase.generate], suppress_health_check=list(HealthCheck))
+    def check(case: Any) -> None:
+        nonlocal sent
+        sent += 1
+        case.call_and_validate(base_url=base_url, checks=CHECKS, timeout=30)
+
+    check()
+    return sent
+
+
+def test_api_conforms_to_its_openapi_schema(api_server):
+    """Every operation of the live server's ``/openapi.json``, with valid and invalid data."""
+    schema = schemathesis.openapi.from_url(f"{api_server}/openapi.json")
+    failures, operations, sent = [], [], 0
+    for result in schema.get_all_operations():
+        operation = result.ok()
+        operations.append(operation.label)
+        for mode, examples in ((GenerationMode.POSITIVE, MAX_EXAMPLES),
+                               (GenerationMode.NEGATIVE, MAX_EXAMPLES // 2)):
+            try:
+                sent += run_operation(operation, api_server, mode, examples)
+            except Unsatisfiable:  # no invalid request exists: nothing to send
+                assert mode is GenerationMode.NEGATIVE, operation.label
+            except (Exception, BaseExceptionGroup) as exc:  # all operations run and report
+                failures.append(f"{operation.label} ({mode.value}): {exc}")
+    assert len(operations) >= 8 and sent >= 10 * len(operations), (operations, sent)
+    assert not failures, "\n\n".join(failures)

@@ -1,0 +1,39 @@
+"""The command line's own contract (its verbs talk to a live server in the other tests)."""
+
+from __future__ import annotations
+
+import pytest
+
+from app import cli
+from app.client import ApiError
+from app.experiments import bench
+
+
+def test_bench_names_match_what_bench_runs() -> None:
+    assert cli.BENCHES == bench.BENCHES
+
+
+def test_every_verb_has_help(capsys: pytest.CaptureFixture[str]) -> None:
+    for verb in ("serve", "train", "compose", "demo", "reproduce", "bench", "models", "edges"):
+        with pytest.raises(SystemExit) as exit_:
+            cli.main([verb, "--help"])
+        assert exit_.value.code == 0
+        assert "usage: qstore" in capsys.readouterr().out
+
+
+def test_seal_retried_after_it_took_effect_returns_the_model(client, new_name) -> None:
+    from app.rl.agents import TabularConfig
+    from app.rl.grid import make_grid
+    from app.worker import train_and_stream
+
+    model = train_and_stream(client, make_grid(3), "path", TabularConfig(episodes=5),
+                             progress=False)
+    # as if the first seal's response had been lost and the worker sent it again
+    again = client.seal(model["id"])
+    assert again["id"] == model["id"] and again["status"] == "ready"
+
+
+def test_seal_of_an_unknown_model_still_fails(client) -> None:
+    with pytest.raises(ApiError) as err:
+        client.seal(2**31 - 2)
+    assert err.value.status == 404
