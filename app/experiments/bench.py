@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from sqlalchemy.orm import Session, sessionmaker
 
 from app.client import Client
 from app.graph import build_graph
@@ -166,18 +167,7 @@ def bench_graph(size: int, repeats: int = 3) -> dict[str, Any]:
         raw_s = median_time(raw_fetch, repeats)
         ours_s = median_time(our_fetch, repeats)
         con.close()
-        with sessions() as session:
-            refs = repo.get_model_refs(session, ids)
-            terms = [repo.load_edges(session, m, 0.99) for m in ids]
-            t0 = time.perf_counter()
-            graph = build_graph(terms, env.n_actions, env.start,
-                                np.asarray(env.goals, dtype=np.int64))
-            build_s = time.perf_counter() - t0
-            load_total_s = median_time(
-                lambda: load_graph(session, env, [refs[m] for m in ids], env.start), 1)
-        objective = Objective((1.0, 1.0), np.asarray(env.goals, dtype=np.int64), env.horizon)
-        solution = exact(graph, objective)
-        solve_s = median_time(lambda: exact(graph, objective), max(repeats, 5))
+        solved = build_and_solve(sessions, env, ids, repeats)
         engine.dispose()
     return {
         "W": size,
@@ -185,11 +175,32 @@ def bench_graph(size: int, repeats: int = 3) -> dict[str, Any]:
         "raw_fetch_rows_per_s": n_rows / raw_s,
         "load_rows_per_s": n_rows / ours_s,
         "load_vs_raw": raw_s / ours_s,
+        **solved,
+        "optimum": 3 * size + 195,
+    }
+
+
+def build_and_solve(
+    sessions: sessionmaker[Session], env: Any, ids: list[int], repeats: int
+) -> dict[str, Any]:
+    """What a compose does with the loaded models: build the graph (timed alone, and with the
+    load end to end through ``load_graph``), then solve it with ``exact``."""
+    with sessions() as session:
+        refs = repo.get_model_refs(session, ids)
+        terms = [repo.load_edges(session, m, 0.99) for m in ids]
+        t0 = time.perf_counter()
+        graph = build_graph(terms, env.n_actions, env.start, np.asarray(env.goals, dtype=np.int64))
+        build_s = time.perf_counter() - t0
+        load_total_s = median_time(
+            lambda: load_graph(session, env, [refs[m] for m in ids], env.start), 1)
+    objective = Objective((1.0, 1.0), np.asarray(env.goals, dtype=np.int64), env.horizon)
+    solution = exact(graph, objective)
+    solve_s = median_time(lambda: exact(graph, objective), max(repeats, 5))
+    return {
         "build_graph_ms": build_s * 1000,
         "load_and_build_ms": load_total_s * 1000,
         "solve_ms": solve_s * 1000,
         "return": solution.ret,
-        "optimum": 3 * size + 195,
     }
 
 

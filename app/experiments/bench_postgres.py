@@ -19,17 +19,13 @@ from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from typing import Any
 
-import numpy as np
 from sqlalchemy import make_url
 
 from app.client import Client
-from app.graph import build_graph
 from app.rl.recorder import EdgeBatch
 from app.server_process import running_server
-from app.solvers import Objective, exact
 from app.store import repository as repo
 from app.store.db import make_engine, session_factory, upgrade, write_session
-from app.store.subgraph import load_graph
 from app.store.tables import Model
 
 DEFAULT_URL = "postgresql+psycopg://qstore:qstore@127.0.0.1:5432/postgres"
@@ -270,7 +266,7 @@ def bench_graph_postgres(size: int, repeats: int = 3) -> dict[str, Any]:
     rows; the recursive query from another start; build and solve."""
     import psycopg
 
-    from app.experiments.bench import WEIGHTS, median_time
+    from app.experiments.bench import WEIGHTS, build_and_solve, median_time
 
     with scratch_database() as url:
         env, ids = new_models(url, size, list(WEIGHTS))
@@ -310,18 +306,8 @@ def bench_graph_postgres(size: int, repeats: int = 3) -> dict[str, Any]:
         reach_s = median_time(our_reach, 1)
         pg.close()
         with sessions() as session:
-            refs = repo.get_model_refs(session, ids)
-            terms = [repo.load_edges(session, m, 0.99) for m in ids]
             reach_rows = sum(len(repo.load_edges(session, m, 0.99, start=1)) for m in ids)
-            t0 = time.perf_counter()
-            graph = build_graph(terms, env.n_actions, env.start,
-                                np.asarray(env.goals, dtype=np.int64))
-            build_s = time.perf_counter() - t0
-            load_total_s = median_time(
-                lambda: load_graph(session, env, [refs[m] for m in ids], env.start), 1)
-        objective = Objective((1.0, 1.0), np.asarray(env.goals, dtype=np.int64), env.horizon)
-        solution = exact(graph, objective)
-        solve_s = median_time(lambda: exact(graph, objective), max(repeats, 5))
+        solved = build_and_solve(sessions, env, ids, repeats)
         engine.dispose()
     return {
         "W": size,
@@ -330,9 +316,6 @@ def bench_graph_postgres(size: int, repeats: int = 3) -> dict[str, Any]:
         "load_rows_per_s": n_rows / ours_s,
         "load_vs_raw": raw_s / ours_s,
         "recursive_rows_per_s": reach_rows / reach_s,
-        "build_graph_ms": build_s * 1000,
-        "load_and_build_ms": load_total_s * 1000,
-        "solve_ms": solve_s * 1000,
-        "return": solution.ret,
+        **solved,
         "optimum": 3 * size + 195,
     }
