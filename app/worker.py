@@ -90,13 +90,7 @@ def train_and_stream(
 
 
 def _post_batches(client: Client, model_id: int, batch: EdgeBatch, size: int) -> int:
-    sent = 0
-    for lo in range(0, len(batch), max(size, 1)):
-        part = EdgeBatch(batch.src[lo:lo + size], batch.action[lo:lo + size],
-                         batch.dst[lo:lo + size], batch.q[lo:lo + size],
-                         batch.reward[lo:lo + size], batch.visits[lo:lo + size])
-        sent += client.post_edges(model_id, part.to_ndjson())
-    return sent
+    return sum(client.post_edges(model_id, part.to_ndjson()) for part in batch.chunks(size))
 
 
 def train_dqn_and_stream(

@@ -119,7 +119,8 @@ def _grid_edges(size: int, task: str, seed: int) -> EdgeBatch:
                      np.ones(len(s), dtype=np.int64))
 
 
-def _rows(model_id: int, batch: EdgeBatch) -> list[tuple[Any, ...]]:
+def edge_rows(model_id: int, batch: EdgeBatch) -> list[tuple[Any, ...]]:
+    """``(model_id, src, action, dst, q, reward, visits)`` rows of a batch, for raw SQL."""
     return list(zip([model_id] * len(batch), batch.src.tolist(), batch.action.tolist(),
                     batch.dst.tolist(), batch.q.tolist(), batch.reward.tolist(),
                     batch.visits.tolist(), strict=True))
@@ -144,7 +145,7 @@ def bench_graph(size: int, repeats: int = 3) -> dict[str, Any]:
         engine = make_engine(url)
         sessions = session_factory(engine)
         for model_id, (i, task) in zip(ids, enumerate(WEIGHTS), strict=True):
-            rows = _rows(model_id, _grid_edges(size, task, seed=i))
+            rows = edge_rows(model_id, _grid_edges(size, task, seed=i))
             with write_session(sessions) as session:
                 for k in range(0, len(rows), 50_000):
                     repo.upsert_edges(session, rows[k:k + 50_000])
@@ -207,12 +208,7 @@ def build_and_solve(
 def bench_ingest(size: int, repeats: int = 3, batch: int = 20_000) -> dict[str, Any]:
     """One worker over HTTP against a raw ``sqlite3`` ``executemany`` of the same rows."""
     edges = _grid_edges(size, "path", seed=0)
-    bodies = [
-        EdgeBatch(edges.src[k:k + batch], edges.action[k:k + batch], edges.dst[k:k + batch],
-                  edges.q[k:k + batch], edges.reward[k:k + batch],
-                  edges.visits[k:k + batch]).to_ndjson()
-        for k in range(0, len(edges), batch)
-    ]
+    bodies = [part.to_ndjson() for part in edges.chunks(batch)]
     http_times, raw_times = [], []
     upsert = ("INSERT INTO edges (model_id, src, action, dst, q, reward, visits) "
               "VALUES (?, ?, ?, ?, ?, ?, ?) ON CONFLICT (model_id, src, action) DO UPDATE "
@@ -229,7 +225,7 @@ def bench_ingest(size: int, repeats: int = 3, batch: int = 20_000) -> dict[str, 
                 for body in bodies:
                     client.post_edges(http_id, body)
                 http_times.append(time.perf_counter() - t0)
-                rows = _rows(raw_id, edges)
+                rows = edge_rows(raw_id, edges)
                 con = sqlite3.connect(path, isolation_level=None)
                 con.execute("PRAGMA synchronous=NORMAL")
                 t0 = time.perf_counter()

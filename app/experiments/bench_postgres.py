@@ -22,6 +22,7 @@ from typing import Any
 from sqlalchemy import make_url
 
 from app.client import Client
+from app.experiments.bench import edge_rows
 from app.rl.recorder import EdgeBatch
 from app.server_process import running_server
 from app.store import repository as repo
@@ -88,18 +89,9 @@ def grid_edges(size: int, task: str, seed: int) -> EdgeBatch:
     return _grid_edges(size, task, seed)
 
 
-def edge_rows(model_id: int, batch: EdgeBatch) -> list[tuple[Any, ...]]:
-    return list(zip([model_id] * len(batch), batch.src.tolist(), batch.action.tolist(),
-                    batch.dst.tolist(), batch.q.tolist(), batch.reward.tolist(),
-                    batch.visits.tolist(), strict=True))
-
-
 def bodies_of(edges: EdgeBatch, batch: int) -> list[bytes]:
     """The NDJSON requests a worker sends, ``batch`` edges each."""
-    return [EdgeBatch(edges.src[k:k + batch], edges.action[k:k + batch],
-                      edges.dst[k:k + batch], edges.q[k:k + batch], edges.reward[k:k + batch],
-                      edges.visits[k:k + batch]).to_ndjson()
-            for k in range(0, len(edges), batch)]
+    return [part.to_ndjson() for part in edges.chunks(batch)]
 
 
 def new_models(url: str, size: int, tasks: Sequence[str]) -> tuple[Any, list[int]]:

@@ -7,6 +7,7 @@ q. Values are absolute (latest q, total visits), so sending a drained batch twic
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -25,6 +26,14 @@ class EdgeBatch:
 
     def __len__(self) -> int:
         return int(self.src.shape[0])
+
+    def chunks(self, size: int) -> Iterator[EdgeBatch]:
+        """Consecutive pieces of at most ``size`` edges (the requests a worker sends)."""
+        step = max(size, 1)
+        for lo in range(0, len(self), step):
+            hi = lo + step
+            yield EdgeBatch(self.src[lo:hi], self.action[lo:hi], self.dst[lo:hi],
+                            self.q[lo:hi], self.reward[lo:hi], self.visits[lo:hi])
 
     def to_ndjson(self) -> bytes:
         """The wire format of ``POST /models/{id}/edges``: one JSON object a line.

@@ -120,19 +120,6 @@ def get_model_refs(session: Session, model_ids: Sequence[int]) -> dict[int, Mode
     return {int(r[0]): ModelRef(*r) for r in rows}
 
 
-def list_models(
-    session: Session, env: str | None = None, task: str | None = None, status: str | None = None
-) -> Sequence[tuple[Model, Env]]:
-    stmt = select(Model, Env).join(Env, Model.env_id == Env.id).order_by(Model.id)
-    if env is not None:
-        stmt = stmt.where(Env.name == env)
-    if task is not None:
-        stmt = stmt.where(Model.task == task)
-    if status is not None:
-        stmt = stmt.where(Model.status == status)
-    return [(m, e) for m, e in session.execute(stmt).all()]
-
-
 def count_edges(session: Session, model_ids: Sequence[int]) -> dict[int, int]:
     rows = session.execute(
         select(Edge.model_id, func.count())

@@ -16,6 +16,7 @@ from sqlalchemy import Engine, inspect, text
 from sqlalchemy.orm import Session
 
 from app.errors import Conflict
+from app.store import catalog
 from app.store import repository as repo
 from app.store.db import make_engine, upgrade
 from app.store.tables import Env, Model
@@ -102,7 +103,7 @@ def test_model_versions(session, env):
     found = repo.get_model(session, second.id)
     assert found is not None and found[0].id == second.id and found[1].name == "chain"
     assert repo.get_model(session, 10_000) is None
-    assert [m.id for m, _ in repo.list_models(session, env="chain", task="a")] == [
+    assert [m.id for m, _ in catalog.page_models(session, env="chain", task="a")] == [
         first.id, second.id]
 
 
