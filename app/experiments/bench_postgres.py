@@ -287,18 +287,18 @@ def bench_graph_postgres(size: int, repeats: int = 3) -> dict[str, Any]:
                 for m in ids:
                     repo.load_edges(session, m, 0.99)
 
+        reach_rows = 0
+
         def our_reach() -> None:
+            nonlocal reach_rows
             with sessions() as session:
-                for m in ids:
-                    repo.load_edges(session, m, 0.99, start=1)
+                reach_rows = sum(len(repo.load_edges(session, m, 0.99, start=1)) for m in ids)
 
         raw_fetch()  # warm the buffer cache for both sides alike
         raw_s = median_time(raw_fetch, repeats)
         ours_s = median_time(our_fetch, repeats)
         reach_s = median_time(our_reach, 1)
         pg.close()
-        with sessions() as session:
-            reach_rows = sum(len(repo.load_edges(session, m, 0.99, start=1)) for m in ids)
         solved = build_and_solve(sessions, env, ids, repeats)
         engine.dispose()
     return {
