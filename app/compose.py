@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import math
 import time
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from functools import lru_cache
 from typing import Any
 
@@ -14,6 +14,7 @@ from sqlalchemy.orm import Session
 
 from app.config import Settings
 from app.errors import Conflict, Invalid, NotFound
+from app.graph import Graph
 from app.rl.grid import make_grid
 from app.rl.mdp import TabularMDP
 from app.schemas import (
@@ -28,12 +29,14 @@ from app.solvers import (
     SOLVERS,
     NoPathError,
     Objective,
+    Solution,
     SolverLimitError,
     SolverOptions,
     dqn_note,
 )
 from app.store import catalog
 from app.store import repository as repo
+from app.store.repository import ModelRef
 from app.store.subgraph import GraphCache, cache_key, load_graph
 from app.store.tables import Env
 
@@ -131,19 +134,37 @@ def _model_ids(session: Session, env: Env, request: ComposeRequest) -> list[int]
     return ids
 
 
-def compose(
-    session: Session, cache: GraphCache, request: ComposeRequest, settings: Settings
-) -> ComposeResponse:
-    t0 = time.perf_counter()
-    env = cache.envs.get(request.env)
+@dataclass(frozen=True)
+class Resolved:
+    """A compose request checked against the store: its env, each term's model, and the
+    start, goals and horizon it runs with (the request's, or the env's defaults)."""
+
+    env: Env
+    models: list[ModelRef]
+    start: int
+    goals: list[int]
+    horizon: int
+
+
+@dataclass(frozen=True)
+class LoadedGraph:
+    graph: Graph
+    cache_hit: bool
+    load_ms: float
+
+
+def _env(session: Session, cache: GraphCache, name: str) -> Env:
+    env = cache.envs.get(name)
     if env is None:
-        env = repo.get_env(session, request.env)
+        env = repo.get_env(session, name)
         if env is None:
-            raise NotFound(f"no env named {request.env!r}", env=request.env)
+            raise NotFound(f"no env named {name!r}", env=name)
         cache.envs[env.name] = env
-    if not request.terms:
-        raise Invalid("a compose needs at least one term", field="terms")
-    _check_limits(request, settings)
+    return env
+
+
+def _ready_models(session: Session, env: Env, request: ComposeRequest) -> list[ModelRef]:
+    """Each term's model, sealed and of ``env``."""
     ids = _model_ids(session, env, request)
     found = repo.get_model_refs(session, ids)
     models = []
@@ -160,6 +181,18 @@ def compose(
                 model=model.id,
             )
         models.append(model)
+    return models
+
+
+def resolve_terms(
+    session: Session, cache: GraphCache, request: ComposeRequest, settings: Settings
+) -> Resolved:
+    """The request checked against the server's caps and the store, or the 4xx it earns."""
+    env = _env(session, cache, request.env)
+    if not request.terms:
+        raise Invalid("a compose needs at least one term", field="terms")
+    _check_limits(request, settings)
+    models = _ready_models(session, env, request)
     start = env.start if request.start is None else request.start
     if start >= env.n_states:
         raise Invalid(f"start {start} is out of range 0..{env.n_states - 1}", field="start")
@@ -175,37 +208,55 @@ def compose(
             f"horizon {horizon} exceeds this server's limit of {settings.max_horizon} steps",
             limit="max_horizon", field="horizon",
         )
+    return Resolved(env=env, models=models, start=start, goals=list(goals), horizon=horizon)
 
-    key = cache_key(models, start)
+
+def get_graph(session: Session, cache: GraphCache, resolved: Resolved) -> LoadedGraph:
+    """The terms' common graph from the start, from the cache or loaded into it."""
+    key = cache_key(resolved.models, resolved.start)
     graph = cache.get(key)
-    hit = graph is not None
     t_load = time.perf_counter()
-    if graph is None:
-        graph = load_graph(session, env, models, start)
-        cache.put(key, graph)
-    load_ms = (time.perf_counter() - t_load) * 1000.0
+    if graph is not None:
+        return LoadedGraph(graph, cache_hit=True, load_ms=(time.perf_counter() - t_load) * 1e3)
+    graph = load_graph(session, resolved.env, resolved.models, resolved.start)
+    cache.put(key, graph)
+    return LoadedGraph(graph, cache_hit=False, load_ms=(time.perf_counter() - t_load) * 1e3)
 
+
+def build_objective(
+    request: ComposeRequest, resolved: Resolved, settings: Settings
+) -> tuple[Objective, SolverOptions]:
+    """What the solver maximises, and the knobs and deadline it runs under."""
     objective = Objective(
         weights=tuple(t.weight for t in request.terms),
-        goals=np.asarray(sorted(set(goals)), dtype=np.int64),
-        horizon=horizon,
+        goals=np.asarray(sorted(set(resolved.goals)), dtype=np.int64),
+        horizon=resolved.horizon,
         gamma=request.gamma,
     )
     options = SolverOptions(
         k=request.k,
-        env=simulator(env) if request.solver in NEEDS_SIMULATOR else None,
+        env=simulator(resolved.env) if request.solver in NEEDS_SIMULATOR else None,
         deadline=time.monotonic() + settings.solver_timeout,
         **({} if request.max_candidates is None else {"max_candidates": request.max_candidates}),
     )
+    return objective, options
+
+
+def solve(
+    request: ComposeRequest, graph: Graph, objective: Objective, options: SolverOptions
+) -> Solution:
+    """The request's solver on the graph; its refusals as 422s."""
     try:
-        solution = SOLVERS[request.solver](graph, objective, options)
+        return SOLVERS[request.solver](graph, objective, options)
     except NoPathError as exc:
         raise Invalid(str(exc), reason="no-path") from exc
     except SolverLimitError as exc:
         raise Invalid(str(exc), limit=exc.limit) from exc
 
+
+def _path(env: Env, solution: Solution) -> list[PathStep]:
     names = env.action_names
-    steps = [
+    return [
         PathStep(
             state=int(s), action=int(a), action_name=names[int(a)] if names else None,
             next_state=int(s2), reward=float(r),
@@ -215,6 +266,14 @@ def compose(
             strict=True,
         )
     ]
+
+
+def shape_response(
+    request: ComposeRequest, resolved: Resolved, loaded: LoadedGraph, solution: Solution,
+    t0: float,
+) -> ComposeResponse:
+    """The solver's answer as the REST contract's response; ``t0`` is when the request began."""
+    graph, models = loaded.graph, resolved.models
     gstats = graph.stats
     sstats = _scalars(solution.stats)
     source = None
@@ -222,12 +281,12 @@ def compose(
     if won is not None and 0 <= won < len(models):
         source = TransferSource(model=models[won].id, task=models[won].task, term=won)
     return ComposeResponse(
-        env=env.name,
+        env=resolved.env.name,
         solver=solution.solver,
-        start=start,
+        start=resolved.start,
         gamma=request.gamma,
-        horizon=horizon,
-        path=steps,
+        horizon=resolved.horizon,
+        path=_path(resolved.env, solution),
         return_=solution.ret,
         term_returns=[
             TermReturn(model=m.id, task=m.task, weight=t.weight, return_=r,
@@ -250,8 +309,8 @@ def compose(
             is_dag=graph.is_dag,
             method=str(sstats.get("method") or ""),
             iterations=_int_stat(sstats, "iterations") or 0,
-            cache_hit=hit,
-            load_ms=load_ms,
+            cache_hit=loaded.cache_hit,
+            load_ms=loaded.load_ms,
             solve_ms=_stat(sstats, "solve_ms") or 0.0,
             total_ms=(time.perf_counter() - t0) * 1000.0,
             k=_int_stat(sstats, "k"),
@@ -263,3 +322,14 @@ def compose(
         ),
         source=source,
     )
+
+
+def compose(
+    session: Session, cache: GraphCache, request: ComposeRequest, settings: Settings
+) -> ComposeResponse:
+    t0 = time.perf_counter()
+    resolved = resolve_terms(session, cache, request, settings)
+    loaded = get_graph(session, cache, resolved)
+    objective, options = build_objective(request, resolved, settings)
+    solution = solve(request, loaded.graph, objective, options)
+    return shape_response(request, resolved, loaded, solution, t0)
