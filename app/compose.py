@@ -26,7 +26,7 @@ from app.schemas import (
     TransferSource,
 )
 from app.solvers import (
-    SOLVERS,
+    REGISTRY,
     NoPathError,
     Objective,
     Solution,
@@ -39,10 +39,6 @@ from app.store import repository as repo
 from app.store.repository import ModelRef
 from app.store.subgraph import GraphCache, cache_key, load_graph
 from app.store.tables import Env
-
-NEEDS_SIMULATOR = frozenset({"scratch", "ex-nonzero-discount"})
-"""Solvers that use the env's full model (``SolverOptions.env``) when the env is built in:
-scratch trains in it; ex-nonzero-discount tightens its visit-count bounds with it."""
 
 
 @lru_cache(maxsize=8)
@@ -235,7 +231,7 @@ def build_objective(
     )
     options = SolverOptions(
         k=request.k,
-        env=simulator(resolved.env) if request.solver in NEEDS_SIMULATOR else None,
+        env=simulator(resolved.env) if REGISTRY[request.solver].needs_env else None,
         deadline=time.monotonic() + settings.solver_timeout,
         **({} if request.max_candidates is None else {"max_candidates": request.max_candidates}),
     )
@@ -247,7 +243,7 @@ def solve(
 ) -> Solution:
     """The request's solver on the graph; its refusals as 422s."""
     try:
-        return SOLVERS[request.solver](graph, objective, options)
+        return REGISTRY[request.solver].solve(graph, objective, options)
     except NoPathError as exc:
         raise Invalid(str(exc), reason="no-path") from exc
     except SolverLimitError as exc:

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 from datetime import UTC, datetime
-from typing import Annotated, Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validator
+
+from app.solvers.registry import SOLVER_NAMES
 
 Name = Annotated[str, Field(min_length=1, max_length=200, pattern=r"^[A-Za-z0-9][\w.\-]*$")]
 Finite = Annotated[float, Field(allow_inf_nan=False)]
@@ -25,11 +27,11 @@ def _as_utc(value: datetime) -> datetime:
 UtcDatetime = Annotated[datetime, AfterValidator(_as_utc)]
 """A timestamp in responses: always with its zone, UTC, on every database."""
 AlgorithmName = Literal["q-learning", "sarsa", "dqn", "external"]
-SolverName = Literal[
-    "exact", "ex-zero-discount", "ex-nonzero-discount", "greedy-k", "dqn-greedy", "transfer",
-    "gpi", "scratch",
-]
-"""``solver`` in ``POST /compose``: the keys of :data:`app.solvers.SOLVERS`."""
+if TYPE_CHECKING:
+    SolverName = str
+else:  # a Literal of the registry's names: the same 422 and OpenAPI enum as a written one
+    SolverName = Literal[SOLVER_NAMES]
+"""``solver`` in ``POST /compose``: the names in :data:`app.solvers.registry.REGISTRY`."""
 MAX_CANDIDATES = 10_000_000
 """The largest enumeration budget a compose may ask for."""
 ALIAS_PATTERN = r"^[A-Za-z0-9][\w.\-]*$"

@@ -42,10 +42,9 @@ from app.rl.grid import make_grid
 from app.rl.mdp import TabularMDP
 from app.rl.recorder import EdgeRecorder
 from app.solvers import SOLVERS, NoPathError, Objective, SolverLimitError, SolverOptions
+from app.solvers.registry import REPRODUCED
 
 Row = dict[str, Any]
-COMPARED = ("exact", "ex-zero-discount", "ex-nonzero-discount", "greedy-k", "transfer", "gpi")
-"""Every solver but ``scratch``, which this module runs itself as the ground truth."""
 
 
 @dataclass(frozen=True)
@@ -149,7 +148,7 @@ def run_solver(
 
 def quality_rows(
     mdp: TabularMDP, tasks: Sequence[str], weights: Sequence[float], config: TabularConfig,
-    solvers: Iterable[str] = COMPARED, k: int = 1, extra: Row | None = None,
+    solvers: Iterable[str] = REPRODUCED, k: int = 1, extra: Row | None = None,
 ) -> list[Row]:
     """Train the sources, run every solver, train from scratch; one row per solver."""
     trained = train_sources(mdp, tasks, config)

@@ -1,8 +1,7 @@
-"""Solvers: pure functions from a :class:`~app.graph.Graph` and an objective to a path."""
+"""Solvers: pure functions from a :class:`~app.graph.Graph` and an objective to a path.
 
-from collections.abc import Callable
+What the service knows of each is its entry in :mod:`app.solvers.registry`."""
 
-from app.graph import Graph
 from app.solvers.baselines import gpi, scratch, transfer
 from app.solvers.common import (
     NoPathError,
@@ -12,36 +11,15 @@ from app.solvers.common import (
     SolverOptions,
     SolverTimeout,
 )
-from app.solvers.dqn_greedy import dqn_greedy, dqn_note
+from app.solvers.dqn_greedy import dqn_greedy
 from app.solvers.exact import exact
-from app.solvers.exact import warm_up as _warm_up_exact
 from app.solvers.greedy_k import greedy_k
 from app.solvers.nonzero_discount import ex_nonzero_discount
-from app.solvers.nonzero_discount import warm_up as _warm_up_nonzero
+from app.solvers.registry import REGISTRY, SOLVERS, Solver, SolverSpec, dqn_note, warm_up
 from app.solvers.zero_discount import ex_zero_discount
 
-Solver = Callable[[Graph, Objective, SolverOptions], Solution]
-
-SOLVERS: dict[str, Solver] = {
-    "exact": exact,
-    "ex-zero-discount": ex_zero_discount,
-    "ex-nonzero-discount": ex_nonzero_discount,
-    "greedy-k": greedy_k,
-    "dqn-greedy": dqn_greedy,
-    "transfer": transfer,
-    "gpi": gpi,
-    "scratch": scratch,
-}
-"""Every solver by its API name (``solver`` in ``POST /compose``)."""
-
-
-def warm_up() -> None:
-    """Compile (or load from numba's cache) every solver's kernels."""
-    _warm_up_exact()
-    _warm_up_nonzero()
-
-
 __all__ = [
+    "REGISTRY",
     "SOLVERS",
     "NoPathError",
     "Objective",
@@ -49,6 +27,7 @@ __all__ = [
     "Solver",
     "SolverLimitError",
     "SolverOptions",
+    "SolverSpec",
     "SolverTimeout",
     "dqn_greedy",
     "dqn_note",

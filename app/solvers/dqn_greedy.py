@@ -51,43 +51,4 @@ def dqn_greedy(
     return replace(solution, solver=NAME, guarantee=GUARANTEE.format(m=graph.n_terms))
 
 
-READS_REWARDS_ONLY = frozenset({"exact", "ex-nonzero-discount", "scratch"})
-"""Solvers whose answer depends on the stored rewards (and the env), never on a term's q —
-unless those rewards were themselves recovered from q (a bare Q-table upload)."""
-
-
-def dqn_note(graph: Graph, solver: str) -> str:
-    """What a compose response's ``guarantee`` must add when some terms are DQN models
-    (``algorithm == "dqn"``), ``""`` when none is.
-
-    A DQN model's q is a Q-network's estimate, not a converged Q-table, so no optimality is
-    claimed for a solver that reads it (ex-zero-discount, greedy-k, dqn-greedy, transfer,
-    gpi). ``exact`` and ``ex-nonzero-discount`` over *stored* rewards never read q: they stay
-    optimal over the stored graph (the composed reward of every stored edge is the env's,
-    recorded in training); ``scratch`` trains on those rewards and claims nothing either way.
-    Rewards recovered from a DQN's q by the Bellman residual carry the network's error into
-    every solver, so then nothing is claimed for any.
-    """
-    dqn = [i for i, m in enumerate(graph.meta) if m.algorithm == "dqn"]
-    if not dqn:
-        return ""
-    names = ", ".join(
-        f"model {graph.meta[i].model_id}" if graph.meta[i].model_id is not None else f"term {i}"
-        for i in dqn
-    )
-    one = len(dqn) == 1
-    which = f"{names} {'is a DQN model' if one else 'are DQN models'}"
-    its = "its" if one else "their"
-    recovered = [i for i in dqn if i < len(graph.stats.recovered) and graph.stats.recovered[i]]
-    if recovered:
-        return (f"; no optimality is claimed: {which}, with rewards recovered from {its} q, "
-                "a Q-network's estimate")
-    if solver in READS_REWARDS_ONLY:
-        return (f"; {which}: {solver} reads only the stored rewards (the env's, recorded in "
-                "training), never the network's q, so the statement above holds over the "
-                "stored graph; no optimality is claimed for solvers that read a DQN model's q")
-    return (f"; no optimality is claimed: {which}, and {solver} reads {its} q, a Q-network's "
-            "estimate rather than a converged Q-table")
-
-
-__all__ = ["GUARANTEE", "NAME", "READS_REWARDS_ONLY", "dqn_greedy", "dqn_note"]
+__all__ = ["GUARANTEE", "NAME", "dqn_greedy"]

@@ -29,7 +29,7 @@ from app.solvers import (
     greedy_k,
 )
 from app.solvers.baselines import source_rollouts
-from app.solvers.dqn_greedy import READS_REWARDS_ONLY
+from app.solvers.registry import READS_REWARDS_ONLY
 from tests.helpers import unique_name
 from tests.randgraphs import Problem, model_edges, problems
 

@@ -1,0 +1,233 @@
+"""One entry per solver: everything the rest of qstore needs to know of it.
+
+``solver`` in ``POST /compose`` (:data:`app.schemas.SolverName`), which solvers get the env's
+full model, the guarantee's note for DQN models, the solvers ``qstore reproduce`` compares and
+the kernels compiled at start-up all derive from :data:`REGISTRY`: adding a solver is its
+module and one entry here.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from pydantic import ConfigDict, TypeAdapter, with_config
+
+# pydantic validates only typing_extensions' TypedDict before Python 3.12
+from typing_extensions import NotRequired, TypedDict  # noqa: UP035
+
+from app.graph import Graph
+from app.solvers.baselines import gpi, scratch, transfer
+from app.solvers.common import Objective, Solution, SolverOptions
+from app.solvers.dqn_greedy import dqn_greedy
+from app.solvers.exact import exact
+from app.solvers.exact import warm_up as warm_up_exact
+from app.solvers.greedy_k import greedy_k
+from app.solvers.nonzero_discount import ex_nonzero_discount
+from app.solvers.nonzero_discount import warm_up as warm_up_nonzero
+from app.solvers.zero_discount import ex_zero_discount
+
+Solver = Callable[[Graph, Objective, SolverOptions], Solution]
+
+_STRICT = ConfigDict(extra="forbid")
+
+
+@with_config(_STRICT)
+class ExactStats(TypedDict):
+    method: str
+    """``dag`` or ``backward-induction``."""
+    iterations: int
+    """Backward passes over the graph."""
+    solve_ms: float
+
+
+@with_config(_STRICT)
+class ZeroDiscountStats(TypedDict):
+    method: str
+    candidates: int
+    paths_total: int | float | None
+    """Start-to-goal paths of the graph (a float past 2^53, ``None`` with cycles)."""
+    pruned_pct: float | None
+    stopped: str
+    """Why the greedy walk ended: ``goal``, ``horizon``, ``dead-end`` or ``cycle``."""
+    optimal_conditions: bool
+    solve_ms: float
+
+
+@with_config(_STRICT)
+class NonzeroDiscountStats(TypedDict):
+    method: str
+    candidates: int
+    paths_total: int | float
+    pruned_pct: float
+    pruned_edges: int
+    bounds: str
+    """``stored-rewards`` or ``inferred-from-q``."""
+    horizon_binds: bool
+    bounded_edges_pct: NotRequired[float]
+    """With bounds inferred from q: the share of edges whose reward bounds are finite."""
+    solve_ms: float
+
+
+@with_config(_STRICT)
+class GreedyKStats(TypedDict):
+    k: int
+    edges_kept: int
+    edges_total: int
+    kept_pct: float
+    candidates: int | float | None
+    method: str | None
+    iterations: int | None
+    solve_ms: float
+
+
+@with_config(_STRICT)
+class TransferStats(TypedDict):
+    method: str
+    sources: int
+    sources_reaching_goal: int
+    source_term: int
+    source_model: int | None
+    source_task: str | None
+    candidates: int
+    solve_ms: float
+
+
+@with_config(_STRICT)
+class GpiStats(TypedDict):
+    method: str
+    sources: int
+    sources_reaching_goal: int
+    sources_used: NotRequired[int]
+    candidates: NotRequired[int]
+    fallback: NotRequired[str]
+    """``transfer`` when no source policy reaches a goal within the horizon."""
+    source_term: NotRequired[int]
+    source_model: NotRequired[int | None]
+    source_task: NotRequired[str | None]
+    solve_ms: float
+
+
+@with_config(_STRICT)
+class ScratchStats(TypedDict):
+    method: str
+    simulator: str
+    """``env`` (the built-in env's full model) or ``stored-graph``."""
+    algorithm: str
+    alpha: float
+    train_gamma: float
+    episodes: int
+    seed: int | None
+    train_ms: float
+    off_graph_steps: NotRequired[int]
+    solve_ms: float
+
+
+@dataclass(frozen=True)
+class SolverSpec:
+    """A solver and what the service must know of it."""
+
+    name: str
+    """Its API name, ``solver`` in ``POST /compose``."""
+    solve: Solver
+    reads_q: bool
+    """Its answer depends on the terms' stored q (not only on the stored rewards): then a DQN
+    model's q, a network's estimate, voids any claim it makes."""
+    needs_env: bool
+    """It uses the env's full model (``SolverOptions.env``) when the env is built in."""
+    stats: type
+    """The TypedDict of its ``Solution.stats``."""
+    warm_up: Callable[[], None] | None = None
+    """Compiles its kernels (``qstore serve`` runs it at start-up)."""
+    reproduce: bool = False
+    """``qstore reproduce`` compares it on every grid setting."""
+
+    def check_stats(self, stats: dict[str, object]) -> None:
+        """Raise a :class:`pydantic.ValidationError` unless ``stats`` is of :attr:`stats`."""
+        TypeAdapter(self.stats).validate_python(stats, strict=True)
+
+
+REGISTRY: dict[str, SolverSpec] = {spec.name: spec for spec in (
+    SolverSpec("exact", exact, reads_q=False, needs_env=False, stats=ExactStats,
+               warm_up=warm_up_exact, reproduce=True),
+    SolverSpec("ex-zero-discount", ex_zero_discount, reads_q=True, needs_env=False,
+               stats=ZeroDiscountStats, reproduce=True),
+    # it tightens its visit-count bounds with the env's transitions
+    SolverSpec("ex-nonzero-discount", ex_nonzero_discount, reads_q=False, needs_env=True,
+               stats=NonzeroDiscountStats, warm_up=warm_up_nonzero, reproduce=True),
+    SolverSpec("greedy-k", greedy_k, reads_q=True, needs_env=False, stats=GreedyKStats,
+               reproduce=True),
+    # compared by the DQN part of ``qstore reproduce``, on DQN models
+    SolverSpec("dqn-greedy", dqn_greedy, reads_q=True, needs_env=False, stats=GreedyKStats),
+    SolverSpec("transfer", transfer, reads_q=True, needs_env=False, stats=TransferStats,
+               reproduce=True),
+    SolverSpec("gpi", gpi, reads_q=True, needs_env=False, stats=GpiStats, reproduce=True),
+    # trains in the built-in env (else on the stored graph); reproduce runs it itself as the
+    # ground truth
+    SolverSpec("scratch", scratch, reads_q=False, needs_env=True, stats=ScratchStats),
+)}
+"""Every solver by its API name."""
+
+SOLVER_NAMES: tuple[str, ...] = tuple(REGISTRY)
+SOLVERS: dict[str, Solver] = {name: spec.solve for name, spec in REGISTRY.items()}
+"""Every solver's function by its API name."""
+NEEDS_ENV = frozenset(name for name, spec in REGISTRY.items() if spec.needs_env)
+READS_REWARDS_ONLY = frozenset(name for name, spec in REGISTRY.items() if not spec.reads_q)
+"""Solvers whose answer depends on the stored rewards (and the env), never on a term's q —
+unless those rewards were themselves recovered from q (a bare Q-table upload)."""
+REPRODUCED = tuple(name for name, spec in REGISTRY.items() if spec.reproduce)
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) every solver's kernels."""
+    for spec in REGISTRY.values():
+        if spec.warm_up is not None:
+            spec.warm_up()
+
+
+def dqn_note(graph: Graph, solver: str) -> str:
+    """What a compose response's ``guarantee`` must add when some terms are DQN models
+    (``algorithm == "dqn"``), ``""`` when none is.
+
+    A DQN model's q is a Q-network's estimate, not a converged Q-table, so no optimality is
+    claimed for a solver that reads it (:attr:`SolverSpec.reads_q`). Solvers over *stored*
+    rewards never read q: ``exact`` and ``ex-nonzero-discount`` stay optimal over the stored
+    graph (the composed reward of every stored edge is the env's, recorded in training);
+    ``scratch`` trains on those rewards and claims nothing either way. Rewards recovered from a
+    DQN's q by the Bellman residual carry the network's error into every solver, so then
+    nothing is claimed for any.
+    """
+    dqn = [i for i, m in enumerate(graph.meta) if m.algorithm == "dqn"]
+    if not dqn:
+        return ""
+    names = ", ".join(
+        f"model {graph.meta[i].model_id}" if graph.meta[i].model_id is not None else f"term {i}"
+        for i in dqn
+    )
+    one = len(dqn) == 1
+    which = f"{names} {'is a DQN model' if one else 'are DQN models'}"
+    its = "its" if one else "their"
+    recovered = [i for i in dqn if i < len(graph.stats.recovered) and graph.stats.recovered[i]]
+    if recovered:
+        return (f"; no optimality is claimed: {which}, with rewards recovered from {its} q, "
+                "a Q-network's estimate")
+    if solver in READS_REWARDS_ONLY:
+        return (f"; {which}: {solver} reads only the stored rewards (the env's, recorded in "
+                "training), never the network's q, so the statement above holds over the "
+                "stored graph; no optimality is claimed for solvers that read a DQN model's q")
+    return (f"; no optimality is claimed: {which}, and {solver} reads {its} q, a Q-network's "
+            "estimate rather than a converged Q-table")
+
+
+__all__ = [
+    "NEEDS_ENV",
+    "READS_REWARDS_ONLY",
+    "REGISTRY",
+    "REPRODUCED",
+    "SOLVERS",
+    "SOLVER_NAMES",
+    "Solver",
+    "SolverSpec",
+    "dqn_note",
+    "warm_up",
+]

@@ -1,0 +1,81 @@
+"""The solver registry (app/solvers/registry.py): what the service derives from it, and every
+solver's stats against the TypedDict its entry declares."""
+
+from __future__ import annotations
+
+import typing
+
+import numpy as np
+import pytest
+from pydantic import ValidationError
+
+from app.graph import build_graph
+from app.rl.evaluate import full_graph
+from app.rl.grid import make_grid
+from app.schemas import ComposeRequest, SolverName
+from app.solvers import NoPathError, Objective, SolverLimitError, SolverOptions
+from app.solvers.registry import NEEDS_ENV, READS_REWARDS_ONLY, REGISTRY, REPRODUCED, SOLVERS
+from tests.randgraphs import random_problem
+
+
+def test_the_api_names_are_the_registry() -> None:
+    assert typing.get_args(SolverName) == tuple(REGISTRY)
+    for name in REGISTRY:
+        assert ComposeRequest(env="e", terms=[], solver=name).solver == name
+    with pytest.raises(ValidationError):
+        ComposeRequest(env="e", terms=[], solver="no-such-solver")
+    assert all(SOLVERS[name] is spec.solve for name, spec in REGISTRY.items())
+    assert {"scratch", "ex-nonzero-discount"} == NEEDS_ENV
+    assert {"exact", "ex-nonzero-discount", "scratch"} == READS_REWARDS_ONLY
+    assert "scratch" not in REPRODUCED and "exact" in REPRODUCED
+
+
+def test_the_openapi_enum_is_the_registry() -> None:
+    schema = ComposeRequest.model_json_schema()
+    assert schema["properties"]["solver"]["enum"] == list(REGISTRY)
+
+
+@pytest.mark.parametrize("name", sorted(REGISTRY))
+@pytest.mark.parametrize("moves", [2, 4])
+def test_stats_are_what_the_entry_declares_on_grids(name: str, moves: int) -> None:
+    mdp = make_grid(4, moves=moves)
+    graph = full_graph(mdp, ["path", "gold", "hazard"])
+    spec = REGISTRY[name]
+    options = SolverOptions(k=2, env=mdp if spec.needs_env else None, max_candidates=10**7)
+    try:
+        solution = spec.solve(graph, Objective((1.0, 2.0, 1.0), mdp.goals, mdp.horizon),
+                              options)
+    except SolverLimitError:  # ex-nonzero-discount refuses cycles
+        assert name == "ex-nonzero-discount" and moves == 4
+        return
+    spec.check_stats(solution.stats)
+    assert solution.solver == name
+
+
+@pytest.mark.parametrize("name", sorted(REGISTRY))
+def test_stats_are_what_the_entry_declares_on_random_graphs(name: str) -> None:
+    rng = np.random.default_rng(7)
+    spec = REGISTRY[name]
+    checked = 0
+    for _ in range(60):
+        p = random_problem(rng)
+        graph = build_graph(p.model_edges(), p.n_actions, p.start, p.goal_array())
+        objective = Objective(p.weights, p.goal_array(), p.horizon, p.gamma)
+        try:
+            solution = spec.solve(graph, objective, SolverOptions(k=1))
+        except (NoPathError, SolverLimitError):
+            continue
+        spec.check_stats(solution.stats)
+        checked += 1
+    assert checked >= 10
+
+
+def test_a_stat_off_the_declared_type_is_caught() -> None:
+    spec = REGISTRY["exact"]
+    spec.check_stats({"method": "dag", "iterations": 1, "solve_ms": 0.1})
+    with pytest.raises(ValidationError):
+        spec.check_stats({"method": "dag", "iterations": 1, "solve_ms": 0.1, "extra": 1})
+    with pytest.raises(ValidationError):
+        spec.check_stats({"method": "dag", "iterations": "1", "solve_ms": 0.1})
+    with pytest.raises(ValidationError):
+        spec.check_stats({"method": "dag", "solve_ms": 0.1})
