@@ -14,7 +14,7 @@ from sqlalchemy.orm import Session
 
 from app.config import Settings
 from app.errors import Conflict, Invalid, NotFound
-from app.graph import Graph
+from app.graph import Graph, MissingQError
 from app.rl.grid import make_grid
 from app.rl.mdp import TabularMDP
 from app.schemas import (
@@ -22,6 +22,7 @@ from app.schemas import (
     ComposeResponse,
     ComposeStats,
     PathStep,
+    Term,
     TermReturn,
     TransferSource,
 )
@@ -137,6 +138,8 @@ class Resolved:
 
     env: Env
     models: list[ModelRef]
+    components: list[str | None]
+    """Per term, the component of a vector-reward model it composes."""
     start: int
     goals: list[int]
     horizon: int
@@ -159,12 +162,33 @@ def _env(session: Session, cache: GraphCache, name: str) -> Env:
     return env
 
 
+def _check_component(i: int, term: Term, model: ModelRef) -> None:
+    """A vector-reward model's term names one of its components; a one-reward model's none."""
+    field = f"terms.{i}.component"
+    if model.components is None:
+        if term.component is not None:
+            raise Invalid(f"term {i}: model {model.id} has one reward (no components), so it "
+                          f"has no component {term.component!r}: leave 'component' out",
+                          field=field, term=i, model=model.id, component=term.component)
+        return
+    names = ", ".join(map(repr, model.components))
+    if term.component is None:
+        raise Invalid(f"term {i}: model {model.id} has components {names}: name the one to "
+                      "compose with 'component'", field=field, term=i, model=model.id,
+                      components=list(model.components))
+    if term.component not in model.components:
+        raise Invalid(f"term {i}: model {model.id} has no component {term.component!r} (it "
+                      f"has {names})", field=field, term=i, model=model.id,
+                      component=term.component, components=list(model.components))
+
+
 def _ready_models(session: Session, env: Env, request: ComposeRequest) -> list[ModelRef]:
-    """Each term's model, sealed and of ``env``."""
+    """Each term's model, sealed and of ``env``, with the component the term names if it
+    has components."""
     ids = _model_ids(session, env, request)
     found = repo.get_model_refs(session, ids)
     models = []
-    for model_id in ids:
+    for i, model_id in enumerate(ids):
         model = found.get(model_id)
         if model is None:
             raise NotFound(f"no model with id {model_id}", model=model_id)
@@ -176,6 +200,7 @@ def _ready_models(session: Session, env: Env, request: ComposeRequest) -> list[M
                 f"model {model.id} is still {model.status}: seal it before composing",
                 model=model.id,
             )
+        _check_component(i, request.terms[i], model)
         models.append(model)
     return models
 
@@ -204,17 +229,22 @@ def resolve_terms(
             f"horizon {horizon} exceeds this server's limit of {settings.max_horizon} steps",
             limit="max_horizon", field="horizon",
         )
-    return Resolved(env=env, models=models, start=start, goals=list(goals), horizon=horizon)
+    return Resolved(env=env, models=models, components=[t.component for t in request.terms],
+                    start=start, goals=list(goals), horizon=horizon)
 
 
 def get_graph(session: Session, cache: GraphCache, resolved: Resolved) -> LoadedGraph:
     """The terms' common graph from the start, from the cache or loaded into it."""
-    key = cache_key(resolved.models, resolved.start)
+    key = cache_key(resolved.models, resolved.start, resolved.components)
     graph = cache.get(key)
     t_load = time.perf_counter()
     if graph is not None:
         return LoadedGraph(graph, cache_hit=True, load_ms=(time.perf_counter() - t_load) * 1e3)
-    graph = load_graph(session, resolved.env, resolved.models, resolved.start)
+    try:
+        graph = load_graph(session, resolved.env, resolved.models, resolved.start,
+                           resolved.components)
+    except MissingQError as exc:
+        raise Invalid(str(exc), model=exc.model_id) from exc
     cache.put(key, graph)
     return LoadedGraph(graph, cache_hit=False, load_ms=(time.perf_counter() - t_load) * 1e3)
 
@@ -242,12 +272,27 @@ def solve(
     request: ComposeRequest, graph: Graph, objective: Objective, options: SolverOptions
 ) -> Solution:
     """The request's solver on the graph; its refusals as 422s."""
+    spec = REGISTRY[request.solver]
+    if spec.reads_q:
+        _require_q(graph, spec.name)
     try:
-        return REGISTRY[request.solver].solve(graph, objective, options)
+        return spec.solve(graph, objective, options)
     except NoPathError as exc:
         raise Invalid(str(exc), reason="no-path") from exc
     except SolverLimitError as exc:
         raise Invalid(str(exc), limit=exc.limit) from exc
+
+
+def _require_q(graph: Graph, solver: str) -> None:
+    """A solver that reads q needs it on every edge it runs on, for every term."""
+    for i, missing in enumerate(graph.missing_q()):
+        if missing:
+            model = graph.meta[i].model_id
+            raise Invalid(
+                f"term {i}: solver {solver!r} reads q, and model {model} stores no q on "
+                f"{missing} of the {graph.n_edges} edges it would run on: compose it with a "
+                "solver that reads only rewards, such as 'exact' or 'ex-nonzero-discount'",
+                term=i, model=model, field="solver")
 
 
 def _path(env: Env, solution: Solution) -> list[PathStep]:
@@ -286,7 +331,8 @@ def shape_response(
         return_=solution.ret,
         term_returns=[
             TermReturn(model=m.id, task=m.task, weight=t.weight, return_=r,
-                       ref=t.model if isinstance(t.model, str) else None)
+                       ref=t.model if isinstance(t.model, str) else None,
+                       component=t.component)
             for m, t, r in zip(models, request.terms, solution.term_returns, strict=True)
         ],
         reached_goal=solution.reached_goal,

@@ -30,11 +30,35 @@ class TermMeta:
     alpha: float | None = None
     episodes: int | None = None
     seed: int | None = None
+    component: str | None = None
+    """The reward component of a vector-reward model this term composes."""
+
+    @property
+    def reward_name(self) -> str | None:
+        """The name of the reward this term is: its component's, else its task's."""
+        return self.component if self.component is not None else self.task
+
+
+class MissingQError(ValueError):
+    """A term's rewards must be recovered from q, and its model stores no q on some edges."""
+
+    def __init__(self, meta: TermMeta, missing: int, recover: int) -> None:
+        who = f"model {meta.model_id}" if meta.model_id is not None else "a term's model"
+        super().__init__(
+            f"{who} stores no reward on {recover} edges, so they would be recovered from q by "
+            f"the Bellman residual, but it stores no q on {missing} edges: store every reward, "
+            "or q on every edge")
+        self.model_id = meta.model_id
 
 
 @dataclass(frozen=True)
 class ModelEdges:
-    """One model's stored edges, in env state ids. ``reward`` is NaN where none was stored."""
+    """One model's stored edges, in env state ids. ``reward`` is NaN where none was stored;
+    ``q`` is NaN where none was stored.
+
+    A vector-reward model's ``reward`` is ``[k, E]``, one row per name in ``components``;
+    :meth:`component` gives the one-reward view of a term that composes one of them.
+    """
 
     src: IntArray
     action: IntArray
@@ -45,9 +69,17 @@ class ModelEdges:
     gamma: float
     """The model's own training discount: what recovering a reward from q needs."""
     meta: TermMeta = field(default_factory=TermMeta)
+    components: tuple[str, ...] = ()
+    """A vector-reward model's reward names (``reward`` is then ``[k, E]``)."""
 
     def __len__(self) -> int:
         return int(self.src.shape[0])
+
+    def component(self, name: str) -> ModelEdges:
+        """The edges with one component's reward (no copy of the shared arrays)."""
+        i = self.components.index(name)
+        return replace(self, reward=self.reward[i], components=(),
+                       meta=replace(self.meta, component=name))
 
 
 @dataclass(frozen=True)
@@ -114,6 +146,11 @@ class Graph:
     def is_dag(self) -> bool:
         return self.levels is not None
 
+    def missing_q(self) -> tuple[int, ...]:
+        """Per term, how many of the graph's edges have no stored q (a solver that reads q
+        cannot run on a term that has any)."""
+        return tuple(int(n) for n in np.isnan(self.q).sum(axis=1))
+
     @cached_property
     def _by_state(self) -> tuple[IntArray, IntArray]:
         order = np.argsort(self.states)
@@ -150,12 +187,15 @@ def recover_rewards(edges: ModelEdges, goals: IntArray) -> tuple[FloatArray, flo
     Q-table is from satisfying the Bellman equation.
     """
     n = int(max(edges.src.max(initial=-1), edges.dst.max(initial=-1))) + 1
+    have = ~np.isnan(edges.reward)
+    missing_q = int(np.isnan(edges.q).sum())
+    if missing_q:
+        raise MissingQError(edges.meta, missing_q, int((~have).sum()))
     best = np.full(n, -np.inf)
     np.maximum.at(best, edges.src, edges.q)
     best[~np.isfinite(best)] = 0.0
     best[goals[goals < n]] = 0.0
     recovered = edges.q - edges.gamma * best[edges.dst]
-    have = ~np.isnan(edges.reward)
     residual = float(np.abs(edges.reward[have] - recovered[have]).max()) if have.any() else None
     return np.where(have, edges.reward, recovered), residual
 
@@ -163,9 +203,16 @@ def recover_rewards(edges: ModelEdges, goals: IntArray) -> tuple[FloatArray, flo
 def build_graph(
     terms: Sequence[ModelEdges], n_actions: int, start: int, goals: IntArray
 ) -> Graph:
-    """Join the terms' edges on ``(src, action)``, keep what the start reaches, order it."""
+    """Join the terms' edges on ``(src, action)``, keep what the start reaches, order it.
+
+    Each term has one reward: a vector-reward model enters as one term per component it
+    composes (:meth:`ModelEdges.component`). Raises :class:`MissingQError` when rewards must
+    be recovered from a q that is not stored."""
     if not terms:
         raise ValueError("a graph needs at least one term")
+    if any(t.reward.ndim != 1 for t in terms):
+        raise ValueError("a vector-reward model is one term per component: "
+                         "pass ModelEdges.component(name)")
     keyed = []
     recovered: list[bool] = []
     residuals: list[float | None] = []

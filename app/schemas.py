@@ -113,6 +113,22 @@ class EnvOut(BaseModel):
     created_at: UtcDatetime
 
 
+MAX_COMPONENTS = 64
+"""The most reward components one model may carry."""
+
+
+def _distinct(names: list[str]) -> list[str]:
+    if len(set(names)) != len(names):
+        twice = next(n for i, n in enumerate(names) if n in names[:i])
+        raise ValueError(f"component {twice!r} is named twice")
+    return names
+
+
+Components = Annotated[
+    list[Name], Field(min_length=1, max_length=MAX_COMPONENTS), AfterValidator(_distinct)
+]
+
+
 class ModelCreate(BaseModel):
     model_config = ConfigDict(
         extra="forbid",
@@ -120,6 +136,8 @@ class ModelCreate(BaseModel):
             {"task": "path", "algorithm": "q-learning", "gamma": 0.99, "alpha": 0.1,
              "episodes": 1000, "seed": 0},
             {"task": "gold", "algorithm": "external", "gamma": 0.9},
+            {"task": "explore", "algorithm": "external", "gamma": 1.0,
+             "components": ["treasure", "time"]},
         ]},
     )
 
@@ -129,6 +147,10 @@ class ModelCreate(BaseModel):
     alpha: Annotated[float, Field(gt=0.0, le=1.0)] | None = None
     episodes: Int32 | None = None
     seed: Annotated[int, Field(ge=-MAX_INT64 - 1, le=MAX_INT64)] | None = None
+    components: Components | None = None
+    """A vector-reward model's k reward names: each edge line then carries
+    ``"reward": [r1, …, rk]`` in this order, and a compose term names one. Absent: one
+    reward."""
 
 
 class ModelOut(BaseModel):
@@ -142,6 +164,8 @@ class ModelOut(BaseModel):
     alpha: float | None
     episodes: int | None
     seed: int | None
+    components: list[str] | None = None
+    """A vector-reward model's reward names; ``None``: one reward."""
     version: int
     status: Literal["training", "ready"]
     revision: int
@@ -168,9 +192,11 @@ class EdgeOut(BaseModel):
     src: int
     action: int
     dst: int
-    q: float
-    reward: float | None
-    """``None``: not stored (a bare Q-table); the exact composer recovers it."""
+    q: float | None
+    """``None``: not stored."""
+    reward: float | list[float] | None
+    """A vector-reward model's k rewards, in its components' order; ``None``: not stored (a
+    bare Q-table), the exact composer recovers it."""
     visits: int
 
 
@@ -224,8 +250,9 @@ class SubgraphLabel(BaseModel):
     version: int
     action: int
     action_name: str | None
-    q: float
-    reward: float | None
+    q: float | None
+    reward: float | list[float] | None
+    """A vector-reward model's k rewards, in its components' order."""
     visits: int
 
 
@@ -309,6 +336,9 @@ class Term(BaseModel):
 
     model: Annotated[int, Field(ge=1, le=MAX_INT32)] | ModelRefText
     """A model id, or ``task@alias`` within the compose's env (``path@latest``)."""
+    component: Name | None = None
+    """The reward component of a vector-reward model this term composes (required for such
+    a model, refused for a one-reward model)."""
     weight: Finite = 1.0
 
 
@@ -362,6 +392,8 @@ class TermReturn(BaseModel):
     return_: float = Field(alias="return")
     ref: str | None = None
     """The ``task@alias`` the request named the model by, if it did."""
+    component: str | None = None
+    """The component of a vector-reward model the term composed."""
 
 
 class ComposeStats(BaseModel):

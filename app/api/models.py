@@ -45,7 +45,7 @@ def model_out(model: Model, env: Env, n_edges: int, aliases: list[str] | None = 
     return ModelOut(
         id=model.id, env=env.name, task=model.task, algorithm=model.algorithm,
         gamma=model.gamma, alpha=model.alpha, episodes=model.episodes, seed=model.seed,
-        version=model.version, status=model.status,
+        components=model.components, version=model.version, status=model.status,
         revision=model.revision, n_edges=n_edges, created_at=model.created_at,
         sealed_at=model.sealed_at, aliases=aliases or [],
     )
@@ -138,6 +138,12 @@ def _upload(
         if model.status != "training":
             raise Conflict(f"model {model_id} is sealed ({model.status}): its edges are final",
                            model=model_id)
+        if model.components is not None:
+            # a table is q[s][a], and a vector model stores no q: its edges are posted
+            raise Invalid(f"model {model_id} has components {model.components}: a Q-table "
+                          "holds one q per (s, a), and a vector-reward model stores none; post "
+                          f"its edges with \"reward\": [r1, …, rk] to /models/{model_id}/edges",
+                          model=model_id)
         mdp = simulator(env)
         table = parse_table(body, media, int(env.n_states), int(env.n_actions),
                             None if mdp is None else mdp.next_state, max_edges)

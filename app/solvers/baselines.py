@@ -340,12 +340,13 @@ def _edge_ids(graph: Graph, local_src: IntArray, actions: IntArray) -> IntArray:
 
 def _env_simulator(graph: Graph, env: TabularMDP | None) -> TabularMDP | None:
     """``env`` if it can stand for the graph: same actions, the graph's states, every term's
-    task among the env's tasks."""
+    reward (its component's, else its task's) among the env's rewards."""
     if env is None or env.n_actions != graph.n_actions:
         return None
     if graph.n_states and int(graph.states.max()) >= env.n_states:
         return None
-    if any(m.task not in env.rewards for m in graph.meta) or len(graph.meta) != graph.n_terms:
+    if any(m.reward_name not in env.rewards for m in graph.meta) \
+            or len(graph.meta) != graph.n_terms:
         return None
     return env
 
@@ -377,7 +378,7 @@ def scratch(graph: Graph, objective: Objective, options: SolverOptions | None = 
         mdp = replace(env, start=start, goals=goals.astype(np.int64))
         reward = np.zeros(env.next_state.shape, dtype=np.float64)
         for w, meta in zip(objective.weights, graph.meta, strict=True):
-            reward += w * env.rewards[str(meta.task)]
+            reward += w * env.rewards[str(meta.reward_name)]
         goal = np.zeros(env.n_states, dtype=bool)
         goal[mdp.goals] = True
         where = f"in the env {env.name}"
@@ -430,7 +431,7 @@ def scratch(graph: Graph, objective: Objective, options: SolverOptions | None = 
         return sol
     edges = _edge_ids(graph, graph.local(states[:-1]), actions)
     src = states[:-1]
-    per_term = np.vstack([env.rewards[str(m.task)][src, actions] for m in graph.meta])
+    per_term = np.vstack([env.rewards[str(m.reward_name)][src, actions] for m in graph.meta])
     discount = objective.gamma ** np.arange(len(actions), dtype=np.float64)
     step_rewards = reward[src, actions]
     stats["off_graph_steps"] = int((edges < 0).sum())

@@ -12,11 +12,12 @@ from dataclasses import dataclass
 from datetime import UTC, datetime
 from typing import Any
 
-from sqlalchemy import Row, ScalarSelect, and_, delete, func, or_, select, tuple_
+from sqlalchemy import ScalarSelect, and_, delete, func, or_, select, tuple_
 from sqlalchemy.dialects.postgresql import insert as pg_insert
 from sqlalchemy.dialects.sqlite import insert as sqlite_insert
 from sqlalchemy.orm import Session, aliased
 
+from app.store import vectors
 from app.store.tables import Alias, Edge, Env, Model
 
 LATEST = "latest"
@@ -192,13 +193,23 @@ def resolve_refs(
 # -- edges ------------------------------------------------------------------------------------
 
 
+Reward = float | list[float] | None
+"""A stored edge's reward as the API shows it: a vector model's k rewards as a list."""
+EdgeRow = tuple[int, int, int, float | None, Reward, int]
+
+
+def _reward(scalar: float | None, packed: bytes | None) -> Reward:
+    return vectors.decode(packed) if packed is not None else scalar
+
+
 def page_edges(
     session: Session, model_id: int, *, src: int | None = None, dst: int | None = None,
     after: tuple[int, int] | None = None, limit: int = 1000,
-) -> Sequence[Row[int, int, int, float, float | None, int]]:
-    """A model's edges in ``(src, action)`` order, past ``after``, at most ``limit``."""
+) -> list[EdgeRow]:
+    """A model's edges ``(src, action, dst, q, reward, visits)`` in ``(src, action)`` order,
+    past ``after``, at most ``limit``."""
     stmt = (
-        select(Edge.src, Edge.action, Edge.dst, Edge.q, Edge.reward, Edge.visits)
+        select(Edge.src, Edge.action, Edge.dst, Edge.q, Edge.reward, Edge.rewards, Edge.visits)
         .where(Edge.model_id == model_id)
         .order_by(Edge.src, Edge.action)
         .limit(limit)
@@ -209,7 +220,8 @@ def page_edges(
         stmt = stmt.where(Edge.dst == dst)
     if after is not None:
         stmt = stmt.where(tuple_(Edge.src, Edge.action) > tuple_(*after))
-    return session.execute(stmt).all()
+    return [(s, a, d, q, _reward(r, packed), v)
+            for s, a, d, q, r, packed, v in session.execute(stmt).all()]
 
 
 class TooManyEdges(Exception):
@@ -226,7 +238,7 @@ class Reach:
     state closer than ``depth``."""
 
     depth_of: dict[int, int]
-    edges: list[tuple[int, int, int, int, float, float | None, int]]
+    edges: list[tuple[int, int, int, int, float | None, Reward, int]]
 
 
 def reach(
@@ -235,7 +247,7 @@ def reach(
     """A breadth-first frontier loop (one query per step and chunk of the frontier, on the
     ``(model_id, src, action)`` key); raises :class:`TooManyEdges` past ``max_edges``."""
     depth_of = {start: 0}
-    edges: list[tuple[int, int, int, int, float, float | None, int]] = []
+    edges: list[tuple[int, int, int, int, float | None, Reward, int]] = []
     frontier = [start]
     ids = sorted(set(model_ids))
     for step in range(depth):
@@ -245,14 +257,14 @@ def reach(
         for i in range(0, len(frontier), IN_CHUNK):
             rows = session.execute(
                 select(Edge.model_id, Edge.src, Edge.action, Edge.dst, Edge.q, Edge.reward,
-                       Edge.visits)
+                       Edge.rewards, Edge.visits)
                 .where(Edge.model_id.in_(ids), Edge.src.in_(frontier[i:i + IN_CHUNK]))
             ).all()
             if len(edges) + len(rows) > max_edges:
                 raise TooManyEdges(max_edges, step + 1)
-            for m, s, a, d, q, r, v in rows:
-                edges.append((int(m), int(s), int(a), int(d), float(q),
-                              None if r is None else float(r), int(v)))
+            for m, s, a, d, q, r, packed, v in rows:
+                edges.append((int(m), int(s), int(a), int(d), None if q is None else float(q),
+                              _reward(None if r is None else float(r), packed), int(v)))
                 if d not in depth_of:
                     depth_of[int(d)] = step + 1
                     following.append(int(d))

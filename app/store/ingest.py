@@ -28,6 +28,7 @@ from starlette.concurrency import run_in_threadpool
 
 from app.errors import Conflict, Invalid, NotFound, QstoreError
 from app.store import repository as repo
+from app.store import vectors
 from app.store.db import IMMEDIATE
 
 FIELDS = frozenset({"src", "action", "dst", "q", "reward", "visits"})
@@ -35,9 +36,13 @@ MAX_INT64 = 2**63 - 1
 """The largest ``visits`` the store's BIGINT column holds."""
 MAX_FLOAT_INT = int(sys.float_info.max)
 """The largest int a float holds: q and reward are stored as floats."""
-REQUIRED = ("src", "action", "dst", "q")
+REQUIRED = ("src", "action", "dst")
 MAX_LINE_BYTES = 64 * 1024
 """An edge is a short line; a longer unfinished line is refused before it is held whole."""
+
+StagingRow = tuple[int, int, int, int, float | None, float | bytes | None, int]
+"""``(line, src, action, dst, q, reward, visits)``; ``reward`` is a scalar model's reward, or a
+vector model's k rewards packed into one value (:mod:`app.store.vectors`)."""
 
 
 class BadLine(Invalid):
@@ -52,8 +57,17 @@ class BadLine(Invalid):
 
 @dataclass(frozen=True)
 class Bounds:
+    """What a line is checked against: the env's ranges and the model's reward shape."""
+
     n_states: int
     n_actions: int
+    components: tuple[str, ...] = ()
+    """A vector model's reward names (its lines carry ``"reward": [r1, …, rk]``); empty: one
+    scalar reward."""
+
+    def describe(self) -> str:
+        names = ", ".join(map(repr, self.components))
+        return f"{len(self.components)} components ({names})"
 
 
 def _is_int(v: object) -> bool:
@@ -67,10 +81,28 @@ def _is_number(v: object) -> bool:
     return type(v) is int and -MAX_FLOAT_INT <= v <= MAX_FLOAT_INT
 
 
+def _check_vector_reward(reward: object, line: int, bounds: Bounds) -> None:
+    k = len(bounds.components)
+    if reward is None:
+        raise BadLine(line, f"missing reward: the model has {bounds.describe()}, so each edge "
+                            f"carries \"reward\": [r1, …, r{k}]", "reward")
+    if type(reward) is not list:
+        got = "a number" if _is_number(reward) else json.dumps(reward)
+        raise BadLine(line, f"reward must be a list of {k} finite numbers, one per component "
+                            f"of the model's {bounds.describe()}; got {got}", "reward")
+    if len(reward) != k:
+        raise BadLine(line, f"reward has {len(reward)} values, but the model has "
+                            f"{bounds.describe()}", "reward")
+    for i, v in enumerate(reward):
+        if not _is_number(v):
+            raise BadLine(line, f"reward[{i}] ({bounds.components[i]!r}) must be a finite "
+                                f"number, got {v!r}", "reward")
+
+
 def _check_line(obj: object, line: int, bounds: Bounds) -> None:
     """Raise :class:`BadLine` naming what is wrong with one decoded line, if anything."""
     if not isinstance(obj, dict):
-        raise BadLine(line, "expected a JSON object {src, action, dst, q, reward?, visits?}")
+        raise BadLine(line, "expected a JSON object {src, action, dst, q?, reward?, visits?}")
     unknown = sorted(obj.keys() - FIELDS)
     if unknown:
         raise BadLine(line, f"unknown field {unknown[0]!r}", unknown[0])
@@ -84,11 +116,26 @@ def _check_line(obj: object, line: int, bounds: Bounds) -> None:
             raise BadLine(line, f"{name} must be an integer, got {json.dumps(v)}", name)
         if not 0 <= v < limit:
             raise BadLine(line, f"{name} {v} is out of the env's range 0..{limit - 1}", name)
-    if not _is_number(obj["q"]):
-        raise BadLine(line, f"q must be a finite number, got {obj['q']!r}", "q")
+    q = obj.get("q")
     reward = obj.get("reward")
-    if reward is not None and not _is_number(reward):
-        raise BadLine(line, f"reward must be a finite number or null, got {reward!r}", "reward")
+    if bounds.components:
+        if q is not None:
+            raise BadLine(line, f"the model has {bounds.describe()}: its edges carry no q (one "
+                                "q cannot stand for its rewards); leave q out", "q")
+        _check_vector_reward(reward, line, bounds)
+    else:
+        if q is not None and not _is_number(q):
+            raise BadLine(line, f"q must be a finite number or null, got {q!r}", "q")
+        if type(reward) is list:
+            raise BadLine(line, "reward is a list, but the model has one reward (no "
+                                "components): send a number, or create the model with "
+                                "components", "reward")
+        if reward is not None and not _is_number(reward):
+            raise BadLine(line, f"reward must be a finite number or null, got {reward!r}",
+                          "reward")
+        if q is None and reward is None:
+            raise BadLine(line, "missing field 'q': an edge carries q, reward or both, and "
+                                "this one has neither", "q")
     visits = obj.get("visits", 0)
     if not _is_int(visits) or not 0 <= visits <= MAX_INT64:
         raise BadLine(line, f"visits must be an integer in 0..{MAX_INT64}, got {visits!r}",
@@ -99,7 +146,8 @@ _INT_TYPES = frozenset({int})
 _FLOAT_TYPES = frozenset({float})
 _NUMBER_TYPES = frozenset({int, float})
 _OPTIONAL_FLOAT_TYPES = frozenset({float, type(None)})
-_src, _action, _dst, _q = (itemgetter(name) for name in REQUIRED)
+_LIST_TYPES = frozenset({list})
+_src, _action, _dst = (itemgetter(name) for name in REQUIRED)
 
 
 def _all_ints(values: list[Any]) -> bool:
@@ -120,11 +168,44 @@ def _all_finite_numbers(values: list[Any]) -> bool:
     return types <= _NUMBER_TYPES and all(map(_is_number, values))
 
 
+def _neither(q: object, reward: object) -> bool:
+    return q is None and reward is None
+
+
+def _as_floats(values: list[Any]) -> list[Any]:
+    """q and reward are floats in the store: an int (``"q": 3``) goes in as one."""
+    if set(map(type, values)) <= _OPTIONAL_FLOAT_TYPES:
+        return values
+    return [v if v is None else float(v) for v in values]
+
+
+def _columns_ok(objs: list[Any], bounds: Bounds) -> tuple[list[Any], list[Any]] | None:
+    """The batch's ``q`` and ``reward`` columns checked by C-level passes, or ``None`` if
+    something is wrong somewhere (the caller then finds it line by line)."""
+    n = len(objs)
+    q: list[Any] = list(map(dict.get, objs, repeat("q")))
+    reward: list[Any] = list(map(dict.get, objs, repeat("reward")))
+    if bounds.components:
+        k = len(bounds.components)
+        if q.count(None) != n or set(map(type, reward)) != _LIST_TYPES \
+                or set(map(len, reward)) != {k}:
+            return None
+        flat = list(chain.from_iterable(reward))
+        if not _all_finite_numbers(flat):
+            return None
+        return q, list(vectors.pack(_as_floats(flat), k))
+    if not (_all_finite_numbers([v for v in q if v is not None])
+            and _all_finite_numbers([r for r in reward if r is not None])):
+        return None
+    if None in q and None in reward and any(map(_neither, q, reward)):
+        return None
+    return _as_floats(q), _as_floats(reward)
+
+
 def parse_lines(
     lines: Sequence[bytes], numbers: Sequence[int], bounds: Bounds
-) -> list[tuple[int, int, int, int, float, float | None, int]]:
-    """Decode and validate a batch of non-blank lines into staging rows
-    ``(line, src, action, dst, q, reward, visits)``.
+) -> list[StagingRow]:
+    """Decode and validate a batch of non-blank lines into staging rows.
 
     The batch is decoded as one JSON array (one parser call instead of one per line) and
     checked column by column with C-level passes (this is the server's share of an ingest's
@@ -144,40 +225,36 @@ def parse_lines(
             src = list(map(_src, objs))
             action = list(map(_action, objs))
             dst = list(map(_dst, objs))
-            q = list(map(_q, objs))
-            reward = list(map(dict.get, objs, repeat("reward")))
             visits = list(map(dict.get, objs, repeat("visits"), repeat(0)))
             ok = (
                 FIELDS.issuperset(chain.from_iterable(objs))
                 and _all_ints(src) and _all_ints(action) and _all_ints(dst)
                 and _all_ints(visits)
-                and _all_finite_numbers(q)
-                and _all_finite_numbers([r for r in reward if r is not None])
                 and min(src) >= 0 and max(src) < bounds.n_states
                 and min(dst) >= 0 and max(dst) < bounds.n_states
                 and min(action) >= 0 and max(action) < bounds.n_actions
                 and min(visits) >= 0 and max(visits) <= MAX_INT64
                 and _one_object_a_line(joined, lines)
             )
+            values = _columns_ok(objs, bounds) if ok else None
         except (TypeError, KeyError, AttributeError, OverflowError):
-            ok = False
-    if ok:
-        # q and reward are floats in the store: an int (``"q": 3``) goes in as one.
-        if not set(map(type, q)) <= _FLOAT_TYPES:
-            q = list(map(float, q))
-        if not set(map(type, reward)) <= _OPTIONAL_FLOAT_TYPES:
-            reward = [r if r is None else float(r) for r in reward]
-        return list(zip(numbers, src, action, dst, q, reward, visits, strict=True))
-    edges = []
+            values = None
+        if values is not None:
+            q, reward = values
+            return list(zip(numbers, src, action, dst, q, reward, visits, strict=True))
+    k = len(bounds.components)
+    edges: list[StagingRow] = []
     for raw, line in zip(lines, numbers, strict=True):
         try:
             obj = json.loads(raw)
         except ValueError as exc:
             raise BadLine(line, f"not valid JSON ({exc.args[0] if exc.args else exc})") from exc
         _check_line(obj, line, bounds)
-        r = obj.get("reward")
-        edges.append((line, obj["src"], obj["action"], obj["dst"], float(obj["q"]),
-                      None if r is None else float(r), obj.get("visits", 0)))
+        q, r = obj.get("q"), obj.get("reward")
+        value: float | bytes | None = vectors.pack(r, k)[0] if k else (
+            None if r is None else float(r))
+        edges.append((line, obj["src"], obj["action"], obj["dst"],
+                      None if q is None else float(q), value, obj.get("visits", 0)))
     return edges
 
 
@@ -283,7 +360,8 @@ class _Request:
                 f"model {self.model_id} is sealed ({model.status}): it accepts no more edges",
                 model=self.model_id,
             )
-        self.bounds = Bounds(int(env.n_states), int(env.n_actions))
+        self.bounds = Bounds(int(env.n_states), int(env.n_actions),
+                             tuple(model.components or ()))
 
     def begin(self) -> None:
         with self.conn.begin():
@@ -293,7 +371,7 @@ class _Request:
     def stage(self, lines: list[bytes], numbers: list[int]) -> None:
         rows = parse_lines(lines, numbers, self.bounds)
         with self.conn.begin():
-            repo.stage_edges(self.conn, rows)
+            repo.stage_edges(self.conn, rows, vector=bool(self.bounds.components))
         self.accepted += len(rows)
 
     def commit(self) -> int:

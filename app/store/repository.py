@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from collections.abc import Sequence
 from dataclasses import dataclass, fields
 from datetime import UTC, datetime
@@ -14,7 +15,8 @@ from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from app.errors import Conflict
-from app.graph import ModelEdges, TermMeta
+from app.graph import FloatArray, ModelEdges, TermMeta
+from app.store import vectors
 from app.store.tables import Edge, Env, Model
 
 EDGE_COLUMNS = ("src", "action", "dst", "q", "reward", "visits")
@@ -91,6 +93,18 @@ class ModelRef:
     alpha: float | None
     episodes: int | None
     seed: int | None
+    components: tuple[str, ...] | None
+    """A vector-reward model's reward names; ``None``: one scalar reward."""
+
+    @classmethod
+    def from_row(cls, row: Sequence[Any]) -> ModelRef:
+        values = dict(zip(_MODEL_REF_COLUMNS, row, strict=True))
+        # a JSON column reaches the driver's cursor as text on SQLite, decoded on PostgreSQL
+        names = values["components"]
+        if isinstance(names, str):
+            names = json.loads(names)
+        values["components"] = None if names is None else tuple(names)
+        return cls(**values)
 
     @property
     def meta(self) -> TermMeta:
@@ -117,7 +131,7 @@ def get_model_refs(session: Session, model_ids: Sequence[int]) -> dict[int, Mode
         rows = cursor.fetchall()
     finally:
         cursor.close()
-    return {int(r[0]): ModelRef(*r) for r in rows}
+    return {int(r[0]): ModelRef.from_row(r) for r in rows}
 
 
 def count_edges(session: Session, model_ids: Sequence[int]) -> dict[int, int]:
@@ -194,8 +208,11 @@ def upsert_edges(session: Session, rows: Sequence[tuple[Any, ...]]) -> int:
 
 _STAGING = "qstore_staging"
 _STAGING_COLUMNS = "line, src, action, dst, q, reward, visits"
+_VECTOR_COLUMNS = "line, src, action, dst, q, rewards, visits"
+"""A vector model's row carries its packed rewards where a scalar one has its reward."""
 _STAGING_TYPES = ("int8", "int8", "int8", "int8", "float8", "float8", "int8")
 """PostgreSQL types of the staging columns, for a binary COPY."""
+_VECTOR_TYPES = ("int8", "int8", "int8", "int8", "float8", "bytea", "int8")
 
 
 def _cursor_executemany(conn: Connection, sql: str, rows: Sequence[tuple[Any, ...]]) -> None:
@@ -218,8 +235,8 @@ def open_staging(conn: Connection) -> None:
     """Create (once per connection) and empty this connection's staging table."""
     conn.exec_driver_sql(
         f"CREATE TEMP TABLE IF NOT EXISTS {_STAGING} (line BIGINT NOT NULL, src BIGINT NOT NULL,"
-        " action BIGINT NOT NULL, dst BIGINT NOT NULL, q DOUBLE PRECISION NOT NULL,"
-        " reward DOUBLE PRECISION, visits BIGINT NOT NULL)"
+        " action BIGINT NOT NULL, dst BIGINT NOT NULL, q DOUBLE PRECISION,"
+        f" reward DOUBLE PRECISION, rewards {_blob(conn)}, visits BIGINT NOT NULL)"
     )
     if conn.dialect.name == "postgresql":
         conn.exec_driver_sql(f"TRUNCATE {_STAGING}")
@@ -227,20 +244,26 @@ def open_staging(conn: Connection) -> None:
         conn.exec_driver_sql(f"DELETE FROM {_STAGING}")
 
 
-def stage_edges(conn: Connection, rows: Sequence[tuple[Any, ...]]) -> None:
-    """Add ``(line, src, action, dst, q, reward, visits)`` rows to the staging table.
+def _blob(conn: Connection) -> str:
+    return "BLOB" if conn.dialect.name == "sqlite" else "BYTEA"
+
+
+def stage_edges(conn: Connection, rows: Sequence[tuple[Any, ...]], vector: bool = False) -> None:
+    """Add ``(line, src, action, dst, q, reward, visits)`` rows to the staging table; with
+    ``vector``, ``reward`` is a vector model's packed rewards (:mod:`app.store.vectors`).
 
     On PostgreSQL (psycopg 3) the rows go in by one binary ``COPY … FROM STDIN``: several
     times the rows per second of ``executemany``, which costs a round of parameter binding
     per row.
     """
+    columns = _VECTOR_COLUMNS if vector else _STAGING_COLUMNS
     if _is_psycopg(conn):
         cursor = conn.connection.cursor()
         try:
             with cursor.copy(
-                f"COPY {_STAGING} ({_STAGING_COLUMNS}) FROM STDIN (FORMAT BINARY)"
+                f"COPY {_STAGING} ({columns}) FROM STDIN (FORMAT BINARY)"
             ) as copy:
-                copy.set_types(_STAGING_TYPES)
+                copy.set_types(_VECTOR_TYPES if vector else _STAGING_TYPES)
                 write = copy.write_row
                 for row in rows:
                     write(row)
@@ -249,7 +272,8 @@ def stage_edges(conn: Connection, rows: Sequence[tuple[Any, ...]]) -> None:
         return
     p = _p(conn)
     _cursor_executemany(
-        conn, f"INSERT INTO {_STAGING} VALUES ({p}, {p}, {p}, {p}, {p}, {p}, {p})", rows
+        conn, f"INSERT INTO {_STAGING} ({columns}) VALUES ({p}, {p}, {p}, {p}, {p}, {p}, {p})",
+        rows,
     )
 
 
@@ -330,20 +354,21 @@ def merge_staged(conn: Connection, model_id: int, repeated: bool | None = None) 
     # order, and two merges into the same rows can never take their row locks in opposite
     # orders (the caller holds the model's row lock as well).
     result = conn.exec_driver_sql(
-        "INSERT INTO edges (model_id, src, action, dst, q, reward, visits)"
-        f" SELECT {p}, src, action, dst, q, reward, visits FROM {_STAGING}"
+        "INSERT INTO edges (model_id, src, action, dst, q, reward, rewards, visits)"
+        f" SELECT {p}, src, action, dst, q, reward, rewards, visits FROM {_STAGING}"
         f" WHERE TRUE{last_only} ORDER BY src, action"
         " ON CONFLICT (model_id, src, action) DO UPDATE"
-        " SET q = excluded.q, reward = excluded.reward, visits = excluded.visits"
+        " SET q = excluded.q, reward = excluded.reward, rewards = excluded.rewards,"
+        " visits = excluded.visits"
         " WHERE edges.dst = excluded.dst",
         (model_id,),
     )
     return int(result.rowcount)
 
 
-_EDGE_SELECT = "SELECT e.src, e.action, e.dst, e.q, {reward}, e.visits FROM edges e"
-_NULL_REWARD = {"sqlite": "IFNULL(e.reward, 1e999)", "postgresql": "COALESCE(e.reward, 'Infinity')"}
-"""A NULL reward comes back as +inf (a stored reward is always finite) so that rows stay
+_EDGE_SELECT = "SELECT e.src, e.action, e.dst, {q}, e.visits, {reward} FROM edges e"
+_NULL_AS_INF = {"sqlite": "IFNULL({}, 1e999)", "postgresql": "COALESCE({}, 'Infinity')"}
+"""A NULL q or reward comes back as +inf (a stored one is always finite) so that rows stay
 numeric and convert to numpy without a Python loop; it becomes NaN on arrival."""
 
 _WHOLE_MODEL = _EDGE_SELECT + " WHERE e.model_id = {p} ORDER BY e.src, e.action"
@@ -358,38 +383,55 @@ _REACHABLE = (
 _FETCH_ROWS = 65_536
 
 
+def _nan_where_inf(values: np.ndarray[Any, np.dtype[np.float64]]) -> FloatArray:
+    out = np.ascontiguousarray(values)
+    out[np.isposinf(out)] = np.nan
+    return out
+
+
 def load_edges(
     session: Session, model_id: int, gamma: float, start: int | None = None,
-    meta: TermMeta | None = None,
+    meta: TermMeta | None = None, components: Sequence[str] = (),
 ) -> ModelEdges:
     """One model's edges; with ``start``, only those it reaches, by one recursive query.
+    ``components``: a vector-reward model's reward names (its rewards load as ``[k, E]``).
 
     Rows are read through the driver's own cursor into numpy a chunk at a time: building a
-    Row object per edge would cost more than the database's own work.
+    Row object per edge would cost more than the database's own work. A vector model's
+    packed rewards are joined per chunk and decoded by one ``frombuffer``.
     """
     dialect = session.get_bind().dialect.name
     p = _placeholder(session)
-    reward = _NULL_REWARD.get(dialect, _NULL_REWARD["postgresql"])
+    null = _NULL_AS_INF.get(dialect, _NULL_AS_INF["postgresql"])
+    k = len(components)
+    columns = {"q": null.format("e.q"),
+               "reward": "e.rewards" if k else null.format("e.reward")}
     params: tuple[int, ...]
     if start is None:
-        sql, params = _WHOLE_MODEL.format(p=p, reward=reward), (model_id,)
+        sql, params = _WHOLE_MODEL.format(p=p, **columns), (model_id,)
     else:
-        sql, params = _REACHABLE.format(p=p, reward=reward), (start, model_id, model_id)
+        sql, params = _REACHABLE.format(p=p, **columns), (start, model_id, model_id)
     cursor = session.connection().connection.cursor()
+    chunks = []
+    blobs: list[bytes] = []
     try:
         cursor.execute(sql, params)
-        chunks = []
         while rows := cursor.fetchmany(_FETCH_ROWS):
-            flat = np.fromiter(chain.from_iterable(rows), dtype=np.float64, count=6 * len(rows))
-            chunks.append(flat.reshape(-1, 6))
+            if k:
+                cols = list(zip(*rows, strict=True))
+                chunks.append(np.array(cols[:5], dtype=np.float64).T)
+                blobs.extend(cols[5])
+            else:
+                flat = np.fromiter(chain.from_iterable(rows), dtype=np.float64,
+                                   count=6 * len(rows))
+                chunks.append(flat.reshape(-1, 6))
     finally:
         cursor.close()
     table = np.concatenate(chunks) if chunks else np.empty((0, 6))
-    as_int = table[:, [0, 1, 2, 5]].astype(np.int64)
-    rewards = np.ascontiguousarray(table[:, 4])
-    rewards[np.isposinf(rewards)] = np.nan
+    as_int = table[:, [0, 1, 2, 4]].astype(np.int64)
+    reward = vectors.unpack(blobs, k).T.copy() if k else _nan_where_inf(table[:, 5])
     return ModelEdges(
         src=as_int[:, 0], action=as_int[:, 1], dst=as_int[:, 2],
-        q=np.ascontiguousarray(table[:, 3]), reward=rewards, visits=as_int[:, 3], gamma=gamma,
-        meta=meta or TermMeta(model_id=model_id, gamma=gamma),
+        q=_nan_where_inf(table[:, 3]), reward=reward, visits=as_int[:, 3], gamma=gamma,
+        meta=meta or TermMeta(model_id=model_id, gamma=gamma), components=tuple(components),
     )

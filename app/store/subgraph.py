@@ -19,12 +19,13 @@ from collections.abc import Sequence
 import numpy as np
 from sqlalchemy.orm import Session
 
-from app.graph import Graph, build_graph
+from app.graph import Graph, ModelEdges, build_graph
 from app.store import repository as repo
 from app.store.repository import ModelRef
 from app.store.tables import Env
 
-CacheKey = tuple[int, tuple[tuple[int, int], ...]]
+CacheKey = tuple[int, tuple[tuple[int, int, str | None], ...]]
+"""``(start, ((model id, revision, component), …))``."""
 
 
 class GraphCache:
@@ -58,20 +59,37 @@ class GraphCache:
 
     def evict_model(self, model_id: int) -> None:
         with self._lock:
-            for key in [k for k in self._graphs if any(m == model_id for m, _ in k[1])]:
+            for key in [k for k in self._graphs if any(t[0] == model_id for t in k[1])]:
                 self._edges -= self._graphs.pop(key).n_edges
 
     def __len__(self) -> int:
         return len(self._graphs)
 
 
-def cache_key(models: Sequence[ModelRef], start: int) -> CacheKey:
-    return start, tuple((m.id, m.revision) for m in models)
+def cache_key(
+    models: Sequence[ModelRef], start: int, components: Sequence[str | None] | None = None
+) -> CacheKey:
+    names = components or [None] * len(models)
+    return start, tuple((m.id, m.revision, c) for m, c in zip(models, names, strict=True))
 
 
-def load_graph(session: Session, env: Env, models: Sequence[ModelRef], start: int) -> Graph:
-    """The common edges of ``models`` reachable from ``start``, built into a :class:`Graph`."""
+def load_graph(
+    session: Session, env: Env, models: Sequence[ModelRef], start: int,
+    components: Sequence[str | None] | None = None,
+) -> Graph:
+    """The common edges of ``models`` reachable from ``start``, built into a :class:`Graph`:
+    one term per model, composing ``components[i]`` of a vector-reward model. A model that
+    several terms name (two components of one model) is loaded once."""
     from_start = None if start == env.start else start
-    terms = [repo.load_edges(session, m.id, m.gamma, from_start, m.meta) for m in models]
+    names = components or [None] * len(models)
+    loaded: dict[int, ModelEdges] = {}
+    terms = []
+    for m, name in zip(models, names, strict=True):
+        edges = loaded.get(m.id)
+        if edges is None:
+            edges = repo.load_edges(session, m.id, m.gamma, from_start, m.meta,
+                                    m.components or ())
+            loaded[m.id] = edges
+        terms.append(edges if name is None else edges.component(name))
     goals = np.asarray(sorted(env.goals), dtype=np.int64)
     return build_graph(terms, int(env.n_actions), start, goals)

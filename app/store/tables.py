@@ -13,6 +13,7 @@ from sqlalchemy import (
     ForeignKey,
     Index,
     Integer,
+    LargeBinary,
     String,
     UniqueConstraint,
     func,
@@ -59,6 +60,8 @@ class Model(Base):
     """1, 2, … per (env, task): training a task again makes a new version."""
     status: Mapped[str] = mapped_column(String(20), default="training")
     """``training`` (accepts edges) → ``ready`` (sealed: immutable, composable)."""
+    components: Mapped[list[str] | None] = mapped_column(JSON)
+    """A vector-reward model's k reward names; ``None``: one (scalar) reward."""
     revision: Mapped[int] = mapped_column(BigInteger, default=0)
     """Bumped by every ingest and the seal: a cached graph keyed by it is never stale."""
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), server_default=func.now())
@@ -79,8 +82,13 @@ class Edge(Base):
     src: Mapped[int] = mapped_column(BigInteger, primary_key=True)
     action: Mapped[int] = mapped_column(Integer, primary_key=True)
     dst: Mapped[int] = mapped_column(BigInteger)
-    q: Mapped[float] = mapped_column(Float)
+    q: Mapped[float | None] = mapped_column(Float)
+    """``None``: not stored (a model recorded without learning, or a vector model)."""
     reward: Mapped[float | None] = mapped_column(Float)
+    """A scalar model's reward (``None``: not stored, recovered from q)."""
+    rewards: Mapped[bytes | None] = mapped_column(LargeBinary)
+    """A vector model's k rewards, k little-endian float64 (:mod:`app.store.vectors`);
+    ``dst`` and ``visits`` are stored once for all k."""
     visits: Mapped[int] = mapped_column(BigInteger, default=0)
 
 

@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+import struct
+
+import pytest
 from alembic import command
 from sqlalchemy import inspect, text
+from sqlalchemy.exc import IntegrityError
 
-from app.store.db import alembic_config, make_engine, upgrade
+from app.store.db import alembic_config, make_engine
 
 
 def test_0002_keeps_the_data_and_ids_are_never_reused(databases):
@@ -28,7 +32,7 @@ def test_0002_keeps_the_data_and_ids_are_never_reused(databases):
                                  " VALUES (:m, 0, 0, 1, 1.5, 2), (:m, 1, 0, 2, 0.5, 1)"),
                             {"m": model_id})
         engine.dispose()
-        upgrade(url)
+        command.upgrade(alembic_config(url), "0002")
         with engine.begin() as con:
             assert con.execute(text("SELECT count(*) FROM edges")).scalar_one() == 4
             assert con.execute(text("SELECT id FROM models ORDER BY id")).scalars().all() == ids
@@ -53,5 +57,86 @@ def test_0002_keeps_the_data_and_ids_are_never_reused(databases):
         engine.dispose()
         command.downgrade(alembic_config(url), "0001")
         assert "aliases" not in inspect(engine).get_table_names()
+    finally:
+        engine.dispose()
+
+
+def _seed_0002(url: str) -> list[tuple]:
+    """A store at 0002 with two models' edges (one without reward); returns the edges."""
+    command.upgrade(alembic_config(url), "0002")
+    engine = make_engine(url)
+    try:
+        with engine.begin() as con:
+            con.execute(text("INSERT INTO envs (name, n_states, n_actions, start, goals, horizon)"
+                             " VALUES ('e', 3, 2, 0, '[2]', 5)"))
+            env_id = con.execute(text("SELECT id FROM envs")).scalar_one()
+            for version in (1, 2):
+                con.execute(text(
+                    "INSERT INTO models (env_id, task, algorithm, gamma, version, status,"
+                    " revision) VALUES (:e, 't', 'external', 0.5, :v, 'ready', 1)"),
+                    {"e": env_id, "v": version})
+            for model_id in con.execute(text("SELECT id FROM models")).scalars().all():
+                con.execute(text(
+                    "INSERT INTO edges (model_id, src, action, dst, q, reward, visits) VALUES"
+                    " (:m, 0, 0, 1, 1.5, 0.25, 2), (:m, 0, 1, 2, -3.0, NULL, 0),"
+                    " (:m, 1, 0, 2, 0.5, 1.0, 1)"), {"m": model_id})
+            return [tuple(r) for r in con.execute(text(
+                "SELECT model_id, src, action, dst, q, reward, visits FROM edges"
+                " ORDER BY model_id, src, action")).all()]
+    finally:
+        engine.dispose()
+
+
+def test_0003_keeps_the_data_and_takes_vector_and_q_less_edges(databases):
+    url = databases.new("migrate3")
+    before = _seed_0002(url)
+    command.upgrade(alembic_config(url), "0003")
+    engine = make_engine(url)
+    try:
+        with engine.begin() as con:
+            assert con.execute(text("SELECT version_num FROM alembic_version")).scalar_one() \
+                == "0003"
+            assert [tuple(r) for r in con.execute(text(
+                "SELECT model_id, src, action, dst, q, reward, visits FROM edges"
+                " ORDER BY model_id, src, action")).all()] == before
+            assert con.execute(text("SELECT count(*) FROM edges WHERE rewards IS NOT NULL"
+                                    " OR q IS NULL")).scalar_one() == 0
+            assert con.execute(text("SELECT count(*) FROM models WHERE components IS NOT NULL")
+                               ).scalar_one() == 0
+            ids = con.execute(text("SELECT id FROM models ORDER BY id")).scalars().all()
+            # a vector model, and an edge without q, now fit
+            con.execute(text("UPDATE models SET components = :c WHERE id = :m"),
+                        {"c": '["a", "b"]', "m": ids[1]})
+            con.execute(text("INSERT INTO edges (model_id, src, action, dst, q, rewards, visits)"
+                             " VALUES (:m, 1, 1, 0, NULL, :r, 1)"),
+                        {"m": ids[1], "r": struct.pack("<2d", 1.0, 2.0)})
+            # the key, the indexes and the cascade survived the table's copy on SQLite
+            with pytest.raises(IntegrityError), con.begin_nested():
+                con.execute(text("INSERT INTO edges (model_id, src, action, dst, q, visits)"
+                                 " VALUES (:m, 0, 0, 2, 1.0, 1)"), {"m": ids[0]})
+            con.execute(text("DELETE FROM models WHERE id = :m"), {"m": ids[0]})
+            assert con.execute(text("SELECT count(*) FROM edges")).scalar_one() == 4
+        insp = inspect(engine)
+        assert insp.get_pk_constraint("edges")["constrained_columns"] == [
+            "model_id", "src", "action"]
+        assert {i["name"]: i["column_names"] for i in insp.get_indexes("edges")} == {
+            "ix_edges_src_dst_model": ["src", "dst", "model_id"],
+            "ix_edges_model_dst": ["model_id", "dst"]}
+        columns = {c["name"]: c for c in insp.get_columns("edges")}
+        assert columns["q"]["nullable"] and columns["rewards"]["nullable"]
+        if engine.dialect.name == "sqlite":
+            with engine.connect() as con:
+                sql = con.execute(text("SELECT sql FROM sqlite_master WHERE name = 'edges'")
+                                  ).scalar_one()
+            assert "WITHOUT ROWID" in sql.upper() and "ON DELETE CASCADE" in sql.upper()
+        engine.dispose()
+        # down again: what the old schema cannot hold goes, the rest stays
+        command.downgrade(alembic_config(url), "0002")
+        with engine.begin() as con:
+            assert [tuple(r) for r in con.execute(text(
+                "SELECT model_id, src, action, dst, q, reward, visits FROM edges"
+                " ORDER BY model_id, src, action")).all()] == [r for r in before
+                                                               if r[0] == ids[1]]
+        assert "rewards" not in {c["name"] for c in inspect(engine).get_columns("edges")}
     finally:
         engine.dispose()

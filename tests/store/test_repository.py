@@ -12,13 +12,14 @@ from collections.abc import Iterator
 
 import numpy as np
 import pytest
+from alembic.script import ScriptDirectory
 from sqlalchemy import Engine, inspect, text
 from sqlalchemy.orm import Session
 
 from app.errors import Conflict
 from app.store import catalog
 from app.store import repository as repo
-from app.store.db import make_engine, upgrade
+from app.store.db import alembic_config, make_engine, upgrade
 from app.store.tables import Env, Model
 
 
@@ -73,8 +74,9 @@ def test_migrations_build_the_design_schema(engine):
     indexes = {i["name"]: i["column_names"] for i in insp.get_indexes("edges")}
     assert indexes["ix_edges_src_dst_model"] == ["src", "dst", "model_id"]
     assert indexes["ix_edges_model_dst"] == ["model_id", "dst"]
+    head = ScriptDirectory.from_config(alembic_config(str(engine.url))).get_current_head()
     with engine.connect() as con:
-        assert con.execute(text("SELECT version_num FROM alembic_version")).scalar_one() == "0002"
+        assert con.execute(text("SELECT version_num FROM alembic_version")).scalar_one() == head
 
 
 def test_upgrade_is_idempotent(engine):
