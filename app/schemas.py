@@ -352,6 +352,9 @@ class ComposeRequest(BaseModel):
                 {"env": "grid-8", "terms": [{"model": "path@latest", "weight": 1.0},
                                             {"model": "gold@champion", "weight": 2.0}],
                  "solver": "greedy-k", "k": 2},
+                {"env": "dst", "terms": [
+                    {"model": "explore@latest", "component": "treasure", "weight": 0.7},
+                    {"model": "explore@latest", "component": "time", "weight": 0.3}]},
             ]
         },
     )
