@@ -251,7 +251,7 @@ def _reproduce(args: argparse.Namespace) -> None:
         raise SystemExit(f"qstore reproduce: {exc}") from exc
 
 
-BENCHES = ("all", "compose", "graph", "ingest", "latency")
+BENCHES = ("all", "compose", "graph", "ingest", "latency", "vector")
 """What ``qstore bench`` runs (kept here so ``--help`` needs no heavy import)."""
 
 

@@ -257,20 +257,21 @@ def _table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-BENCHES = ("all", "compose", "graph", "ingest", "latency")
+BENCHES = ("all", "compose", "graph", "ingest", "latency", "vector")
 """The same names as ``app.cli.BENCHES`` (a test keeps them equal)."""
 """What ``run_bench`` runs; ``graph`` and ``ingest`` include PostgreSQL when it is reachable
-(``QSTORE_BENCH_POSTGRES_URL``), ``latency`` runs on both databases."""
+(``QSTORE_BENCH_POSTGRES_URL``), ``latency`` runs on both databases, ``vector`` on SQLite and,
+when it is reachable, PostgreSQL."""
 
 
 def run_bench(which: str, out_dir: str = "bench/results", quick: bool = False) -> None:
-    from app.experiments import bench_latency, bench_postgres
+    from app.experiments import bench_latency, bench_postgres, bench_vector
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     results: dict[str, list[dict[str, Any]]] = {}
     postgres_problem = bench_postgres.unreachable()
-    if postgres_problem is not None and which in ("all", "graph", "ingest"):
+    if postgres_problem is not None and which in ("all", "graph", "ingest", "vector"):
         print(f"{postgres_problem}: the PostgreSQL benchmarks are skipped", flush=True)
     if which in ("all", "compose"):
         print("compose vs training from scratch ...", flush=True)
@@ -297,6 +298,10 @@ def run_bench(which: str, out_dir: str = "bench/results", quick: bool = False) -
         results["latency"] = bench_latency.bench_latency(
             sizes=(8, 40) if quick else (8, 317),
             requests={8: 400, 40: 200} if quick else None)
+    if which in ("all", "vector"):
+        print("bytes per edge: one k-component model vs k one-reward models ...", flush=True)
+        results["vector"] = bench_vector.bench_vector(40 if quick else 300,
+                                                      postgres=postgres_problem is None)
     for name, rows in results.items():
         (out / f"{name}.json").write_text(json.dumps(rows, indent=2) + "\n")
         print(f"\n## {name}\n\n{_table(rows)}")
