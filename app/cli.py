@@ -209,11 +209,16 @@ def _edges(args: argparse.Namespace) -> None:
                                   page_size=min(args.limit, 1000))
         return list(islice(found, args.limit))
 
+    def number(v: float | list[float] | None) -> str | None:
+        """A stored value as a cell: ``None`` where not stored, a reward vector as r1,…,rk."""
+        if isinstance(v, list):
+            return ",".join(f"{x:.6g}" for x in v)
+        return None if v is None else f"{v:.6g}"
+
     edges = _api_call(args, fetch)
     print_table(["src", "action", "dst", "q", "reward", "visits"],
-                [[e["src"], e["action"], e["dst"], f"{e['q']:.6g}",
-                  None if e["reward"] is None else f"{e['reward']:.6g}", e["visits"]]
-                 for e in edges])
+                [[e["src"], e["action"], e["dst"], number(e["q"]), number(e["reward"]),
+                  e["visits"]] for e in edges])
 
 
 def _token_arg(p: argparse.ArgumentParser, write: bool) -> None:

@@ -8,6 +8,7 @@ import struct
 import numpy as np
 import pytest
 
+from app.cli import main as cli
 from tests.helpers import assert_problem, ndjson, post_edges, query, stored_counts
 
 N_STATES, N_ACTIONS = 10, 3
@@ -85,6 +86,15 @@ def test_vector_ingest_round_trip(client, server, vector):
     assert labels[(1, 2)]["reward"] == [0.0, -1.0, 2.0] and labels[(1, 2)]["q"] is None
     listed = client.http.get("/models", params={"env": env}).json()["items"]
     assert [m["components"] for m in listed] == [NAMES]
+
+
+def test_cli_edges_shows_reward_vectors_and_missing_q(client, server, vector, capsys):
+    _, model = vector
+    post_edges(client.http, model["id"], ndjson(GOOD))
+    cli(["edges", str(model["id"]), "--server", server.base_url])
+    rows = [line.split() for line in capsys.readouterr().out.splitlines()[2:]]
+    assert rows[0] == ["0", "0", "1", "1,-1,0.5", "3"]  # q: an empty cell
+    assert rows[2] == ["2", "2", "9", "1e+300,-2.5,0", "7"]
 
 
 def test_a_scalar_model_shows_no_components_and_may_omit_q(client, server, new_name):
