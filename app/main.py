@@ -6,10 +6,11 @@ from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
 from fastapi import FastAPI
+from fastapi_offline import FastAPIOffline
 from starlette.concurrency import run_in_threadpool
 
 from app.api import aliases, compose, docs, envs, health, models, problems
-from app.api.guard import Guard
+from app.api.guard import DOCS_ASSETS, Guard
 from app.config import Settings, get_settings
 from app.solvers import warm_up
 from app.store.db import make_engine, session_factory
@@ -25,7 +26,9 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
 
 def create_app(settings: Settings | None = None) -> FastAPI:
     settings = settings or get_settings()
-    app = FastAPI(
+    # /docs and /redoc load Swagger UI's and ReDoc's scripts from the service, not a CDN
+    app = FastAPIOffline(
+        static_url=DOCS_ASSETS,
         lifespan=lifespan,
         title="qstore",
         version="0.1.0",

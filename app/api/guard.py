@@ -7,7 +7,8 @@ Access (``QSTORE_API_TOKEN``, ``QSTORE_READ_TOKEN``):
   (and the read token when only that is set: a write is never less guarded than a read);
 - a read needs the read token or the API token when the read token is set, and is open
   otherwise;
-- ``/health``, ``/ready`` and the API's own docs are always open (liveness probes).
+- ``/health``, ``/ready`` and the API's own docs (with their scripts) are always open
+  (liveness probes).
 
 Tokens are compared in constant time (:func:`hmac.compare_digest`). A refusal is a 401
 problem with ``WWW-Authenticate: Bearer``, sent before the body is read.
@@ -36,6 +37,8 @@ READ_ONLY_WRITES = frozenset({("POST", "/compose")})
 """Requests sent with a write method that change nothing: guarded as reads."""
 OPEN_PATHS = frozenset({"/health", "/ready", "/openapi.json", "/docs", "/docs/oauth2-redirect",
                         "/redoc"})
+DOCS_ASSETS = "/docs/assets"
+"""Where the docs pages' scripts and styles are served (open like the pages)."""
 _INGEST = re.compile(r"^/models/[^/]+/edges/?$")
 _QTABLE = re.compile(r"^/models/[^/]+/qtable/?$")
 
@@ -94,7 +97,8 @@ class Guard:
         """A 401 for a request without the token it needs, else ``None``."""
         method, path = scope["method"], scope["path"]
         api, read = self.settings.api_token, self.settings.read_token
-        if path in OPEN_PATHS or (api is None and read is None):
+        docs = path in OPEN_PATHS or path.startswith(f"{DOCS_ASSETS}/")
+        if docs or (api is None and read is None):
             return None
         write = method in WRITE_METHODS and (method, path.rstrip("/")) not in READ_ONLY_WRITES
         accepted = [api or read] if write else ([read, api] if read is not None else [])

@@ -138,7 +138,8 @@ def test_reads_need_the_read_or_api_token_when_set(private):
         assert_problem(httpx.post(f"{base}/compose", headers=auth(token),
                                   json={"env": "x", "terms": [{"model": 1}]}), 404)
     # liveness and the docs stay open
-    for path in ("/health", "/ready", "/openapi.json", "/docs"):
+    for path in ("/health", "/ready", "/openapi.json", "/docs", "/redoc",
+                 "/docs/assets/swagger-ui-bundle.js", "/docs/assets/redoc.standalone.js"):
         assert httpx.get(base + path).status_code == 200, path
 
 
