@@ -139,39 +139,29 @@ def _parse_term(text: str) -> dict[str, float | int | str]:
 
 
 def _compose(args: argparse.Namespace) -> None:
-    from app.client import ApiError, Client
+    from app.summary import compose_summary
 
     body: dict[str, object] = {"env": args.env, "terms": args.term, "solver": args.solver,
                                "gamma": args.gamma}
     for name in ("start", "horizon"):
         if getattr(args, name) is not None:
             body[name] = getattr(args, name)
-    with Client(args.server, token=args.token) as client:
-        try:
-            result = client.compose(body)
-        except ApiError as exc:
-            print(json.dumps(exc.problem, indent=2), file=sys.stderr)
-            raise SystemExit(1) from exc
-    print(json.dumps(result, indent=2))
+
+    def ask(client: Client) -> tuple[dict[str, Any], dict[str, Any] | None]:
+        result = client.compose(body)
+        return result, None if args.json else client.get_env(args.env)
+
+    result, env = _api_call(args, ask)
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        print(compose_summary(result, env, max_steps=args.steps))
 
 
 def print_table(headers: Sequence[str], rows: Sequence[Sequence[object]]) -> None:
-    """Rows under their headers, each column as wide as its widest cell."""
-    cells = [[str(h) for h in headers]] + [["" if v is None else str(v) for v in r] for r in rows]
-    widths = [max(len(row[i]) for row in cells) for i in range(len(headers))]
-    for n, row in enumerate(cells):
-        print("  ".join(c.rjust(w) if n and _numeric(c) else c.ljust(w)
-                        for c, w in zip(row, widths, strict=True)).rstrip())
-        if n == 0:
-            print("  ".join("-" * w for w in widths))
+    from app.summary import table
 
-
-def _numeric(text: str) -> bool:
-    try:
-        float(text)
-    except ValueError:
-        return False
-    return True
+    print(table(headers, rows))
 
 
 def _api_call(args: argparse.Namespace, call: Callable[[Client], T]) -> T:
@@ -228,6 +218,11 @@ def _token_arg(p: argparse.ArgumentParser, write: bool) -> None:
                    help=f"bearer token for the server (default: {' or '.join(env_names)})")
 
 
+def _server_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--server", default=DEFAULT_SERVER, metavar="URL",
+                   help=f"the qstore server (default {DEFAULT_SERVER})")
+
+
 def _demo(args: argparse.Namespace) -> None:
     if args.env == "query":
         from app.experiments.demo import run_query_demo
@@ -268,9 +263,12 @@ def _bench(args: argparse.Namespace) -> None:
 
 def _grid_args(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("grid (--env grid)")
-    g.add_argument("--size", type=int, default=8)
-    g.add_argument("--moves", type=int, default=2, choices=[2, 4])
-    g.add_argument("--hazard-seed", type=int, default=0)
+    g.add_argument("--size", type=int, default=8, help="the grid's width W (default 8)")
+    g.add_argument("--moves", type=int, default=2, choices=[2, 4],
+                   help="2: right and down (a DAG); 4: every direction, a state also "
+                        "remembers the golds collected (W ≤ 12)")
+    g.add_argument("--hazard-seed", type=int, default=0,
+                   help="seed of the hazard cells (task hazard)")
 
 
 def _query_args(p: argparse.ArgumentParser) -> None:
@@ -285,7 +283,9 @@ def _query_args(p: argparse.ArgumentParser) -> None:
                    help="the target review: its index in the corpus, or a product whose medoid "
                         "review it is (default: the most-reviewed product's)")
     g.add_argument("--actions", default="add-change",
-                   choices=["add-change", "add-only", "per-keyword"])
+                   choices=["add-change", "add-only", "per-keyword"],
+                   help="add or change a keyword (default), only add, or one action per "
+                        "keyword")
     g.add_argument("--no-wrap", action="store_true",
                    help="add-change without wrap-around: the graph is a DAG")
     g.add_argument("--embeddings", choices=["tfidf", "minilm"],
@@ -298,19 +298,23 @@ def _query_args(p: argparse.ArgumentParser) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="qstore", description=__doc__)
-    sub = parser.add_subparsers(dest="command", required=True)
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND",
+                                help="what to do (qstore COMMAND --help for its options)")
 
     p = sub.add_parser("serve", help="run the API server (upgrades the schema first)")
     p.add_argument("--database-url", help="default: QSTORE_DATABASE_URL or sqlite:///./qstore.db")
-    p.add_argument("--host", default="127.0.0.1")
-    p.add_argument("--port", type=int, default=8000)
+    p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
+    p.add_argument("--port", type=int, default=8000, help="port to listen on (default 8000)")
     p.add_argument("--workers", type=int, default=1, help="server processes")
-    p.add_argument("--log-level", default="info")
+    p.add_argument("--log-level", default="info",
+                   choices=["critical", "error", "warning", "info", "debug", "trace"],
+                   help="uvicorn's log level (default info)")
     p.set_defaults(func=_serve)
 
     p = sub.add_parser("train", help="a worker: train one task and stream its edges")
-    p.add_argument("--server", default=DEFAULT_SERVER)
-    p.add_argument("--env", default="grid", choices=["grid", "query"])
+    _server_arg(p)
+    p.add_argument("--env", default="grid", choices=["grid", "query"],
+                   help="the built-in env to train on (default grid)")
     _grid_args(p)
     _query_args(p)
     p.add_argument("--task", required=True,
@@ -318,13 +322,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--algorithm", default="q-learning", choices=["q-learning", "sarsa", "dqn"],
                    help="dqn needs the extra 'deep' (stable-baselines3, torch)")
     p.add_argument("--episodes", type=int, default=1000, help="tabular only")
-    p.add_argument("--alpha", type=float, default=0.1)
-    p.add_argument("--gamma", type=float, default=0.99)
+    p.add_argument("--alpha", type=float, default=0.1, help="learning rate (default 0.1)")
+    p.add_argument("--gamma", type=float, default=0.99, help="discount (default 0.99)")
     p.add_argument("--epsilon-decay", type=float, default=0.99,
                    help="ε is multiplied by this after every episode (the paper's code: 0.99)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--batch-edges", type=int, default=5000)
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--seed", type=int, default=0, help="seed of the run (default 0)")
+    p.add_argument("--batch-edges", type=int, default=5000,
+                   help="send the changed edges every this many updates (default 5000)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     d = p.add_argument_group("dqn (--algorithm dqn)")
     d.add_argument("--timesteps", type=int, help="environment steps (default 10000)")
     d.add_argument("--learning-rate", type=float, help="Adam's step size (default 1e-3)")
@@ -337,33 +342,41 @@ def build_parser() -> argparse.ArgumentParser:
     _token_arg(p, write=True)
     p.set_defaults(func=_train)
 
-    p = sub.add_parser("compose", help="ask a server for a composed policy")
-    p.add_argument("--server", default=DEFAULT_SERVER)
-    p.add_argument("--env", required=True)
+    p = sub.add_parser("compose", help="ask a server for a composed policy (a summary, or "
+                                       "--json)")
+    _server_arg(p)
+    p.add_argument("--env", required=True, help="the registered env's name")
     p.add_argument("--term", type=_parse_term, action="append", required=True,
                    metavar="MODEL[:WEIGHT]", help="a model id or TASK@ALIAS (path@latest), "
                    "with an optional weight (default 1)")
-    p.add_argument("--solver", default="exact")
-    p.add_argument("--gamma", type=float, default=1.0)
-    p.add_argument("--start", type=int)
-    p.add_argument("--horizon", type=int)
+    p.add_argument("--solver", default="exact",
+                   help="exact (default: optimal over the stored graph), greedy-k, gpi, … "
+                        "(the README's table of solvers)")
+    p.add_argument("--gamma", type=float, default=1.0,
+                   help="the objective's discount (default 1: the cumulative reward)")
+    p.add_argument("--start", type=int, help="start state (default: the env's)")
+    p.add_argument("--horizon", type=int, help="at most this many steps (default: the env's)")
+    p.add_argument("--json", action="store_true",
+                   help="print the server's JSON response instead of the summary")
+    p.add_argument("--steps", type=int, default=50, metavar="N",
+                   help="path steps the summary lists (default 50; 0: all)")
     _token_arg(p, write=False)
     p.set_defaults(func=_compose)
 
     p = sub.add_parser("models", help="list a server's models as a table")
-    p.add_argument("--server", default=DEFAULT_SERVER)
-    p.add_argument("--env")
-    p.add_argument("--task")
-    p.add_argument("--status", choices=["training", "ready"])
+    _server_arg(p)
+    p.add_argument("--env", help="only this env's models")
+    p.add_argument("--task", help="only this task's models")
+    p.add_argument("--status", choices=["training", "ready"], help="only models in this state")
     p.add_argument("--limit", type=int, default=1000, help="at most this many (default 1000)")
     _token_arg(p, write=False)
     p.set_defaults(func=_models)
 
     p = sub.add_parser("edges", help="list a model's stored edges as a table")
-    p.add_argument("model", type=int, metavar="MODEL")
-    p.add_argument("--server", default=DEFAULT_SERVER)
-    p.add_argument("--src", type=int)
-    p.add_argument("--dst", type=int)
+    p.add_argument("model", type=int, metavar="MODEL", help="the model's id")
+    _server_arg(p)
+    p.add_argument("--src", type=int, help="only edges from this state")
+    p.add_argument("--dst", type=int, help="only edges into this state")
     p.add_argument("--limit", type=int, default=100, help="at most this many (default 100)")
     _token_arg(p, write=False)
     p.set_defaults(func=_edges)
@@ -374,16 +387,18 @@ def build_parser() -> argparse.ArgumentParser:
                         "Query Refinement")
     p.add_argument("--size", type=int, default=8, help="grid only")
     _query_args(p)
-    p.add_argument("--episodes", type=int, default=1000)
+    p.add_argument("--episodes", type=int, default=1000,
+                   help="training episodes of each worker (default 1000)")
     p.add_argument("--epsilon-decay", type=float, default=None,
                    help="default: 0.99 on the grid (the paper's), 0.998 on query (see the "
                         "demo's note)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", default="demo-out")
+    p.add_argument("--seed", type=int, default=0, help="seed of the workers (default 0)")
+    p.add_argument("--out", default="demo-out", help="where the picture goes (default demo-out)")
     p.set_defaults(func=_demo)
 
     p = sub.add_parser("reproduce", help="the paper's experiments (CSV files and plots)")
-    p.add_argument("--out", default="reproduce-out")
+    p.add_argument("--out", default="reproduce-out",
+                   help="where the CSV files, plots and summary.md go (default reproduce-out)")
     p.add_argument("--quick", action="store_true", help="a small slice, in a few minutes")
     p.add_argument("--parts", default="grid,query,dqn",
                    help="comma-separated: grid (RQ1–RQ4), query (RQ1–RQ3), dqn (Figs. 7, 11; "
@@ -391,8 +406,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_reproduce)
 
     p = sub.add_parser("bench", help="benchmarks (results as JSON and a table)")
-    p.add_argument("which", nargs="?", default="all", choices=BENCHES)
-    p.add_argument("--out", default="bench/results")
+    p.add_argument("which", nargs="?", default="all", choices=BENCHES,
+                   help="which benchmark (default all)")
+    p.add_argument("--out", default="bench/results",
+                   help="where the JSON results go (default bench/results)")
     p.add_argument("--quick", action="store_true", help="small sizes, for a smoke run")
     p.set_defaults(func=_bench)
     return parser

@@ -76,8 +76,11 @@ class Client:
         except ApiError as exc:
             if exc.status != 409:
                 raise
-        existing: dict[str, Any] = self.request("GET", f"/envs/{env.name}")
-        return existing
+        return self.get_env(env.name)
+
+    def get_env(self, name: str) -> dict[str, Any]:
+        result: dict[str, Any] = self.request("GET", f"/envs/{name}")
+        return result
 
     def create_model(self, env: str, model: ModelCreate) -> dict[str, Any]:
         result: dict[str, Any] = self.request(

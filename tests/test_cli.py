@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import argparse
+from collections.abc import Iterator
+
 import pytest
 
 from app import cli
@@ -37,3 +40,27 @@ def test_seal_of_an_unknown_model_still_fails(client) -> None:
     with pytest.raises(ApiError) as err:
         client.seal(2**31 - 2)
     assert err.value.status == 404
+
+
+def _commands(parser: argparse.ArgumentParser, prefix: str = "qstore"
+              ) -> Iterator[tuple[str, argparse.ArgumentParser]]:
+    yield prefix, parser
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                yield from _commands(sub, f"{prefix} {name}")
+
+
+def test_every_option_of_every_command_has_a_help_line() -> None:
+    missing = []
+    commands = list(_commands(cli.build_parser()))
+    assert len(commands) > 8
+    for command, parser in commands:
+        helped = {a.dest for a in parser._actions if a.help and a.help != argparse.SUPPRESS}
+        missing += [f"{command} {'/'.join(a.option_strings) or a.dest}"
+                    for a in parser._actions if a.dest not in helped]
+    assert not missing, f"options without a help line: {missing}"
+    # every subcommand says what it does in `qstore --help`
+    subs = next(a for a in cli.build_parser()._actions
+                if isinstance(a, argparse._SubParsersAction))
+    assert all(c.help for c in subs._choices_actions)

@@ -233,7 +233,7 @@ def test_cli_compose_names_models_by_alias(client, server, env, capsys):
     v1 = trained(client, env, "path", [1, 0, 1, 0])
     client.http.put(f"/models/{v1}/aliases/champion")
     cli(["compose", "--server", server.base_url, "--env", env, "--term", "path@champion:2",
-         "--term", f"{v1}"])
+         "--term", f"{v1}", "--json"])
     result = json.loads(capsys.readouterr().out)
     assert [(t["model"], t["weight"], t["ref"]) for t in result["term_returns"]] == [
         (v1, 2.0, "path@champion"), (v1, 1.0, None)]

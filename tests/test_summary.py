@@ -1,0 +1,94 @@
+"""``qstore compose`` prints a summary a person reads; ``--json`` the server's response."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from app.cli import main as cli
+from app.rl.agents import TabularConfig
+from app.rl.grid import grid_name, make_grid
+from app.summary import compose_summary, path_rows
+
+
+@pytest.fixture(scope="module")
+def grid_models(server) -> tuple[str, int]:
+    """A 5×5 grid's env name and its path model (its gold model is ``gold@latest``)."""
+    from app.client import Client
+    from app.worker import train_and_stream
+
+    mdp = make_grid(5)
+    with Client(server.base_url) as client:
+        ids = [train_and_stream(client, mdp, task, TabularConfig(episodes=300, seed=seed),
+                                progress=False)["id"]
+               for seed, task in enumerate(("path", "gold"))]
+    return grid_name(5), ids[0]
+
+
+def test_compose_prints_returns_path_and_grid(server, grid_models, capsys):
+    env, path_model = grid_models
+    args = ["compose", "--server", server.base_url, "--env", env,
+            "--term", f"{path_model}", "--term", "gold@latest:2"]
+    cli([*args, "--json"])
+    result = json.loads(capsys.readouterr().out)
+    cli(args)
+    text = capsys.readouterr().out
+    lines = text.splitlines()
+    assert lines[0].startswith(f"{env}: exact from state 0")
+    assert f"return {result['return']:.6g}" in lines[1]
+    assert "reached goal: yes" in lines[1]
+    # one row a term, with its weight and return
+    rows = {line.split()[0]: line.split() for line in lines if "(model" in line}
+    assert rows["path"][-2:] == ["1", f"{result['term_returns'][0]['return']:.6g}"]
+    assert rows["gold@latest"][-2:] == ["2", f"{result['term_returns'][1]['return']:.6g}"]
+    # the path by action names, then the grid with it drawn: S … T, the golds it collects
+    names = [s["action_name"] for s in result["path"]]
+    assert set(names) <= {"right", "down"} and len(names) == 8
+    step_rows = [line.split() for line in lines if line.split()[:1] and
+                 line.split()[0].isdigit() and len(line.split()) == 5]
+    assert [r[2] for r in step_rows] == names
+    grid = [line for line in lines if line.startswith(("S ", "· ", "$ ", "G ", "↓ ", "→ "))]
+    assert len(grid) == 5 and grid[0].startswith("S") and grid[-1].endswith("T")
+    assert sum(line.count("$") for line in grid) == result["term_returns"][1]["return"] - 100
+    assert "edges every term recorded" in lines[-1]
+
+
+def test_a_problem_goes_to_stderr_as_json(server, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        cli(["compose", "--server", server.base_url, "--env", "no-such-env", "--term", "1"])
+    assert exit_.value.code == 1
+    captured = capsys.readouterr()
+    assert json.loads(captured.err)["status"] == 404 and captured.out == ""
+
+
+def _step(t: int, **extra: object) -> dict[str, object]:
+    return {"state": t, "action": t % 2, "action_name": None, "next_state": t + 1,
+            "reward": 1.0, **extra}
+
+
+def test_long_paths_show_their_ends_and_observations():
+    path = [_step(t, observation=[t, 0]) for t in range(100)]
+    headers, rows = path_rows(path, max_steps=8)
+    assert headers[-1] == "observation"
+    assert [r[0] for r in rows] == [0, 1, 2, 3, 4, 5, "…", 98, 99]
+    assert rows[6][2] == "92 more steps"
+    assert rows[-1][2] == "1" and rows[-1][-1] == "[99,0]"
+    assert len(path_rows(path, max_steps=0)[1]) == 100
+
+
+def test_summary_names_components_and_the_transfer_source():
+    result = {
+        "env": "dst", "solver": "transfer", "start": 0, "gamma": 0.99, "horizon": 100,
+        "path": [_step(0)], "return": -1.5, "reached_goal": False, "guarantee": "none",
+        "term_returns": [{"model": 7, "task": "explore", "component": "time", "weight": -1.0,
+                          "return": 1.5, "ref": None}],
+        "source": {"model": 7, "task": "explore", "term": 0},
+        "stats": {"states": 2, "edges": 1, "left_out": 0, "conflicts": 0, "total_ms": 0.5,
+                  "cache_hit": True},
+    }
+    text = compose_summary(result, {"kind": "mo-gymnasium", "params": {}})
+    assert "γ = 0.99" in text and "reached goal: no" in text
+    assert "explore.time (model 7)" in text
+    assert "policy followed: model 7 (explore), term 1" in text
+    assert "cached graph" in text and "\nS" not in text
