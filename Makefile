@@ -2,7 +2,7 @@
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
-# CI adds the deep-learning extras (`make test EXTRAS=dev,postgres,deep,embed,gym`): PyTorch is
+# CI adds the optional extras (`make test EXTRAS=dev,postgres,deep,embed,gym,fronts`): PyTorch is
 # large, so a laptop's `make test` skips the DQN and MiniLM tests unless it asks for them.
 EXTRAS ?= dev,postgres
 comma := ,

@@ -69,6 +69,10 @@ class SolverOptions:
     """Enumerating solvers: the most paths they may enumerate before refusing."""
     env: TabularMDP | None = None
     """The env's full model when it is built in (training from scratch needs a simulator)."""
+    max_front_points: int = 10_000
+    """Front solvers (and ``ccs``): the most points a front may have before refusing."""
+    max_oracle_calls: int = 100_000
+    """OLS (and ``ccs``): the most exact solves it may make before refusing."""
     deadline: float | None = None
     """A :func:`time.monotonic` instant past which a solver stops with :class:`SolverTimeout`
     (checked where cheap: inside ex-nonzero-discount's enumeration, every episode of scratch's

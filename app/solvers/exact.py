@@ -18,6 +18,7 @@ same code in numpy pays a fixed cost per level or per step that dominates small 
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 
 import numpy as np
 from numba import njit
@@ -30,7 +31,6 @@ from app.solvers.common import (
     Solution,
     SolverLimitError,
     SolverOptions,
-    composed_rewards,
     score_path,
 )
 
@@ -116,59 +116,170 @@ def _walk(
     return path[:n]
 
 
+@njit(cache=True)
+def _solve_into(
+    indptr: IntArray, dst: IntArray, reward: FloatArray, w: FloatArray, goal: BoolArray,
+    gamma: float, horizon: int, start: int, dag_budget: int, rc: FloatArray,
+) -> tuple[int, IntArray, int]:
+    """One weight vector: ``r_c`` into ``rc``, the values, the path. Returns a status (0: a
+    path, 1: none, 2: ``r_c`` overflows), the path's edges and the backward passes made.
+    ``dag_budget ≥ 0``: one pass on a DAG, the walk bounded by it; ``−1``: backward induction.
+    ``r_c`` is summed here, term by term, so a batch and a single solve agree to the bit."""
+    m, n_edges = reward.shape
+    for e in range(n_edges):
+        acc = 0.0
+        for i in range(m):
+            acc += w[i] * reward[i, e]
+        if not np.isfinite(acc):
+            return 2, np.empty(0, dtype=np.int64), 0
+        rc[e] = acc
+    if dag_budget >= 0:
+        v = _dag_values(indptr, dst, rc, goal, gamma)
+        values = v.reshape((1, v.shape[0]))
+        budget, passes = dag_budget, 1
+    else:
+        values = _induction_values(indptr, dst, rc, goal, gamma, horizon)
+        # V_k only grows with k: the least budget already worth the optimum gives a shortest
+        # optimal path (with γ = 1, zero-reward cycles would let ties wander otherwise).
+        last = values[len(values) - 1, start]
+        budget = 0
+        while values[budget, start] != last:
+            budget += 1
+        passes = len(values) - 1
+    if not np.isfinite(values[len(values) - 1, start]):
+        return 1, np.empty(0, dtype=np.int64), passes
+    return 0, _walk(indptr, dst, rc, goal, gamma, start, values, budget), passes
+
+
+@njit(cache=True)
+def _solve_many(
+    indptr: IntArray, dst: IntArray, reward: FloatArray, weights: FloatArray,
+    goal: BoolArray, gamma: float, horizon: int, start: int, dag_budget: int,
+) -> tuple[IntArray, IntArray, IntArray, IntArray]:
+    """Every row of ``weights`` in one compiled loop: the paths back to back (``offsets``
+    into ``flat``), each one's status and backward passes (as :func:`_solve_into`)."""
+    k = weights.shape[0]
+    rc = np.empty(reward.shape[1])
+    flat = np.empty(max(16, 4 * k), dtype=np.int64)
+    offsets = np.zeros(k + 1, dtype=np.int64)
+    status = np.zeros(k, dtype=np.int64)
+    passes = np.zeros(k, dtype=np.int64)
+    for j in range(k):
+        st, path, p = _solve_into(indptr, dst, reward, weights[j], goal, gamma, horizon, start,
+                                  dag_budget, rc)
+        status[j], passes[j] = st, p
+        end = offsets[j] + len(path)
+        if end > len(flat):
+            grown = np.empty(max(2 * len(flat), end), dtype=np.int64)
+            grown[: offsets[j]] = flat[: offsets[j]]
+            flat = grown
+        flat[offsets[j]:end] = path
+        offsets[j + 1] = end
+    return flat[: offsets[k]], offsets, status, passes
+
+
 def warm_up() -> None:
     """Compile (or load from numba's cache) the kernels, so no request pays for it."""
     indptr = np.array([0, 0, 1], dtype=np.int64)
-    dst, rc = np.array([0], dtype=np.int64), np.array([1.0])
+    dst, reward = np.array([0], dtype=np.int64), np.array([[1.0]])
     goal = np.array([True, False])
-    values = _induction_values(indptr, dst, rc, goal, 1.0, 2)
-    _walk(indptr, dst, rc, goal, 1.0, 1, values, 1)
-    _dag_values(indptr, dst, rc, goal, 1.0)
+    for budget in (1, -1):
+        _solve_into(indptr, dst, reward, np.ones(1), goal, 1.0, 2, 1, budget, np.empty(1))
+        _solve_many(indptr, dst, reward, np.ones((2, 1)), goal, 1.0, 2, 1, budget)
+
+
+def _plan(graph: Graph, objective: Objective) -> tuple[str, int]:
+    """``("dag", the walk's budget)`` when one backward pass is exact, else
+    ``("backward-induction", −1)`` once the value table is known to fit."""
+    h = int(objective.horizon)
+    if graph.levels is not None and graph.max_depth is not None and graph.max_depth <= h:
+        # the DAG bounds the walk; V does not depend on the steps left. Not ``h``: the walk
+        # allocates its path up front, and a horizon of 10^10 is a valid request.
+        return "dag", min(h, graph.max_depth)
+    if (h + 1) * graph.n_states > MAX_VALUE_TABLE:
+        raise SolverLimitError(
+            f"horizon {h} × {graph.n_states} states exceeds the exact solver's value "
+            f"table of {MAX_VALUE_TABLE} entries on a graph with cycles; lower the horizon",
+            limit="horizon",
+        )
+    return "backward-induction", -1
+
+
+def _weights(graph: Graph, weights: FloatArray) -> FloatArray:
+    w = np.ascontiguousarray(weights, dtype=np.float64)
+    if w.shape[-1:] != (graph.n_terms,):
+        raise ValueError(f"expected {graph.n_terms} weights, got {w.shape}")
+    return w
+
+
+def _no_path(graph: Graph, h: int) -> NoPathError:
+    return NoPathError(
+        f"no path of at most {h} steps from the start reaches a goal over the "
+        f"{graph.n_edges} edges every term recorded"
+    )
+
+
+OVERFLOW = "the weighted rewards overflow a float64: scale the weights down"
 
 
 def exact(graph: Graph, objective: Objective, options: SolverOptions | None = None) -> Solution:
     """The optimal path over the stored graph; raises :class:`NoPathError` if there is none."""
     t0 = time.perf_counter()
-    rc = composed_rewards(graph, objective)
+    w = _weights(graph, np.asarray(objective.weights))
+    goal = objective.goal_mask(graph)
+    h = int(objective.horizon)
+    method, dag_budget = _plan(graph, objective)
+    status, edges, passes = _solve_into(
+        graph.indptr, graph.dst, graph.reward, w, goal, float(objective.gamma), h, graph.start,
+        dag_budget, np.empty(graph.n_edges),
+    )
+    if status == 2:
+        raise SolverLimitError(OVERFLOW, limit="overflow")
+    if status == 1:
+        raise _no_path(graph, h)
+    return score_path(
+        graph, edges, objective, solver="exact", guarantee=GUARANTEE.format(h=h), goal=goal,
+        stats={"method": method, "iterations": int(passes),
+               "solve_ms": (time.perf_counter() - t0) * 1000.0},
+    )
+
+
+BATCH_CHUNK = 256
+"""Weight vectors solved per compiled call: the deadline is checked between calls."""
+
+
+def exact_many(
+    graph: Graph, weights: FloatArray, objective: Objective, options: SolverOptions | None = None
+) -> list[Solution]:
+    """:func:`exact` for every row of ``weights`` (``objective`` gives the rest), the graph
+    read once and the solves run in compiled loops. Each answer equals ``exact``'s for that
+    vector, path and all; ``stats["solve_ms"]`` is the batch's time shared equally."""
+    t0 = time.perf_counter()
+    w = _weights(graph, np.atleast_2d(weights))
     goal = objective.goal_mask(graph)
     h, gamma = int(objective.horizon), float(objective.gamma)
-    indptr, dst = graph.indptr, graph.dst
-    if graph.levels is not None and graph.max_depth is not None and graph.max_depth <= h:
-        method = "dag"
-        values = _dag_values(indptr, dst, rc, goal, gamma)[np.newaxis]
-        # the DAG bounds the walk; V does not depend on the steps left. Not ``h``: the walk
-        # allocates its path up front, and a horizon of 10^10 is a valid request.
-        budget = min(h, graph.max_depth)
-    else:
-        method = "backward-induction"
-        if (h + 1) * graph.n_states > MAX_VALUE_TABLE:
-            raise SolverLimitError(
-                f"horizon {h} × {graph.n_states} states exceeds the exact solver's value "
-                f"table of {MAX_VALUE_TABLE} entries on a graph with cycles; lower the horizon",
-                limit="horizon",
-            )
-        values = _induction_values(indptr, dst, rc, goal, gamma, h)
-        # V_k only grows with k: the least budget already worth the optimum gives a shortest
-        # optimal path (with γ = 1, zero-reward cycles would let ties wander otherwise).
-        at_start = values[:, graph.start]
-        budget = int(np.argmax(at_start == at_start[-1]))
-    if not np.isfinite(values[-1, graph.start]):
-        raise NoPathError(
-            f"no path of at most {h} steps from the start reaches a goal over the "
-            f"{graph.n_edges} edges every term recorded"
+    method, dag_budget = _plan(graph, objective)
+    runs = []
+    for lo in range(0, len(w), BATCH_CHUNK):
+        if options is not None:
+            options.check_deadline("exact", f"after {lo} of {len(w)} weight vectors")
+        runs.append((lo, _solve_many(graph.indptr, graph.dst, graph.reward,
+                                     w[lo:lo + BATCH_CHUNK], goal, gamma, h, graph.start,
+                                     dag_budget)))
+    for lo, (_flat, _offsets, status, _passes) in runs:
+        if (status == 2).any():
+            j = lo + int(np.argmax(status == 2))
+            raise SolverLimitError(f"weight vector {j}: {OVERFLOW}", limit="overflow")
+        if (status == 1).any():
+            raise _no_path(graph, h)
+    share = (time.perf_counter() - t0) * 1000.0 / max(1, len(w))
+    guarantee = GUARANTEE.format(h=h)
+    return [
+        score_path(
+            graph, flat[offsets[j]:offsets[j + 1]], replace(objective, weights=tuple(w[lo + j])),
+            solver="exact", guarantee=guarantee, goal=goal,
+            stats={"method": method, "iterations": int(passes[j]), "solve_ms": share},
         )
-    edges = _walk(indptr, dst, rc, goal, gamma, graph.start, values, budget)
-    return score_path(
-        graph,
-        edges,
-        objective,
-        solver="exact",
-        guarantee=GUARANTEE.format(h=h),
-        goal=goal,
-        stats={
-            "method": method,
-            # backward passes over the graph: one on a DAG, K for backward induction
-            "iterations": 1 if method == "dag" else len(values) - 1,
-            "solve_ms": (time.perf_counter() - t0) * 1000.0,
-        },
-    )
+        for lo, (flat, offsets, _status, passes) in runs
+        for j in range(len(offsets) - 1)
+    ]

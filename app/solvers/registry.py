@@ -9,25 +9,29 @@ module and one entry here.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from pydantic import ConfigDict, TypeAdapter, with_config
 
 # pydantic validates only typing_extensions' TypedDict before Python 3.12
 from typing_extensions import NotRequired, TypedDict  # noqa: UP035
 
-from app.graph import Graph
+from app.graph import FloatArray, Graph
 from app.solvers.baselines import gpi, scratch, transfer
 from app.solvers.common import Objective, Solution, SolverOptions
 from app.solvers.dqn_greedy import dqn_greedy
-from app.solvers.exact import exact
+from app.solvers.exact import exact, exact_many
 from app.solvers.exact import warm_up as warm_up_exact
+from app.solvers.fronts.ccs import ccs, ccs_many
+from app.solvers.fronts.pareto import warm_up as warm_up_pareto
 from app.solvers.greedy_k import greedy_k
 from app.solvers.nonzero_discount import ex_nonzero_discount
 from app.solvers.nonzero_discount import warm_up as warm_up_nonzero
 from app.solvers.zero_discount import ex_zero_discount
 
 Solver = Callable[[Graph, Objective, SolverOptions], Solution]
+BatchSolver = Callable[[Graph, FloatArray, Objective, SolverOptions], list[Solution]]
+"""Solves every row of a weight matrix (the objective gives goals, horizon and γ)."""
 
 _STRICT = ConfigDict(extra="forbid")
 
@@ -123,6 +127,18 @@ class ScratchStats(TypedDict):
     solve_ms: float
 
 
+@with_config(_STRICT)
+class CcsStats(TypedDict):
+    method: str
+    ccs_points: int
+    """Points of the convex coverage set the answer was picked from."""
+    ccs_cached: bool
+    """The CCS was cached (else this compose computed it first)."""
+    oracle_calls: int
+    """Exact solves OLS made to compute the CCS."""
+    solve_ms: float
+
+
 @dataclass(frozen=True)
 class SolverSpec:
     """A solver and what the service must know of it."""
@@ -141,6 +157,21 @@ class SolverSpec:
     """Compiles its kernels (``qstore serve`` runs it at start-up)."""
     reproduce: bool = False
     """``qstore reproduce`` compares it on every grid setting."""
+    batch: BatchSolver | None = None
+    """Solves a batch of weight vectors at once (``weights`` in ``POST /compose``); without
+    it a batch is solved one vector at a time."""
+
+    def solve_many(self, graph: Graph, weights: FloatArray, objective: Objective,
+                   options: SolverOptions) -> list[Solution]:
+        """Every row of ``weights``: by :attr:`batch`, else one :attr:`solve` a row."""
+        if self.batch is not None:
+            return self.batch(graph, weights, objective, options)
+        out = []
+        for j, row in enumerate(weights):
+            options.check_deadline(self.name, f"after {j} of {len(weights)} weight vectors")
+            out.append(self.solve(graph, replace(objective, weights=tuple(row.tolist())),
+                                  options))
+        return out
 
     def check_stats(self, stats: dict[str, object]) -> None:
         """Raise a :class:`pydantic.ValidationError` unless ``stats`` is of :attr:`stats`."""
@@ -149,7 +180,7 @@ class SolverSpec:
 
 REGISTRY: dict[str, SolverSpec] = {spec.name: spec for spec in (
     SolverSpec("exact", exact, reads_q=False, needs_env=False, stats=ExactStats,
-               warm_up=warm_up_exact, reproduce=True),
+               warm_up=warm_up_exact, reproduce=True, batch=exact_many),
     SolverSpec("ex-zero-discount", ex_zero_discount, reads_q=True, needs_env=False,
                stats=ZeroDiscountStats, reproduce=True),
     # it tightens its visit-count bounds with the env's transitions
@@ -165,6 +196,10 @@ REGISTRY: dict[str, SolverSpec] = {spec.name: spec for spec in (
     # trains in the built-in env (else on the stored graph); reproduce runs it itself as the
     # ground truth
     SolverSpec("scratch", scratch, reads_q=False, needs_env=True, stats=ScratchStats),
+    # exact's answer from the graph's convex coverage set (OLS over exact), cached per graph;
+    # its warm-up compiles the Pareto kernels, which POST /front uses
+    SolverSpec("ccs", ccs, reads_q=False, needs_env=False, stats=CcsStats,
+               warm_up=warm_up_pareto, batch=ccs_many),
 )}
 """Every solver by its API name."""
 
@@ -226,6 +261,7 @@ __all__ = [
     "REPRODUCED",
     "SOLVERS",
     "SOLVER_NAMES",
+    "BatchSolver",
     "Solver",
     "SolverSpec",
     "dqn_note",

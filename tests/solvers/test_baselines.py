@@ -359,4 +359,4 @@ def test_registry() -> None:
     assert SOLVERS["gpi"] is gpi
     assert SOLVERS["scratch"] is scratch
     assert set(SOLVERS) == {"exact", "ex-zero-discount", "ex-nonzero-discount", "greedy-k",
-                            "dqn-greedy", "transfer", "gpi", "scratch"}
+                            "dqn-greedy", "transfer", "gpi", "scratch", "ccs"}

@@ -26,8 +26,8 @@ def test_the_api_names_are_the_registry() -> None:
         ComposeRequest(env="e", terms=[], solver="no-such-solver")
     assert all(SOLVERS[name] is spec.solve for name, spec in REGISTRY.items())
     assert {"scratch", "ex-nonzero-discount"} == NEEDS_ENV
-    assert {"exact", "ex-nonzero-discount", "scratch"} == READS_REWARDS_ONLY
-    assert "scratch" not in REPRODUCED and "exact" in REPRODUCED
+    assert {"exact", "ex-nonzero-discount", "scratch", "ccs"} == READS_REWARDS_ONLY
+    assert "scratch" not in REPRODUCED and "ccs" not in REPRODUCED and "exact" in REPRODUCED
 
 
 def test_the_openapi_enum_is_the_registry() -> None:

@@ -1,0 +1,1 @@
+"""Fronts over the stored graph: the Pareto front, the convex coverage set, their metrics."""

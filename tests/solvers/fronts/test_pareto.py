@@ -1,0 +1,58 @@
+"""The Pareto front (app/solvers/fronts/pareto.py) against brute-force enumeration of every path on
+random small graphs: DAGs and graphs with cycles, 2–4 objectives, γ = 1 and γ < 1."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from app.solvers import NoPathError, SolverLimitError
+from app.solvers.fronts.pareto import pareto_front
+from tests.solvers.fronts.brute import (
+    all_paths,
+    check_paths,
+    graph_and_objective,
+    pareto_subset,
+    random_front_problem,
+    same_sets,
+)
+
+
+@pytest.mark.parametrize("dag", [True, False])
+@pytest.mark.parametrize("m", [2, 3, 4])
+def test_pareto_equals_brute_force(dag: bool, m: int) -> None:
+    rng = np.random.default_rng(1000 * m + dag)
+    nontrivial = 0
+    for _ in range(150):
+        p = random_front_problem(rng, m, dag)
+        graph, objective = graph_and_objective(p)
+        paths = all_paths(p)
+        if not paths:
+            with pytest.raises(NoPathError):
+                pareto_front(graph, objective, max_points=10**6, max_vectors=10**7)
+            continue
+        front = pareto_front(graph, objective, max_points=10**6, max_vectors=10**7)
+        expected = pareto_subset([r for _, r in paths])
+        assert same_sets([pt.returns for pt in front.points], expected), (
+            [pt.returns for pt in front.points], expected)
+        assert len(front.points) == len(expected)
+        check_paths(p, graph, front)
+        nontrivial += len(expected) > 1
+    assert nontrivial >= 10
+
+
+def test_caps_are_422s_not_partial_fronts() -> None:
+    rng = np.random.default_rng(5)
+    for _ in range(200):
+        p = random_front_problem(rng, 3, False)
+        graph, objective = graph_and_objective(p)
+        paths = all_paths(p)
+        expected = pareto_subset([r for _, r in paths])
+        if len(expected) >= 3:
+            break
+    with pytest.raises(SolverLimitError) as info:
+        pareto_front(graph, objective, max_points=len(expected) - 1, max_vectors=10**7)
+    assert info.value.limit == "max_points"
+    with pytest.raises(SolverLimitError) as info:
+        pareto_front(graph, objective, max_points=10**6, max_vectors=2)
+    assert info.value.limit == "max_front_work"
