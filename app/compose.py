@@ -5,24 +5,30 @@ from __future__ import annotations
 import json
 import math
 import time
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from functools import lru_cache
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 from sqlalchemy.orm import Session
 
 from app.config import Settings
 from app.errors import Conflict, Invalid, NotFound
-from app.graph import Graph, MissingQError
+from app.graph import FloatArray, Graph, MissingQError
 from app.rl.grid import make_grid
 from app.rl.mdp import TabularMDP
 from app.schemas import (
+    BatchComposeResponse,
+    BatchResult,
+    BatchStats,
     ComposeRequest,
     ComposeResponse,
     ComposeStats,
     PathStep,
     Term,
+    TermModel,
     TermReturn,
     TransferSource,
 )
@@ -92,11 +98,28 @@ def _int_stat(stats: dict[str, Scalar], key: str) -> int | None:
     return None if value is None else round(value)
 
 
-def _check_limits(request: ComposeRequest, settings: Settings) -> None:
+class TermsRequest(Protocol):
+    """What :func:`resolve_terms` reads of a request: ``POST /compose``'s or ``/front``'s."""
+
+    @property
+    def env(self) -> str: ...
+    @property
+    def terms(self) -> Sequence[Term]: ...
+    @property
+    def start(self) -> int | None: ...
+    @property
+    def goals(self) -> Sequence[int] | None: ...
+    @property
+    def horizon(self) -> int | None: ...
+
+
+def _check_limits(request: TermsRequest, settings: Settings) -> None:
     """The request's own caps (the horizon's needs the env, so it is checked later)."""
     if len(request.terms) > settings.max_terms:
         raise Invalid(f"{len(request.terms)} terms exceed this server's limit of "
                       f"{settings.max_terms} terms a compose", limit="max_terms", field="terms")
+    if not isinstance(request, ComposeRequest):
+        return
     if request.k is not None and request.k > settings.max_k:
         raise Invalid(f"k = {request.k} exceeds this server's limit of {settings.max_k}",
                       limit="max_k", field="k")
@@ -111,7 +134,7 @@ def _split_ref(ref: str) -> tuple[str, str]:
     return task, alias
 
 
-def _model_ids(session: Session, env: Env, request: ComposeRequest) -> list[int]:
+def _model_ids(session: Session, env: Env, request: TermsRequest) -> list[int]:
     """Each term's model id: as given, or its ``task@alias`` resolved within the env."""
     refs = {t.model: _split_ref(t.model) for t in request.terms if isinstance(t.model, str)}
     resolved = catalog.resolve_refs(session, env.id, list(refs.values())) if refs else {}
@@ -182,7 +205,7 @@ def _check_component(i: int, term: Term, model: ModelRef) -> None:
                       component=term.component, components=list(model.components))
 
 
-def _ready_models(session: Session, env: Env, request: ComposeRequest) -> list[ModelRef]:
+def _ready_models(session: Session, env: Env, request: TermsRequest) -> list[ModelRef]:
     """Each term's model, sealed and of ``env``, with the component the term names if it
     has components."""
     ids = _model_ids(session, env, request)
@@ -206,7 +229,7 @@ def _ready_models(session: Session, env: Env, request: ComposeRequest) -> list[M
 
 
 def resolve_terms(
-    session: Session, cache: GraphCache, request: ComposeRequest, settings: Settings
+    session: Session, cache: GraphCache, request: TermsRequest, settings: Settings
 ) -> Resolved:
     """The request checked against the server's caps and the store, or the 4xx it earns."""
     env = _env(session, cache, request.env)
@@ -233,6 +256,13 @@ def resolve_terms(
                     start=start, goals=list(goals), horizon=horizon)
 
 
+def term_models(request: TermsRequest, resolved: Resolved) -> list[TermModel]:
+    """Each term's model, as a batch or a front names them once."""
+    return [TermModel(model=m.id, task=m.task, ref=t.model if isinstance(t.model, str) else None,
+                      component=t.component)
+            for m, t in zip(resolved.models, request.terms, strict=True)]
+
+
 def get_graph(session: Session, cache: GraphCache, resolved: Resolved) -> LoadedGraph:
     """The terms' common graph from the start, from the cache or loaded into it."""
     key = cache_key(resolved.models, resolved.start, resolved.components)
@@ -253,30 +283,63 @@ def build_objective(
     request: ComposeRequest, resolved: Resolved, settings: Settings
 ) -> tuple[Objective, SolverOptions]:
     """What the solver maximises, and the knobs and deadline it runs under."""
-    objective = Objective(
-        weights=tuple(t.weight for t in request.terms),
-        goals=np.asarray(sorted(set(resolved.goals)), dtype=np.int64),
-        horizon=resolved.horizon,
-        gamma=request.gamma,
-    )
+    objective = objective_of(resolved, term_weights(request), request.gamma)
     options = SolverOptions(
         k=request.k,
         env=simulator(resolved.env) if REGISTRY[request.solver].needs_env else None,
         deadline=time.monotonic() + settings.solver_timeout,
+        max_front_points=settings.max_front_points,
+        max_oracle_calls=settings.max_oracle_calls,
         **({} if request.max_candidates is None else {"max_candidates": request.max_candidates}),
     )
     return objective, options
 
 
-def solve(
-    request: ComposeRequest, graph: Graph, objective: Objective, options: SolverOptions
-) -> Solution:
-    """The request's solver on the graph; its refusals as 422s."""
-    spec = REGISTRY[request.solver]
-    if spec.reads_q:
-        _require_q(graph, spec.name)
+def term_weights(request: ComposeRequest) -> list[float]:
+    """The terms' weights (1 where a term gives none)."""
+    return [1.0 if t.weight is None else t.weight for t in request.terms]
+
+
+def objective_of(resolved: Resolved, weights: Sequence[float], gamma: float) -> Objective:
+    return Objective(
+        weights=tuple(weights),
+        goals=np.asarray(sorted(set(resolved.goals)), dtype=np.int64),
+        horizon=resolved.horizon,
+        gamma=gamma,
+    )
+
+
+def batch_weights(request: ComposeRequest, settings: Settings) -> FloatArray | None:
+    """``weights`` as a matrix, ``None`` for a single compose; a 422 naming what is wrong:
+    an empty list, more vectors than ``QSTORE_MAX_WEIGHTS``, a term with a weight of its
+    own (a batch's weights are its rows), a vector of the wrong length."""
+    if request.weights is None:
+        return None
+    if not request.weights:
+        raise Invalid("weights is empty: give at least one weight vector, or leave weights out "
+                      "and put a weight on each term", field="weights")
+    if len(request.weights) > settings.max_weights:
+        raise Invalid(f"{len(request.weights)} weight vectors exceed this server's limit of "
+                      f"{settings.max_weights} a compose", limit="max_weights", field="weights")
+    weighted = [i for i, t in enumerate(request.terms) if t.weight is not None]
+    if weighted:
+        i = weighted[0]
+        raise Invalid(f"term {i} has a weight and the request gives weights: a batch's "
+                      "weights are its rows, so leave the terms' weights out",
+                      field=f"terms.{i}.weight", term=i)
+    m = len(request.terms)
+    for i, row in enumerate(request.weights):
+        if len(row) != m:
+            raise Invalid(f"weight vector {i} has {len(row)} weights for {m} terms",
+                          field=f"weights.{i}", index=i)
+    return np.asarray(request.weights, dtype=np.float64).reshape(len(request.weights), m)
+
+
+@contextmanager
+def refusals() -> Iterator[None]:
+    """A solver's refusals as 422s: no path, or a limit (named)."""
     try:
-        return spec.solve(graph, objective, options)
+        yield
     except NoPathError as exc:
         raise Invalid(str(exc), reason="no-path") from exc
     except SolverLimitError as exc:
@@ -295,18 +358,70 @@ def _require_q(graph: Graph, solver: str) -> None:
                 term=i, model=model, field="solver")
 
 
+def solve(
+    request: ComposeRequest, graph: Graph, objective: Objective, options: SolverOptions
+) -> Solution:
+    """The request's solver on the graph; its refusals as 422s."""
+    spec = REGISTRY[request.solver]
+    if spec.reads_q:
+        _require_q(graph, spec.name)
+    with refusals():
+        return spec.solve(graph, objective, options)
+
+
+def solve_batch(
+    request: ComposeRequest, graph: Graph, weights: FloatArray, objective: Objective,
+    options: SolverOptions,
+) -> list[Solution]:
+    """The request's solver for every row of ``weights``; its refusals as 422s."""
+    spec = REGISTRY[request.solver]
+    if spec.reads_q:
+        _require_q(graph, spec.name)
+    with refusals():
+        return spec.solve_many(graph, weights, objective, options)
+
+
 def _path(env: Env, solution: Solution) -> list[PathStep]:
     names = env.action_names
+    # built from plain ints and floats, so not validated again (a batch has thousands)
     return [
-        PathStep(
-            state=int(s), action=int(a), action_name=names[int(a)] if names else None,
-            next_state=int(s2), reward=float(r),
+        PathStep.model_construct(
+            state=s, action=a, action_name=names[a] if names else None, next_state=s2,
+            reward=r,
         )
         for s, a, s2, r in zip(
-            solution.states[:-1], solution.actions, solution.states[1:], solution.step_rewards,
-            strict=True,
+            solution.states[:-1].tolist(), solution.actions.tolist(),
+            solution.states[1:].tolist(), solution.step_rewards.tolist(), strict=True,
         )
     ]
+
+
+def graph_report(loaded: LoadedGraph, t0: float, solve_ms: float) -> dict[str, Any]:
+    """The :class:`~app.schemas.GraphReport` fields; ``t0`` is when the request began."""
+    graph = loaded.graph
+    gstats = graph.stats
+    return {
+        "states": graph.n_states,
+        "edges": graph.n_edges,
+        "edges_per_term": list(gstats.edges_per_term),
+        "left_out": gstats.left_out,
+        "conflicts": gstats.conflicts,
+        "unreachable": gstats.unreachable,
+        "rewards_recovered": list(gstats.recovered),
+        "max_residual": list(gstats.max_residual),
+        "is_dag": graph.is_dag,
+        "cache_hit": loaded.cache_hit,
+        "load_ms": loaded.load_ms,
+        "solve_ms": solve_ms,
+        "total_ms": (time.perf_counter() - t0) * 1000.0,
+    }
+
+
+def full_guarantee(graph: Graph, guarantee: str, solver: str) -> str:
+    """A solver's guarantee with what the graph adds to it."""
+    recovered = any(graph.stats.recovered)
+    return (guarantee + ("; rewards recovered from q by the Bellman residual" if recovered
+                         else "") + dqn_note(graph, solver))
 
 
 def shape_response(
@@ -315,7 +430,6 @@ def shape_response(
 ) -> ComposeResponse:
     """The solver's answer as the REST contract's response; ``t0`` is when the request began."""
     graph, models = loaded.graph, resolved.models
-    gstats = graph.stats
     sstats = _scalars(solution.stats)
     source = None
     won = _int_stat(sstats, "source_term")
@@ -330,31 +444,17 @@ def shape_response(
         path=_path(resolved.env, solution),
         return_=solution.ret,
         term_returns=[
-            TermReturn(model=m.id, task=m.task, weight=t.weight, return_=r,
-                       ref=t.model if isinstance(t.model, str) else None,
-                       component=t.component)
-            for m, t, r in zip(models, request.terms, solution.term_returns, strict=True)
+            TermReturn(model=tm.model, task=tm.task, weight=w, return_=r, ref=tm.ref,
+                       component=tm.component)
+            for tm, w, r in zip(term_models(request, resolved), term_weights(request),
+                                solution.term_returns, strict=True)
         ],
         reached_goal=solution.reached_goal,
-        guarantee=solution.guarantee
-        + ("; rewards recovered from q by the Bellman residual" if any(gstats.recovered) else "")
-        + dqn_note(graph, request.solver),
+        guarantee=full_guarantee(graph, solution.guarantee, request.solver),
         stats=ComposeStats(
-            states=graph.n_states,
-            edges=graph.n_edges,
-            edges_per_term=list(gstats.edges_per_term),
-            left_out=gstats.left_out,
-            conflicts=gstats.conflicts,
-            unreachable=gstats.unreachable,
-            rewards_recovered=list(gstats.recovered),
-            max_residual=list(gstats.max_residual),
-            is_dag=graph.is_dag,
+            **graph_report(loaded, t0, _stat(sstats, "solve_ms") or 0.0),
             method=str(sstats.get("method") or ""),
             iterations=_int_stat(sstats, "iterations") or 0,
-            cache_hit=loaded.cache_hit,
-            load_ms=loaded.load_ms,
-            solve_ms=_stat(sstats, "solve_ms") or 0.0,
-            total_ms=(time.perf_counter() - t0) * 1000.0,
             k=_int_stat(sstats, "k"),
             edges_kept=_int_stat(sstats, "edges_kept"),
             candidates=_int_stat(sstats, "candidates"),
@@ -366,12 +466,50 @@ def shape_response(
     )
 
 
+def shape_batch_response(
+    request: ComposeRequest, resolved: Resolved, loaded: LoadedGraph, weights: FloatArray,
+    solutions: list[Solution], t0: float, solve_ms: float,
+) -> BatchComposeResponse:
+    """A batch's answers, one result per weight vector; a result repeats the guarantee only
+    where it differs from the first's."""
+    graph = loaded.graph
+    guarantee = solutions[0].guarantee
+    sstats = _scalars(solutions[0].stats)
+    return BatchComposeResponse.model_construct(
+        env=resolved.env.name,
+        solver=solutions[0].solver,
+        start=resolved.start,
+        gamma=request.gamma,
+        horizon=resolved.horizon,
+        terms=term_models(request, resolved),
+        results=[
+            BatchResult.model_construct(
+                weights=row, path=_path(resolved.env, sol), return_=sol.ret,
+                term_returns=list(sol.term_returns), reached_goal=sol.reached_goal,
+                guarantee=None if sol.guarantee == guarantee
+                else full_guarantee(graph, sol.guarantee, request.solver),
+            )
+            for row, sol in zip(weights.tolist(), solutions, strict=True)
+        ],
+        guarantee=full_guarantee(graph, guarantee, request.solver),
+        stats=BatchStats(**graph_report(loaded, t0, solve_ms), vectors=len(solutions),
+                         method=str(sstats.get("method") or ""), solver_stats=sstats),
+    )
+
+
 def compose(
     session: Session, cache: GraphCache, request: ComposeRequest, settings: Settings
-) -> ComposeResponse:
+) -> ComposeResponse | BatchComposeResponse:
+    """One weight vector (the terms' weights), or a batch (``weights``) on one graph."""
     t0 = time.perf_counter()
     resolved = resolve_terms(session, cache, request, settings)
+    weights = batch_weights(request, settings)
     loaded = get_graph(session, cache, resolved)
     objective, options = build_objective(request, resolved, settings)
+    if weights is not None:
+        t_solve = time.perf_counter()
+        solutions = solve_batch(request, loaded.graph, weights, objective, options)
+        return shape_batch_response(request, resolved, loaded, weights, solutions, t0,
+                                    (time.perf_counter() - t_solve) * 1000.0)
     solution = solve(request, loaded.graph, objective, options)
     return shape_response(request, resolved, loaded, solution, t0)

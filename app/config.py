@@ -52,6 +52,14 @@ class Settings(BaseSettings):
     """The largest ``k`` of a greedy-k compose (422)."""
     max_candidates: int = Field(default=10_000_000, ge=1)
     """The largest enumeration budget (``max_candidates``) a compose may ask for (422)."""
+    max_weights: int = Field(default=10_000, ge=1)
+    """Weight vectors of one batch compose (``weights``, 422)."""
+    max_front_points: int = Field(default=10_000, ge=1)
+    """Points of one front, and the largest ``max_points`` a front may ask for (422)."""
+    max_front_work: int = Field(default=10_000_000, ge=1)
+    """Return vectors the Pareto front's dynamic program may store (422)."""
+    max_oracle_calls: int = Field(default=100_000, ge=1)
+    """Exact solves OLS may make for one convex coverage set (422)."""
     solver_timeout: float = Field(default=60.0, gt=0)
     """Seconds a solver may run before it is stopped with a 422 (checked inside the
     enumeration of ex-nonzero-discount and the training of scratch, and between phases)."""

@@ -9,7 +9,7 @@ from fastapi import FastAPI
 from fastapi_offline import FastAPIOffline
 from starlette.concurrency import run_in_threadpool
 
-from app.api import aliases, compose, docs, envs, health, models, problems
+from app.api import aliases, compose, docs, envs, fronts, health, models, problems
 from app.api.guard import DOCS_ASSETS, Guard
 from app.config import Settings, get_settings
 from app.solvers import warm_up
@@ -39,7 +39,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.sessions = session_factory(app.state.engine)
     app.state.cache = GraphCache(settings.cache_max_edges)
     problems.install(app)
-    for module in (health, envs, models, aliases, compose):
+    for module in (health, envs, models, aliases, compose, fronts):
         app.include_router(module.router)
     docs.install(app)
     app.add_middleware(Guard, settings=settings)

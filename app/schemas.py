@@ -339,7 +339,9 @@ class Term(BaseModel):
     component: Name | None = None
     """The reward component of a vector-reward model this term composes (required for such
     a model, refused for a one-reward model)."""
-    weight: Finite = 1.0
+    weight: Finite | None = None
+    """Its weight in ``Σ w_i r_i`` (default 1). Left out when the request gives ``weights``
+    (a batch) and in ``POST /front``, whose terms are objectives."""
 
 
 class ComposeRequest(BaseModel):
@@ -375,6 +377,11 @@ class ComposeRequest(BaseModel):
     """The objective's discount (1.0: the paper's cumulative reward)."""
     horizon: Int32 | None = None
     """Most steps of the path. Default: the env's horizon."""
+    weights: list[list[Finite]] | None = None
+    """A batch: one weight vector a row, over ``terms`` in their order, which then carry no
+    ``weight`` (a request with both, or with an empty list, is a 422). The answer is a
+    :class:`BatchComposeResponse`, one result per vector, in order. At most
+    ``QSTORE_MAX_WEIGHTS`` vectors."""
 
 
 class PathStep(BaseModel):
@@ -399,7 +406,9 @@ class TermReturn(BaseModel):
     """The component of a vector-reward model the term composed."""
 
 
-class ComposeStats(BaseModel):
+class GraphReport(BaseModel):
+    """The graph a request ran on, and its times: in every compose and front response."""
+
     states: int
     edges: int
     """Edges every term recorded, reachable from the start: what the solver ran on."""
@@ -411,12 +420,15 @@ class ComposeStats(BaseModel):
     rewards_recovered: list[bool]
     max_residual: list[float | None]
     is_dag: bool
-    method: str
-    iterations: int
     cache_hit: bool
     load_ms: float
     solve_ms: float
     total_ms: float
+
+
+class ComposeStats(GraphReport):
+    method: str
+    iterations: int
     k: int | None = None
     """greedy-k: the k it ran with."""
     edges_kept: int | None = None
@@ -481,6 +493,166 @@ class ComposeResponse(BaseModel):
     stats: ComposeStats
     source: TransferSource | None = None
     """transfer (and gpi when it falls back to it): the source whose policy won."""
+
+
+class TermModel(BaseModel):
+    """A term's model, as a batch or a front names it once for all its rows."""
+
+    model: int
+    task: str
+    ref: str | None = None
+    """The ``task@alias`` the request named the model by, if it did."""
+    component: str | None = None
+    """The component of a vector-reward model the term names."""
+
+
+class BatchResult(BaseModel):
+    model_config = ConfigDict(populate_by_name=True)
+
+    weights: list[float]
+    path: list[PathStep]
+    return_: float = Field(alias="return")
+    term_returns: list[float]
+    """Per term, in the order of ``terms``."""
+    reached_goal: bool
+    guarantee: str | None = None
+    """Only where it differs from the batch's ``guarantee``."""
+
+
+class BatchStats(GraphReport):
+    vectors: int
+    method: str
+    solver_stats: dict[str, float | int | str | bool | None] = Field(default_factory=dict)
+    """What the solver reported for the first vector."""
+
+
+BATCH_RESPONSE_EXAMPLE: dict[str, Any] = {
+    "env": "chain-5", "solver": "exact", "start": 0, "gamma": 1.0, "horizon": 10,
+    "terms": [{"model": 1, "task": "path", "ref": None},
+              {"model": 2, "task": "gold", "ref": None}],
+    "results": [{"weights": [1.0, 0.0], "path": COMPOSE_RESPONSE_EXAMPLE["path"],
+                 "return": 2.0, "term_returns": [2.0, 3.0], "reached_goal": True,
+                 "guarantee": None}],
+    "guarantee": "optimal over the stored graph …",
+    "stats": {**{k: v for k, v in COMPOSE_RESPONSE_EXAMPLE["stats"].items()
+                 if k != "iterations"}, "vectors": 1},
+}
+
+
+class BatchComposeResponse(BaseModel):
+    """``POST /compose`` with ``weights``: one result per weight vector, in order."""
+
+    model_config = _examples(BATCH_RESPONSE_EXAMPLE)
+
+    env: str
+    solver: str
+    start: int
+    gamma: float
+    horizon: int
+    terms: list[TermModel]
+    results: list[BatchResult]
+    guarantee: str
+    stats: BatchStats
+
+
+FrontKind = Literal["convex", "pareto"]
+
+
+class FrontRequest(BaseModel):
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={"examples": [
+            {"env": "dst", "terms": [{"model": "treasure@latest"}, {"model": "time@latest"}],
+             "kind": "pareto"},
+            {"env": "grid-8", "terms": [{"model": 1}, {"model": 2}, {"model": 3}],
+             "kind": "convex", "max_points": 100},
+        ]},
+    )
+
+    env: str
+    terms: list[Term]
+    """The objectives, one a term, without weights (at least 2)."""
+    kind: FrontKind
+    """``convex``: the convex coverage set, by OLS with ``exact`` as its oracle; ``pareto``:
+    every Pareto-optimal return vector, by multi-objective dynamic programming."""
+    start: StateId | None = None
+    goals: list[StateId] | None = None
+    horizon: Int32 | None = None
+    gamma: Annotated[float, Field(ge=0.0, le=1.0)] = 1.0
+    max_points: Annotated[int, Field(ge=1, le=MAX_INT32)] | None = None
+    """More points than this is a 422 (never a partial front). Default and cap:
+    ``QSTORE_MAX_FRONT_POINTS``."""
+    ref_point: list[Finite] | None = None
+    """The hypervolume's reference point, one value a term. Default: one below the front's
+    worst value on every objective."""
+
+
+class FrontStep(BaseModel):
+    state: int
+    action: int
+    action_name: str | None
+    next_state: int
+    rewards: list[float]
+    """Each term's reward of the step, undiscounted."""
+
+
+class FrontPointOut(BaseModel):
+    returns: list[float]
+    """Per term, discounted by ``gamma``: the objectives' values."""
+    path: list[FrontStep]
+    weight: list[float] | None = None
+    """``convex``: a weight vector at which this point is optimal (a corner weight of OLS)."""
+
+
+class FrontMetricsOut(BaseModel):
+    hypervolume: float | None
+    """From ``ref_point``, by pymoo (``None`` without the extra ``fronts``)."""
+    ref_point: list[float]
+    eum: float | None
+    """Expected utility over ``eum_weights`` weight vectors equally spaced on the simplex
+    (morl-baselines' EUM)."""
+    eum_weights: int
+    sparsity: float
+    """PGMORL's sparsity: squared gaps between neighbouring values, per objective."""
+    note: str | None = None
+
+
+class FrontStats(GraphReport):
+    method: str
+    points: int
+    solver_stats: dict[str, float | int | str | bool | None] = Field(default_factory=dict)
+    """``convex``: ``oracle_calls`` (exact solves), ``rounds``, ``found``; ``pareto``:
+    ``layers`` (steps of the recursion), ``vectors_stored``, ``candidates``."""
+
+
+class FrontResponse(BaseModel):
+    model_config = _examples({
+        "env": "dst", "kind": "pareto", "start": 0, "gamma": 1.0, "horizon": 100,
+        "terms": [{"model": 1, "task": "treasure", "ref": "treasure@latest"},
+                  {"model": 2, "task": "time", "ref": "time@latest"}],
+        "points": [{"returns": [0.7, -1.0], "weight": None, "path": [
+            {"state": 0, "action": 1, "action_name": "down", "next_state": 11,
+             "rewards": [0.7, -1.0]}]}],
+        "guarantee": "exact over the stored graph: every Pareto-optimal vector …",
+        "metrics": {"hypervolume": 0.7, "ref_point": [-0.3, -2.0], "eum": 0.2,
+                    "eum_weights": 50, "sparsity": 0.0, "note": None},
+        "stats": {"states": 110, "edges": 400, "edges_per_term": [400, 400], "left_out": 0,
+                  "conflicts": 0, "unreachable": 0, "rewards_recovered": [False, False],
+                  "max_residual": [None, None], "is_dag": False, "cache_hit": True,
+                  "load_ms": 0.0, "solve_ms": 3.1, "total_ms": 4.0,
+                  "method": "backward-induction", "points": 1, "solver_stats": {}},
+    })
+
+    env: str
+    kind: FrontKind
+    start: int
+    gamma: float
+    horizon: int
+    terms: list[TermModel]
+    points: list[FrontPointOut]
+    guarantee: str
+    metrics: FrontMetricsOut
+    stats: FrontStats
 
 
 class Health(BaseModel):

@@ -4,16 +4,30 @@ from fastapi import APIRouter, Response
 
 from app.api.deps import CacheDep, SessionDep, SettingsDep
 from app.compose import compose as run_compose
-from app.schemas import ComposeRequest, ComposeResponse
+from app.schemas import (
+    BATCH_RESPONSE_EXAMPLE,
+    COMPOSE_RESPONSE_EXAMPLE,
+    BatchComposeResponse,
+    ComposeRequest,
+    ComposeResponse,
+)
 
 router = APIRouter(tags=["compose"])
 
 
-@router.post("/compose", response_model=ComposeResponse)
+EXAMPLES = {
+    "single": {"summary": "terms with weights", "value": COMPOSE_RESPONSE_EXAMPLE},
+    "batch": {"summary": "a batch: weights, one result a vector", "value": BATCH_RESPONSE_EXAMPLE},
+}
+
+
+@router.post("/compose", response_model=ComposeResponse | BatchComposeResponse,
+             responses={200: {"content": {"application/json": {"examples": EXAMPLES}}}})
 def compose(
     body: ComposeRequest, session: SessionDep, cache: CacheDep, settings: SettingsDep
 ) -> Response:
-    """A policy for ``Σ w_i r_i`` from the stored models, without training."""
+    """A policy for ``Σ w_i r_i`` from the stored models, without training; with
+    ``weights``, one for every weight vector of the batch."""
     # Serialized here: FastAPI would validate the model we built once more, in another
     # thread hop, on the path whose latency qstore is measured by.
     result = run_compose(session, cache, body, settings)

@@ -2,9 +2,10 @@
 
 Access (``QSTORE_API_TOKEN``, ``QSTORE_READ_TOKEN``):
 
-- a write — ``POST``, ``PUT``, ``PATCH``, ``DELETE``, except ``POST /compose``, which only
-  reads the store — needs ``Authorization: Bearer <API token>`` when the API token is set
-  (and the read token when only that is set: a write is never less guarded than a read);
+- a write — ``POST``, ``PUT``, ``PATCH``, ``DELETE``, except ``POST /compose`` and
+  ``POST /front``, which only read the store — needs ``Authorization: Bearer <API token>``
+  when the API token is set (and the read token when only that is set: a write is never
+  less guarded than a read);
 - a read needs the read token or the API token when the read token is set, and is open
   otherwise;
 - ``/health``, ``/ready`` and the API's own docs (with their scripts) are always open
@@ -33,7 +34,7 @@ from app.config import Settings
 
 PROBLEM = "application/problem+json"
 WRITE_METHODS = frozenset({"POST", "PUT", "PATCH", "DELETE"})
-READ_ONLY_WRITES = frozenset({("POST", "/compose")})
+READ_ONLY_WRITES = frozenset({("POST", "/compose"), ("POST", "/front")})
 """Requests sent with a write method that change nothing: guarded as reads."""
 OPEN_PATHS = frozenset({"/health", "/ready", "/openapi.json", "/docs", "/docs/oauth2-redirect",
                         "/redoc"})

@@ -10,11 +10,14 @@ import pytest
 from app.schemas import (
     COMPOSE_RESPONSE_EXAMPLE,
     AliasOut,
+    BatchComposeResponse,
     ComposeRequest,
     ComposeResponse,
     EdgePage,
     EnvCreate,
     EnvOut,
+    FrontRequest,
+    FrontResponse,
     ModelCreate,
     ModelOut,
     ModelPage,
@@ -30,7 +33,7 @@ ROUTES = {
     ("post", "/models/{model_id}/edges"), ("put", "/models/{model_id}/qtable"),
     ("post", "/models/{model_id}/seal"), ("get", "/models"), ("get", "/models/{model_id}"),
     ("delete", "/models/{model_id}"), ("get", "/models/{model_id}/edges"),
-    ("put", "/models/{model_id}/aliases/{alias}"), ("post", "/compose"),
+    ("put", "/models/{model_id}/aliases/{alias}"), ("post", "/compose"), ("post", "/front"),
 }
 
 
@@ -134,7 +137,8 @@ def test_the_main_bodies_are_documented_by_content_type(doc):
 @pytest.mark.parametrize(
     "model",
     [EnvCreate, EnvOut, ModelCreate, ModelOut, ModelPage, EdgePage, AliasOut, QTableJson,
-     ComposeRequest, ComposeResponse, Subgraph],
+     ComposeRequest, ComposeResponse, BatchComposeResponse, FrontRequest, FrontResponse,
+     Subgraph],
 )
 def test_schema_examples_are_valid(model):
     examples = model.model_json_schema()["examples"]
