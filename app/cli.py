@@ -1,4 +1,4 @@
-"""``qstore``: serve, train, compose, models, edges, demo, reproduce, bench."""
+"""``qstore``: serve, train, compose, front, models, edges, demo, reproduce, bench."""
 
 from __future__ import annotations
 
@@ -156,6 +156,52 @@ def _compose(args: argparse.Namespace) -> None:
         print(json.dumps(result, indent=2))
     else:
         print(compose_summary(result, env, max_steps=args.steps))
+
+
+def _parse_model(text: str) -> dict[str, int | str]:
+    """``--term`` of a front: ``MODEL_ID`` or ``TASK@ALIAS``, no weight (terms are objectives)."""
+    try:
+        return {"model": text if "@" in text else int(text)}
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected MODEL_ID or TASK@ALIAS, got {text!r}") from None
+
+
+def _front(args: argparse.Namespace) -> None:
+    from pathlib import Path
+
+    import numpy as np
+
+    from app.experiments.render_front import front_png
+
+    body: dict[str, object] = {"env": args.env, "terms": args.term, "kind": args.kind,
+                               "gamma": args.gamma}
+    for name in ("start", "horizon", "max_points"):
+        if getattr(args, name) is not None:
+            body[name] = getattr(args, name)
+    result = _api_call(args, lambda client: client.front(body))
+    names = [t["ref"] or f"{t['task']} ({t['model']})" for t in result["terms"]]
+    convex = result["kind"] == "convex"
+    print_table(
+        ["#", *names, "steps", *(["weight"] if convex else [])],
+        [[i, *(f"{v:.6g}" for v in p["returns"]), len(p["path"]),
+          *([" ".join(f"{w:.3g}" for w in p["weight"])] if convex else [])]
+         for i, p in enumerate(result["points"])],
+    )
+    m, stats = result["metrics"], result["stats"]
+    hv = "n/a" if m["hypervolume"] is None else f"{m['hypervolume']:.6g}"
+    eum = "n/a" if m["eum"] is None else f"{m['eum']:.6g}"
+    ref = ", ".join(f"{v:.6g}" for v in m["ref_point"])
+    print(f"\n{result['kind']} front: {len(result['points'])} points; hypervolume {hv} "
+          f"from ({ref}); EUM {eum} over {m['eum_weights']} weights; sparsity "
+          f"{m['sparsity']:.6g}; solved in {stats['solve_ms']:.1f} ms")
+    if m.get("note"):
+        print(m["note"])
+    print(result["guarantee"])
+    if args.plot:
+        points = np.array([p["returns"] for p in result["points"]], dtype=np.float64)
+        title = f"{result['env']}: {result['kind']} front, γ = {result['gamma']:g}"
+        print(f"picture: {front_png(points, names, Path(args.plot), title)}")
 
 
 def print_table(headers: Sequence[str], rows: Sequence[Sequence[object]]) -> None:
@@ -362,6 +408,23 @@ def build_parser() -> argparse.ArgumentParser:
                    help="path steps the summary lists (default 50; 0: all)")
     _token_arg(p, write=False)
     p.set_defaults(func=_compose)
+
+    p = sub.add_parser("front", help="the Pareto front or the convex coverage set of some "
+                       "models' returns, as a table (and a picture)")
+    p.add_argument("--server", default=DEFAULT_SERVER)
+    p.add_argument("--env", required=True)
+    p.add_argument("--term", type=_parse_model, action="append", required=True,
+                   metavar="MODEL", help="an objective: a model id or TASK@ALIAS (two or more)")
+    p.add_argument("--kind", choices=["pareto", "convex"], default="pareto",
+                   help="pareto: every Pareto-optimal return vector; convex: the convex "
+                        "coverage set, each point with a weight where it is optimal")
+    p.add_argument("--gamma", type=float, default=1.0, help="the returns' discount")
+    p.add_argument("--start", type=int, help="default: the env's start")
+    p.add_argument("--horizon", type=int, help="default: the env's horizon")
+    p.add_argument("--max-points", type=int, help="refuse (422) a larger front")
+    p.add_argument("--plot", metavar="PNG", help="draw the front there (the CCS marked)")
+    _token_arg(p, write=False)
+    p.set_defaults(func=_front)
 
     p = sub.add_parser("models", help="list a server's models as a table")
     _server_arg(p)

@@ -7,6 +7,7 @@ from collections.abc import Iterator
 from typing import Any
 
 import httpx
+import orjson
 
 from app.schemas import EnvCreate, ModelCreate
 
@@ -60,7 +61,8 @@ class Client:
             except ValueError:
                 problem = {"title": response.reason_phrase, "detail": response.text}
             raise ApiError(response.status_code, problem)
-        return response.json() if response.content else None
+        # orjson: a batch compose's answer runs to megabytes, which json parses ten times slower
+        return orjson.loads(response.content) if response.content else None
 
     def health(self) -> dict[str, Any]:
         result: dict[str, Any] = self.request("GET", "/health")
@@ -114,6 +116,10 @@ class Client:
 
     def compose(self, body: dict[str, Any]) -> dict[str, Any]:
         result: dict[str, Any] = self.request("POST", "/compose", json=body)
+        return result
+
+    def front(self, body: dict[str, Any]) -> dict[str, Any]:
+        result: dict[str, Any] = self.request("POST", "/front", json=body)
         return result
 
     def iter_models(

@@ -12,6 +12,7 @@ from functools import lru_cache
 from typing import Any, Protocol
 
 import numpy as np
+import orjson
 from sqlalchemy.orm import Session
 
 from app.config import Settings
@@ -21,7 +22,6 @@ from app.rl.grid import make_grid
 from app.rl.mdp import TabularMDP
 from app.schemas import (
     BatchComposeResponse,
-    BatchResult,
     BatchStats,
     ComposeRequest,
     ComposeResponse,
@@ -381,19 +381,21 @@ def solve_batch(
         return spec.solve_many(graph, weights, objective, options)
 
 
-def _path(env: Env, solution: Solution) -> list[PathStep]:
+def _steps(env: Env, solution: Solution) -> list[dict[str, Any]]:
+    """The path's steps as :class:`~app.schemas.PathStep` fields."""
     names = env.action_names
-    # built from plain ints and floats, so not validated again (a batch has thousands)
     return [
-        PathStep.model_construct(
-            state=s, action=a, action_name=names[a] if names else None, next_state=s2,
-            reward=r,
-        )
+        {"state": s, "action": a, "action_name": names[a] if names else None,
+         "next_state": s2, "reward": r}
         for s, a, s2, r in zip(
             solution.states[:-1].tolist(), solution.actions.tolist(),
             solution.states[1:].tolist(), solution.step_rewards.tolist(), strict=True,
         )
     ]
+
+
+def _path(env: Env, solution: Solution) -> list[PathStep]:
+    return [PathStep(**step) for step in _steps(env, solution)]
 
 
 def graph_report(loaded: LoadedGraph, t0: float, solve_ms: float) -> dict[str, Any]:
@@ -466,40 +468,57 @@ def shape_response(
     )
 
 
+@dataclass(frozen=True)
+class BatchAnswer:
+    """A batch compose's :class:`~app.schemas.BatchComposeResponse`: its results stay plain
+    dicts (a thousand vectors are tens of thousands of path steps, and a model per step would
+    cost more than the solves) and go out by orjson; the envelope is a checked model."""
+
+    head: BatchComposeResponse
+    """Everything but ``results`` (empty there)."""
+    results: list[dict[str, Any]]
+    """:class:`~app.schemas.BatchResult` fields, by alias."""
+
+    def to_json(self) -> bytes:
+        body = self.head.model_dump(mode="json", by_alias=True)
+        body["results"] = self.results
+        return orjson.dumps(body)
+
+
 def shape_batch_response(
     request: ComposeRequest, resolved: Resolved, loaded: LoadedGraph, weights: FloatArray,
     solutions: list[Solution], t0: float, solve_ms: float,
-) -> BatchComposeResponse:
+) -> BatchAnswer:
     """A batch's answers, one result per weight vector; a result repeats the guarantee only
     where it differs from the first's."""
     graph = loaded.graph
     guarantee = solutions[0].guarantee
     sstats = _scalars(solutions[0].stats)
-    return BatchComposeResponse.model_construct(
+    results = [
+        {"weights": row, "path": _steps(resolved.env, sol), "return": sol.ret,
+         "term_returns": list(sol.term_returns), "reached_goal": sol.reached_goal,
+         "guarantee": None if sol.guarantee == guarantee
+         else full_guarantee(graph, sol.guarantee, request.solver)}
+        for row, sol in zip(weights.tolist(), solutions, strict=True)
+    ]
+    head = BatchComposeResponse(
         env=resolved.env.name,
         solver=solutions[0].solver,
         start=resolved.start,
         gamma=request.gamma,
         horizon=resolved.horizon,
         terms=term_models(request, resolved),
-        results=[
-            BatchResult.model_construct(
-                weights=row, path=_path(resolved.env, sol), return_=sol.ret,
-                term_returns=list(sol.term_returns), reached_goal=sol.reached_goal,
-                guarantee=None if sol.guarantee == guarantee
-                else full_guarantee(graph, sol.guarantee, request.solver),
-            )
-            for row, sol in zip(weights.tolist(), solutions, strict=True)
-        ],
+        results=[],
         guarantee=full_guarantee(graph, guarantee, request.solver),
         stats=BatchStats(**graph_report(loaded, t0, solve_ms), vectors=len(solutions),
                          method=str(sstats.get("method") or ""), solver_stats=sstats),
     )
+    return BatchAnswer(head, results)
 
 
 def compose(
     session: Session, cache: GraphCache, request: ComposeRequest, settings: Settings
-) -> ComposeResponse | BatchComposeResponse:
+) -> ComposeResponse | BatchAnswer:
     """One weight vector (the terms' weights), or a batch (``weights``) on one graph."""
     t0 = time.perf_counter()
     resolved = resolve_terms(session, cache, request, settings)

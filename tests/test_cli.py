@@ -17,7 +17,8 @@ def test_bench_names_match_what_bench_runs() -> None:
 
 
 def test_every_verb_has_help(capsys: pytest.CaptureFixture[str]) -> None:
-    for verb in ("serve", "train", "compose", "demo", "reproduce", "bench", "models", "edges"):
+    for verb in ("serve", "train", "compose", "front", "demo", "reproduce", "bench", "models",
+                 "edges"):
         with pytest.raises(SystemExit) as exit_:
             cli.main([verb, "--help"])
         assert exit_.value.code == 0

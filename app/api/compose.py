@@ -3,6 +3,7 @@ from __future__ import annotations
 from fastapi import APIRouter, Response
 
 from app.api.deps import CacheDep, SessionDep, SettingsDep
+from app.compose import BatchAnswer
 from app.compose import compose as run_compose
 from app.schemas import (
     BATCH_RESPONSE_EXAMPLE,
@@ -31,4 +32,6 @@ def compose(
     # Serialized here: FastAPI would validate the model we built once more, in another
     # thread hop, on the path whose latency qstore is measured by.
     result = run_compose(session, cache, body, settings)
-    return Response(result.model_dump_json(by_alias=True), media_type="application/json")
+    content = result.to_json() if isinstance(result, BatchAnswer) \
+        else result.model_dump_json(by_alias=True)
+    return Response(content, media_type="application/json")

@@ -7,6 +7,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 from numpy.typing import NDArray
 
 from app.graph import FloatArray, Graph, IntArray
@@ -111,6 +112,32 @@ def composed_rewards(graph: Graph, objective: Objective) -> FloatArray:
     return rc
 
 
+@njit(cache=True)
+def score_steps(
+    flat: IntArray, offsets: IntArray, reward: FloatArray, weights: FloatArray, gamma: float,
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Each path's composed reward per step (undiscounted), its composed return and its
+    per-term returns (discounted), summed step by step in one fixed order: a path scores the
+    same, to the bit, alone or in a batch."""
+    m = reward.shape[0]
+    k = len(offsets) - 1
+    steps = np.empty(len(flat))
+    rets = np.zeros(k)
+    terms = np.zeros((k, m))
+    for j in range(k):
+        discount = 1.0
+        for p in range(offsets[j], offsets[j + 1]):
+            e = flat[p]
+            r = 0.0
+            for i in range(m):
+                r += weights[j, i] * reward[i, e]
+                terms[j, i] += discount * reward[i, e]
+            steps[p] = r
+            rets[j] += discount * r
+            discount *= gamma
+    return steps, rets, terms
+
+
 def score_path(
     graph: Graph,
     edges: Sequence[int] | IntArray,
@@ -129,17 +156,17 @@ def score_path(
     local_states[1:] = graph.dst[idx]
     if len(idx) and not np.array_equal(graph.src_of(idx), local_states[:-1]):
         raise AssertionError(f"{solver}: its edges do not form a path from the start")
-    discount = objective.gamma ** np.arange(len(idx), dtype=np.float64)
-    per_term = graph.reward[:, idx]
-    step_rewards = np.asarray(objective.weights, dtype=np.float64) @ per_term
+    weights = np.asarray(objective.weights, dtype=np.float64).reshape(1, graph.n_terms)
+    step_rewards, ret, per_term = score_steps(idx, np.array([0, len(idx)], dtype=np.int64),
+                                              graph.reward, weights, float(objective.gamma))
     goal = objective.goal_mask(graph) if goal is None else goal
     return Solution(
         edges=idx,
         states=graph.states[local_states],
         actions=graph.action[idx],
         step_rewards=step_rewards,
-        ret=float(step_rewards @ discount),
-        term_returns=tuple((per_term @ discount).tolist()),
+        ret=float(ret[0]),
+        term_returns=tuple(per_term[0].tolist()),
         reached_goal=bool(goal[local_states[-1]]),
         solver=solver,
         guarantee=guarantee,

@@ -18,7 +18,6 @@ same code in numpy pays a fixed cost per level or per step that dominates small 
 from __future__ import annotations
 
 import time
-from dataclasses import replace
 
 import numpy as np
 from numba import njit
@@ -31,7 +30,7 @@ from app.solvers.common import (
     Solution,
     SolverLimitError,
     SolverOptions,
-    score_path,
+    score_steps,
 )
 
 BoolArray = NDArray[np.bool_]
@@ -185,7 +184,9 @@ def warm_up() -> None:
     goal = np.array([True, False])
     for budget in (1, -1):
         _solve_into(indptr, dst, reward, np.ones(1), goal, 1.0, 2, 1, budget, np.empty(1))
-        _solve_many(indptr, dst, reward, np.ones((2, 1)), goal, 1.0, 2, 1, budget)
+        flat, offsets, _, _ = _solve_many(indptr, dst, reward, np.ones((2, 1)), goal, 1.0, 2, 1,
+                                          budget)
+    score_steps(flat, offsets, reward, np.ones((2, 1)), 1.0)
 
 
 def _plan(graph: Graph, objective: Objective) -> tuple[str, int]:
@@ -223,25 +224,10 @@ OVERFLOW = "the weighted rewards overflow a float64: scale the weights down"
 
 
 def exact(graph: Graph, objective: Objective, options: SolverOptions | None = None) -> Solution:
-    """The optimal path over the stored graph; raises :class:`NoPathError` if there is none."""
-    t0 = time.perf_counter()
-    w = _weights(graph, np.asarray(objective.weights))
-    goal = objective.goal_mask(graph)
-    h = int(objective.horizon)
-    method, dag_budget = _plan(graph, objective)
-    status, edges, passes = _solve_into(
-        graph.indptr, graph.dst, graph.reward, w, goal, float(objective.gamma), h, graph.start,
-        dag_budget, np.empty(graph.n_edges),
-    )
-    if status == 2:
-        raise SolverLimitError(OVERFLOW, limit="overflow")
-    if status == 1:
-        raise _no_path(graph, h)
-    return score_path(
-        graph, edges, objective, solver="exact", guarantee=GUARANTEE.format(h=h), goal=goal,
-        stats={"method": method, "iterations": int(passes),
-               "solve_ms": (time.perf_counter() - t0) * 1000.0},
-    )
+    """The optimal path over the stored graph; raises :class:`NoPathError` if there is none.
+    A batch of one: :func:`exact_many` and it answer alike by construction."""
+    return exact_many(graph, np.asarray(objective.weights, dtype=np.float64), objective,
+                      options)[0]
 
 
 BATCH_CHUNK = 256
@@ -251,35 +237,50 @@ BATCH_CHUNK = 256
 def exact_many(
     graph: Graph, weights: FloatArray, objective: Objective, options: SolverOptions | None = None
 ) -> list[Solution]:
-    """:func:`exact` for every row of ``weights`` (``objective`` gives the rest), the graph
-    read once and the solves run in compiled loops. Each answer equals ``exact``'s for that
-    vector, path and all; ``stats["solve_ms"]`` is the batch's time shared equally."""
+    """The optimal path for every row of ``weights`` (``objective`` gives the goals, horizon
+    and γ), the graph read once and the solves run in compiled loops; ``stats["solve_ms"]``
+    is the batch's time shared equally."""
     t0 = time.perf_counter()
     w = _weights(graph, np.atleast_2d(weights))
     goal = objective.goal_mask(graph)
     h, gamma = int(objective.horizon), float(objective.gamma)
     method, dag_budget = _plan(graph, objective)
-    runs = []
+    flats, offsets_, passes_ = [], [np.zeros(1, dtype=np.int64)], []
     for lo in range(0, len(w), BATCH_CHUNK):
-        if options is not None:
+        if options is not None and lo:
             options.check_deadline("exact", f"after {lo} of {len(w)} weight vectors")
-        runs.append((lo, _solve_many(graph.indptr, graph.dst, graph.reward,
-                                     w[lo:lo + BATCH_CHUNK], goal, gamma, h, graph.start,
-                                     dag_budget)))
-    for lo, (_flat, _offsets, status, _passes) in runs:
+        flat, offsets, status, passes = _solve_many(
+            graph.indptr, graph.dst, graph.reward, w[lo:lo + BATCH_CHUNK], goal, gamma, h,
+            graph.start, dag_budget)
         if (status == 2).any():
             j = lo + int(np.argmax(status == 2))
-            raise SolverLimitError(f"weight vector {j}: {OVERFLOW}", limit="overflow")
+            where = f"weight vector {j}: " if w.shape[0] > 1 else ""
+            raise SolverLimitError(f"{where}{OVERFLOW}", limit="overflow")
         if (status == 1).any():
             raise _no_path(graph, h)
+        flats.append(flat)
+        offsets_.append(offsets[1:] + offsets_[-1][-1])
+        passes_.append(passes)
+    flat, offsets = np.concatenate(flats), np.concatenate(offsets_)
+    passes = np.concatenate(passes_)
+    steps, rets, terms = score_steps(flat, offsets, graph.reward, w, gamma)
+    # the states after each step, and whether each path ends in a goal
+    after = graph.dst[flat]
+    ends = np.where(offsets[1:] > offsets[:-1], after[np.maximum(offsets[1:] - 1, 0)],
+                    graph.start) if len(flat) else np.full(len(w), graph.start)
+    reached = goal[ends]
+    states_after, actions = graph.states[after], graph.action[flat]
+    start = graph.states[graph.start : graph.start + 1]
     share = (time.perf_counter() - t0) * 1000.0 / max(1, len(w))
     guarantee = GUARANTEE.format(h=h)
-    return [
-        score_path(
-            graph, flat[offsets[j]:offsets[j + 1]], replace(objective, weights=tuple(w[lo + j])),
-            solver="exact", guarantee=guarantee, goal=goal,
+    out = []
+    for j in range(len(w)):
+        a, b = int(offsets[j]), int(offsets[j + 1])
+        out.append(Solution(
+            edges=flat[a:b], states=np.concatenate([start, states_after[a:b]]),
+            actions=actions[a:b], step_rewards=steps[a:b], ret=float(rets[j]),
+            term_returns=tuple(terms[j].tolist()), reached_goal=bool(reached[j]),
+            solver="exact", guarantee=guarantee,
             stats={"method": method, "iterations": int(passes[j]), "solve_ms": share},
-        )
-        for lo, (flat, offsets, _status, passes) in runs
-        for j in range(len(offsets) - 1)
-    ]
+        ))
+    return out

@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from app.schemas import BatchComposeResponse, FrontResponse
 from tests.api.test_compose import DAG, post, register
 from tests.helpers import assert_problem, stored_counts
 from tests.randgraphs import Problem
@@ -58,6 +59,7 @@ def test_batch_answers_equal_one_by_one_answers(client, dag, solver) -> None:
     assert batch["terms"] == [{"model": a, "task": "a", "ref": None},
                               {"model": b, "task": "b", "ref": "b@latest"}]
     assert batch["stats"]["vectors"] == len(weights) == len(batch["results"])
+    BatchComposeResponse.model_validate(batch)  # the body is what the schema says
     for w, result in zip(weights, batch["results"], strict=True):
         one = ok(client, "/compose", {"env": env, "solver": solver,
                                       "terms": [{"model": a, "weight": w[0]},
@@ -127,6 +129,7 @@ def test_fronts_equal_brute_force(client, new_name) -> None:
         env, models = post_problem(client, new_name, p)
         body = {"env": env, "terms": [{"model": m} for m in models], "gamma": p.gamma}
         pareto = ok(client, "/front", {**body, "kind": "pareto"})
+        FrontResponse.model_validate(pareto)
         assert pareto["kind"] == "pareto" and pareto["stats"]["points"] == len(pareto["points"])
         assert same_sets([pt["returns"] for pt in pareto["points"]], pareto_subset(vectors))
         for pt in pareto["points"]:
@@ -193,3 +196,20 @@ def test_front_bad_inputs(client, server, dag) -> None:
                                         "kind": "pareto"})
     bad(client, server, "/front", 422, {"env": env, "terms": terms, "kind": "pareto",
                                         "goals": [5]}, reason="no-path")
+
+
+def test_cli_front_prints_the_table_and_draws_it(client, server, dag, tmp_path, capsys) -> None:
+    from app import cli
+
+    env, a, _ = dag
+    png = tmp_path / "front.png"
+    cli.main(["front", "--server", server.base_url, "--env", env, "--term", str(a),
+              "--term", "b@latest", "--kind", "convex", "--plot", str(png)])
+    out = capsys.readouterr().out
+    rows = [line.split() for line in out.splitlines() if line[:1].isdigit()]
+    assert sorted((float(r[1]), float(r[2])) for r in rows) == [(2.0, 5.0), (7.0, 1.0)]
+    assert "convex front: 2 points" in out and "b@latest" in out
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    with pytest.raises(SystemExit):
+        cli.main(["front", "--server", server.base_url, "--env", env, "--term", str(a)])
+    assert "at least 2 objectives" in capsys.readouterr().err

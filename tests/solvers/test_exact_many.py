@@ -59,7 +59,7 @@ def test_batch_equals_one_by_one_on_grids(moves: int) -> None:
         same(got, exact(graph, Objective(tuple(row), mdp.goals, mdp.horizon)))
 
 
-def test_overflow_names_the_vector_and_the_deadline_holds() -> None:
+def test_overflow_names_the_vector_and_the_deadline_holds_between_chunks() -> None:
     mdp = make_grid(4)
     graph = full_graph(mdp, ["path", "gold"])
     objective = Objective((1.0, 1.0), mdp.goals, mdp.horizon)
@@ -68,7 +68,8 @@ def test_overflow_names_the_vector_and_the_deadline_holds() -> None:
         exact_many(graph, weights, objective)
     assert info.value.limit == "overflow"
     with pytest.raises(SolverLimitError) as info:
-        exact_many(graph, np.ones((3, 2)), objective, SolverOptions(deadline=0.0))
+        exact_many(graph, np.ones((300, 2)), objective, SolverOptions(deadline=0.0))
+    assert len(exact_many(graph, np.ones((3, 2)), objective, SolverOptions(deadline=0.0))) == 3
     assert info.value.limit == "solver_timeout"
     with pytest.raises(ValueError):
         exact_many(graph, np.ones((3, 3)), objective)
