@@ -213,3 +213,32 @@ def test_cli_front_prints_the_table_and_draws_it(client, server, dag, tmp_path, 
     with pytest.raises(SystemExit):
         cli.main(["front", "--server", server.base_url, "--env", env, "--term", str(a)])
     assert "at least 2 objectives" in capsys.readouterr().err
+
+
+def test_a_front_over_one_vector_reward_models_components(client, dag, new_name) -> None:
+    """The DAG's two rewards as the components of one model: the same fronts as two models."""
+    from tests.helpers import ndjson, post_edges
+
+    env, a, b = dag
+    other = new_name("fvec")
+    register(client, other, 7, [6])
+    created = client.http.post(f"/envs/{other}/models", json={
+        "task": "both", "algorithm": "external", "gamma": 1.0, "components": ["a", "b"]})
+    assert created.status_code == 201, created.text
+    model = created.json()["id"]
+    body = ndjson({"src": s, "action": x, "dst": d, "reward": [ra, rb], "visits": 1}
+                  for s, x, d, ra, rb in DAG)
+    assert post_edges(client.http, model, body).status_code == 200
+    client.seal(model)
+    for kind in ("pareto", "convex"):
+        two = ok(client, "/front", {"env": env, "kind": kind,
+                                    "terms": [{"model": a}, {"model": b}]})
+        one = ok(client, "/front", {"env": other, "kind": kind,
+                                    "terms": [{"model": model, "component": "a"},
+                                              {"model": "both@latest", "component": "b"}]})
+        assert [p["returns"] for p in one["points"]] == [p["returns"] for p in two["points"]]
+        assert [t["component"] for t in one["terms"]] == ["a", "b"]
+    batch = ok(client, "/compose", {"env": other, "weights": [[1, 0], [0, 1]],
+                                    "terms": [{"model": model, "component": "a"},
+                                              {"model": model, "component": "b"}]})
+    assert [r["return"] for r in batch["results"]] == [7.0, 5.0]
