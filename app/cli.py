@@ -411,8 +411,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("front", help="the Pareto front or the convex coverage set of some "
                        "models' returns, as a table (and a picture)")
-    p.add_argument("--server", default=DEFAULT_SERVER)
-    p.add_argument("--env", required=True)
+    _server_arg(p)
+    p.add_argument("--env", required=True, help="the registered env's name")
     p.add_argument("--term", type=_parse_model, action="append", required=True,
                    metavar="MODEL", help="an objective: a model id or TASK@ALIAS (two or more)")
     p.add_argument("--kind", choices=["pareto", "convex"], default="pareto",
