@@ -257,7 +257,7 @@ def _table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-BENCHES = ("all", "compose", "graph", "ingest", "latency", "vector")
+BENCHES = ("all", "compose", "graph", "ingest", "latency", "vector", "front")
 """The same names as ``app.cli.BENCHES`` (a test keeps them equal)."""
 """What ``run_bench`` runs; ``graph`` and ``ingest`` include PostgreSQL when it is reachable
 (``QSTORE_BENCH_POSTGRES_URL``), ``latency`` runs on both databases, ``vector`` on SQLite and,
@@ -265,7 +265,7 @@ when it is reachable, PostgreSQL."""
 
 
 def run_bench(which: str, out_dir: str = "bench/results", quick: bool = False) -> None:
-    from app.experiments import bench_latency, bench_postgres, bench_vector
+    from app.experiments import bench_front, bench_latency, bench_postgres, bench_vector
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -302,6 +302,17 @@ def run_bench(which: str, out_dir: str = "bench/results", quick: bool = False) -
         print("bytes per edge: one k-component model vs k one-reward models ...", flush=True)
         results["vector"] = bench_vector.bench_vector(40 if quick else 300,
                                                       postgres=postgres_problem is None)
+    if which in ("all", "front"):
+        print("fronts of MO-Gymnasium envs in-process ...", flush=True)
+        missing = bench_front.missing_extra()
+        if missing is None:
+            results["front"] = bench_front.bench_fronts(repeats=3 if quick else 7)
+        else:
+            print(f"{missing}: the MO-Gymnasium fronts are skipped", flush=True)
+        print("1 000 weight vectors: one batch compose vs single composes over HTTP ...",
+              flush=True)
+        results["front_batch"] = [bench_front.bench_batch(vectors=200 if quick else 1000,
+                                                          repeats=3 if quick else 7)]
     for name, rows in results.items():
         (out / f"{name}.json").write_text(json.dumps(rows, indent=2) + "\n")
         print(f"\n## {name}\n\n{_table(rows)}")

@@ -79,10 +79,22 @@ def bench_batch(size: int = 8, vectors: int = 1000, repeats: int = 3) -> dict[st
     }
 
 
+def missing_extra() -> str | None:
+    """Why the MO-Gymnasium part cannot run here, ``None`` if it can."""
+    try:
+        import mo_gymnasium  # noqa: F401
+
+        from app.envs.importer import import_env  # noqa: F401
+    except ImportError as exc:
+        return f"MO-Gymnasium envs cannot be imported ({exc}; the extra 'gym')"
+    return None
+
+
 def _mo_env(env_id: str, **kwargs: Any) -> TabularMDP:
     from app.envs.importer import import_env  # the extra 'gym'
 
-    mdp: TabularMDP = import_env(env_id, **kwargs).mdp
+    built, _ = import_env(env_id, kwargs, mo=True)
+    mdp: TabularMDP = built.mdp
     return mdp
 
 
@@ -95,7 +107,7 @@ def bench_fronts(repeats: int = 5) -> list[dict[str, Any]]:
         ("fruit-tree-7", "fruit-tree-v0", {"depth": 7}, (1.0,)),
     ):
         mdp = _mo_env(env_id, **kwargs)
-        tasks = list(mdp.rewards)
+        tasks = list(mdp.tasks)
         graph = full_graph(mdp, tasks)
         for gamma in gammas:
             objective = Objective((1.0,) * len(tasks), mdp.goals, mdp.horizon, gamma)
