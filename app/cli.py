@@ -128,14 +128,23 @@ def _train_dqn(args: argparse.Namespace, mdp: object) -> None:
 
 
 def _parse_term(text: str) -> dict[str, float | int | str]:
-    """``--term``: ``MODEL_ID[:WEIGHT]`` or ``TASK@ALIAS[:WEIGHT]`` (``path@latest:2``)."""
-    model, _, weight = text.partition(":")
+    """``--term``: ``MODEL_ID[:WEIGHT]`` or ``TASK@ALIAS[:WEIGHT]`` (``path@latest:2``), with
+    ``/COMPONENT`` after the model for a vector-reward model (``explore@latest/time:-1``)."""
+    named, _, weight = text.partition(":")
+    model, slash, component = named.partition("/")
     try:
+        if slash and not component:
+            raise ValueError(text)
         ref: int | str = model if "@" in model else int(model)
-        return {"model": ref, "weight": float(weight) if weight else 1.0}
+        term: dict[str, float | int | str] = {"model": ref,
+                                              "weight": float(weight) if weight else 1.0}
     except ValueError:
         raise argparse.ArgumentTypeError(
-            f"expected MODEL_ID[:WEIGHT] or TASK@ALIAS[:WEIGHT], got {text!r}") from None
+            f"expected MODEL_ID[/COMPONENT][:WEIGHT] or TASK@ALIAS[/COMPONENT][:WEIGHT], got "
+            f"{text!r}") from None
+    if component:
+        term["component"] = component
+    return term
 
 
 def _compose(args: argparse.Namespace) -> None:
@@ -393,8 +402,10 @@ def build_parser() -> argparse.ArgumentParser:
     _server_arg(p)
     p.add_argument("--env", required=True, help="the registered env's name")
     p.add_argument("--term", type=_parse_term, action="append", required=True,
-                   metavar="MODEL[:WEIGHT]", help="a model id or TASK@ALIAS (path@latest), "
-                   "with an optional weight (default 1)")
+                   metavar="MODEL[/COMPONENT][:WEIGHT]",
+                   help="a model id or TASK@ALIAS (path@latest), /COMPONENT for one reward of "
+                        "a vector-reward model (explore@latest/time), with an optional weight "
+                        "(default 1)")
     p.add_argument("--solver", default="exact",
                    help="exact (default: optimal over the stored graph), greedy-k, gpi, … "
                         "(the README's table of solvers)")

@@ -3,6 +3,7 @@ component, and models without q: on a live server, on SQLite and PostgreSQL."""
 
 from __future__ import annotations
 
+import json
 import struct
 
 import numpy as np
@@ -295,6 +296,24 @@ def test_components_mix_with_scalar_models_and_aliases(client, new_name):
     assert [(t["model"], t["component"], t["ref"]) for t in mixed["term_returns"]] == [
         (vec, "treasure", "explore@latest"), (scalar, None, None)]
     assert same["stats"]["edges_per_term"] == [len(edges), len(edges)]
+
+
+def test_cli_compose_names_components(client, server, new_name, capsys):
+    rng = np.random.default_rng(5)
+    env = new_name("clic")
+    register(client, env, n_states=8, n_actions=2, horizon=10)
+    vec = post_vector(client, env, random_problem(rng, 8, 2, 2, True), ["treasure", "time"])
+    want = compose(client, env=env, terms=[
+        {"model": vec, "component": "treasure", "weight": 1.0},
+        {"model": vec, "component": "time", "weight": -0.5}])
+    cli(["compose", "--server", server.base_url, "--env", env, "--json",
+         "--term", "explore@latest/treasure", "--term", f"{vec}/time:-0.5"])
+    got = json.loads(capsys.readouterr().out)
+    assert got["path"] == want["path"] and got["return"] == want["return"]
+    assert [t["component"] for t in got["term_returns"]] == ["treasure", "time"]
+    cli(["compose", "--server", server.base_url, "--env", env,
+         "--term", "explore@latest/treasure", "--term", f"{vec}/time:-0.5"])
+    assert "explore@latest.treasure" in capsys.readouterr().out
 
 
 def test_bad_component_terms_are_422(client, vector, new_name):
