@@ -193,7 +193,7 @@ def _columns_ok(objs: list[Any], bounds: Bounds) -> tuple[list[Any], list[Any]] 
         flat = list(chain.from_iterable(reward))
         if not _all_finite_numbers(flat):
             return None
-        return q, list(vectors.pack(_as_floats(flat), k))
+        return q, vectors.pack(flat, k)  # numpy converts an int as float() does
     if not (_all_finite_numbers([v for v in q if v is not None])
             and _all_finite_numbers([r for r in reward if r is not None])):
         return None
