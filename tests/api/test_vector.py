@@ -399,3 +399,29 @@ def test_the_stored_rewards_are_k_float64_in_order(client, server, vector):
     (packed,) = query(server.database_url, "SELECT rewards FROM edges WHERE model_id = ?",
                       (model["id"],))[0]
     assert bytes(packed) == struct.pack("<3d", 1.0, -1.0, 0.5)
+
+
+def test_a_vector_request_over_many_batches_is_all_or_nothing(databases):
+    """Staged three lines at a time: a bad line in a later batch undoes the earlier ones, and
+    a good request keeps each key's last line."""
+    from app.client import Client
+    from tests.api.store_helpers import server_with
+
+    with server_with(databases, ingest_batch_lines=3) as server, \
+            Client(server.base_url, retries=0) as client:
+        register(client, "batches")
+        model = create(client, "batches", components=NAMES)
+        lines = [{"src": s, "action": 0, "dst": s + 1, "reward": [s, -s, 0.5], "visits": s}
+                 for s in range(9)]
+        bad = [*lines[:7], {"src": 7, "action": 0, "dst": 8, "reward": [1.0, 2.0]}]
+        problem = assert_problem(post_edges(client.http, model["id"], ndjson(bad)), 422,
+                                 line=8)
+        assert "has 2 values" in problem["detail"]
+        assert stored_rows(server, model["id"]) == []
+        again = [{"src": 0, "action": 0, "dst": 1, "reward": [9, 9, 9], "visits": 99}]
+        r = post_edges(client.http, model["id"], ndjson(lines + again))
+        assert r.status_code == 200, r.text
+        rows = stored_rows(server, model["id"])
+        assert len(rows) == 9
+        assert rows[0] == (0, 0, 1, None, None, [9.0, 9.0, 9.0], 99)
+        assert rows[5] == (5, 0, 6, None, None, [5.0, -5.0, 0.5], 5)
