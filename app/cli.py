@@ -127,24 +127,28 @@ def _train_dqn(args: argparse.Namespace, mdp: object) -> None:
     print(json.dumps(model, indent=2))
 
 
+def _model_term(text: str) -> dict[str, float | int | str]:
+    """``MODEL_ID`` or ``TASK@ALIAS``, with ``/COMPONENT`` for one reward of a vector-reward
+    model (``explore@latest/time``); raises ``ValueError``."""
+    model, slash, component = text.partition("/")
+    if slash and not component:
+        raise ValueError(text)
+    term: dict[str, float | int | str] = {"model": model if "@" in model else int(model)}
+    if component:
+        term["component"] = component
+    return term
+
+
 def _parse_term(text: str) -> dict[str, float | int | str]:
-    """``--term``: ``MODEL_ID[:WEIGHT]`` or ``TASK@ALIAS[:WEIGHT]`` (``path@latest:2``), with
-    ``/COMPONENT`` after the model for a vector-reward model (``explore@latest/time:-1``)."""
+    """``--term`` of a compose: ``MODEL_ID[/COMPONENT][:WEIGHT]`` or
+    ``TASK@ALIAS[/COMPONENT][:WEIGHT]`` (``path@latest:2``, ``explore@latest/time:-1``)."""
     named, _, weight = text.partition(":")
-    model, slash, component = named.partition("/")
     try:
-        if slash and not component:
-            raise ValueError(text)
-        ref: int | str = model if "@" in model else int(model)
-        term: dict[str, float | int | str] = {"model": ref,
-                                              "weight": float(weight) if weight else 1.0}
+        return {**_model_term(named), "weight": float(weight) if weight else 1.0}
     except ValueError:
         raise argparse.ArgumentTypeError(
             f"expected MODEL_ID[/COMPONENT][:WEIGHT] or TASK@ALIAS[/COMPONENT][:WEIGHT], got "
             f"{text!r}") from None
-    if component:
-        term["component"] = component
-    return term
 
 
 def _compose(args: argparse.Namespace) -> None:
@@ -167,13 +171,14 @@ def _compose(args: argparse.Namespace) -> None:
         print(compose_summary(result, env, max_steps=args.steps))
 
 
-def _parse_model(text: str) -> dict[str, int | str]:
-    """``--term`` of a front: ``MODEL_ID`` or ``TASK@ALIAS``, no weight (terms are objectives)."""
+def _parse_model(text: str) -> dict[str, float | int | str]:
+    """``--term`` of a front: ``MODEL_ID[/COMPONENT]`` or ``TASK@ALIAS[/COMPONENT]``, no weight
+    (terms are objectives)."""
     try:
-        return {"model": text if "@" in text else int(text)}
+        return _model_term(text)
     except ValueError:
         raise argparse.ArgumentTypeError(
-            f"expected MODEL_ID or TASK@ALIAS, got {text!r}") from None
+            f"expected MODEL_ID[/COMPONENT] or TASK@ALIAS[/COMPONENT], got {text!r}") from None
 
 
 def _front(args: argparse.Namespace) -> None:
@@ -189,7 +194,8 @@ def _front(args: argparse.Namespace) -> None:
         if getattr(args, name) is not None:
             body[name] = getattr(args, name)
     result = _api_call(args, lambda client: client.front(body))
-    names = [t["ref"] or f"{t['task']} ({t['model']})" for t in result["terms"]]
+    names = [(t["ref"] or f"{t['task']} ({t['model']})")
+             + (f"/{t['component']}" if t.get("component") else "") for t in result["terms"]]
     convex = result["kind"] == "convex"
     print_table(
         ["#", *names, "steps", *(["weight"] if convex else [])],
@@ -425,7 +431,9 @@ def build_parser() -> argparse.ArgumentParser:
     _server_arg(p)
     p.add_argument("--env", required=True, help="the registered env's name")
     p.add_argument("--term", type=_parse_model, action="append", required=True,
-                   metavar="MODEL", help="an objective: a model id or TASK@ALIAS (two or more)")
+                   metavar="MODEL[/COMPONENT]",
+                   help="an objective: a model id or TASK@ALIAS, /COMPONENT for one reward of a "
+                        "vector-reward model (two or more)")
     p.add_argument("--kind", choices=["pareto", "convex"], default="pareto",
                    help="pareto: every Pareto-optimal return vector; convex: the convex "
                         "coverage set, each point with a weight where it is optimal")

@@ -82,3 +82,11 @@ def test_a_term_may_name_a_component(text: str, term: dict[str, object]) -> None
 def test_bad_terms_are_refused(text: str) -> None:
     with pytest.raises(argparse.ArgumentTypeError, match="COMPONENT"):
         cli._parse_term(text)
+
+
+def test_a_front_term_may_name_a_component() -> None:
+    assert cli._parse_model("explore@latest/time") == {"model": "explore@latest",
+                                                       "component": "time"}
+    assert cli._parse_model("7") == {"model": 7}
+    with pytest.raises(argparse.ArgumentTypeError, match="COMPONENT"):
+        cli._parse_model("7/")

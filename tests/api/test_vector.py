@@ -314,6 +314,10 @@ def test_cli_compose_names_components(client, server, new_name, capsys):
     cli(["compose", "--server", server.base_url, "--env", env,
          "--term", "explore@latest/treasure", "--term", f"{vec}/time:-0.5"])
     assert "explore@latest.treasure" in capsys.readouterr().out
+    cli(["front", "--server", server.base_url, "--env", env,
+         "--term", "explore@latest/treasure", "--term", f"{vec}/time"])
+    header = capsys.readouterr().out.splitlines()[0]
+    assert "explore@latest/treasure" in header and "explore (" in header and "/time" in header
 
 
 def test_bad_component_terms_are_422(client, vector, new_name):
