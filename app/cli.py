@@ -127,6 +127,33 @@ def _train_dqn(args: argparse.Namespace, mdp: object) -> None:
     print(json.dumps(model, indent=2))
 
 
+def _record(args: argparse.Namespace) -> None:
+    try:
+        from app.recording import RecordConfig, record
+    except ImportError as exc:
+        raise SystemExit("qstore record needs the extra 'gym': pip install -e \".[gym]\"") from exc
+    try:
+        config = RecordConfig(
+            episodes=args.episodes, seed=args.seed, policy=args.policy, epsilon=args.epsilon,
+            alpha=args.alpha, gamma=args.gamma,
+            weights=tuple(float(w) for w in args.weights.split(",")) if args.weights else None)
+    except ValueError as exc:
+        raise SystemExit(f"qstore record: {exc}") from exc
+
+    def run(client: Client) -> tuple[dict[str, Any], Any]:
+        try:
+            return record(client, args.env, config, task=args.task,
+                          batch_edges=args.batch_edges, progress=not args.no_progress)
+        except ValueError as exc:
+            raise SystemExit(f"qstore record: {exc}") from exc
+
+    model, result = _api_call(args, run)
+    components = ", ".join(model.get("components") or []) or "one reward"
+    print(f"model {model['id']} ({model['task']} v{model['version']}, {model['status']}): "
+          f"{model['n_edges']} edges from {result.steps} steps of {result.episodes} "
+          f"{args.policy} episodes; components: {components}")
+
+
 def _model_term(text: str) -> dict[str, float | int | str]:
     """``MODEL_ID`` or ``TASK@ALIAS``, with ``/COMPONENT`` for one reward of a vector-reward
     model (``explore@latest/time``); raises ``ValueError``."""
@@ -402,6 +429,30 @@ def build_parser() -> argparse.ArgumentParser:
                    help="write the learning curve there (CSV and PNG)")
     _token_arg(p, write=True)
     p.set_defaults(func=_train)
+
+    p = sub.add_parser("record", help="run a policy in a registered env and record one "
+                                      "model of its reward components")
+    _server_arg(p)
+    p.add_argument("--env", required=True,
+                   help="a registered env imported by id (kind gymnasium or mo-gymnasium)")
+    p.add_argument("--episodes", type=int, default=5000, help="episodes to run (default 5000)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the env and the policy")
+    p.add_argument("--policy", default="random", choices=["random", "epsilon-greedy"],
+                   help="random: uniform actions; epsilon-greedy: Q-learning on the weighted "
+                        "sum of the components, a uniform action with probability --epsilon")
+    p.add_argument("--task", default="explore", help="the model's task name (default explore)")
+    g = p.add_argument_group("epsilon-greedy")
+    g.add_argument("--epsilon", type=float, default=0.1,
+                   help="probability of a uniform action (default 0.1)")
+    g.add_argument("--alpha", type=float, default=0.1, help="learning rate (default 0.1)")
+    g.add_argument("--gamma", type=float, default=0.99, help="discount (default 0.99)")
+    g.add_argument("--weights", metavar="W1,W2,…",
+                   help="the scalarization it learns, one weight a component (default all 1)")
+    p.add_argument("--batch-edges", type=int, default=5000,
+                   help="send the changed edges every this many (default 5000)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _token_arg(p, write=True)
+    p.set_defaults(func=_record)
 
     p = sub.add_parser("compose", help="ask a server for a composed policy (a summary, or "
                                        "--json)")

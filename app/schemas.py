@@ -26,7 +26,9 @@ def _as_utc(value: datetime) -> datetime:
 
 UtcDatetime = Annotated[datetime, AfterValidator(_as_utc)]
 """A timestamp in responses: always with its zone, UTC, on every database."""
-AlgorithmName = Literal["q-learning", "sarsa", "dqn", "external"]
+AlgorithmName = Literal["q-learning", "sarsa", "dqn", "random", "external"]
+"""``random``: uniform actions (``qstore record --policy random``); ``external``: trained
+elsewhere."""
 if TYPE_CHECKING:
     SolverName = str
 else:  # a Literal of the registry's names: the same 422 and OpenAPI enum as a written one

@@ -36,7 +36,7 @@ def number(x: float) -> str:
 def _term_label(term: Mapping[str, Any]) -> str:
     name = term.get("ref") or term["task"]
     if term.get("component"):
-        name = f"{name}.{term['component']}"
+        name = f"{name}/{term['component']}"
     return f"{name} (model {term['model']})"
 
 
@@ -48,7 +48,7 @@ def path_rows(path: Sequence[Mapping[str, Any]], max_steps: int
               ) -> tuple[list[str], list[list[object]]]:
     """The path as a table: one row a step, its action by name, its observation when the env
     has them; past ``max_steps`` (0: no limit) the first and last steps only."""
-    observed = any("observation" in s for s in path)
+    observed = any(s.get("observation") is not None for s in path)
     headers = ["t", "state", "action", "next", "reward", *(["observation"] if observed else [])]
     shown = list(enumerate(path))
     if 0 < max_steps < len(path):
@@ -63,7 +63,7 @@ def path_rows(path: Sequence[Mapping[str, Any]], max_steps: int
         action = step.get("action_name") or str(step["action"])
         row: list[object] = [t, step["state"], action, step["next_state"], number(step["reward"])]
         if observed:
-            row.append(_observation(step) if "observation" in step else "")
+            row.append("" if step.get("observation") is None else _observation(step))
         rows.append(row)
     return headers, rows
 

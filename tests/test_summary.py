@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 
 import pytest
@@ -46,7 +47,7 @@ def test_compose_prints_returns_path_and_grid(server, grid_models, capsys):
     names = [s["action_name"] for s in result["path"]]
     assert set(names) <= {"right", "down"} and len(names) == 8
     step_rows = [line.split() for line in lines if line.split()[:1] and
-                 line.split()[0].isdigit() and len(line.split()) == 5]
+                 line.split()[0].isdigit() and len(line.split()) >= 5]
     assert [r[2] for r in step_rows] == names
     grid = [line for line in lines if line.startswith(("S ", "· ", "$ ", "G ", "↓ ", "→ "))]
     assert len(grid) == 5 and grid[0].startswith("S") and grid[-1].endswith("T")
@@ -75,6 +76,9 @@ def test_long_paths_show_their_ends_and_observations():
     assert rows[6][2] == "92 more steps"
     assert rows[-1][2] == "1" and rows[-1][-1] == "[99,0]"
     assert len(path_rows(path, max_steps=0)[1]) == 100
+    # an env registered by hand has no observations: no column of nulls
+    headers, _ = path_rows([_step(0, observation=None, next_observation=None)], max_steps=8)
+    assert "observation" not in headers
 
 
 def test_summary_names_components_and_the_transfer_source():
@@ -89,6 +93,20 @@ def test_summary_names_components_and_the_transfer_source():
     }
     text = compose_summary(result, {"kind": "mo-gymnasium", "params": {}})
     assert "γ = 0.99" in text and "reached goal: no" in text
-    assert "explore.time (model 7)" in text
+    assert "explore/time (model 7)" in text
     assert "policy followed: model 7 (explore), term 1" in text
     assert "cached graph" in text and "\nS" not in text
+
+
+def test_terms_name_models_components_and_weights():
+    from app.cli import _parse_term
+
+    assert _parse_term("7") == {"model": 7, "weight": 1.0}
+    assert _parse_term("path@latest:2") == {"model": "path@latest", "weight": 2.0}
+    assert _parse_term("explore@latest/time:-1") == {
+        "model": "explore@latest", "component": "time", "weight": -1.0}
+    assert _parse_term("7/treasure.v2:0.5") == {"model": 7, "component": "treasure.v2",
+                                                "weight": 0.5}
+    for bad in ("x", "7:heavy", "/time", ""):
+        with pytest.raises(argparse.ArgumentTypeError, match="MODEL"):
+            _parse_term(bad)

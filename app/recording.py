@@ -1,0 +1,305 @@
+"""Record any agent: a Gymnasium wrapper that streams the edges of whatever trains inside it.
+
+``RecordEdges(env, client, model)`` sits between an agent and a discrete env. Every step
+``(s, a, s', reward)`` it sees becomes an edge of the model: ``s`` and ``s'`` are the
+observations' state ids under the codec of the model's env — the registry's, for an env of a
+known kind (``gymnasium``, ``mo-gymnasium``, ``grid``…), else the observation space's
+(:mod:`app.envs.codec`: Discrete → the int, MultiDiscrete, tuples and small integer arrays →
+mixed-radix ids) —, ``reward`` the env's reward — a number, or for a model with k components
+the env's vector of k (an MO-Gymnasium env's) — and ``visits`` how often the agent took ``a``
+in ``s``. The edges that changed are sent every
+``batch_edges`` changes and on :meth:`RecordEdges.flush`; :meth:`RecordEdges.close` sends
+the rest and seals the model. Values are absolute (latest reward, total visits), so the
+client's retries of a failed batch are harmless. Edges carry no ``q``: the agent's values
+are its own business, and ``exact`` composes from rewards.
+
+A wrapper needs ``gymnasium`` (the extra ``gym``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, SupportsFloat
+
+import gymnasium
+import numpy as np
+from tqdm import tqdm
+
+from app.client import Client
+from app.envs.codec import Codec, UnsupportedSpace, codec_for_space
+
+Reward = float | tuple[float, ...]
+
+
+class NondeterministicEnv(ValueError):
+    """A state-action pair led to two different next states: qstore's envs are deterministic."""
+
+
+def _reward(value: Any) -> Reward:
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.ndim == 0:
+        return float(arr)
+    if arr.ndim != 1:
+        raise ValueError(f"a reward is a number or a vector, not an array of shape {arr.shape}")
+    return tuple(arr.tolist())
+
+
+def _discrete(space: Any) -> tuple[int, int]:
+    """``(n, start)`` of a ``Discrete`` action space."""
+    if type(space).__name__ != "Discrete":
+        raise UnsupportedSpace(f"{space!r} is not Discrete: qstore records discrete actions")
+    return int(space.n), int(space.start)
+
+
+def registered_codec(env: dict[str, Any]) -> Codec | None:
+    """The registry's codec of a registered env (``GET /envs/{name}``), ``None`` for an env
+    registered by hand (no known kind)."""
+    kind = env.get("kind")
+    if kind is None:
+        return None
+    from app.envs import registry
+
+    return registry.codec(kind, env.get("params")) if registry.is_known(kind) else None
+
+
+class RecordEdges(gymnasium.Wrapper[Any, Any, Any, Any]):
+    """Stream the transitions of whatever agent steps this env into model ``model``."""
+
+    def __init__(
+        self, env: gymnasium.Env[Any, Any], client: Client, model: int, *,
+        codec: Codec | None = None, batch_edges: int = 5_000, seal: bool = True,
+    ) -> None:
+        super().__init__(env)
+        self.client = client
+        self.model = int(model)
+        info = client.get_model(self.model)
+        self.components: list[str] | None = info.get("components")
+        self.codec = codec or registered_codec(client.get_env(info["env"])) \
+            or codec_for_space(env.observation_space)
+        self.batch_edges = max(int(batch_edges), 1)
+        self.seal_on_close = seal
+        self.n_actions, self.action_start = _discrete(env.action_space)
+        """The first action (``Discrete(n, start)``): qstore's action ids start at 0."""
+        self.edges: dict[tuple[int, int], tuple[int, Reward, int]] = {}
+        """``(s, a) → (s', latest reward, visits)``: everything recorded so far."""
+        self._dirty: set[tuple[int, int]] = set()
+        self._state: int | None = None
+        self.sent = 0
+        """Edge lines the server accepted (an edge sent twice counts twice)."""
+        self.steps = 0
+        self.closed = False
+
+    @property
+    def state(self) -> int:
+        """The id of the current observation (after :meth:`reset`)."""
+        if self._state is None:
+            raise RuntimeError("call reset() first")
+        return self._state
+
+    def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
+        obs, info = self.env.reset(**kwargs)
+        self._state = self.codec.encode(obs)
+        return obs, info
+
+    def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
+        if self._state is None:
+            raise RuntimeError("call reset() before step()")
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        s2 = self.codec.encode(obs)
+        self.record(self._state, int(action) - self.action_start, s2, reward)
+        self._state = s2
+        return obs, reward, terminated, truncated, info
+
+    def record(self, s: int, a: int, s2: int, reward: Any) -> None:
+        """One transition; sends a batch once ``batch_edges`` edges changed."""
+        key = (s, a)
+        old = self.edges.get(key)
+        if old is not None and old[0] != s2:
+            raise NondeterministicEnv(
+                f"state {s} ({self.codec.decode_json(s)}), action {a} led to {old[0]} and then "
+                f"to {s2}: the env is not deterministic, which qstore's models need")
+        self.edges[key] = (s2, self._checked(_reward(reward)), (old[2] if old else 0) + 1)
+        self._dirty.add(key)
+        self.steps += 1
+        if len(self._dirty) >= self.batch_edges:
+            self.flush()
+
+    def _checked(self, reward: Reward) -> Reward:
+        if isinstance(reward, float) and self.components is not None and \
+                len(self.components) == 1:
+            return (reward,)  # a one-component model of a scalar env
+        k = None if isinstance(reward, float) else len(reward)
+        want = None if self.components is None else len(self.components)
+        if k != want:
+            has = ("one reward" if want is None
+                   else f"{want} components ({', '.join(self.components or [])})")
+            got = "a number" if k is None else f"a vector of {k}"
+            raise ValueError(f"model {self.model} has {has}, but the env's reward is {got}")
+        return reward
+
+    def flush(self) -> int:
+        """Send the edges that changed since the last flush; returns how many were sent."""
+        keys = sorted(self._dirty)
+        for lo in range(0, len(keys), self.batch_edges):
+            part = keys[lo:lo + self.batch_edges]
+            self.sent += self.client.post_edges(self.model, self._ndjson(part))
+            self._dirty.difference_update(part)
+        return len(keys)
+
+    def _ndjson(self, keys: list[tuple[int, int]]) -> bytes:
+        lines = []
+        for s, a in keys:
+            dst, reward, visits = self.edges[(s, a)]
+            r = repr(reward) if isinstance(reward, float) else f"[{','.join(map(repr, reward))}]"
+            lines.append(f'{{"src":{s},"action":{a},"dst":{dst},"reward":{r},"visits":{visits}}}\n')
+        return "".join(lines).encode()
+
+    def close(self) -> None:
+        """Send what is left, seal the model (unless ``seal=False``), close the env. Closing
+        twice does nothing more."""
+        if not self.closed:
+            self.flush()
+            if self.seal_on_close:
+                self.client.seal(self.model)
+            self.closed = True
+        super().close()
+
+
+# --- qstore record: run a policy in an env, record one model ---------------------------------
+
+
+POLICIES = ("random", "epsilon-greedy")
+"""``qstore record --policy``."""
+
+
+@dataclass(frozen=True)
+class RecordConfig:
+    episodes: int = 5_000
+    seed: int = 0
+    policy: str = "random"
+    """``random``: uniform actions. ``epsilon-greedy``: Q-learning on ``Σ weights·reward``
+    (α, γ below), acting greedily but for a uniform action with probability ``epsilon``."""
+    epsilon: float = 0.1
+    alpha: float = 0.1
+    gamma: float = 0.99
+    weights: tuple[float, ...] | None = None
+    """``epsilon-greedy`` on a vector reward: the scalarization it learns (default: all 1)."""
+
+    def __post_init__(self) -> None:
+        if self.policy not in POLICIES:
+            raise ValueError(f"policy must be one of {', '.join(POLICIES)}, not {self.policy!r}")
+        if self.episodes < 1:
+            raise ValueError("episodes must be ≥ 1")
+        if not 0.0 <= self.epsilon <= 1.0:
+            raise ValueError("epsilon must be in [0, 1]")
+
+
+@dataclass
+class RecordResult:
+    episodes: int
+    steps: int
+    edges: int
+    returns: list[Reward] = field(default_factory=list)
+    """Each episode's undiscounted return (a vector for a vector reward)."""
+
+
+class _EpsilonGreedy:
+    """Tabular Q-learning on a scalarized reward, over the codec's state ids."""
+
+    def __init__(self, n_actions: int, config: RecordConfig, rng: np.random.Generator) -> None:
+        self.n_actions = n_actions
+        self.config = config
+        self.rng = rng
+        self.q: dict[int, np.ndarray[Any, np.dtype[np.float64]]] = {}
+
+    def _values(self, s: int) -> np.ndarray[Any, np.dtype[np.float64]]:
+        return self.q.setdefault(s, np.zeros(self.n_actions))
+
+    def act(self, s: int) -> int:
+        if self.rng.random() < self.config.epsilon:
+            return int(self.rng.integers(self.n_actions))
+        values = self._values(s)
+        best = np.flatnonzero(values == values.max())
+        return int(self.rng.choice(best))
+
+    def learn(self, s: int, a: int, reward: Reward, s2: int, terminated: bool) -> None:
+        r = np.asarray(reward, dtype=np.float64)
+        weights = self.config.weights
+        scalar = float(r if r.ndim == 0 else r @ (np.ones_like(r) if weights is None
+                                                   else np.asarray(weights)))
+        target = scalar + (0.0 if terminated else self.config.gamma * self._values(s2).max())
+        values = self._values(s)
+        values[a] += self.config.alpha * (target - values[a])
+
+
+def run_policy(env: RecordEdges, config: RecordConfig, max_steps: int | None = None,
+               progress: bool = True, desc: str = "record") -> RecordResult:
+    """Run ``config.policy`` for ``config.episodes`` episodes in the recording env, each of at
+    most ``max_steps`` steps (the env's horizon; ``None``: until it terminates or truncates).
+    Seeded: the first reset gets ``config.seed``, and so does the policy's generator."""
+    rng = np.random.default_rng(config.seed)
+    n_actions = env.n_actions
+    agent = _EpsilonGreedy(n_actions, config, rng) if config.policy == "epsilon-greedy" else None
+    result = RecordResult(episodes=0, steps=0, edges=0)
+    bar = tqdm(total=config.episodes, desc=desc, unit="ep", disable=not progress)
+    for episode in range(config.episodes):
+        env.reset(seed=config.seed if episode == 0 else None)
+        total: Any = 0.0
+        steps, done = 0, False
+        while not done and (max_steps is None or steps < max_steps):
+            s = env.state
+            a = agent.act(s) if agent is not None else int(rng.integers(n_actions))
+            _, reward, terminated, truncated, _ = env.step(a + env.action_start)
+            if agent is not None:
+                agent.learn(s, a, _reward(reward), env.state, terminated)
+            total = total + np.asarray(reward, dtype=np.float64)
+            steps += 1
+            done = terminated or truncated
+        result.steps += steps
+        result.episodes += 1
+        result.returns.append(_reward(total))
+        bar.update(1)
+        if episode % 50 == 0 or episode == config.episodes - 1:
+            bar.set_postfix(edges=len(env.edges), sent=env.sent)
+    bar.close()
+    result.edges = len(env.edges)
+    return result
+
+
+def gym_env_of(env: dict[str, Any]) -> gymnasium.Env[Any, Any]:
+    """A registered env (``GET /envs/{name}``) as the Gymnasium env it was imported from."""
+    kind = env.get("kind")
+    if kind not in ("gymnasium", "mo-gymnasium"):
+        raise ValueError(f"env {env['name']} is of kind {kind or 'none (registered by hand)'}: "
+                         "qstore record runs envs imported by id (kind gymnasium or "
+                         "mo-gymnasium); train a built-in env with qstore train")
+    from app.envs.importer import make_env
+
+    params = env.get("params") or {}
+    made: gymnasium.Env[Any, Any] = make_env(params["id"], params.get("kwargs") or {},
+                                             kind == "mo-gymnasium")
+    return made
+
+
+def record(client: Client, env_name: str, config: RecordConfig, task: str = "explore",
+           batch_edges: int = 5_000, progress: bool = True
+           ) -> tuple[dict[str, Any], RecordResult]:
+    """``qstore record``: one model of ``env_name`` with the env's reward components, recorded
+    while ``config.policy`` runs in the env; returns the sealed model and what the run saw."""
+    from app.schemas import ModelCreate
+
+    env = client.get_env(env_name)
+    gym_env = gym_env_of(env)
+    learning = config.policy == "epsilon-greedy"
+    model = client.create_model(env_name, ModelCreate(
+        task=task, algorithm="q-learning" if learning else "random",
+        gamma=config.gamma if learning else 1.0, alpha=config.alpha if learning else None,
+        episodes=config.episodes, seed=config.seed, components=env.get("reward_names")))
+    recorder = RecordEdges(gym_env, client, int(model["id"]), batch_edges=batch_edges)
+    try:
+        result = run_policy(recorder, config, max_steps=int(env["horizon"]), progress=progress,
+                            desc=f"{task} (model {model['id']})")
+    finally:
+        recorder.env.close()
+    recorder.close()
+    return client.get_model(int(model["id"])), result

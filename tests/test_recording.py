@@ -1,0 +1,187 @@
+"""``RecordEdges``: whatever agent trains inside the wrapper, its transitions become a model."""
+
+from __future__ import annotations
+
+from collections import Counter
+
+import numpy as np
+import pytest
+
+gymnasium = pytest.importorskip("gymnasium", reason="the extra 'gym' is not installed")
+
+from app.client import Client  # noqa: E402
+from app.recording import NondeterministicEnv, RecordConfig, RecordEdges, run_policy  # noqa: E402
+from app.schemas import EnvCreate, ModelCreate  # noqa: E402
+
+HOLES = (5, 7, 11, 12)
+
+
+def frozen_lake(slippery: bool = False) -> gymnasium.Env:
+    return gymnasium.make("FrozenLake-v1", map_name="4x4", is_slippery=slippery)
+
+
+@pytest.fixture
+def lake(client: Client, new_name) -> str:
+    """FrozenLake 4×4 registered by hand: its holes and its goal end an episode."""
+    name = new_name("lake")
+    client.ensure_env(EnvCreate(name=name, n_states=16, n_actions=4, goals=[15, *HOLES],
+                                action_names=["left", "down", "right", "up"], horizon=100))
+    return name
+
+
+def stored(client: Client, model: int) -> dict[tuple[int, int], tuple[int, float, int]]:
+    return {(e["src"], e["action"]): (e["dst"], e["reward"], e["visits"])
+            for e in client.iter_edges(model)}
+
+
+def model_of(client: Client, env: str, **extra: object) -> int:
+    return int(client.create_model(env, ModelCreate(task="explore", algorithm="external",
+                                                    gamma=0.99, **extra))["id"])
+
+
+def test_a_cleanrl_style_q_learning_loop_is_recorded_and_composed(client, lake):
+    model = model_of(client, lake)
+    env = RecordEdges(frozen_lake(), client, model, batch_edges=7)
+    rng = np.random.default_rng(0)
+    q = np.zeros((16, 4))
+    seen: Counter[tuple[int, int]] = Counter()
+    wins = 0
+    for episode in range(300):
+        obs, _ = env.reset(seed=episode)
+        done = False
+        while not done:
+            s = int(obs)
+            best = np.flatnonzero(q[s] == q[s].max())
+            a = int(rng.integers(4)) if rng.random() < 0.3 else int(rng.choice(best))
+            obs, r, terminated, truncated, _ = env.step(a)
+            wins += float(r) > 0
+            q[s, a] += 0.5 * (float(r) + 0.9 * (0 if terminated else q[int(obs)].max()) - q[s, a])
+            seen[(s, a)] += 1
+            done = terminated or truncated
+    assert wins > 50  # the agent learned its way to the goal
+    assert env.sent > len(env.edges) > 7  # several batches, some edges sent more than once
+    env.close()
+    assert client.get_model(model)["status"] == "ready"
+    edges = stored(client, model)
+    assert edges == {k: (d, r, v) for k, (d, r, v) in env.edges.items()}
+    assert {k: v for k, (_, _, v) in edges.items()} == dict(seen)
+    assert sum(v for _, _, v in edges.values()) == env.steps
+    result = client.compose({"env": lake, "terms": [{"model": model}]})
+    assert result["return"] == 1.0 and result["reached_goal"]
+    assert len(result["path"]) == 6 and result["path"][-1]["next_state"] == 15
+    env.close()  # closing twice seals once
+    assert client.get_model(model)["status"] == "ready"
+
+
+def test_sending_a_batch_twice_changes_nothing(client, lake):
+    model = model_of(client, lake)
+    env = RecordEdges(frozen_lake(), client, model, seal=False)
+    run_policy(env, RecordConfig(episodes=50, seed=1), progress=False)
+    env.flush()
+    before = stored(client, model)
+    env._dirty.update(env.edges)  # as if the response to the last batch had been lost
+    assert env.flush() == len(env.edges)
+    assert stored(client, model) == before
+    env.close()
+    assert client.get_model(model)["status"] == "training"  # seal=False: the caller seals
+
+
+def test_a_slippery_lake_is_refused_before_anything_wrong_is_sent(client, lake):
+    model = model_of(client, lake)
+    env = RecordEdges(frozen_lake(slippery=True), client, model, batch_edges=1)
+    with pytest.raises(NondeterministicEnv, match="not deterministic"):
+        run_policy(env, RecordConfig(episodes=200, seed=0), progress=False)
+    assert all(dst == env.edges[k][0] for k, (dst, _, _) in stored(client, model).items())
+
+
+def test_vector_rewards_go_to_a_model_with_components(client, new_name):
+    name = new_name("two")
+    client.ensure_env(EnvCreate(name=name, n_states=16, n_actions=4, goals=[15, *HOLES]))
+    model = model_of(client, name, components=["goal", "step"])
+
+    class TwoRewards(gymnasium.Wrapper):
+        def step(self, action):
+            obs, r, terminated, truncated, info = self.env.step(action)
+            return obs, np.array([r, -1.0], dtype=np.float32), terminated, truncated, info
+
+    env = RecordEdges(TwoRewards(frozen_lake()), client, model)
+    result = run_policy(env, RecordConfig(episodes=300, seed=2), progress=False)
+    env.close()
+    assert result.edges == len(env.edges) and len(result.returns[0]) == 2
+    edges = stored(client, model)
+    assert all(r[1] == -1.0 and r[0] in (0.0, 1.0) for _, r, _ in edges.values())
+    shortest = client.compose({"env": name, "terms": [
+        {"model": model, "component": "goal", "weight": 10},
+        {"model": model, "component": "step", "weight": 1}]})
+    assert [t["return"] for t in shortest["term_returns"]] == [1.0, -6.0]
+
+
+def test_a_reward_that_does_not_fit_the_model_is_refused_at_once(client, lake):
+    model = model_of(client, lake, components=["a", "b", "c"])
+    env = RecordEdges(frozen_lake(), client, model)
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=r"has 3 components \(a, b, c\), but the env's reward "
+                                         "is a number"):
+        env.step(2)
+    assert env.edges == {}
+    scalar = RecordEdges(frozen_lake(), client, model_of(client, lake))
+    with pytest.raises(ValueError, match="has one reward, but the env's reward is a vector of 2"):
+        scalar.record(0, 2, 1, np.array([1.0, 2.0]))
+    assert scalar.edges == {}
+
+
+def test_epsilon_greedy_learns_its_scalarization(client, lake):
+    model = model_of(client, lake)
+    env = RecordEdges(frozen_lake(), client, model)
+    result = run_policy(env, RecordConfig(episodes=400, seed=3, policy="epsilon-greedy",
+                                          epsilon=0.2, alpha=0.5), progress=False)
+    env.close()
+    late = result.returns[-100:]
+    assert sum(late) / len(late) > 0.5  # mostly greedy by then, and the greedy path is found
+    assert client.compose({"env": lake, "terms": [{"model": model}]})["return"] == 1.0
+
+
+def test_qstore_record_makes_one_vector_model_of_an_imported_env(client, server, new_name,
+                                                                 capsys):
+    pytest.importorskip("mo_gymnasium", reason="the extra 'gym' is not installed")
+    from app.cli import main as cli
+
+    name = new_name("fruit")
+    client.request("POST", "/envs", json={"name": name, "kind": "mo-gymnasium",
+                                          "params": {"id": "fruit-tree-v0",
+                                                     "kwargs": {"depth": 5}}})
+    env = client.get_env(name)
+    cli(["record", "--server", server.base_url, "--env", name, "--episodes", "400",
+         "--seed", "3", "--no-progress"])
+    (model,) = client.iter_models(env=name)
+    assert model["status"] == "ready" and model["algorithm"] == "random"
+    assert model["components"] == env["reward_names"] and len(env["reward_names"]) == 6
+    # every edge of the depth-5 tree (2 + 4 + … + 32), each reward a vector of 6
+    edges = list(client.iter_edges(model["id"]))
+    assert len(edges) == 62 and all(len(e["reward"]) == 6 for e in edges)
+    assert sum(e["visits"] for e in edges) == 400 * 5
+    assert capsys.readouterr().out.startswith(
+        f"model {model['id']} (explore v1, ready): 62 edges from 2000 steps of 400 random "
+        "episodes; components: ")
+    # the same seed records the same edges again
+    cli(["record", "--server", server.base_url, "--env", name, "--episodes", "400",
+         "--seed", "3", "--no-progress", "--policy", "epsilon-greedy", "--weights",
+         "1,0,0,0,0,0", "--task", "protein"])
+    (learned,) = client.iter_models(env=name, task="protein")
+    assert learned["algorithm"] == "q-learning" and learned["n_edges"] <= 62
+
+
+def test_qstore_record_refuses_what_it_cannot_run(client, server, lake, capsys):
+    from app.cli import main as cli
+
+    with pytest.raises(SystemExit, match=r"qstore record: env \S+ is of kind none \(registered "
+                                         r"by hand\)"):
+        cli(["record", "--server", server.base_url, "--env", lake, "--no-progress"])
+    with pytest.raises(SystemExit) as exit_:
+        cli(["record", "--server", server.base_url, "--env", lake, "--policy", "greedy"])
+    assert exit_.value.code == 2 and "invalid choice: 'greedy'" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exit_:
+        cli(["record", "--server", server.base_url, "--env", "no-such-env"])
+    assert exit_.value.code == 1
+    assert '"status": 404' in capsys.readouterr().err
+    assert list(client.iter_models(env=lake)) == []
