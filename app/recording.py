@@ -7,11 +7,11 @@ known kind (``gymnasium``, ``mo-gymnasium``, ``grid``…), else the observation 
 (:mod:`app.envs.codec`: Discrete → the int, MultiDiscrete, tuples and small integer arrays →
 mixed-radix ids) —, ``reward`` the env's reward — a number, or for a model with k components
 the env's vector of k (an MO-Gymnasium env's) — and ``visits`` how often the agent took ``a``
-in ``s``. The edges that changed are sent every
-``batch_edges`` changes and on :meth:`RecordEdges.flush`; :meth:`RecordEdges.close` sends
-the rest and seals the model. Values are absolute (latest reward, total visits), so the
-client's retries of a failed batch are harmless. Edges carry no ``q``: the agent's values
-are its own business, and ``exact`` composes from rewards.
+in ``s``. The edges that changed are sent every ``batch_edges`` changes and on
+:meth:`RecordEdges.flush`; :meth:`RecordEdges.close` sends the rest and seals the model.
+Values are absolute (latest reward, total visits), so the client's retries of a failed batch
+are harmless. Edges carry no ``q``: the agent's values are its own business, and ``exact``
+composes from rewards.
 
 A wrapper needs ``gymnasium`` (the extra ``gym``).
 """
