@@ -57,9 +57,9 @@ def registered_codec(env: dict[str, Any]) -> Codec | None:
     kind = env.get("kind")
     if kind is None:
         return None
-    from app.envs import registry
+    from app.envs.registry import codec, is_known
 
-    return registry.codec(kind, env.get("params")) if registry.is_known(kind) else None
+    return codec(kind, env.get("params")) if is_known(kind) else None
 
 
 class RecordEdges(gymnasium.Wrapper[Any, Any, Any, Any]):

@@ -11,6 +11,11 @@ import pytest
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 
 
+def needs_import_by_id() -> None:
+    pytest.importorskip("app.envs.importer",
+                        reason="the importer of envs by id is not on this branch")
+
+
 def run_example(name: str, *args: str) -> None:
     argv = sys.argv
     sys.argv = [name, *args]
@@ -22,6 +27,7 @@ def run_example(name: str, *args: str) -> None:
 
 def test_a_random_agent_on_deep_sea_treasure(server, new_name, capsys):
     pytest.importorskip("mo_gymnasium", reason="the extra 'gym' is not installed")
+    needs_import_by_id()
     run_example("random_deep_sea_treasure.py", "--server", server.base_url,
                 "--env", new_name("dst"), "--episodes", "5000")
     out = capsys.readouterr().out.splitlines()
@@ -36,6 +42,7 @@ def test_a_random_agent_on_deep_sea_treasure(server, new_name, capsys):
 def test_stable_baselines3_dqn_on_cliffwalking(server, new_name, capsys):
     pytest.importorskip("stable_baselines3", reason="the extra 'deep' is not installed")
     pytest.importorskip("gymnasium", reason="the extra 'gym' is not installed")
+    needs_import_by_id()
     run_example("sb3_cliffwalking.py", "--server", server.base_url, "--env", new_name("cliff"),
                 "--timesteps", "6000")
     out = capsys.readouterr().out.splitlines()

@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 mo_gymnasium = pytest.importorskip("mo_gymnasium", reason="the extra 'gym' is not installed")
+pytest.importorskip("app.envs.importer", reason="the importer of envs by id is not on this branch")
 
 from app.cli import main as cli  # noqa: E402
 from app.client import Client  # noqa: E402

@@ -144,6 +144,8 @@ def test_epsilon_greedy_learns_its_scalarization(client, lake):
 def test_qstore_record_makes_one_vector_model_of_an_imported_env(client, server, new_name,
                                                                  capsys):
     pytest.importorskip("mo_gymnasium", reason="the extra 'gym' is not installed")
+    pytest.importorskip("app.envs.importer",
+                        reason="the importer of envs by id is not on this branch")
     from app.cli import main as cli
 
     name = new_name("fruit")
