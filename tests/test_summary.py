@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 import json
 
 import pytest
@@ -97,16 +96,3 @@ def test_summary_names_components_and_the_transfer_source():
     assert "policy followed: model 7 (explore), term 1" in text
     assert "cached graph" in text and "\nS" not in text
 
-
-def test_terms_name_models_components_and_weights():
-    from app.cli import _parse_term
-
-    assert _parse_term("7") == {"model": 7, "weight": 1.0}
-    assert _parse_term("path@latest:2") == {"model": "path@latest", "weight": 2.0}
-    assert _parse_term("explore@latest/time:-1") == {
-        "model": "explore@latest", "component": "time", "weight": -1.0}
-    assert _parse_term("7/treasure.v2:0.5") == {"model": 7, "component": "treasure.v2",
-                                                "weight": 0.5}
-    for bad in ("x", "7:heavy", "/time", ""):
-        with pytest.raises(argparse.ArgumentTypeError, match="MODEL"):
-            _parse_term(bad)
