@@ -57,7 +57,8 @@ class Settings(BaseSettings):
     max_front_points: int = Field(default=10_000, ge=1)
     """Points of one front, and the largest ``max_points`` a front may ask for (422)."""
     max_front_work: int = Field(default=10_000_000, ge=1)
-    """Return vectors the Pareto front's dynamic program may store (422)."""
+    """Return vectors the Pareto front's dynamic program may store, and a 64th of the dominance
+    checks it may make (422)."""
     max_oracle_calls: int = Field(default=100_000, ge=1)
     """Exact solves OLS may make for one convex coverage set (422)."""
     solver_timeout: float = Field(default=60.0, gt=0)

@@ -25,7 +25,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
-from scipy.spatial import HalfspaceIntersection
+from scipy.spatial import HalfspaceIntersection, QhullError
 
 from app.graph import FloatArray, Graph, IntArray
 from app.solvers.common import Objective, SolverLimitError, SolverOptions
@@ -63,7 +63,12 @@ def corner_weights(vectors: FloatArray) -> FloatArray:
     halfspaces = np.vstack(rows)
     w0 = np.full(m, 1.0 / m)
     inside = np.concatenate([w0[:-1], [(float((v @ w0).max()) + top) / 2.0]])
-    points = HalfspaceIntersection(halfspaces, inside).intersections
+    try:
+        points = HalfspaceIntersection(halfspaces, inside).intersections
+    except QhullError:
+        # a degenerate arrangement Qhull cannot triangulate as given: joggled, the vertices
+        # move by ~1e-11 of the (scaled) values, well inside the oracle's tolerance
+        points = HalfspaceIntersection(halfspaces, inside, qhull_options="QJ").intersections
     points = points[points[:, -1] < top - 0.5]  # the cap's own vertices are not corners
     w = np.concatenate([points[:, :-1], 1.0 - points[:, :-1].sum(axis=1, keepdims=True)], axis=1)
     w = np.clip(w, 0.0, None)

@@ -42,6 +42,9 @@ REL_TOL = 1e-9
 
 DONE, NO_PATH, OVER_CAP = 0, 1, 2
 
+COMPARES_PER_VECTOR = 64
+"""The dominance checks the program may make, per vector it may store: its work cap."""
+
 
 @njit(cache=True)
 def _weakly_dominates(a: FloatArray, b: FloatArray, tol: float) -> bool:
@@ -73,7 +76,7 @@ def _grow_int(arr: IntArray, need: int) -> IntArray:
 @njit(cache=True)
 def _pareto(
     indptr: IntArray, dst: IntArray, reward: FloatArray, goal: BoolArray, gamma: float,
-    horizon: int, start: int, one_pass: bool, max_vectors: int, tol: float,
+    horizon: int, start: int, one_pass: bool, max_vectors: int, max_compares: int, tol: float,
 ) -> tuple[int, FloatArray, IntArray, IntArray, IntArray, int, int, int]:
     """Returns ``(status, values, edge, child, start_ids, layers, stored, candidates)``:
     ``values[i]`` a stored vector, reached by ``edge[i]`` then ``child[i]`` (``-1`` at a goal);
@@ -103,7 +106,7 @@ def _pareto(
     cand_c = np.empty(64, dtype=np.int64)
     cand_l = np.empty(64, dtype=np.int64)
     kept = np.empty(64, dtype=np.int64)
-    candidates = 0
+    candidates = compares = 0
     layers = 1 if one_pass else 0
     steps = 1 if one_pass else horizon
     for _k in range(steps):
@@ -131,6 +134,9 @@ def _pareto(
             if c == 0:
                 continue
             candidates += c
+            if c > max_vectors:
+                return (OVER_CAP, values[:stored], edge[:stored], child[:stored],
+                        np.empty(0, dtype=np.int64), layers, stored, candidates)
             if c > cand_v.shape[0]:
                 cand_v = np.empty((2 * c, m))
                 cand_e = np.empty(2 * c, dtype=np.int64)
@@ -149,6 +155,10 @@ def _pareto(
             nk = 0
             for oi in range(c):
                 x = order[oi]
+                compares += nk
+                if compares > max_compares:
+                    return (OVER_CAP, values[:stored], edge[:stored], child[:stored],
+                            np.empty(0, dtype=np.int64), layers, stored, candidates)
                 beaten = False
                 for q in range(nk):
                     if _weakly_dominates(cand_v[kept[q]], cand_v[x], tol):
@@ -212,7 +222,7 @@ def warm_up() -> None:
     dst, reward = np.array([0], dtype=np.int64), np.array([[1.0], [2.0]])
     goal = np.array([True, False])
     for one_pass in (True, False):
-        _pareto(indptr, dst, reward, goal, 1.0, 2, 1, one_pass, 100, REL_TOL)
+        _pareto(indptr, dst, reward, goal, 1.0, 2, 1, one_pass, 100, 6400, REL_TOL)
 
 
 @dataclass(frozen=True)
@@ -253,13 +263,15 @@ def pareto_front(
     one_pass = bool(graph.is_dag and graph.max_depth is not None and graph.max_depth <= h)
     status, values, edge, child, ids, layers, stored, candidates = _pareto(
         graph.indptr, graph.dst, np.ascontiguousarray(graph.reward), goal,
-        float(objective.gamma), h, graph.start, one_pass, max_vectors, REL_TOL,
+        float(objective.gamma), h, graph.start, one_pass, max_vectors,
+        COMPARES_PER_VECTOR * max_vectors, REL_TOL,
     )
     if status == OVER_CAP:
         raise SolverLimitError(
             f"the Pareto front's dynamic program would store more than {max_vectors} return "
-            f"vectors (QSTORE_MAX_FRONT_WORK) over (state, steps left): lower the horizon or "
-            "use kind 'convex'", limit="max_front_work")
+            f"vectors, or compare more than {COMPARES_PER_VECTOR} times as many "
+            "(QSTORE_MAX_FRONT_WORK), over (state, steps left): lower the horizon or use kind "
+            "'convex'", limit="max_front_work")
     if status == NO_PATH:
         raise NoPathError(
             f"no path of at most {h} steps from the start reaches a goal over the "
