@@ -34,7 +34,9 @@ def running_server(
     proc = subprocess.Popen(cmd, env={**os.environ, **(env or {})}, stdout=out, stderr=out)
     url = f"http://127.0.0.1:{port}"
     try:
-        wait_until_up(url, timeout=60.0)
+        # a first start in a fresh checkout compiles every solver's numba kernels (cached
+        # after): well under a minute on a quiet machine, longer on a loaded one
+        wait_until_up(url, timeout=180.0)
         yield url
     finally:
         proc.terminate()
