@@ -26,7 +26,19 @@ class Settings(BaseSettings):
     max_horizon: int = Field(default=10_000, ge=1)
     """The longest path a compose may ask for (its cost on a graph with cycles is H·|E|)."""
     ingest_idle_timeout: float = Field(default=60.0, gt=0)
-    """Seconds an ingest waits for the next piece of its body before answering 408."""
+    """Seconds any request body may pause between two pieces before it is refused (408)."""
+    body_timeout: float = Field(default=600.0, gt=0)
+    """Seconds any request body has to arrive whole, from the request's start (408)."""
+    max_spool_memory: int = Field(default=8 * MiB, ge=0)
+    """Bytes of an ingest body held in memory while it arrives; the rest is spooled to a
+    temporary file (``TMPDIR``), up to ``max_body_bytes``."""
+    db_pool_size: int = Field(default=8, ge=1)
+    """Database connections kept open per process."""
+    db_max_overflow: int = Field(default=16, ge=0)
+    """Connections opened past ``db_pool_size`` under load, closed when returned."""
+    db_pool_timeout: float = Field(default=10.0, gt=0)
+    """Seconds a request waits for a free connection before it is answered 503 with
+    ``Retry-After``."""
 
     # -- security ------------------------------------------------------------------------------
     api_token: SecretStr | None = None

@@ -35,7 +35,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         summary="Store trained RL models as a graph; compose new tasks without training.",
     )
     app.state.settings = settings
-    app.state.engine = make_engine(settings.database_url)
+    app.state.engine = make_engine(settings.database_url, settings.db_pool_size,
+                                   settings.db_max_overflow, settings.db_pool_timeout)
     app.state.sessions = session_factory(app.state.engine)
     app.state.cache = GraphCache(settings.cache_max_edges)
     problems.install(app)

@@ -18,12 +18,20 @@ Body caps: a request whose ``Content-Length`` exceeds its route's cap is refused
 once; a body without one (chunked) is counted as it arrives and refused as soon as it passes
 the cap — the streamed ingest too, so nothing of it is stored. The problem's ``limit`` member
 names the setting.
+
+Body deadlines: every body must keep arriving (``QSTORE_INGEST_IDLE_TIMEOUT`` seconds at most
+between two pieces) and be whole within ``QSTORE_BODY_TIMEOUT`` seconds of the request's
+start; past either it is refused with a 408 (uvicorn itself never times a body out). No
+request holds a database connection while its body arrives: JSON bodies are read before the
+route's dependencies run, an ingest spools its body first (:mod:`app.api.spool`).
 """
 
 from __future__ import annotations
 
+import asyncio
 import hmac
 import re
+import time
 
 from fastapi.responses import JSONResponse
 from pydantic import SecretStr
@@ -50,6 +58,15 @@ class BodyTooLarge(HTTPException):
 
     def __init__(self, detail: str, limit: str) -> None:
         super().__init__(status_code=413, detail=detail)
+        self.limit = limit
+
+
+class BodyTimeout(HTTPException):
+    """The body stalled, or did not arrive whole in time (an ``HTTPException`` for the same
+    reason as :class:`BodyTooLarge`)."""
+
+    def __init__(self, detail: str, limit: str) -> None:
+        super().__init__(status_code=408, detail=detail)
         self.limit = limit
 
 
@@ -132,15 +149,31 @@ class Guard:
                                         too_large_detail(cap, limit), limit=limit)
             await response(scope, receive, send)
             return
-        seen = 0
+        seen, whole = 0, False
+        idle, total = self.settings.ingest_idle_timeout, self.settings.body_timeout
+        deadline = time.monotonic() + total
 
         async def counted() -> Message:
-            nonlocal seen
-            message = await receive()
+            nonlocal seen, whole
+            if whole:  # the body is in: what follows is the wait for a disconnect
+                return await receive()
+            left = deadline - time.monotonic()
+            try:
+                async with asyncio.timeout(min(idle, left)):
+                    message = await receive()
+            except TimeoutError:
+                if left <= idle:
+                    raise BodyTimeout(f"the body did not arrive whole within {total:g} s "
+                                      "(body_timeout): nothing was stored",
+                                      "body_timeout") from None
+                raise BodyTimeout(f"no part of the body arrived for {idle:g} s "
+                                  "(ingest_idle_timeout): nothing was stored",
+                                  "ingest_idle_timeout") from None
             if message["type"] == "http.request":
                 seen += len(message.get("body", b""))
                 if seen > cap:
                     raise BodyTooLarge(too_large_detail(cap, limit), limit)
+                whole = not message.get("more_body", False)
             return message
 
         await self.app(scope, counted, send)

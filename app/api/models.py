@@ -1,6 +1,5 @@
 from __future__ import annotations
 
-from collections.abc import AsyncIterator
 from typing import Annotated, Literal
 
 from fastapi import APIRouter, Path, Query, Request, Response, status
@@ -11,8 +10,9 @@ from app.api import cursors
 from app.api.deps import CacheDep, EngineDep, SessionDep, SettingsDep, WriteSessionDep
 from app.api.docs import problems
 from app.api.envs import require_env
+from app.api.spool import spool
 from app.compose import simulator
-from app.errors import Conflict, Invalid, NotFound, QstoreError, TooLarge
+from app.errors import Conflict, Invalid, NotFound, QstoreError
 from app.schemas import (
     MAX_INT32,
     MAX_INT64,
@@ -87,20 +87,6 @@ def create_model(
     return model_out(model, env, 0)
 
 
-async def _capped_lines(chunks: AsyncIterator[bytes], max_lines: int) -> AsyncIterator[bytes]:
-    """The body's chunks, refusing it (413, nothing stored) past ``max_lines`` lines."""
-    lines, open_line = 0, False
-    async for chunk in chunks:
-        lines += chunk.count(b"\n")
-        if chunk:
-            open_line = not chunk.endswith(b"\n")
-        if lines + open_line > max_lines:
-            raise TooLarge(f"the body has more than {max_lines} lines, this server's limit of "
-                           "edges a request: split it (nothing was stored)",
-                           limit="max_edges_per_request")
-        yield chunk
-
-
 @router.post(
     "/models/{model_id}/edges",
     openapi_extra={
@@ -121,10 +107,13 @@ async def post_edges(
     media = _media(request)
     if media != NDJSON:
         raise UnsupportedMediaType(f"send edges as {NDJSON}, one edge a line; got {media!r}")
-    accepted = await ingest(
-        engine, model_id, _capped_lines(request.stream(), settings.max_edges_per_request),
-        settings.ingest_batch_lines, settings.ingest_idle_timeout,
-    )
+    body = await spool(request.stream(), settings.max_edges_per_request,
+                       settings.max_spool_memory)
+    try:
+        accepted = await run_in_threadpool(ingest, engine, model_id, body,
+                                           settings.ingest_batch_lines)
+    finally:
+        body.close()
     cache.evict_model(model_id)
     return IngestResult(model=model_id, accepted=accepted)
 

@@ -9,10 +9,11 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from sqlalchemy.exc import DataError, OperationalError
+from sqlalchemy.exc import TimeoutError as PoolTimeout
 from starlette.exceptions import HTTPException
 from starlette.requests import ClientDisconnect
 
-from app.api.guard import BodyTooLarge
+from app.api.guard import BodyTimeout, BodyTooLarge
 from app.errors import QstoreError
 
 log = logging.getLogger("qstore")
@@ -61,6 +62,23 @@ def install(app: FastAPI) -> None:
     @app.exception_handler(BodyTooLarge)
     async def _too_large(request: Request, exc: BodyTooLarge) -> JSONResponse:
         return problem(request, 413, "Content too large", str(exc.detail), limit=exc.limit)
+
+    @app.exception_handler(BodyTimeout)
+    async def _timeout(request: Request, exc: BodyTimeout) -> JSONResponse:
+        response = problem(request, 408, "Request timeout", str(exc.detail), limit=exc.limit)
+        response.headers["Connection"] = "close"
+        return response
+
+    @app.exception_handler(PoolTimeout)
+    async def _pool(request: Request, exc: PoolTimeout) -> JSONResponse:
+        # Every pooled connection is in use past db_pool_timeout: nothing was done, and the
+        # same request can be sent again once the load passes.
+        log.warning("no free database connection for %s: %s", request.url.path, exc)
+        response = problem(request, 503, "Service unavailable",
+                           "every database connection is in use; retry shortly",
+                           limit="db_pool_timeout")
+        response.headers["Retry-After"] = "1"
+        return response
 
     @app.exception_handler(HTTPException)
     async def _http(request: Request, exc: HTTPException) -> JSONResponse:

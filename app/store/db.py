@@ -19,17 +19,18 @@ IMMEDIATE = "qstore_immediate"
 """Execution option: open a SQLite transaction with ``BEGIN IMMEDIATE`` (it will write)."""
 
 
-def make_engine(url: str, pool_size: int = 8, max_overflow: int = 16) -> Engine:
+def make_engine(
+    url: str, pool_size: int = 8, max_overflow: int = 16, pool_timeout: float = 30.0
+) -> Engine:
     """An engine with the settings qstore relies on for its database kind."""
+    pool = {"pool_size": pool_size, "max_overflow": max_overflow, "pool_timeout": pool_timeout}
     if url.startswith("sqlite"):
         engine = create_engine(
-            url, connect_args={"check_same_thread": False, "timeout": 60}, pool_size=pool_size,
-            max_overflow=max_overflow,
+            url, connect_args={"check_same_thread": False, "timeout": 60}, **pool,
         )
         _configure_sqlite(engine)
         return engine
-    return create_engine(url, pool_size=pool_size, max_overflow=max_overflow,
-                         pool_pre_ping=True)
+    return create_engine(url, pool_pre_ping=True, **pool)
 
 
 def _configure_sqlite(engine: Engine) -> None:

@@ -2,31 +2,30 @@
 
 A request is all or nothing: batches are staged in the connection's temporary table and
 merged into ``edges`` in one transaction only after the last line parsed and every check
-passed, so a bad line anywhere, a contradicting ``dst``, or a body that ends early (the
-client went away, or stalled past the idle timeout) leaves nothing behind. The body is never
-held whole: lines are parsed and staged ``batch_lines`` at a time. Staging takes no lock on
-the store, so a slow upload does not hold up other writers; the merge is the only write.
+passed, so a bad line anywhere or a contradicting ``dst`` leaves nothing behind. The body
+arrives whole first (spooled by :mod:`app.api.spool`: a slow client holds no connection, and
+a body that ends early or stalls never reaches the store); lines are then parsed and staged
+``batch_lines`` at a time. Staging takes no lock on the store, so a large upload does not hold
+up other writers; the merge is the only write.
 """
 
 from __future__ import annotations
 
-import asyncio
 import json
 import math
 import sys
-from collections.abc import AsyncIterator, Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from itertools import chain, repeat
 from operator import itemgetter
-from typing import Any
+from typing import IO, Any
 
 import numpy as np
 import orjson
 from sqlalchemy import Connection, Engine
 from sqlalchemy.orm import Session
-from starlette.concurrency import run_in_threadpool
 
-from app.errors import Conflict, Invalid, NotFound, QstoreError
+from app.errors import Conflict, Invalid, NotFound
 from app.store import repository as repo
 from app.store import vectors
 from app.store.db import IMMEDIATE
@@ -284,17 +283,15 @@ def _one_object_a_line(joined: bytes, lines: Sequence[bytes]) -> bool:
                 and (opens[1:] > closes[:-1]).all())
 
 
-async def _batches(
-    chunks: AsyncIterator[bytes], batch_lines: int
-) -> AsyncIterator[tuple[list[bytes], list[int]]]:
-    """Group a byte stream into batches of non-blank lines with their 1-based numbers."""
+def _batches(
+    body: IO[bytes], batch_lines: int, chunk_bytes: int = 1 << 20
+) -> Iterator[tuple[list[bytes], list[int]]]:
+    """Group a body into batches of non-blank lines with their 1-based numbers."""
     tail = b""
     lines: list[bytes] = []
     numbers: list[int] = []
     count = 0
-    async for chunk in chunks:
-        if not chunk:
-            continue
+    while chunk := body.read(chunk_bytes):
         parts = (tail + chunk).split(b"\n")
         tail = parts.pop()
         if len(tail) > MAX_LINE_BYTES or max(map(len, parts), default=0) > MAX_LINE_BYTES:
@@ -315,27 +312,6 @@ async def _batches(
         numbers.append(count + 1)
     if lines:
         yield lines, numbers
-
-
-class RequestTimeout(QstoreError):
-    status = 408
-    title = "Request timeout"
-
-
-async def with_idle_timeout(chunks: AsyncIterator[bytes], seconds: float) -> AsyncIterator[bytes]:
-    """The body's chunks, giving up when none arrives for ``seconds``: uvicorn itself never
-    times out a request body that stalls."""
-    iterator = aiter(chunks)
-    while True:
-        try:
-            chunk = await asyncio.wait_for(anext(iterator), seconds)
-        except StopAsyncIteration:
-            return
-        except TimeoutError:
-            raise RequestTimeout(
-                f"no part of the body arrived for {seconds:g} s: nothing was stored"
-            ) from None
-        yield chunk
 
 
 class _Request:
@@ -375,6 +351,8 @@ class _Request:
         self.accepted += len(rows)
 
     def commit(self) -> int:
+        if self.accepted == 0:
+            return 0  # nothing sent, nothing changed: the revision (and every cache) stands
         with self.conn.begin():
             staged = repo.staged_summary(self.conn)
             clash = repo.staged_self_contradiction(self.conn) if staged.self_contradiction else None
@@ -409,22 +387,15 @@ class _Request:
             repo.open_staging(self.conn)
 
 
-async def ingest(
-    engine: Engine,
-    model_id: int,
-    chunks: AsyncIterator[bytes],
-    batch_lines: int,
-    idle_timeout: float,
-) -> int:
-    """Store one request's edges for a model in training; returns how many were accepted."""
-    conn = await run_in_threadpool(engine.connect)
-    request = _Request(conn, model_id)
-    try:
-        await run_in_threadpool(request.begin)
-        async for lines, numbers in _batches(with_idle_timeout(chunks, idle_timeout),
-                                             batch_lines):
-            await run_in_threadpool(request.stage, lines, numbers)
-        return await run_in_threadpool(request.commit)
-    finally:
-        await run_in_threadpool(request.discard)
-        await run_in_threadpool(conn.close)
+def ingest(engine: Engine, model_id: int, body: IO[bytes], batch_lines: int) -> int:
+    """Store one request's edges, its whole body at hand (``app.api.spool``), for a model in
+    training; returns how many lines were accepted. Blocking: run it in a worker thread."""
+    with engine.connect() as conn:
+        request = _Request(conn, model_id)
+        try:
+            request.begin()
+            for lines, numbers in _batches(body, batch_lines):
+                request.stage(lines, numbers)
+            return request.commit()
+        finally:
+            request.discard()

@@ -120,6 +120,7 @@ def test_empty_body_accepts_nothing(client, server, model):
     for body in (b"", b"\n\n  \n"):
         assert post_edges(client.http, model, body).json() == {"model": model, "accepted": 0}
     assert stored_counts(server.database_url) == before
+    assert client.get_model(model)["revision"] == 0  # nothing changed: no cached graph goes
 
 
 @pytest.mark.parametrize("content_type", [f"{NDJSON}; charset=utf-8", "Application/X-NDJSON"])
