@@ -20,6 +20,7 @@ DEFAULT_SERVER = "http://127.0.0.1:8000"
 def _serve(args: argparse.Namespace) -> None:
     import uvicorn
 
+    from app.api.http_protocol import PROTOCOL
     from app.config import get_settings
     from app.store.db import upgrade
 
@@ -29,7 +30,7 @@ def _serve(args: argparse.Namespace) -> None:
     upgrade(get_settings().database_url)
     uvicorn.run(
         "app.main:create_app", factory=True, host=args.host, port=args.port,
-        log_level=args.log_level, workers=args.workers,
+        log_level=args.log_level, workers=args.workers, http=PROTOCOL,
     )
 
 

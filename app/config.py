@@ -56,6 +56,9 @@ class Settings(BaseSettings):
     """Edge lines of one ingest request, and edges of one Q-table upload (413)."""
     max_qtable_bytes: int = Field(default=256 * MiB, ge=0)
     """Bytes of one ``PUT /models/{id}/qtable`` body, which is held whole (413)."""
+    max_qtable_entries: int = Field(default=10_000_000, ge=1)
+    """Entries (``n_states × n_actions``) of a dense Q-table upload: past it the upload is
+    refused (413) before anything is parsed or decompressed."""
     max_json_bytes: int = Field(default=16 * MiB, ge=0)
     """Bytes of any other request body (JSON, read whole) (413)."""
     max_terms: int = Field(default=64, ge=1)
@@ -80,6 +83,9 @@ class Settings(BaseSettings):
     """The largest ``limit`` of a paginated listing (422)."""
     max_subgraph_edges: int = Field(default=100_000, ge=1)
     """Edges (labels) ``GET /envs/{name}/subgraph`` may return before refusing (422)."""
+    max_subgraph_depth: int = Field(default=1_000, ge=1)
+    """The largest ``depth`` of ``GET /envs/{name}/subgraph`` (422): its walk costs a query
+    per step, whatever the step finds."""
 
 
 @lru_cache

@@ -186,16 +186,23 @@ def recover_rewards(edges: ModelEdges, goals: IntArray) -> tuple[FloatArray, flo
     difference between stored and recovered reward (``None`` if none did): how far the
     Q-table is from satisfying the Bellman equation.
     """
-    n = int(max(edges.src.max(initial=-1), edges.dst.max(initial=-1))) + 1
     have = ~np.isnan(edges.reward)
     missing_q = int(np.isnan(edges.q).sum())
     if missing_q:
         raise MissingQError(edges.meta, missing_q, int((~have).sum()))
+    span = int(max(edges.src.max(initial=-1), edges.dst.max(initial=-1))) + 1
+    if span <= 4 * len(edges) + 4096:  # ids dense enough to index a table by
+        src, dst, n = edges.src, edges.dst, span
+        goal_ids = goals[goals < n]
+    else:  # sparse ids (one edge 0 → 2⁴⁰): number the states present, not the span
+        states, local = np.unique(np.concatenate([edges.src, edges.dst]), return_inverse=True)
+        src, dst, n = local[:len(edges)], local[len(edges):], len(states)
+        goal_ids = np.flatnonzero(np.isin(states, goals))
     best = np.full(n, -np.inf)
-    np.maximum.at(best, edges.src, edges.q)
+    np.maximum.at(best, src, edges.q)
     best[~np.isfinite(best)] = 0.0
-    best[goals[goals < n]] = 0.0
-    recovered = edges.q - edges.gamma * best[edges.dst]
+    best[goal_ids] = 0.0
+    recovered = edges.q - edges.gamma * best[dst]
     residual = float(np.abs(edges.reward[have] - recovered[have]).max()) if have.any() else None
     return np.where(have, edges.reward, recovered), residual
 

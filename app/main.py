@@ -9,6 +9,7 @@ from fastapi import FastAPI
 from fastapi_offline import FastAPIOffline
 from starlette.concurrency import run_in_threadpool
 
+from app import offload
 from app.api import aliases, compose, docs, envs, fronts, health, models, problems
 from app.api.guard import DOCS_ASSETS, Guard
 from app.config import Settings, get_settings
@@ -21,6 +22,7 @@ from app.store.subgraph import GraphCache
 async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     await run_in_threadpool(warm_up)  # the first compose should not pay for compiling
     yield
+    offload.shutdown()
     app.state.engine.dispose()
 
 

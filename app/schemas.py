@@ -9,7 +9,16 @@ from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validat
 
 from app.solvers.registry import SOLVER_NAMES
 
-Name = Annotated[str, Field(min_length=1, max_length=200, pattern=r"^[A-Za-z0-9][\w.\-]*$")]
+NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._\-]*$"
+"""Names of envs, tasks and aliases: ASCII letters, digits, ``.``, ``_`` and ``-``, so that a
+name is its own URL path segment (``Location: /envs/<name>``) with nothing to encode. Names
+stored before this rule (any Unicode word character) stay readable: lookups take any text."""
+Name = Annotated[str, Field(min_length=1, max_length=200, pattern=NAME_PATTERN)]
+Text = Annotated[str, Field(pattern=r"^[^\x00]*$")]
+"""Text that PostgreSQL stores as SQLite does: without a NUL character."""
+STRICT = ConfigDict(extra="forbid", strict=True)
+"""Request bodies: no unknown fields, and no coercion (``false`` is not 0, ``"12"`` not 12,
+``true`` not 1.0); an integer is still a valid float."""
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 MAX_INT32 = 2**31 - 1
 """The largest value of an INTEGER column on every supported database."""
@@ -36,10 +45,11 @@ else:  # a Literal of the registry's names: the same 422 and OpenAPI enum as a w
 """``solver`` in ``POST /compose``: the names in :data:`app.solvers.registry.REGISTRY`."""
 MAX_CANDIDATES = 10_000_000
 """The largest enumeration budget a compose may ask for."""
-ALIAS_PATTERN = r"^[A-Za-z0-9][\w.\-]*$"
+ALIAS_PATTERN = NAME_PATTERN
 AliasName = Annotated[str, Field(min_length=1, max_length=200, pattern=ALIAS_PATTERN)]
 ModelRefText = Annotated[
-    str, Field(min_length=3, max_length=401, pattern=r"^[A-Za-z0-9][\w.\-]*@[A-Za-z0-9][\w.\-]*$")
+    str, Field(min_length=3, max_length=401,
+               pattern=r"^[A-Za-z0-9][A-Za-z0-9._\-]*@[A-Za-z0-9][A-Za-z0-9._\-]*$")
 ]
 """A model named as ``task@alias`` (``path@latest``, ``gold@champion``) within an env."""
 
@@ -66,7 +76,7 @@ EDGE_EXAMPLE: dict[str, Any] = {"src": 0, "action": 1, "dst": 8, "q": 104.3, "re
 
 class EnvCreate(BaseModel):
     model_config = ConfigDict(
-        extra="forbid",
+        **STRICT,
         json_schema_extra={"examples": [
             {k: v for k, v in ENV_EXAMPLE.items() if k not in ("id", "created_at")},
             {"name": "chain-5", "n_states": 5, "n_actions": 2, "goals": [4], "horizon": 10},
@@ -76,11 +86,11 @@ class EnvCreate(BaseModel):
     name: Name
     n_states: Annotated[int, Field(ge=1, le=MAX_INT64)]
     n_actions: Annotated[int, Field(ge=1, le=MAX_INT32)]
-    action_names: list[str] | None = None
+    action_names: list[Text] | None = None
     start: StateId = 0
     goals: list[StateId] = Field(default_factory=list)
     horizon: Annotated[int, Field(ge=1, le=MAX_INT32)] = 100
-    kind: str | None = None
+    kind: Annotated[Text, Field(max_length=50)] | None = None
     params: dict[str, Any] | None = None
 
     @model_validator(mode="after")
@@ -133,7 +143,7 @@ Components = Annotated[
 
 class ModelCreate(BaseModel):
     model_config = ConfigDict(
-        extra="forbid",
+        **STRICT,
         json_schema_extra={"examples": [
             {"task": "path", "algorithm": "q-learning", "gamma": 0.99, "alpha": 0.1,
              "episodes": 1000, "seed": 0},
@@ -334,7 +344,7 @@ class IngestResult(BaseModel):
 
 
 class Term(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = STRICT
 
     model: Annotated[int, Field(ge=1, le=MAX_INT32)] | ModelRefText
     """A model id, or ``task@alias`` within the compose's env (``path@latest``)."""
@@ -348,7 +358,7 @@ class Term(BaseModel):
 
 class ComposeRequest(BaseModel):
     model_config = ConfigDict(
-        extra="forbid",
+        **STRICT,
         json_schema_extra={
             "examples": [
                 {"env": "grid-8", "terms": [{"model": 1, "weight": 1.0},
@@ -363,7 +373,7 @@ class ComposeRequest(BaseModel):
         },
     )
 
-    env: str
+    env: Annotated[Text, Field(max_length=200)]
     terms: list[Term]
     start: StateId | None = None
     """Default: the env's start."""

@@ -40,8 +40,8 @@ def env_create(mdp: TabularMDP) -> EnvCreate:
     """The ``POST /envs`` body of a built-in env."""
     return EnvCreate(
         name=mdp.name, n_states=mdp.n_states, n_actions=mdp.n_actions,
-        action_names=list(mdp.action_names), start=mdp.start, goals=mdp.goals.tolist(),
-        horizon=mdp.horizon, kind=mdp.kind, params=dict(mdp.params),
+        action_names=list(mdp.action_names), start=int(mdp.start), goals=mdp.goals.tolist(),
+        horizon=int(mdp.horizon), kind=mdp.kind, params=dict(mdp.params),
     )
 
 

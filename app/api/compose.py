@@ -3,6 +3,7 @@ from __future__ import annotations
 from fastapi import APIRouter, Response
 
 from app.api.deps import CacheDep, SessionDep, SettingsDep
+from app.api.docs import problems
 from app.compose import BatchAnswer
 from app.compose import compose as run_compose
 from app.schemas import (
@@ -23,7 +24,8 @@ EXAMPLES = {
 
 
 @router.post("/compose", response_model=ComposeResponse | BatchComposeResponse,
-             responses={200: {"content": {"application/json": {"examples": EXAMPLES}}}})
+             responses={200: {"content": {"application/json": {"examples": EXAMPLES}}},
+                        **problems(404, 409, 422, 503)})
 def compose(
     body: ComposeRequest, session: SessionDep, cache: CacheDep, settings: SettingsDep
 ) -> Response:

@@ -31,8 +31,9 @@ EXAMPLES: dict[int, tuple[str, dict[str, Any]]] = {
     401: ("The bearer token is missing or wrong", _example(
         401, "Unauthorized", "a write needs Authorization: Bearer <token>")),
     404: ("No such resource", _example(404, "Not found", "no model with id 7", model=7)),
-    408: ("The body stalled", _example(
-        408, "Request timeout", "no part of the body arrived for 60 s: nothing was stored")),
+    408: ("The body stalled, or did not arrive whole in time", _example(
+        408, "Request timeout", "no part of the body arrived for 60 s (ingest_idle_timeout): "
+        "nothing was stored", limit="ingest_idle_timeout")),
     409: ("The resource's state forbids it", _example(
         409, "Conflict", "model 7 is sealed (ready): it accepts no more edges", model=7)),
     413: ("The body is over a cap", _example(
@@ -90,9 +91,13 @@ def install(app: FastAPI) -> None:
                     op["security"] = [{"bearer": []}, {}]
                     responses.setdefault("401", {"description": EXAMPLES[401][0],
                                                  "content": problem_content(401)})
+                if path != "/health":  # every other route takes a pooled connection
+                    responses.setdefault("503", {"description": EXAMPLES[503][0],
+                                                 "content": problem_content(503)})
                 if "requestBody" in op:
-                    responses.setdefault("413", {"description": EXAMPLES[413][0],
-                                                 "content": problem_content(413)})
+                    for status in (400, 408, 413):  # unreadable, stalled or too large
+                        responses.setdefault(str(status), {"description": EXAMPLES[status][0],
+                                                           "content": problem_content(status)})
         app.openapi_schema = doc
         return doc
 

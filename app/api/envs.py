@@ -2,6 +2,7 @@ from __future__ import annotations
 
 from collections import defaultdict
 from typing import Annotated, Literal
+from urllib.parse import quote
 
 from fastapi import APIRouter, Query, Response, status
 from pydantic import Field
@@ -39,8 +40,9 @@ def require_env(session: SessionDep, name: str) -> Env:
 def create_env(body: EnvCreate, session: WriteSessionDep, response: Response) -> EnvOut:
     """Register an env; 409 if the name is taken."""
     env = repo.create_env(session, **body.model_dump())
+    # before the commit: nothing may fail between it and the answer
+    response.headers["Location"] = f"/envs/{quote(env.name, safe='')}"
     session.commit()
-    response.headers["Location"] = f"/envs/{env.name}"
     return EnvOut.model_validate(env)
 
 
@@ -68,8 +70,13 @@ def subgraph(
 ) -> Subgraph:
     """The union graph of the env's models (all, or those filtered) that ``start`` (default:
     the env's) reaches within ``depth`` steps, every model's ⟨task, action, q⟩ on each edge:
-    the paper's Fig. 2 as JSON. Past ``QSTORE_MAX_SUBGRAPH_EDGES`` labels it refuses (422):
-    lower ``depth`` or filter the models."""
+    the paper's Fig. 2 as JSON. Past ``QSTORE_MAX_SUBGRAPH_EDGES`` labels or
+    ``QSTORE_MAX_SUBGRAPH_DEPTH`` steps it refuses (422): lower ``depth`` or filter the
+    models."""
+    if depth > settings.max_subgraph_depth:
+        raise Invalid(f"depth {depth} exceeds this server's limit of "
+                      f"{settings.max_subgraph_depth} steps", limit="max_subgraph_depth",
+                      field="depth")
     env = require_env(session, name)
     origin = env.start if start is None else start
     if origin >= env.n_states:

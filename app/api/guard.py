@@ -138,7 +138,7 @@ class Guard:
         if scope["type"] != "http":
             await self.app(scope, receive, send)
             return
-        refusal = self._refusal(scope)
+        refusal = self._refusal(scope) or _nul_refusal(scope)
         if refusal is not None:
             await refusal(scope, receive, send)
             return
@@ -177,6 +177,18 @@ class Guard:
             return message
 
         await self.app(scope, counted, send)
+
+
+def _nul_refusal(scope: Scope) -> JSONResponse | None:
+    """A 422 for a path or query holding a NUL character, which no stored name has: SQLite
+    would look it up and find nothing, PostgreSQL refuses such text; both answer this."""
+    where = ("path" if "\x00" in scope["path"]
+             else "query" if b"%00" in scope.get("query_string", b"") else None)
+    if where is None:
+        return None
+    return problem_response(scope, 422, "Unprocessable content",
+                            f"the {where} holds a NUL character (%00): no name or value has one",
+                            field=where)
 
 
 def _content_length(scope: Scope) -> int | None:

@@ -12,6 +12,7 @@ from app.api.docs import problems
 from app.api.envs import require_env
 from app.api.spool import spool
 from app.compose import simulator
+from app.config import Settings
 from app.errors import Conflict, Invalid, NotFound, QstoreError
 from app.schemas import (
     MAX_INT32,
@@ -27,7 +28,7 @@ from app.schemas import (
 from app.store import catalog
 from app.store import repository as repo
 from app.store.ingest import ingest
-from app.store.qtable import MEDIA_TYPES, parse_table, store_table
+from app.store.qtable import MEDIA_TYPES, check_dense_size, parse_table, store_table
 from app.store.tables import Env, Model
 
 router = APIRouter(tags=["models"])
@@ -82,8 +83,8 @@ def create_model(
     """Start a model of a task: the task's next version, status ``training``."""
     env = require_env(session, name)
     model = repo.create_model(session, env, **body.model_dump())
-    session.commit()
     response.headers["Location"] = f"/models/{model.id}"
+    session.commit()
     return model_out(model, env, 0)
 
 
@@ -120,7 +121,7 @@ async def post_edges(
 
 def _upload(
     sessions: sessionmaker[Session], engine: EngineDep, model_id: int, body: bytes,
-    media: str, max_edges: int, seal: bool,
+    media: str, settings: Settings, seal: bool,
 ) -> ModelOut:
     with sessions() as session:
         model, env = _require_model(session, model_id)
@@ -133,9 +134,11 @@ def _upload(
                           "holds one q per (s, a), and a vector-reward model stores none; post "
                           f"its edges with \"reward\": [r1, …, rk] to /models/{model_id}/edges",
                           model=model_id)
-        mdp = simulator(env)
-        table = parse_table(body, media, int(env.n_states), int(env.n_actions),
-                            None if mdp is None else mdp.next_state, max_edges)
+    # checked and parsed with no connection held: a table costs CPU, not a pooled connection
+    check_dense_size(int(env.n_states), int(env.n_actions), settings.max_qtable_entries)
+    mdp = simulator(env)
+    table = parse_table(body, media, int(env.n_states), int(env.n_actions),
+                        None if mdp is None else mdp.next_state, settings.max_edges_per_request)
     store_table(engine, model_id, table, seal)
     with sessions() as session:
         model, env = _require_model(session, model_id)
@@ -185,8 +188,8 @@ async def put_qtable(
             f"send the table as {', '.join(MEDIA_TYPES)}; got {media!r}")
     body = await request.body()
     sessions: sessionmaker[Session] = request.app.state.sessions
-    out = await run_in_threadpool(_upload, sessions, engine, model_id, body, media,
-                                  settings.max_edges_per_request, seal)
+    out = await run_in_threadpool(_upload, sessions, engine, model_id, body, media, settings,
+                                  seal)
     cache.evict_model(model_id)
     return out
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import re
 from typing import Any
 
 from fastapi import FastAPI, Request
@@ -31,6 +32,31 @@ def _location(loc: tuple[Any, ...]) -> str:
     return ".".join(parts) or "body"
 
 
+def _field_error(error: Any) -> dict[str, str]:
+    loc = tuple(error.get("loc", ()))
+    if error.get("type") == "json_invalid":  # its loc is the offset, not a field
+        reason = (error.get("ctx") or {}).get("error", "")
+        return {"field": "body", "message": f"not valid JSON at character {loc[-1]}: {reason}"}
+    return {"field": _location(loc), "message": error.get("msg", "")}
+
+
+def allowed_methods(request: Request) -> str | None:
+    """Every method the API takes at this path, from its OpenAPI document (FastAPI makes a
+    route per method, and Starlette's own ``Allow`` names only the first route's)."""
+    table: list[tuple[re.Pattern[str], set[str]]] | None = getattr(
+        request.app.state, "allow_table", None)
+    if table is None:
+        table = []
+        for path, item in request.app.openapi().get("paths", {}).items():
+            segments = ("[^/]+" if s.startswith("{") else re.escape(s) for s in path.split("/"))
+            methods = {m.upper() for m in item}
+            table.append((re.compile("^" + "/".join(segments) + "/?$"),
+                          methods | ({"HEAD"} if "GET" in methods else set())))
+        request.app.state.allow_table = table
+    found = set().union(*(m for regex, m in table if regex.match(request.url.path)))
+    return ", ".join(sorted(found)) if found else None
+
+
 _RETRYABLE_SQLSTATES = frozenset({"40001", "40P01", "57P01", "08006", "08003", "08000"})
 """PostgreSQL's serialization failure, deadlock, admin shutdown and lost connections."""
 
@@ -51,10 +77,7 @@ def install(app: FastAPI) -> None:
 
     @app.exception_handler(RequestValidationError)
     async def _validation(request: Request, exc: RequestValidationError) -> JSONResponse:
-        errors = [
-            {"field": _location(tuple(e.get("loc", ()))), "message": e.get("msg", "")}
-            for e in exc.errors()
-        ]
+        errors = [_field_error(e) for e in exc.errors()]
         first = errors[0] if errors else {"field": "body", "message": "invalid request"}
         return problem(request, 422, "Unprocessable content",
                        f"{first['field']}: {first['message']}", errors=errors)
@@ -82,7 +105,12 @@ def install(app: FastAPI) -> None:
 
     @app.exception_handler(HTTPException)
     async def _http(request: Request, exc: HTTPException) -> JSONResponse:
-        return problem(request, exc.status_code, str(exc.detail), str(exc.detail))
+        response = problem(request, exc.status_code, str(exc.detail), str(exc.detail))
+        response.headers.update(exc.headers or {})
+        allow = allowed_methods(request) if exc.status_code == 405 else None
+        if allow is not None:
+            response.headers["Allow"] = allow
+        return response
 
     @app.exception_handler(ClientDisconnect)
     async def _gone(request: Request, exc: ClientDisconnect) -> JSONResponse:

@@ -33,6 +33,7 @@ from numpy.typing import NDArray
 from sqlalchemy import Connection, Engine, delete
 from sqlalchemy.orm import Session
 
+from app import offload
 from app.errors import Conflict, Invalid, NotFound, TooLarge
 from app.store import repository as repo
 from app.store.db import IMMEDIATE
@@ -97,9 +98,9 @@ class QTable:
 # -- reading ----------------------------------------------------------------------------------
 
 
-def _check_header(fp: BinaryIO, name: str, shape: tuple[int, int]) -> None:
+def _check_header(fp: BinaryIO, name: str, shape: tuple[int, int]) -> np.dtype[Any]:
     """Refuse an array whose header does not declare ``shape`` and a numeric dtype, before
-    anything reads its data."""
+    anything reads its data; its dtype."""
     try:
         version = npy_format.read_magic(fp)
         if version == (1, 0):
@@ -115,6 +116,21 @@ def _check_header(fp: BinaryIO, name: str, shape: tuple[int, int]) -> None:
     if dtype.kind not in kinds or dtype.hasobject:
         what = "integers" if name == "next_state" else "real numbers"
         raise BadTable(f"{name} must hold {what}; its dtype is {dtype}", field=name)
+    return dtype
+
+
+def _check_member(archive: zipfile.ZipFile, info: zipfile.ZipInfo,
+                  shape: tuple[int, int]) -> None:
+    """A ``.npz`` member's header checked before its data is decompressed, and its declared
+    size against what that header says it holds (no trailing data to inflate)."""
+    name = info.filename.removesuffix(".npy")
+    with archive.open(info) as fp:
+        dtype = _check_header(fp, name, shape)  # type: ignore[arg-type]
+        header = fp.tell()
+    expected = header + shape[0] * shape[1] * dtype.itemsize
+    if info.file_size != expected:
+        raise BadTable(f"{name} declares {info.file_size} bytes, but a {shape} array of "
+                       f"{dtype} takes {expected}", field=name)
 
 
 def read_numpy(body: bytes, shape: tuple[int, int]) -> dict[str, NDArray[Any]]:
@@ -127,14 +143,18 @@ def read_numpy(body: bytes, shape: tuple[int, int]) -> dict[str, NDArray[Any]]:
                        "application/json)")
     try:
         with zipfile.ZipFile(io.BytesIO(body)) as archive:
-            names = archive.namelist()
+            members = archive.infolist()
+            names = [m.filename for m in members]
             unknown = sorted(n for n in names if n.removesuffix(".npy") not in ARRAYS)
             if unknown:
                 raise BadTable(f"unknown array {unknown[0]!r} in the .npz: it may hold "
                                f"{', '.join(ARRAYS)}", field=unknown[0].removesuffix(".npy"))
-            for member in names:
-                with archive.open(member) as fp:
-                    _check_header(fp, member.removesuffix(".npy"), shape)  # type: ignore[arg-type]
+            twice = sorted({n for n in names if names.count(n) > 1})
+            if twice:
+                raise BadTable(f"the .npz holds {twice[0]!r} more than once",
+                               field=twice[0].removesuffix(".npy"))
+            for member in members:
+                _check_member(archive, member, shape)
     except (zipfile.BadZipFile, OSError, EOFError, ValueError) as exc:
         raise BadTable(f"the body is not a readable .npz file ({exc})") from exc
     loaded = _load(body)
@@ -179,19 +199,23 @@ def _json_matrix(value: object, name: str, shape: tuple[int, int]) -> NDArray[An
         return np.array([[np.nan if v is None else v for v in row] for row in value]
                         if name == "reward" else value, dtype=np.float64).reshape(shape)
     except OverflowError as exc:
+        if name == "next_state":
+            s, a = next((s, a) for s, row in enumerate(value) for a, v in enumerate(row)
+                        if not -1 <= v < shape[0])
+            raise BadTable(f"next_state[{s}][{a}] = {value[s][a]} is out of the env's range "
+                           f"-1..{shape[0] - 1} (-1: not available)", field=name,
+                           index=(s, a)) from exc
         raise BadTable(f"{name} holds a number out of range ({exc})", field=name) from exc
 
 
-def read_json(body: bytes, shape: tuple[int, int]) -> dict[str, NDArray[Any]]:
+def _stdlib_json(body: bytes) -> Any:
     try:
-        doc = orjson.loads(body)
-    except orjson.JSONDecodeError:
-        # orjson refuses integers past 64 bits; the stdlib reads them (and they are then
-        # refused as out of range, naming the entry), and names real syntax errors
-        try:
-            doc = json.loads(body)
-        except (ValueError, RecursionError) as exc:
-            raise BadTable(f"the body is not valid JSON ({exc})") from exc
+        return json.loads(body)
+    except (ValueError, RecursionError) as exc:
+        raise BadTable(f"the body is not valid JSON ({exc})") from exc
+
+
+def _json_arrays(doc: Any, shape: tuple[int, int]) -> dict[str, NDArray[Any]]:
     if not isinstance(doc, dict):
         raise BadTable('expected a JSON object {"q": [[…]], "next_state": [[…]], '
                        '"reward": [[…]]?}')
@@ -200,6 +224,20 @@ def read_json(body: bytes, shape: tuple[int, int]) -> dict[str, NDArray[Any]]:
         raise BadTable(f"unknown field {unknown[0]!r}", field=unknown[0])
     return {name: _json_matrix(value, name, shape) for name, value in doc.items()
             if not (name == "reward" and value is None)}
+
+
+def read_json(body: bytes, shape: tuple[int, int]) -> dict[str, NDArray[Any]]:
+    try:
+        doc = orjson.loads(body)
+    except orjson.JSONDecodeError:
+        # orjson refuses some input the stdlib reads (and names real syntax errors better)
+        return _json_arrays(_stdlib_json(body), shape)
+    try:
+        return _json_arrays(doc, shape)
+    except BadTable:
+        # orjson reads an integer past 64 bits as a float: the stdlib's reading, the
+        # contract, names the entry as it was sent
+        return _json_arrays(_stdlib_json(body), shape)
 
 
 # -- checking ---------------------------------------------------------------------------------
@@ -258,12 +296,23 @@ def check_table(
     return QTable(q=q, next_state=next_state, reward=reward)
 
 
+def check_dense_size(n_states: int, n_actions: int, max_entries: int) -> None:
+    """Refuse a table for an env whose dense shape holds more than ``max_entries`` entries
+    (each of its arrays would be that big), before anything is read or decompressed."""
+    if n_states * n_actions > max_entries:
+        raise TooLarge(f"a dense table for this env holds {n_states} × {n_actions} entries, "
+                       f"more than this server's limit of {max_entries} (max_qtable_entries): "
+                       "post the edges as NDJSON instead", limit="max_qtable_entries")
+
+
 def parse_table(
     body: bytes, media: str, n_states: int, n_actions: int,
     env_next_state: NDArray[np.int64] | None, max_edges: int,
 ) -> QTable:
     shape = (n_states, n_actions)
-    arrays = read_json(body, shape) if media in JSON_TYPES else read_numpy(body, shape)
+    # JSON in the parser process: its parsing holds the GIL, for seconds on a large table
+    arrays = offload.run(read_json, body, shape) if media in JSON_TYPES \
+        else read_numpy(body, shape)
     table = check_table(arrays, n_states, n_actions, env_next_state)
     if table.n_edges > max_edges:
         raise TooLarge(f"the table has {table.n_edges} available entries, more than this "
