@@ -89,14 +89,21 @@ def trickle(base_url: str, head: str, pieces: list[bytes], every: float) -> tupl
         for piece in pieces:
             try:
                 sock.sendall(piece)
-                reply = sock.recv(65536)
+                first = sock.recv(65536)
             except TimeoutError:
                 continue
             except (BrokenPipeError, ConnectionResetError):
                 break
-            return reply.decode(), time.monotonic() - t0
-        sock.settimeout(10)
-        return sock.recv(65536).decode(), time.monotonic() - t0
+            return _rest(sock, first), time.monotonic() - t0
+        return _rest(sock, b""), time.monotonic() - t0
+
+
+def _rest(sock: socket.socket, reply: bytes) -> str:
+    """The whole answer: the server closes the connection after it."""
+    sock.settimeout(10)
+    while chunk := sock.recv(65536):
+        reply += chunk
+    return reply.decode()
 
 
 def test_an_ingest_body_that_trickles_past_the_total_deadline_is_a_408(deadline_server):
