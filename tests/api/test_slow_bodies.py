@@ -3,6 +3,7 @@ taken, every body has an idle and a total deadline, and a pool that runs dry is 
 
 from __future__ import annotations
 
+import contextlib
 import socket
 import time
 from collections.abc import Iterator
@@ -101,8 +102,9 @@ def trickle(base_url: str, head: str, pieces: list[bytes], every: float) -> tupl
 def _rest(sock: socket.socket, reply: bytes) -> str:
     """The whole answer: the server closes the connection after it."""
     sock.settimeout(10)
-    while chunk := sock.recv(65536):
-        reply += chunk
+    with contextlib.suppress(ConnectionResetError):  # the unread rest of the body: a reset
+        while chunk := sock.recv(65536):
+            reply += chunk
     return reply.decode()
 
 
