@@ -381,6 +381,11 @@ _REACHABLE = (
     " WHERE e.model_id = {p} ORDER BY e.src, e.action"
 )
 _FETCH_ROWS = 65_536
+_INT_COLUMNS = [0, 1, 2, 4]
+"""src, action, dst, visits of an edge row; q and reward are :data:`_REAL_COLUMNS`."""
+_REAL_COLUMNS = [3, 5]
+_EXACT_FLOAT = 2.0**53
+"""Integers below it convert through a float64 exactly (one C-level pass for the rows)."""
 
 
 def _nan_where_inf(values: np.ndarray[Any, np.dtype[np.float64]]) -> FloatArray:
@@ -412,26 +417,32 @@ def load_edges(
     else:
         sql, params = _REACHABLE.format(p=p, **columns), (start, model_id, model_id)
     cursor = session.connection().connection.cursor()
-    chunks = []
+    ints, reals = [], []
     blobs: list[bytes] = []
     try:
         cursor.execute(sql, params)
         while rows := cursor.fetchmany(_FETCH_ROWS):
             if k:
                 cols = list(zip(*rows, strict=True))
-                chunks.append(np.array(cols[:5], dtype=np.float64).T)
+                ints.append(np.array((*cols[:3], cols[4]), dtype=np.int64))
+                reals.append(np.array(cols[3:4], dtype=np.float64))
                 blobs.extend(cols[5])
-            else:
-                flat = np.fromiter(chain.from_iterable(rows), dtype=np.float64,
-                                   count=6 * len(rows))
-                chunks.append(flat.reshape(-1, 6))
+                continue
+            flat = np.fromiter(chain.from_iterable(rows), dtype=np.float64, count=6 * len(rows))
+            chunk = flat.reshape(-1, 6).T
+            if np.abs(chunk[_INT_COLUMNS]).max() < _EXACT_FLOAT:
+                ints.append(chunk[_INT_COLUMNS].astype(np.int64))
+            else:  # ids past 2⁵³ (they go up to 2⁶³−1): exact, from the driver's own ints
+                src, action, dst, _, visits, _ = zip(*rows, strict=True)
+                ints.append(np.array((src, action, dst, visits), dtype=np.int64))
+            reals.append(chunk[_REAL_COLUMNS])
     finally:
         cursor.close()
-    table = np.concatenate(chunks) if chunks else np.empty((0, 6))
-    as_int = table[:, [0, 1, 2, 4]].astype(np.int64)
-    reward = vectors.unpack(blobs, k).T.copy() if k else _nan_where_inf(table[:, 5])
+    as_int = np.concatenate(ints, axis=1) if ints else np.empty((4, 0), dtype=np.int64)
+    table = np.concatenate(reals, axis=1) if reals else np.empty((1 if k else 2, 0))
+    reward = vectors.unpack(blobs, k).T.copy() if k else _nan_where_inf(table[1])
     return ModelEdges(
-        src=as_int[:, 0], action=as_int[:, 1], dst=as_int[:, 2],
-        q=_nan_where_inf(table[:, 3]), reward=reward, visits=as_int[:, 3], gamma=gamma,
+        src=as_int[0], action=as_int[1], dst=as_int[2],
+        q=_nan_where_inf(table[0]), reward=reward, visits=as_int[3], gamma=gamma,
         meta=meta or TermMeta(model_id=model_id, gamma=gamma), components=tuple(components),
     )

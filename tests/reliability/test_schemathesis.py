@@ -22,6 +22,7 @@ from schemathesis.checks import not_a_server_error
 from schemathesis.specs.openapi.checks import (
     content_type_conformance,
     response_schema_conformance,
+    status_code_conformance,
 )
 
 from app.client import Client
@@ -75,7 +76,8 @@ def conforms(ctx: Any, response: Any, case: Any) -> bool | None:
     return response_schema_conformance(ctx, response, case)
 
 
-CHECKS = [not_a_server_error, conforms]
+CHECKS = [not_a_server_error, conforms, status_code_conformance]
+"""No 5xx; every response as documented, and of a status the operation documents."""
 
 
 def run_operation(operation: Any, base_url: str, mode: GenerationMode, examples: int) -> int:
