@@ -1,5 +1,6 @@
 """Schemathesis against ``/openapi.json`` on both databases: generated requests for every
-operation, no 5xx, and every documented response matches its schema.
+operation, no 5xx, and every documented response matches its schema; and its own runner
+with every phase and check.
 
 Schemathesis's own pytest plugin does not run under pytest 9, so the test drives its Python
 API: each operation's case strategy under Hypothesis, each case sent to the live server and
@@ -10,7 +11,12 @@ The server has a database of its own, so random writes touch no other test's dat
 from __future__ import annotations
 
 import json
+import os
+import re
+import subprocess
+import sys
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -27,18 +33,9 @@ from schemathesis.specs.openapi.checks import (
 
 from app.client import Client
 from app.server_process import running_server
+from tests.reliability import st_hooks  # registers the serializers too
 
 MAX_EXAMPLES = 25
-
-
-@schemathesis.serializer("application/x-ndjson")
-def _ndjson(ctx: Any, value: Any) -> bytes:
-    """The edges body is declared a string; anything else goes as one JSON line."""
-    if isinstance(value, bytes):
-        return value
-    if isinstance(value, str):
-        return value.encode("utf-8", "surrogatepass")
-    return json.dumps(value).encode() + b"\n"
 
 
 @pytest.fixture(scope="module")
@@ -114,3 +111,27 @@ def test_api_conforms_to_its_openapi_schema(api_server):
                 failures.append(f"{operation.label} ({mode.value}): {exc}")
     assert len(operations) >= 8 and sent >= 10 * len(operations), (operations, sent)
     assert not failures, "\n\n".join(failures)
+
+
+ALL_PHASES = "examples,coverage,fuzzing,stateful"
+NOT_CHECKED = "positive_data_acceptance"
+"""A schema-valid request may still be refused: over a cap set at run time (``limit``), the
+implicit alias ``latest``, a reference to nothing. Those 422s are the contract."""
+
+
+def test_every_phase_and_check_of_schemathesis_passes(api_server, tmp_path):
+    """``st run`` with every phase (the coverage phase sends undeclared methods, wants 405 and
+    ``Allow``) and every check but :data:`NOT_CHECKED`: no failure, no error."""
+    hooks = Path(st_hooks.__file__)
+    st = Path(sys.executable).with_name("st")
+    run = subprocess.run(
+        [str(st), "run", f"{api_server}/openapi.json", "--phases", ALL_PHASES,
+         "--checks", "all", "--exclude-checks", NOT_CHECKED, "--max-examples", "10",
+         "--seed", "1", "--generation-deterministic", "--no-color", "--workers", "2"],
+        env={**os.environ, "SCHEMATHESIS_HOOKS": str(hooks)}, cwd=tmp_path,
+        capture_output=True, text=True, timeout=900)
+    assert run.returncode == 0, run.stdout[-6000:] + run.stderr[-2000:]
+    tested = re.search(r"Tested: (\d+)", run.stdout)
+    assert tested is not None and int(tested.group(1)) >= 15, run.stdout[-3000:]
+    for phase in ("Examples", "Coverage", "Fuzzing", "Stateful"):
+        assert phase in run.stdout, phase
