@@ -124,10 +124,7 @@ def _upload(
     media: str, settings: Settings, seal: bool,
 ) -> ModelOut:
     with sessions() as session:
-        model, env = _require_model(session, model_id)
-        if model.status != "training":
-            raise Conflict(f"model {model_id} is sealed ({model.status}): its edges are final",
-                           model=model_id)
+        model, env = repo.require_training(session, model_id)
         if model.components is not None:
             # a table is q[s][a], and a vector model stores no q: its edges are posted
             raise Invalid(f"model {model_id} has components {model.components}: a Q-table "

@@ -210,10 +210,7 @@ def bench_ingest(size: int, repeats: int = 3, batch: int = 20_000) -> dict[str, 
     edges = _grid_edges(size, "path", seed=0)
     bodies = [part.to_ndjson() for part in edges.chunks(batch)]
     http_times, raw_times = [], []
-    upsert = ("INSERT INTO edges (model_id, src, action, dst, q, reward, visits) "
-              "VALUES (?, ?, ?, ?, ?, ?, ?) ON CONFLICT (model_id, src, action) DO UPDATE "
-              "SET q = excluded.q, reward = excluded.reward, visits = excluded.visits "
-              "WHERE edges.dst = excluded.dst")
+    upsert = repo.upsert_statement("?")  # the service's own statement, on raw sqlite3
     with tempfile.TemporaryDirectory() as tmp:
         url, path = _sqlite_file(Path(tmp), "ingest.db")
         upgrade(url)

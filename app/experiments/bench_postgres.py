@@ -34,10 +34,8 @@ EDGE_TYPES = ("int4", "int8", "int4", "int8", "float8", "float8", "int8")
 """``edges (model_id, src, action, dst, q, reward, visits)`` for a binary COPY."""
 COPY_EDGES = ("COPY edges (model_id, src, action, dst, q, reward, visits)"
               " FROM STDIN (FORMAT BINARY)")
-UPSERT = ("INSERT INTO edges (model_id, src, action, dst, q, reward, visits)"
-          " VALUES (%s, %s, %s, %s, %s, %s, %s) ON CONFLICT (model_id, src, action) DO UPDATE"
-          " SET q = excluded.q, reward = excluded.reward, visits = excluded.visits"
-          " WHERE edges.dst = excluded.dst")
+UPSERT = repo.upsert_statement("%s")
+"""The service's own upsert, on psycopg's cursor."""
 
 
 def admin_url() -> str:

@@ -22,13 +22,12 @@ from typing import IO, Any
 
 import numpy as np
 import orjson
-from sqlalchemy import Connection, Engine
-from sqlalchemy.orm import Session
+from sqlalchemy import Engine
 
-from app.errors import Conflict, Invalid, NotFound
-from app.store import repository as repo
+from app.errors import Invalid
 from app.store import vectors
-from app.store.db import IMMEDIATE
+from app.store.repository import SelfContradiction
+from app.store.staged_write import Contradiction, StagedWrite
 
 FIELDS = frozenset({"src", "action", "dst", "q", "reward", "visits"})
 MAX_INT64 = 2**63 - 1
@@ -314,88 +313,31 @@ def _batches(
         yield lines, numbers
 
 
-class _Request:
-    """One ingest request on one connection: check the model, stage every batch in the
-    connection's temporary table (no lock on the store while the body streams in), then
-    check and merge it all in one short write transaction."""
-
-    def __init__(self, conn: Connection, model_id: int) -> None:
-        self.conn = conn
-        self.model_id = model_id
-        self.accepted = 0
-        self.bounds = Bounds(0, 0)
-
-    def _require_training(self, lock: bool = False) -> None:
-        with Session(bind=self.conn) as session:
-            found = repo.get_model(session, self.model_id, lock=lock)
-        if found is None:
-            raise NotFound(f"no model with id {self.model_id}", model=self.model_id)
-        model, env = found
-        if model.status != "training":
-            raise Conflict(
-                f"model {self.model_id} is sealed ({model.status}): it accepts no more edges",
-                model=self.model_id,
-            )
-        self.bounds = Bounds(int(env.n_states), int(env.n_actions),
-                             tuple(model.components or ()))
-
-    def begin(self) -> None:
-        with self.conn.begin():
-            self._require_training()
-            repo.open_staging(self.conn)
-
-    def stage(self, lines: list[bytes], numbers: list[int]) -> None:
-        rows = parse_lines(lines, numbers, self.bounds)
-        with self.conn.begin():
-            repo.stage_edges(self.conn, rows, vector=bool(self.bounds.components))
-        self.accepted += len(rows)
-
-    def commit(self) -> int:
-        if self.accepted == 0:
-            return 0  # nothing sent, nothing changed: the revision (and every cache) stands
-        with self.conn.begin():
-            staged = repo.staged_summary(self.conn)
-            clash = repo.staged_self_contradiction(self.conn) if staged.self_contradiction else None
-        if clash is not None:
-            line, src, action, dst, earlier, earlier_dst = clash
-            raise BadLine(line, f"dst {dst} contradicts line {earlier} (src {src}, action "
-                                f"{action}) -> {earlier_dst}: the env is deterministic", "dst")
-        self.conn.execution_options(**{IMMEDIATE: True})
-        with self.conn.begin():
-            # It may have been sealed while the body streamed in. The model's row stays locked
-            # until the merge commits, so a seal cannot slip in between this check and it.
-            self._require_training(lock=True)
-            written = repo.merge_staged(self.conn, self.model_id, staged.repeated)
-            if written != staged.keys:
-                # a staged dst contradicts a stored edge: raising rolls the merge back
-                stored = repo.staged_contradiction(self.conn, self.model_id)
-                if stored is None:  # pragma: no cover - the model's row lock rules it out
-                    raise RuntimeError(f"merged {written} of {staged.keys} staged edges")
-                line, src, action, dst, have = stored
-                raise BadLine(line, f"dst {dst} contradicts the stored edge (src {src}, action "
-                                    f"{action}) -> {have}: the env is deterministic", "dst")
-            with Session(bind=self.conn) as session:
-                repo.bump_revision(session, self.model_id)
-        return self.accepted
-
-    def discard(self) -> None:
-        """Empty the staging table, so the pooled connection carries nothing to its next use."""
-        if self.conn.in_transaction():
-            self.conn.rollback()
-        self.conn.execution_options(**{IMMEDIATE: False})
-        with self.conn.begin():
-            repo.open_staging(self.conn)
+def _as_bad_line(exc: Contradiction) -> BadLine:
+    found = exc.found
+    if isinstance(found, SelfContradiction):
+        return BadLine(found.line, f"dst {found.dst} contradicts line {found.earlier_line} "
+                                   f"(src {found.src}, action {found.action}) -> "
+                                   f"{found.earlier_dst}: the env is deterministic", "dst")
+    return BadLine(found.line, f"dst {found.dst} contradicts the stored edge (src {found.src}, "
+                               f"action {found.action}) -> {found.stored_dst}: the env is "
+                               "deterministic", "dst")
 
 
 def ingest(engine: Engine, model_id: int, body: IO[bytes], batch_lines: int) -> int:
     """Store one request's edges, its whole body at hand (``app.api.spool``), for a model in
     training; returns how many lines were accepted. Blocking: run it in a worker thread."""
     with engine.connect() as conn:
-        request = _Request(conn, model_id)
+        write = StagedWrite(conn, model_id)
         try:
-            request.begin()
+            model, env = write.open()
+            bounds = Bounds(int(env.n_states), int(env.n_actions), tuple(model.components or ()))
             for lines, numbers in _batches(body, batch_lines):
-                request.stage(lines, numbers)
-            return request.commit()
+                write.stage(parse_lines(lines, numbers, bounds), vector=bool(bounds.components))
+            if write.staged:  # nothing sent, nothing changed: the revision (and caches) stand
+                write.merge()
+            return write.staged
+        except Contradiction as exc:
+            raise _as_bad_line(exc) from None
         finally:
-            request.discard()
+            write.close()

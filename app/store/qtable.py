@@ -30,14 +30,11 @@ import numpy as np
 import orjson
 from numpy.lib import format as npy_format
 from numpy.typing import NDArray
-from sqlalchemy import Connection, Engine, delete
-from sqlalchemy.orm import Session
+from sqlalchemy import Engine
 
 from app import offload
-from app.errors import Conflict, Invalid, NotFound, TooLarge
-from app.store import repository as repo
-from app.store.db import IMMEDIATE
-from app.store.tables import Edge
+from app.errors import Invalid, TooLarge
+from app.store.staged_write import StagedWrite
 
 ARRAYS = ("q", "next_state", "reward")
 NPY_MAGIC = b"\x93NUMPY"
@@ -324,52 +321,19 @@ def parse_table(
 # -- storing ----------------------------------------------------------------------------------
 
 
-def _require_training(conn: Connection, model_id: int, lock: bool = False) -> None:
-    with Session(bind=conn) as session:
-        found = repo.get_model(session, model_id, lock=lock)
-    if found is None:
-        raise NotFound(f"no model with id {model_id}", model=model_id)
-    if found[0].status != "training":
-        raise Conflict(f"model {model_id} is sealed ({found[0].status}): its edges are final",
-                       model=model_id)
-
-
-def _replace(conn: Connection, model_id: int, table: QTable, seal: bool) -> int:
-    with conn.begin():
-        _require_training(conn, model_id)
-        repo.open_staging(conn)
-    rows = table.rows()
-    if rows:
-        with conn.begin():
-            repo.stage_edges(conn, rows)
-    conn.execution_options(**{IMMEDIATE: True})
-    with conn.begin():
-        # sealed or deleted while the table was staged? The row lock holds off both until
-        # the swap commits.
-        _require_training(conn, model_id, lock=True)
-        conn.execute(delete(Edge).where(Edge.model_id == model_id))
-        written = repo.merge_staged(conn, model_id, repeated=False) if rows else 0
-        if written != len(rows):  # pragma: no cover - the model's edges were just deleted
-            raise RuntimeError(f"stored {written} of {len(rows)} Q-table entries")
-        with Session(bind=conn) as session:
-            if seal:
-                found = repo.get_model(session, model_id)
-                assert found is not None
-                repo.seal_model(session, found[0])
-            else:
-                repo.bump_revision(session, model_id)
-    return len(rows)
-
-
 def store_table(engine: Engine, model_id: int, table: QTable, seal: bool = False) -> int:
     """Replace a model's edges by the table's (sealing it too with ``seal``); returns how
     many edges it now has."""
+    rows = table.rows()
     with engine.connect() as conn:
+        write = StagedWrite(conn, model_id)
         try:
-            return _replace(conn, model_id, table, seal)
+            write.open()
+            write.stage(rows)
+            # a table's keys are unique and its next_state was checked: no contradiction
+            written = write.merge(replace=True, seal=seal)
         finally:
-            if conn.in_transaction():
-                conn.rollback()
-            conn.execution_options(**{IMMEDIATE: False})
-            with conn.begin():
-                repo.open_staging(conn)
+            write.close()
+    if written != len(rows):  # pragma: no cover - the model's edges were just deleted
+        raise RuntimeError(f"stored {written} of {len(rows)} Q-table entries")
+    return written

@@ -14,7 +14,7 @@ from sqlalchemy import Connection, func, select, update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
-from app.errors import Conflict
+from app.errors import Conflict, NotFound
 from app.graph import FloatArray, ModelEdges, TermMeta
 from app.store import vectors
 from app.store.tables import Edge, Env, Model
@@ -77,6 +77,18 @@ def get_model(
         stmt = stmt.with_for_update(of=Model.__table__, key_share=True)
     row = session.execute(stmt).one_or_none()
     return None if row is None else (row[0], row[1])
+
+
+def require_training(session: Session, model_id: int, lock: bool = False) -> tuple[Model, Env]:
+    """The model and its env if it takes edges: 404 if there is no such model, 409 if it is
+    sealed. The one place this rule is checked (ingest, Q-table upload, their merges)."""
+    found = get_model(session, model_id, lock=lock)
+    if found is None:
+        raise NotFound(f"no model with id {model_id}", model=model_id)
+    if found[0].status != "training":
+        raise Conflict(f"model {model_id} is sealed ({found[0].status}): it accepts no more "
+                       "edges", model=model_id)
+    return found
 
 
 @dataclass(frozen=True)
@@ -160,15 +172,23 @@ def seal_model(session: Session, model: Model) -> None:
 # -- edges ------------------------------------------------------------------------------------
 
 
-_UPSERT = (
-    "INSERT INTO edges (model_id, src, action, dst, q, reward, visits)"
-    " VALUES ({p}, {p}, {p}, {p}, {p}, {p}, {p})"
+ON_CONFLICT = (
     " ON CONFLICT (model_id, src, action) DO UPDATE"
-    " SET q = excluded.q, reward = excluded.reward, visits = excluded.visits"
+    " SET q = excluded.q, reward = excluded.reward, rewards = excluded.rewards,"
+    " visits = excluded.visits"
     # A stored edge's dst never changes (the MDP is deterministic): a contradicting row
     # becomes a no-op, which the caller sees as a short rowcount.
     " WHERE edges.dst = excluded.dst"
 )
+"""How a written edge meets a stored one: every write of edges (the staged merge, the row
+upsert, the benchmarks' baselines) ends with it."""
+
+
+def upsert_statement(p: str) -> str:
+    """``INSERT … ON CONFLICT`` of rows ``(model_id, src, action, dst, q, reward, visits)``
+    with the driver's placeholder ``p`` (``?`` or ``%s``)."""
+    return ("INSERT INTO edges (model_id, src, action, dst, q, reward, visits)"
+            f" VALUES ({', '.join([p] * 7)})" + ON_CONFLICT)
 
 
 def _placeholder(session: Session) -> str:
@@ -186,7 +206,7 @@ def upsert_edges(session: Session, rows: Sequence[tuple[Any, ...]]) -> int:
         return 0
     cursor = session.connection().connection.cursor()
     try:
-        cursor.executemany(_UPSERT.format(p=_placeholder(session)), rows)
+        cursor.executemany(upsert_statement(_placeholder(session)), rows)
         return int(cursor.rowcount)
     finally:
         cursor.close()
@@ -297,9 +317,32 @@ def staged_summary(conn: Connection) -> Staged:
     return Staged(keys=int(row[0]), repeated=int(row[1]) > 1, self_contradiction=int(row[2]) > 0)
 
 
-def staged_self_contradiction(conn: Connection) -> tuple[int, int, int, int, int, int] | None:
-    """The first staged ``(src, action)`` given two different ``dst``: ``(line, src, action,
-    dst, earlier line, earlier dst)`` of its first contradicting line, or ``None``."""
+@dataclass(frozen=True)
+class SelfContradiction:
+    """Two staged lines give one ``(src, action)`` two ``dst``."""
+
+    line: int
+    src: int
+    action: int
+    dst: int
+    earlier_line: int
+    earlier_dst: int
+
+
+@dataclass(frozen=True)
+class StoredContradiction:
+    """A staged line's ``dst`` differs from the model's stored edge's."""
+
+    line: int
+    src: int
+    action: int
+    dst: int
+    stored_dst: int
+
+
+def staged_self_contradiction(conn: Connection) -> SelfContradiction | None:
+    """The first staged ``(src, action)`` given two different ``dst`` (at its first
+    contradicting line), or ``None``."""
     key = conn.exec_driver_sql(
         f"SELECT src, action FROM {_STAGING} GROUP BY src, action"
         " HAVING MIN(dst) <> MAX(dst) ORDER BY MIN(line) LIMIT 1"
@@ -313,12 +356,13 @@ def staged_self_contradiction(conn: Connection) -> tuple[int, int, int, int, int
     ).all()
     first_line, first_dst = lines[0]
     line, dst = next((ln, d) for ln, d in lines if d != first_dst)
-    return int(line), int(key[0]), int(key[1]), int(dst), int(first_line), int(first_dst)
+    return SelfContradiction(int(line), int(key[0]), int(key[1]), int(dst), int(first_line),
+                             int(first_dst))
 
 
-def staged_contradiction(conn: Connection, model_id: int) -> tuple[int, int, int, int, int] | None:
-    """The first staged line whose ``dst`` contradicts the model's stored edge:
-    ``(line, src, action, dst, stored dst)``, or ``None``."""
+def staged_contradiction(conn: Connection, model_id: int) -> StoredContradiction | None:
+    """The first staged line whose ``dst`` contradicts the model's stored edge, or
+    ``None``."""
     p = _p(conn)
     row = conn.exec_driver_sql(
         f"SELECT s.line, s.src, s.action, s.dst, e.dst FROM {_STAGING} s"
@@ -326,8 +370,7 @@ def staged_contradiction(conn: Connection, model_id: int) -> tuple[int, int, int
         " WHERE e.dst <> s.dst ORDER BY s.line LIMIT 1",
         (model_id,),
     ).first()
-    return None if row is None else (int(row[0]), int(row[1]), int(row[2]), int(row[3]),
-                                     int(row[4]))
+    return None if row is None else StoredContradiction(*(int(v) for v in row))
 
 
 def merge_staged(conn: Connection, model_id: int, repeated: bool | None = None) -> int:
@@ -356,11 +399,7 @@ def merge_staged(conn: Connection, model_id: int, repeated: bool | None = None) 
     result = conn.exec_driver_sql(
         "INSERT INTO edges (model_id, src, action, dst, q, reward, rewards, visits)"
         f" SELECT {p}, src, action, dst, q, reward, rewards, visits FROM {_STAGING}"
-        f" WHERE TRUE{last_only} ORDER BY src, action"
-        " ON CONFLICT (model_id, src, action) DO UPDATE"
-        " SET q = excluded.q, reward = excluded.reward, rewards = excluded.rewards,"
-        " visits = excluded.visits"
-        " WHERE edges.dst = excluded.dst",
+        f" WHERE TRUE{last_only} ORDER BY src, action" + ON_CONFLICT,
         (model_id,),
     )
     return int(result.rowcount)

@@ -154,10 +154,10 @@ def test_staging_finds_contradictions_with_their_lines(session, model):
     repo.stage_edges(conn, [(1, 0, 0, 1, 1.0, None, 1), (4, 3, 1, 4, 1.0, None, 1),
                             (7, 3, 1, 5, 1.0, None, 1), (9, 0, 0, 2, 1.0, None, 1)])
     # within the request: (0, 0) -> 1 on line 1, -> 2 on line 9; (3, 1) -> 4 then 5
-    assert repo.staged_self_contradiction(conn) == (9, 0, 0, 2, 1, 1)
+    assert repo.staged_self_contradiction(conn) == repo.SelfContradiction(9, 0, 0, 2, 1, 1)
     repo.open_staging(conn)
     repo.stage_edges(conn, [(2, 3, 1, 4, 1.0, None, 1), (6, 3, 1, 9, 1.0, None, 1)])
-    assert repo.staged_contradiction(conn, model.id) == (6, 3, 1, 9, 4)
+    assert repo.staged_contradiction(conn, model.id) == repo.StoredContradiction(6, 3, 1, 9, 4)
 
 
 def test_contradiction_within_one_batch(session, model):

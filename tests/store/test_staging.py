@@ -103,7 +103,8 @@ def test_merge_counts_a_contradiction_with_a_stored_edge_as_not_written(engine, 
             staged = repo.staged_summary(conn)
             assert (staged.keys, staged.repeated) == (3, False)
             assert repo.merge_staged(conn, model_id) == 2  # short by the contradicting line
-            assert repo.staged_contradiction(conn, model_id) == (2, 1, 0, 3, 2)
+            assert repo.staged_contradiction(conn, model_id) == repo.StoredContradiction(
+                2, 1, 0, 3, 2)
             conn.rollback()
         assert stored(conn, model_id) == [(1, 0, 2, 1.0, 1.0, 1)]
 
@@ -113,7 +114,7 @@ def test_summary_sees_a_self_contradiction(engine):
         stage(conn, [(1, 0, 0, 1, 1.0, None, 1), (2, 0, 0, 2, 1.0, None, 1)])
         with conn.begin():
             assert repo.staged_summary(conn) == repo.Staged(1, True, True)
-            assert repo.staged_self_contradiction(conn) == (2, 0, 0, 2, 1, 1)
+            assert repo.staged_self_contradiction(conn) == repo.SelfContradiction(2, 0, 0, 2, 1, 1)
         stage(conn, [])
         with conn.begin():
             assert repo.staged_summary(conn) == repo.Staged(0, False, False)

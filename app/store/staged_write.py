@@ -1,0 +1,101 @@
+"""One staged write of a model's edges: stage → lock the model → merge → bump its revision.
+
+Both ways edges arrive — an NDJSON ingest (:mod:`app.store.ingest`) and a Q-table upload
+(:mod:`app.store.qtable`) — write through this one path. Rows are staged in the connection's
+temporary table first (no lock on the store while they are written); the merge is one short
+write transaction that locks the model's row, checks it is still training, merges (after
+deleting the model's edges, for a replacement), and bumps the revision or seals the model.
+Anything raised rolls all of it back: the write is all or nothing.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+from sqlalchemy import Connection, delete
+from sqlalchemy.orm import Session
+
+from app.store import repository as repo
+from app.store.db import IMMEDIATE
+from app.store.repository import SelfContradiction, Staged, StoredContradiction
+from app.store.tables import Edge, Env, Model
+
+
+class Contradiction(Exception):
+    """A staged ``dst`` differs from another staged line's or from the stored edge's."""
+
+    def __init__(self, found: SelfContradiction | StoredContradiction) -> None:
+        super().__init__(found)
+        self.found = found
+
+
+class StagedWrite:
+    """A write of one model's edges on one connection; :meth:`close` it always."""
+
+    def __init__(self, conn: Connection, model_id: int) -> None:
+        self.conn = conn
+        self.model_id = model_id
+        self.staged = 0
+
+    def _require_training(self, lock: bool = False) -> tuple[Model, Env]:
+        with Session(bind=self.conn) as session:
+            return repo.require_training(session, self.model_id, lock=lock)
+
+    def open(self) -> tuple[Model, Env]:
+        """The model (404 if there is none, 409 if sealed) and its env; the staging table
+        emptied for this write."""
+        with self.conn.begin():
+            found = self._require_training()
+            repo.open_staging(self.conn)
+        return found
+
+    def stage(self, rows: Sequence[tuple[Any, ...]], vector: bool = False) -> None:
+        if rows:
+            with self.conn.begin():
+                repo.stage_edges(self.conn, rows, vector=vector)
+            self.staged += len(rows)
+
+    def check(self) -> Staged:
+        """What is staged; :class:`Contradiction` if two lines give one key two ``dst``."""
+        with self.conn.begin():
+            staged = repo.staged_summary(self.conn)
+            clash = repo.staged_self_contradiction(self.conn) if staged.self_contradiction \
+                else None
+        if clash is not None:
+            raise Contradiction(clash)
+        return staged
+
+    def merge(self, staged: Staged | None = None, replace: bool = False,
+              seal: bool = False) -> int:
+        """Merge what is staged into the model's edges (instead of them, with ``replace``)
+        and bump its revision, or seal it; returns the keys written. :class:`Contradiction`
+        (nothing written) if a staged ``dst`` contradicts a stored edge."""
+        staged = staged or self.check()
+        self.conn.execution_options(**{IMMEDIATE: True})
+        with self.conn.begin(), Session(bind=self.conn) as session:
+            # It may have been sealed or deleted while the rows were staged. The model's row
+            # stays locked until the merge commits: a seal cannot slip in between.
+            model, _ = repo.require_training(session, self.model_id, lock=True)
+            if replace:
+                self.conn.execute(delete(Edge).where(Edge.model_id == self.model_id))
+            written = repo.merge_staged(self.conn, self.model_id, staged.repeated) \
+                if staged.keys else 0
+            if written != staged.keys:
+                stored = repo.staged_contradiction(self.conn, self.model_id)
+                if stored is None:  # pragma: no cover - the model's row lock rules it out
+                    raise RuntimeError(f"merged {written} of {staged.keys} staged edges")
+                raise Contradiction(stored)
+            if seal:
+                repo.seal_model(session, model)
+            else:
+                repo.bump_revision(session, self.model_id)
+        return written
+
+    def close(self) -> None:
+        """Empty the staging table, so the pooled connection carries nothing to its next use."""
+        if self.conn.in_transaction():
+            self.conn.rollback()
+        self.conn.execution_options(**{IMMEDIATE: False})
+        with self.conn.begin():
+            repo.open_staging(self.conn)
