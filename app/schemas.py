@@ -572,7 +572,7 @@ FrontKind = Literal["convex", "pareto"]
 
 class FrontRequest(BaseModel):
     model_config = ConfigDict(
-        extra="forbid",
+        **STRICT,
         json_schema_extra={"examples": [
             {"env": "dst", "terms": [{"model": "treasure@latest"}, {"model": "time@latest"}],
              "kind": "pareto"},

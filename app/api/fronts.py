@@ -3,13 +3,14 @@ from __future__ import annotations
 from fastapi import APIRouter, Response
 
 from app.api.deps import CacheDep, SessionDep, SettingsDep
+from app.api.docs import problems
 from app.front import front as run_front
 from app.schemas import FrontRequest, FrontResponse
 
 router = APIRouter(tags=["compose"])
 
 
-@router.post("/front", response_model=FrontResponse)
+@router.post("/front", response_model=FrontResponse, responses=problems(404, 409, 422, 503))
 def front(
     body: FrontRequest, session: SessionDep, cache: CacheDep, settings: SettingsDep
 ) -> Response:
