@@ -53,11 +53,16 @@ def _built_in(kind: str, params_json: str, n_states: int, n_actions: int) -> Tab
     """The full model of a built-in env from its registered kind and params, or ``None`` if
     they do not build one of this shape (an env registered by hand under a built-in kind)."""
     params: dict[str, Any] = json.loads(params_json)
+    size = params.get("size")
+    if kind != "grid" or (type(size) is int and size * size > n_states):
+        # a grid has at least size² states: this one cannot be the env, and building it
+        # first would cost what its params say, not what the env holds
+        return None
     try:
-        mdp = make_grid(**params) if kind == "grid" else None
+        mdp = make_grid(**params)
     except (TypeError, ValueError):
         return None
-    if mdp is None or mdp.n_states != n_states or mdp.n_actions != n_actions:
+    if mdp.n_states != n_states or mdp.n_actions != n_actions:
         return None
     return mdp
 

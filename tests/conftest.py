@@ -34,6 +34,12 @@ def pytest_sessionstart(session: pytest.Session) -> None:
     if in_ci() and postgres_problem() is not None:
         pytest.exit(f"CI needs PostgreSQL for the postgresql half of the suite: "
                     f"{postgres_problem()}", returncode=3)
+    # Compiled once here into numba's file cache, which every server of the session then
+    # loads: in a fresh clone each server would otherwise compile them itself on start, and
+    # the first one, on a busy machine, take longer than a server is given to come up.
+    from app.solvers import warm_up
+
+    warm_up()
 
 
 def pytest_terminal_summary(terminalreporter: pytest.TerminalReporter) -> None:

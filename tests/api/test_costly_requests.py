@@ -177,3 +177,25 @@ def test_a_deep_subgraph_walk_is_refused_by_its_cap(http):
                           limit="max_subgraph_depth", field="depth")
     assert "1000" in body["detail"]
     assert http.get("/envs/chain/subgraph", params={"depth": 1000}).status_code == 200
+
+
+def test_grid_params_bigger_than_the_env_are_not_built(server, http):
+    """A 4-state env registered as ``kind: grid, size: 3000``: a scratch compose needs the
+    env's simulator, and a grid of 9·10⁶ states cannot be this env: it is never built."""
+    register(http, "posing", n_states=4, n_actions=2, goals=[3], kind="grid",
+             params={"size": 3000})
+    model = new_model(http, "posing")["id"]
+    lines = [{"src": 0, "action": 0, "dst": 1, "q": 1.0, "reward": 1.0},
+             {"src": 1, "action": 0, "dst": 3, "q": 1.0, "reward": 1.0}]
+    assert post_edges(http, model, ndjson(lines)).status_code == 200
+    assert http.post(f"/models/{model}/seal").status_code == 200
+    with peak(server) as memory:
+        t0 = time.monotonic()
+        response = http.post("/compose", json={"env": "posing", "terms": [{"model": model}],
+                                               "solver": "scratch"})
+        took = time.monotonic() - t0
+    assert response.status_code == 200, response.text
+    # trained in the stored graph: the params' grid is not the env
+    assert response.json()["stats"]["solver_stats"]["simulator"] == "stored-graph"
+    assert memory.growth < MAX_GROWTH, memory.growth / MB
+    assert took < 30, took
