@@ -8,7 +8,7 @@ EXTRAS ?= dev,postgres
 comma := ,
 STAMP := $(VENV)/.installed-$(shell cksum pyproject.toml | cut -d' ' -f1)-$(subst $(comma),-,$(EXTRAS))
 
-.PHONY: demo test lint bench bench-quick serve clean
+.PHONY: demo test test-all lint bench bench-quick serve clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -26,6 +26,10 @@ lint: $(STAMP)
 
 test: lint
 	$(BIN)/pytest -q
+
+# the reliability suite too (kill -9, concurrent workers, scale-out, Schemathesis): what CI runs
+test-all: lint
+	QSTORE_TEST_SLOW=1 $(BIN)/pytest -q
 
 bench: $(STAMP)
 	$(BIN)/qstore bench all --out bench/results

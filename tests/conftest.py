@@ -13,6 +13,7 @@ under CI (``CI=true``) the run fails at once instead.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable, Iterator
 
 import pytest
@@ -42,7 +43,29 @@ def pytest_sessionstart(session: pytest.Session) -> None:
     warm_up()
 
 
+SLOW_ENV = "QSTORE_TEST_SLOW"
+SLOW_REASON = (f"slow: the reliability suite (kill -9, workers, scale-out, Schemathesis) runs "
+               f"with {SLOW_ENV}=1 (`make test-all`; CI always does)")
+
+
+def slow_enabled() -> bool:
+    return os.environ.get(SLOW_ENV, "").lower() in ("1", "true", "yes")
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    if slow_enabled():
+        return
+    skip = pytest.mark.skip(reason=SLOW_REASON)
+    for item in items:
+        if "slow" in item.keywords:
+            item.add_marker(skip)
+
+
 def pytest_terminal_summary(terminalreporter: pytest.TerminalReporter) -> None:
+    slow = [r for r in terminalreporter.stats.get("skipped", []) if SLOW_REASON in str(r.longrepr)]
+    if slow:
+        terminalreporter.write_line(
+            f"NOTE: {len(slow)} slow tests skipped; {SLOW_REASON}.", yellow=True, bold=True)
     skipped = [r for r in terminalreporter.stats.get("skipped", [])
                if "skipped the postgresql half" in str(r.longrepr)]
     if skipped:

@@ -7,12 +7,16 @@ import threading
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
+import pytest
+
 from app.client import ApiError, Client
 from app.rl.agents import TabularConfig
 from app.rl.grid import make_grid
 from app.server_process import running_server
 from app.worker import StreamConfig, train_and_stream
 from tests.reliability.streams import StatusLog
+
+pytestmark = pytest.mark.slow
 
 TIME_BOUND = 180.0
 STREAMERS = 4

@@ -20,6 +20,8 @@ from app.worker import StreamConfig, train_and_stream
 from tests.helpers import stored_counts, stored_edges
 from tests.reliability.streams import StatusLog, final_edges
 
+pytestmark = pytest.mark.slow
+
 WORKERS = 8
 TIME_BOUND = 180.0
 """Seconds for the whole stream: a deadlock shows as a worker that never finishes."""

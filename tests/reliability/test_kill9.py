@@ -21,6 +21,8 @@ from app.worker import env_create
 from tests.helpers import NDJSON, ServerProcess, fold_bodies, stored_edges
 from tests.reliability.streams import recorded_stream
 
+pytestmark = pytest.mark.slow
+
 MDP = make_grid(8)
 CONFIG = TabularConfig(episodes=400, seed=3)
 SMALL_BATCH = {"QSTORE_INGEST_BATCH_LINES": "5"}

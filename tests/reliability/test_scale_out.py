@@ -8,6 +8,7 @@ from __future__ import annotations
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
+import pytest
 from alembic.script import ScriptDirectory
 
 from app.client import Client
@@ -17,6 +18,8 @@ from app.store.db import alembic_config
 from app.worker import StreamConfig, env_create, train_and_stream
 from tests.helpers import ServerProcess, query
 from tests.reliability.streams import final_edges, recorded_stream
+
+pytestmark = pytest.mark.slow
 
 MDP = make_grid(8)
 

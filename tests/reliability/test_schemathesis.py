@@ -35,6 +35,8 @@ from app.client import Client
 from app.server_process import running_server
 from tests.reliability import st_hooks  # registers the serializers too
 
+pytestmark = pytest.mark.slow
+
 MAX_EXAMPLES = 25
 
 
