@@ -129,7 +129,8 @@ def test_every_phase_and_check_of_schemathesis_passes(api_server, tmp_path):
     run = subprocess.run(
         [str(st), "run", f"{api_server}/openapi.json", "--phases", ALL_PHASES,
          "--checks", "all", "--exclude-checks", NOT_CHECKED, "--max-examples", "10",
-         "--seed", "1", "--generation-deterministic", "--no-color", "--workers", "2"],
+         "--generation-deterministic", "--no-color", "--workers", "2",
+         "--request-timeout", "60"],  # the first JSON Q-table starts the parser process
         env={**os.environ, "SCHEMATHESIS_HOOKS": str(hooks)}, cwd=tmp_path,
         capture_output=True, text=True, timeout=900)
     assert run.returncode == 0, run.stdout[-6000:] + run.stderr[-2000:]
