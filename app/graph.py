@@ -14,6 +14,8 @@ from functools import cached_property
 import numpy as np
 from numpy.typing import NDArray
 
+from app import graph_kernels as gk
+
 IntArray = NDArray[np.int64]
 FloatArray = NDArray[np.float64]
 
@@ -207,10 +209,58 @@ def recover_rewards(edges: ModelEdges, goals: IntArray) -> tuple[FloatArray, flo
     return np.where(have, edges.reward, recovered), residual
 
 
+DENSE_SPAN = 4
+"""Env ids spanning at most this many times the edges (plus a page) are numbered by a table
+over the span; sparser ids by a sort."""
+
+
+def _flat_keys(terms: Sequence[ModelEdges]) -> tuple[IntArray, IntArray, IntArray, IntArray,
+                                                      list[IntArray | None]]:
+    """Every term's ``(src, action, dst)`` sorted by ``(src, action)``, one after the other in
+    flat arrays, their offsets, and per term the order that sorts it (``None`` when it is
+    sorted already, as a snapshot or the edge table hands it over)."""
+    offsets = np.zeros(len(terms) + 1, dtype=np.int64)
+    np.cumsum([len(t) for t in terms], out=offsets[1:])
+    flat = [np.concatenate([np.asarray(getattr(t, c)) for t in terms]).astype(np.int64, copy=False)
+            for c in ("src", "action", "dst")]
+    src, action, dst = flat
+    orders: list[IntArray | None] = []
+    for i in range(len(terms)):
+        part = slice(offsets[i], offsets[i + 1])
+        if gk.sorted_unique_keys(src[part], action[part]):
+            orders.append(None)
+            continue
+        order: IntArray = np.lexsort((action[part], src[part]))
+        for column in flat:
+            column[part] = column[part][order]
+        if not gk.sorted_unique_keys(src[part], action[part]):
+            raise ValueError("a term records some (src, action) twice")
+        orders.append(order)
+    return src, action, dst, offsets, orders
+
+
+def _local_states(
+    src: IntArray, dst: IntArray, start: int
+) -> tuple[IntArray, IntArray, IntArray, int]:
+    """Env ids to local ids ascending with the env id: ``(states, lsrc, ldst, lstart)``."""
+    lo = min(int(src.min(initial=start)), int(dst.min(initial=start)), start)
+    hi = max(int(src.max(initial=start)), int(dst.max(initial=start)), start)
+    if hi - lo + 1 <= DENSE_SPAN * (len(src) + 1) + 4096:
+        states, lsrc, ldst, lstart = gk.dense_states(src, dst, start, lo, hi - lo + 1)
+        return states, lsrc, ldst, int(lstart)
+    states = np.unique(np.concatenate([src, dst, np.array([start], dtype=np.int64)]))
+    return (states, np.searchsorted(states, src), np.searchsorted(states, dst),
+            int(np.searchsorted(states, start)))
+
+
 def build_graph(
     terms: Sequence[ModelEdges], n_actions: int, start: int, goals: IntArray
 ) -> Graph:
     """Join the terms' edges on ``(src, action)``, keep what the start reaches, order it.
+
+    Linear in the edges when each term comes sorted by ``(src, action)``: an m-way merge, then
+    one pass each for the local ids, reachability and the topological levels (compiled, without
+    the GIL). A term that is not sorted is sorted first.
 
     Each term has one reward: a vector-reward model enters as one term per component it
     composes (:meth:`ModelEdges.component`). Raises :class:`MissingQError` when rewards must
@@ -220,12 +270,10 @@ def build_graph(
     if any(t.reward.ndim != 1 for t in terms):
         raise ValueError("a vector-reward model is one term per component: "
                          "pass ModelEdges.component(name)")
-    keyed = []
     recovered: list[bool] = []
     residuals: list[float | None] = []
+    rewards: list[FloatArray] = []
     for t in terms:
-        key = t.src * n_actions + t.action
-        order = np.argsort(key, kind="stable")
         reward = t.reward
         missing = bool(np.isnan(reward).any())
         residual = None
@@ -233,66 +281,47 @@ def build_graph(
             reward, residual = recover_rewards(t, goals)
         recovered.append(missing)
         residuals.append(residual)
-        keyed.append((key[order], order, reward[order]))
-    common = keyed[0][0]
-    for key, _, _ in keyed[1:]:
-        common = np.intersect1d(common, key, assume_unique=True)
-    recorded = keyed[0][0]
-    for key, _, _ in keyed[1:]:
-        recorded = np.union1d(recorded, key)
-    left_out = len(recorded) - len(common)
-
-    idx = [np.searchsorted(key, common) for key, _, _ in keyed]
-    rows = [order[i] for (_, order, _), i in zip(keyed, idx, strict=True)]
-    dst = terms[0].dst[rows[0]]
-    agree = np.ones(len(common), dtype=bool)
-    for t, r in zip(terms[1:], rows[1:], strict=True):
-        agree &= t.dst[r] == dst
-    conflicts = int((~agree).sum())
-    common, dst = common[agree], dst[agree]
-    idx = [i[agree] for i in idx]
-    rows = [r[agree] for r in rows]
-    src = common // n_actions
-    action = common % n_actions
-
-    reward = np.vstack([kr[i] for (_, _, kr), i in zip(keyed, idx, strict=True)])
-    q = np.vstack([t.q[r] for t, r in zip(terms, rows, strict=True)])
-    visits = np.vstack([t.visits[r] for t, r in zip(terms, rows, strict=True)])
-
-    states = np.unique(np.concatenate([src, dst, np.array([start], dtype=np.int64)]))
-    lsrc = np.searchsorted(states, src)
-    ldst = np.searchsorted(states, dst)
-    lstart = int(np.searchsorted(states, start))
-    reach = _reachable(lsrc, ldst, len(states), lstart)
-    keep = reach[lsrc]
-    unreachable = int((~keep).sum())
-    kept_states = np.flatnonzero(reach)
-    renumber = np.full(len(states), -1, dtype=np.int64)
-    renumber[kept_states] = np.arange(len(kept_states))
-    lsrc, ldst = renumber[lsrc[keep]], renumber[ldst[keep]]
-    action, reward, q, visits = action[keep], reward[:, keep], q[:, keep], visits[:, keep]
-    states, lstart = states[kept_states], int(renumber[lstart])
-
+        rewards.append(reward)
+    src, action, dst, offsets, orders = _flat_keys(terms)
+    rows, n_union, conflicts = gk.merge_join(src, action, dst, offsets)
+    n_union, conflicts, n_common = int(n_union), int(conflicts), rows.shape[1]
+    first = rows[0]
+    states, lsrc, ldst, lstart = _local_states(src[first], dst[first], int(start))
+    reach = gk.reachable(gk.csr_indptr(lsrc, len(states)), ldst, lstart)
+    kept, lsrc, ldst, lstart_kept, _ = gk.compact(lsrc, ldst, lstart, reach)
+    lstart = int(lstart_kept)
+    states = states[reach]
     n = len(states)
-    perm, levels = _topological_levels(lsrc, ldst, n)
+    indptr = gk.csr_indptr(lsrc, n)
+    height = gk.heights(indptr, ldst)
+    levels: IntArray | None = None
     max_depth = None
-    if perm is not None and levels is not None:
-        inverse = np.empty(n, dtype=np.int64)
-        inverse[perm] = np.arange(n)
-        lsrc, ldst, lstart = inverse[lsrc], inverse[ldst], int(inverse[lstart])
+    edge = kept
+    if height[0] >= 0:  # no cycle (``heights`` is [-1] when there is one)
+        perm, levels, inverse, order, indptr = gk.level_order(indptr, height)
+        ldst = inverse[ldst[order]]
+        edge = kept[order]
+        max_depth = int(height[lstart])
+        lstart = int(inverse[lstart])
         states = states[perm]
-    order = np.lexsort((action, lsrc))
-    lsrc, ldst, action = lsrc[order], ldst[order], action[order]
-    reward, q, visits = reward[:, order], q[:, order], visits[:, order]
-    indptr = np.searchsorted(lsrc, np.arange(n + 1)).astype(np.int64)
-    if levels is not None:
-        max_depth = _longest_from(indptr, ldst, levels, lstart)
+    m, n_edges = len(terms), len(edge)
+    reward, q, visits = np.empty((m, n_edges)), np.empty((m, n_edges)), np.empty(
+        (m, n_edges), dtype=np.int64)
+    for i, (t, sort_order) in enumerate(zip(terms, orders, strict=True)):
+        r = rows[i][edge]  # term i's row of every graph edge, in the term's own order
+        if sort_order is not None:
+            r = sort_order[r]
+        gk.gather(rewards[i], r, reward[i])
+        gk.gather(t.q, r, q[i])
+        gk.gather(t.visits, r, visits[i])
+    graph_action = np.empty(n_edges, dtype=np.int64)
+    gk.gather(action, first[edge], graph_action)
     return Graph(
         n_actions=n_actions,
         states=states,
         start=lstart,
         indptr=indptr,
-        action=action,
+        action=graph_action,
         dst=ldst,
         reward=reward,
         q=q,
@@ -301,9 +330,9 @@ def build_graph(
         max_depth=max_depth,
         stats=GraphStats(
             edges_per_term=tuple(len(t) for t in terms),
-            left_out=int(left_out),
+            left_out=n_union - n_common - conflicts,
             conflicts=conflicts,
-            unreachable=unreachable,
+            unreachable=n_common - len(kept),
             recovered=tuple(recovered),
             max_residual=tuple(residuals),
         ),
@@ -311,12 +340,6 @@ def build_graph(
             t.meta if t.meta.gamma is not None else replace(t.meta, gamma=t.gamma) for t in terms
         ),
     )
-
-
-def _csr(src: IntArray, dst: IntArray, n: int) -> tuple[IntArray, IntArray]:
-    order = np.argsort(src, kind="stable")
-    indptr = np.searchsorted(src[order], np.arange(n + 1)).astype(np.int64)
-    return indptr, dst[order]
 
 
 def _gather(indptr: IntArray, targets: IntArray, frontier: IntArray) -> IntArray:
@@ -329,47 +352,6 @@ def _gather(indptr: IntArray, targets: IntArray, frontier: IntArray) -> IntArray
     offsets = np.repeat(lo - np.cumsum(counts) + counts, counts)
     gathered: IntArray = targets[np.arange(total) + offsets]
     return gathered
-
-
-def _reachable(src: IntArray, dst: IntArray, n: int, start: int) -> NDArray[np.bool_]:
-    indptr, targets = _csr(src, dst, n)
-    seen = np.zeros(n, dtype=bool)
-    seen[start] = True
-    frontier = np.array([start], dtype=np.int64)
-    while len(frontier):
-        nxt = np.unique(_gather(indptr, targets, frontier))
-        frontier = nxt[~seen[nxt]]
-        seen[frontier] = True
-    return seen
-
-
-def _topological_levels(
-    src: IntArray, dst: IntArray, n: int
-) -> tuple[IntArray | None, IntArray | None]:
-    """Kahn's algorithm on the reversed graph, a level at a time: level 0 has no out-edges,
-    level k only edges into levels < k. ``(None, None)`` if a cycle remains."""
-    outdeg = np.bincount(src, minlength=n)
-    pred_ptr, preds = _csr(dst, src, n)
-    frontier = np.flatnonzero(outdeg == 0)
-    order = [frontier]
-    sizes = [len(frontier)]
-    done = len(frontier)
-    while len(frontier):
-        sources = _gather(pred_ptr, preds, frontier)
-        if len(sources) == 0:
-            break
-        u, c = np.unique(sources, return_counts=True)
-        outdeg[u] -= c
-        frontier = u[outdeg[u] == 0]
-        if len(frontier):
-            order.append(frontier)
-            sizes.append(len(frontier))
-            done += len(frontier)
-    if done < n:
-        return None, None
-    perm = np.concatenate(order) if order else np.empty(0, dtype=np.int64)
-    levels = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
-    return perm, levels
 
 
 def _longest_from(indptr: IntArray, dst: IntArray, levels: IntArray, start: int) -> int:
