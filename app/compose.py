@@ -41,6 +41,7 @@ from app.solvers import (
     SolverOptions,
     dqn_note,
 )
+from app.solvers.work import estimate_work
 from app.store import catalog
 from app.store import repository as repo
 from app.store.repository import ModelRef
@@ -132,6 +133,21 @@ def _check_limits(request: TermsRequest, settings: Settings) -> None:
         raise Invalid(f"max_candidates = {request.max_candidates} exceeds this server's limit "
                       f"of {settings.max_candidates}", limit="max_candidates",
                       field="max_candidates")
+
+
+def _check_work(solver: str, graph: Graph, objective: Objective, options: SolverOptions,
+                settings: Settings, solves: int = 1) -> None:
+    """Refuse, before it starts, a solve (or a batch of ``solves``) estimated past
+    ``QSTORE_MAX_SOLVE_WORK``."""
+    work = estimate_work(solver, graph, objective, options) * solves
+    if work > settings.max_solve_work:
+        raise Invalid(
+            f"solver {solver!r} is estimated at {work} steps of work on this graph "
+            f"({graph.n_edges} edges, horizon {objective.horizon}), over this server's limit "
+            f"of {settings.max_solve_work} (QSTORE_MAX_SOLVE_WORK): lower the horizon"
+            + (" or max_candidates" if solver == "ex-nonzero-discount" else ""),
+            limit="max_solve_work", estimate=work,
+        )
 
 
 def _split_ref(ref: str) -> tuple[str, str]:
@@ -530,6 +546,8 @@ def compose(
     weights = batch_weights(request, settings)
     loaded = get_graph(session, cache, resolved)
     objective, options = build_objective(request, resolved, settings)
+    _check_work(request.solver, loaded.graph, objective, options, settings,
+                1 if weights is None else len(weights))
     if weights is not None:
         t_solve = time.perf_counter()
         solutions = solve_batch(request, loaded.graph, weights, objective, options)

@@ -25,6 +25,10 @@ class Settings(BaseSettings):
     """The compose cache evicts least-recently-used graphs past this many edges in all."""
     max_horizon: int = Field(default=10_000, ge=1)
     """The longest path a compose may ask for (its cost on a graph with cycles is H·|E|)."""
+    compose_workers: int = Field(default=2, ge=1)
+    """Threads that run composes (their kernels release the GIL): two heavy composes use two
+    cores, and the event loop and the other routes keep answering meanwhile. More composes
+    than this wait their turn."""
     ingest_idle_timeout: float = Field(default=60.0, gt=0)
     """Seconds any request body may pause between two pieces before it is refused (408)."""
     body_timeout: float = Field(default=600.0, gt=0)
@@ -76,6 +80,10 @@ class Settings(BaseSettings):
     checks it may make (422)."""
     max_oracle_calls: int = Field(default=100_000, ge=1)
     """Exact solves OLS may make for one convex coverage set (422)."""
+    max_solve_work: int = Field(default=2_000_000_000, ge=1)
+    """The most work a compose's solver may be estimated to do before it starts (horizon ×
+    edges for backward induction, the candidates budget for enumeration, episodes × steps
+    for scratch): past it, a 422 naming the estimate instead of a long stall."""
     solver_timeout: float = Field(default=60.0, gt=0)
     """Seconds a solver may run before it is stopped with a 422 (checked inside the
     enumeration of ex-nonzero-discount and the training of scratch, and between phases)."""

@@ -342,6 +342,16 @@ def build_graph(
     )
 
 
+def warm_up() -> None:
+    """Compile (or load from numba's cache) the build's kernels on a two-term graph with a
+    sorted and an unsorted term, a DAG and a cycle, so that no request pays for it."""
+    one = np.ones(2, dtype=np.int64)
+    for dst in (np.array([1, 2]), np.array([1, 0])):
+        terms = [ModelEdges(np.array(s), np.zeros(2, dtype=np.int64), dst[list(s)], np.zeros(2),
+                            np.zeros(2), one, 1.0) for s in ([0, 1], [1, 0])]
+        build_graph(terms, 1, 0, np.array([2]))
+
+
 def _gather(indptr: IntArray, targets: IntArray, frontier: IntArray) -> IntArray:
     """The targets of every edge leaving ``frontier``, in one vectorized gather."""
     lo, hi = indptr[frontier], indptr[frontier + 1]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import AsyncIterator
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import asynccontextmanager
 
 from fastapi import FastAPI
@@ -13,6 +14,7 @@ from app import offload
 from app.api import aliases, compose, docs, envs, fronts, health, models, problems
 from app.api.guard import DOCS_ASSETS, Guard
 from app.config import Settings, get_settings
+from app.graph import warm_up as warm_up_graph
 from app.solvers import warm_up
 from app.store.db import make_engine, session_factory
 from app.store.subgraph import GraphCache
@@ -20,9 +22,12 @@ from app.store.subgraph import GraphCache
 
 @asynccontextmanager
 async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-    await run_in_threadpool(warm_up)  # the first compose should not pay for compiling
+    # the first compose should not pay for compiling the build's and the solvers' kernels
+    await run_in_threadpool(warm_up_graph)
+    await run_in_threadpool(warm_up)
     yield
     offload.shutdown()
+    app.state.compose_pool.shutdown(wait=True, cancel_futures=True)
     app.state.engine.dispose()
 
 
@@ -41,6 +46,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                                    settings.db_max_overflow, settings.db_pool_timeout)
     app.state.sessions = session_factory(app.state.engine)
     app.state.cache = GraphCache(settings.cache_max_edges)
+    app.state.compose_pool = ThreadPoolExecutor(settings.compose_workers,
+                                                thread_name_prefix="qstore-compose")
     problems.install(app)
     for module in (health, envs, models, aliases, compose, fronts):
         app.include_router(module.router)

@@ -1,8 +1,10 @@
 from __future__ import annotations
 
+import asyncio
+
 from fastapi import APIRouter, Response
 
-from app.api.deps import CacheDep, SessionDep, SettingsDep
+from app.api.deps import CacheDep, ComposePoolDep, SessionFactoryDep, SettingsDep
 from app.api.docs import problems
 from app.compose import BatchAnswer
 from app.compose import compose as run_compose
@@ -26,14 +28,23 @@ EXAMPLES = {
 @router.post("/compose", response_model=ComposeResponse | BatchComposeResponse,
              responses={200: {"content": {"application/json": {"examples": EXAMPLES}}},
                         **problems(404, 409, 422, 503)})
-def compose(
-    body: ComposeRequest, session: SessionDep, cache: CacheDep, settings: SettingsDep
+async def compose(
+    body: ComposeRequest, sessions: SessionFactoryDep, pool: ComposePoolDep, cache: CacheDep,
+    settings: SettingsDep,
 ) -> Response:
     """A policy for ``Σ w_i r_i`` from the stored models, without training; with
     ``weights``, one for every weight vector of the batch."""
-    # Serialized here: FastAPI would validate the model we built once more, in another
-    # thread hop, on the path whose latency qstore is measured by.
-    result = run_compose(session, cache, body, settings)
-    content = result.to_json() if isinstance(result, BatchAnswer) \
-        else result.model_dump_json(by_alias=True)
+
+    def run() -> bytes | str:
+        with sessions() as session:
+            # Serialized here: FastAPI would validate the model we built once more, in
+            # another thread hop, on the path whose latency qstore is measured by.
+            result = run_compose(session, cache, body, settings)
+            return result.to_json() if isinstance(result, BatchAnswer) \
+                else result.model_dump_json(by_alias=True)
+
+    # On the compose pool, not the event loop's threads: its size bounds how many composes
+    # run at once, and everything else keeps its threads and (the kernels release the GIL)
+    # its share of the cores.
+    content = await asyncio.wrap_future(pool.submit(run))
     return Response(content, media_type="application/json")

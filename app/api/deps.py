@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from typing import Annotated
 
 from fastapi import Depends, Request
@@ -39,6 +40,15 @@ def get_write_session(request: Request) -> Iterator[Session]:
         yield session
 
 
+async def get_session_factory(request: Request) -> sessionmaker[Session]:
+    return _sessions(request)
+
+
+async def get_compose_pool(request: Request) -> ThreadPoolExecutor:
+    pool: ThreadPoolExecutor = request.app.state.compose_pool
+    return pool
+
+
 async def get_cache(request: Request) -> GraphCache:
     cache: GraphCache = request.app.state.cache
     return cache
@@ -54,3 +64,5 @@ WriteSessionDep = Annotated[Session, Depends(get_write_session)]
 EngineDep = Annotated[Engine, Depends(get_engine)]
 CacheDep = Annotated[GraphCache, Depends(get_cache)]
 SettingsDep = Annotated[Settings, Depends(get_app_settings)]
+SessionFactoryDep = Annotated[sessionmaker[Session], Depends(get_session_factory)]
+ComposePoolDep = Annotated[ThreadPoolExecutor, Depends(get_compose_pool)]

@@ -104,7 +104,7 @@ class EnvFacts:
     off before it reaches a goal or a dead end."""
 
 
-@njit(cache=True)
+@njit(nogil=True, cache=True)
 def _longest_path(next_state: IntArray, start: int, goal: BoolArray) -> int:
     """Most steps of any episode from ``start`` (episodes end at goals), −1 if a cycle is
     reachable. Iterative DFS with three colours."""
@@ -174,7 +174,7 @@ class VisitBounds:
     """Which rules applied, for the response's stats."""
 
 
-@njit(cache=True)
+@njit(nogil=True, cache=True)
 def _visit_passes(
     indptr: IntArray, dst: IntArray, lo: IntArray, hi: FloatArray, episodes: int,
     acyclic: bool, flow: bool, n_avail: IntArray, train_goal: BoolArray, train_start: int,
@@ -372,7 +372,7 @@ def composed_bounds(
 # --- 3. composed values -----------------------------------------------------------------------
 
 
-@njit(cache=True)
+@njit(nogil=True, cache=True)
 def _edge_bounds(
     e: int, d: int, rlo: FloatArray, rhi: FloatArray, gamma: float, vlo: FloatArray,
     vhi: FloatArray,
@@ -384,7 +384,7 @@ def _edge_bounds(
     return rlo[e] + gamma * vlo[d], rhi[e] + gamma * vhi[d]
 
 
-@njit(cache=True)
+@njit(nogil=True, cache=True)
 def dag_value_bounds(
     indptr: IntArray, dst: IntArray, rlo: FloatArray, rhi: FloatArray, goal: BoolArray,
     gamma: float,
@@ -410,7 +410,7 @@ def dag_value_bounds(
     return qlo, qhi
 
 
-@njit(cache=True)
+@njit(nogil=True, cache=True)
 def layered_value_bounds(
     indptr: IntArray, dst: IntArray, rlo: FloatArray, rhi: FloatArray, goal: BoolArray,
     gamma: float, horizon: int,

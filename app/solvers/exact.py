@@ -44,7 +44,7 @@ GUARANTEE = (
 )
 
 
-@njit(cache=True)
+@njit(nogil=True, cache=True)
 def _best_edge(
     s: int, indptr: IntArray, dst: IntArray, rc: FloatArray, gamma: float, v: FloatArray
 ) -> tuple[int, float]:
@@ -61,7 +61,7 @@ def _best_edge(
     return best_e, best_q
 
 
-@njit(cache=True)
+@njit(nogil=True, cache=True)
 def _dag_values(
     indptr: IntArray, dst: IntArray, rc: FloatArray, goal: BoolArray, gamma: float
 ) -> FloatArray:
@@ -74,7 +74,7 @@ def _dag_values(
     return v
 
 
-@njit(cache=True)
+@njit(nogil=True, cache=True)
 def _induction_values(
     indptr: IntArray, dst: IntArray, rc: FloatArray, goal: BoolArray, gamma: float,
     horizon: int,
@@ -96,7 +96,7 @@ def _induction_values(
     return values
 
 
-@njit(cache=True)
+@njit(nogil=True, cache=True)
 def _walk(
     indptr: IntArray, dst: IntArray, rc: FloatArray, goal: BoolArray, gamma: float,
     start: int, values: FloatArray, budget: int,

@@ -29,10 +29,11 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit, objmode
+from numba import NumbaWarning, njit, objmode
 from numpy.typing import NDArray
 
 from app.graph import FloatArray, Graph, IntArray
@@ -58,6 +59,11 @@ from app.solvers.common import (
 
 BoolArray = NDArray[np.bool_]
 
+# The enumeration releases the GIL and takes it back only to read the clock, every
+# CLOCK_EVERY steps; numba warns of that object-mode block at compile time.
+warnings.filterwarnings("ignore", message="Code running in object mode won't allow parallel",
+                        category=NumbaWarning)
+
 NAME = "ex-nonzero-discount"
 PRUNE_MARGIN = 1e-10
 """Relative margin below which ``UB < max LB`` is not trusted to be a strict inequality."""
@@ -70,7 +76,7 @@ MAX_COUNT_WORK = 50_000_000
 # --- counting and enumerating paths -----------------------------------------------------------
 
 
-@njit(cache=True)
+@njit(nogil=True, cache=True)
 def _count_dag(indptr: IntArray, dst: IntArray, keep: BoolArray, goal: BoolArray) -> FloatArray:
     """Start-to-goal paths from every state over the kept edges of a DAG (goals absorbing)."""
     n = len(indptr) - 1
@@ -87,7 +93,7 @@ def _count_dag(indptr: IntArray, dst: IntArray, keep: BoolArray, goal: BoolArray
     return count
 
 
-@njit(cache=True)
+@njit(nogil=True, cache=True)
 def _count_layered(
     indptr: IntArray, dst: IntArray, keep: BoolArray, goal: BoolArray, horizon: int
 ) -> FloatArray:
@@ -119,7 +125,7 @@ def _count_layered(
     return count
 
 
-@njit(cache=True)
+@njit(nogil=True, cache=True)
 def _count_rolling(
     indptr: IntArray, dst: IntArray, goal: BoolArray, start: int, horizon: int
 ) -> float:
@@ -163,7 +169,7 @@ CLOCK_EVERY = 1 << 14
 """Enumeration steps between two looks at the clock (a look costs about a microsecond)."""
 
 
-@njit(cache=True)
+@njit(nogil=True, cache=True)
 def _enumerate(
     indptr: IntArray, dst: IntArray, rc: FloatArray, goal: BoolArray, gamma: float,
     start: int, keep: BoolArray, count: FloatArray, depth_cap: int, layered: bool,
@@ -219,7 +225,7 @@ def _enumerate(
     return best_path, best, found
 
 
-@njit(cache=True)
+@njit(nogil=True, cache=True)
 def _prune(
     indptr: IntArray, qlo: FloatArray, qhi: FloatArray, goal: BoolArray, margin: float
 ) -> BoolArray:

@@ -15,7 +15,8 @@ from tests.helpers import NDJSON, Server, assert_problem, ndjson, stored_counts,
 
 CAPS = {"max_json_bytes": 2000, "max_body_bytes": 2000, "max_edges_per_request": 40,
         "max_qtable_bytes": 1500, "max_terms": 2, "max_k": 3, "max_candidates": 50,
-        "max_horizon": 50, "max_page_size": 10, "max_subgraph_edges": 3}
+        "max_horizon": 50, "max_page_size": 10, "max_subgraph_edges": 3,
+        "max_solve_work": 500}
 
 
 @pytest.fixture(scope="module")
@@ -177,6 +178,22 @@ def test_the_enumeration_budget_names_its_limit(http, dag):
         "max_candidates": 1})
     problem = assert_problem(response, 422, limit="max_candidates")
     assert "max_candidates = 1" in problem["detail"]
+
+
+def test_a_solve_estimated_past_the_work_cap_is_422(http, dag):
+    env, a, b = dag
+    terms = [{"model": a}, {"model": b}]
+    # scratch: 1000 episodes (the default) × 2 steps; ex-nonzero-discount: its default budget
+    # of 100 000 candidates × 2 steps, plus the 4 edges of its bounds
+    for solver, estimate in (("scratch", 2000), ("ex-nonzero-discount", 200_004)):
+        response = http.post("/compose", json={"env": env, "terms": terms, "solver": solver})
+        problem = over_cap(response, 422, "max_solve_work")
+        assert problem["estimate"] == estimate and str(estimate) in str(problem["detail"])
+    # under the cap: a smaller budget, and exact's one pass over the DAG's 4 edges
+    ok = http.post("/compose", json={"env": env, "terms": terms, "max_candidates": 50,
+                                     "solver": "ex-nonzero-discount"})
+    assert ok.status_code == 200, ok.text
+    assert http.post("/compose", json={"env": env, "terms": terms}).status_code == 200
 
 
 # -- queries ----------------------------------------------------------------------------------
