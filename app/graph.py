@@ -56,7 +56,8 @@ class MissingQError(ValueError):
 @dataclass(frozen=True)
 class ModelEdges:
     """One model's stored edges, in env state ids. ``reward`` is NaN where none was stored;
-    ``q`` is NaN where none was stored.
+    ``q`` is NaN where none was stored. The integer columns may come in any integer dtype (a
+    snapshot keeps the smallest).
 
     A vector-reward model's ``reward`` is ``[k, E]``, one row per name in ``components``;
     :meth:`component` gives the one-reward view of a term that composes one of them.

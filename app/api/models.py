@@ -25,7 +25,7 @@ from app.schemas import (
     ModelPage,
     QTableJson,
 )
-from app.store import catalog
+from app.store import catalog, snapshots
 from app.store import repository as repo
 from app.store.ingest import ingest
 from app.store.qtable import MEDIA_TYPES, check_dense_size, parse_table, store_table
@@ -188,18 +188,24 @@ async def put_qtable(
     out = await run_in_threadpool(_upload, sessions, engine, model_id, body, media, settings,
                                   seal)
     cache.evict_model(model_id)
+    if seal:
+        await run_in_threadpool(snapshots.store, engine, model_id)
     return out
 
 
 @router.post("/models/{model_id}/seal", responses=problems(404, 409))
-def seal(model_id: ModelId, session: WriteSessionDep, cache: CacheDep) -> ModelOut:
-    """Mark a model ``ready``: it takes no more edges and can be composed."""
+def seal(
+    model_id: ModelId, session: WriteSessionDep, engine: EngineDep, cache: CacheDep
+) -> ModelOut:
+    """Mark a model ``ready``: it takes no more edges and can be composed. Its snapshot (the
+    block a compose reads) is written once, after the seal commits."""
     model, env = _require_model(session, model_id)
     if model.status == "ready":
         raise Conflict(f"model {model_id} is sealed already", model=model_id)
     repo.seal_model(session, model)
     session.commit()
     cache.evict_model(model_id)
+    snapshots.store(engine, model_id)
     return full_model_out(session, model, env)
 
 

@@ -1,8 +1,9 @@
 """Loading the graph a compose needs, and caching it by the models' revisions.
 
 Every edge a worker records lies on an episode from the env's start, so from that start the
-reachable subgraph is the whole model and one indexed range scan loads it at the speed of a
-plain fetch; from any other start one recursive query loads only what that start reaches.
+reachable subgraph is the whole model, which its snapshot holds (:mod:`app.store.snapshots`,
+read at memory speed; rebuilt from the edge table when missing, stale or damaged); from any
+other start one recursive query loads only what that start reaches.
 :func:`app.graph.build_graph` then keeps exactly the part reachable over the common edges.
 
 A cached graph is keyed by ``(start, (model id, revision), …)``. A sealed model's revision
@@ -21,6 +22,7 @@ from sqlalchemy.orm import Session
 
 from app.graph import Graph, ModelEdges, build_graph
 from app.store import repository as repo
+from app.store import snapshots
 from app.store.repository import ModelRef
 from app.store.tables import Env
 
@@ -48,6 +50,10 @@ class GraphCache:
             return graph
 
     def put(self, key: CacheKey, graph: Graph) -> None:
+        """Keep ``graph``, evicting the least recently used past the bound; a graph larger than
+        the bound on its own is not kept (it was composed, streamed through)."""
+        if graph.n_edges > self.max_edges:
+            return
         with self._lock:
             if key in self._graphs:
                 return
@@ -73,23 +79,33 @@ def cache_key(
     return start, tuple((m.id, m.revision, c) for m, c in zip(models, names, strict=True))
 
 
-def load_graph(
+def load_terms(
     session: Session, env: Env, models: Sequence[ModelRef], start: int,
     components: Sequence[str | None] | None = None,
-) -> Graph:
-    """The common edges of ``models`` reachable from ``start``, built into a :class:`Graph`:
-    one term per model, composing ``components[i]`` of a vector-reward model. A model that
-    several terms name (two components of one model) is loaded once."""
-    from_start = None if start == env.start else start
+) -> list[ModelEdges]:
+    """Each term's edges: one term per model, composing ``components[i]`` of a vector-reward
+    model; a model that several terms name (two components of one model) is loaded once. From
+    the env's start, the model's snapshot (whole, at memory speed); from another start, what
+    it reaches in the edge table."""
     names = components or [None] * len(models)
     loaded: dict[int, ModelEdges] = {}
     terms = []
     for m, name in zip(models, names, strict=True):
         edges = loaded.get(m.id)
         if edges is None:
-            edges = repo.load_edges(session, m.id, m.gamma, from_start, m.meta,
-                                    m.components or ())
+            edges = (snapshots.load(session, m)[0] if start == env.start
+                     else repo.load_edges(session, m.id, m.gamma, start, m.meta,
+                                          m.components or ()))
             loaded[m.id] = edges
         terms.append(edges if name is None else edges.component(name))
+    return terms
+
+
+def load_graph(
+    session: Session, env: Env, models: Sequence[ModelRef], start: int,
+    components: Sequence[str | None] | None = None,
+) -> Graph:
+    """The common edges of ``models`` reachable from ``start``, built into a :class:`Graph`."""
+    terms = load_terms(session, env, models, start, components)
     goals = np.asarray(sorted(env.goals), dtype=np.int64)
     return build_graph(terms, int(env.n_actions), start, goals)

@@ -92,6 +92,38 @@ class Edge(Base):
     visits: Mapped[int] = mapped_column(BigInteger, default=0)
 
 
+class Snapshot(Base):
+    """A sealed model's edges as one columnar block sorted by ``(src, action)``, written once:
+    a compose reads it at memory speed instead of row by row. ``layout`` places each column
+    (name, numpy dtype, byte offset, count) in the block, which is stored in chunks
+    (:class:`SnapshotChunk`). It is valid only for the model's ``revision``."""
+
+    __tablename__ = "snapshots"
+
+    model_id: Mapped[int] = mapped_column(
+        ForeignKey("models.id", ondelete="CASCADE"), primary_key=True
+    )
+    revision: Mapped[int] = mapped_column(BigInteger)
+    n_edges: Mapped[int] = mapped_column(BigInteger)
+    n_bytes: Mapped[int] = mapped_column(BigInteger)
+    layout: Mapped[list[dict[str, Any]]] = mapped_column(JSON)
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), server_default=func.now())
+
+
+class SnapshotChunk(Base):
+    """A piece of a snapshot's block, with its CRC-32: PostgreSQL's bytea and SQLite's blobs
+    stop at 1 GB, and a reader holds one chunk at a time besides the block."""
+
+    __tablename__ = "snapshot_chunks"
+
+    model_id: Mapped[int] = mapped_column(
+        ForeignKey("snapshots.model_id", ondelete="CASCADE"), primary_key=True
+    )
+    chunk: Mapped[int] = mapped_column(Integer, primary_key=True)
+    crc32: Mapped[int] = mapped_column(BigInteger)
+    data: Mapped[bytes] = mapped_column(LargeBinary)
+
+
 class Alias(Base):
     """A user-set name of one version of a task (``champion``), MLflow-style: setting it again
     moves it. ``latest`` is implicit (the task's newest ready version) and never stored."""

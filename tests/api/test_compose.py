@@ -7,7 +7,7 @@ import math
 
 import pytest
 
-from tests.helpers import assert_problem, ndjson, post_edges, stored_counts
+from tests.helpers import assert_problem, ndjson, post_edges, query, stored_counts
 
 # A DAG: states 0..6, goal 6, two actions. Edges (src, action, dst, reward of a, reward of b).
 # Paths from 0 to the goal, with their returns (a, b):
@@ -276,6 +276,17 @@ def test_cache_hit_on_repeat_and_miss_on_another_start(client, dag):
     swapped = compose(client, env=env, terms=[{"model": b}, {"model": a}])
     assert swapped["stats"]["cache_hit"] is False
     assert swapped["return"] == first["return"]
+
+
+def test_the_seal_writes_the_snapshot_of_the_models_revision(client, server, dag):
+    env, a, b = dag
+    rows = query(server.database_url,
+                 "SELECT s.model_id, s.n_edges, s.revision, m.revision FROM snapshots s"
+                 " JOIN models m ON m.id = s.model_id WHERE s.model_id IN (?, ?)"
+                 " ORDER BY s.model_id", (a, b))
+    assert [(r[0], r[1]) for r in rows] == [(a, len(DAG) + len(EXTRA_A)), (b, len(DAG))]
+    assert all(r[2] == r[3] for r in rows)
+    assert compose(client, env=env, terms=[{"model": a}, {"model": b}])["return"] == 8.0
 
 
 def test_new_version_is_a_new_graph(client, dag):

@@ -9,7 +9,8 @@ from alembic import command
 from sqlalchemy import inspect, text
 from sqlalchemy.exc import IntegrityError
 
-from app.store.db import alembic_config, make_engine
+from app.store import snapshots
+from app.store.db import alembic_config, make_engine, upgrade
 
 
 def test_0002_keeps_the_data_and_ids_are_never_reused(databases):
@@ -138,5 +139,42 @@ def test_0003_keeps_the_data_and_takes_vector_and_q_less_edges(databases):
                 " ORDER BY model_id, src, action")).all()] == [r for r in before
                                                                if r[0] == ids[1]]
         assert "rewards" not in {c["name"] for c in inspect(engine).get_columns("edges")}
+    finally:
+        engine.dispose()
+
+
+def test_0004_adds_snapshots_that_a_sealed_model_of_before_gets_and_loses_with_it(databases):
+    url = databases.new("migrate4")
+    command.upgrade(alembic_config(url), "0003")
+    engine = make_engine(url)
+    try:
+        with engine.begin() as con:
+            con.execute(text("INSERT INTO envs (name, n_states, n_actions, start, goals, horizon)"
+                             " VALUES ('e', 3, 1, 0, '[2]', 5)"))
+            env_id = con.execute(text("SELECT id FROM envs")).scalar_one()
+            con.execute(text(
+                "INSERT INTO models (env_id, task, algorithm, gamma, version, status, revision)"
+                " VALUES (:e, 't', 'external', 0.5, 1, 'ready', 4)"), {"e": env_id})
+            model_id = con.execute(text("SELECT id FROM models")).scalar_one()
+            con.execute(text("INSERT INTO edges (model_id, src, action, dst, q, visits)"
+                             " VALUES (:m, 0, 0, 1, 1.5, 2), (:m, 1, 0, 2, 0.5, 1)"),
+                        {"m": model_id})
+        engine.dispose()
+        upgrade(url)
+        with engine.begin() as con:
+            assert con.execute(text("SELECT version_num FROM alembic_version")).scalar_one() \
+                == "0004"
+            assert con.execute(text("SELECT count(*) FROM edges")).scalar_one() == 2
+            assert con.execute(text("SELECT count(*) FROM snapshots")).scalar_one() == 0
+        assert snapshots.store(engine, model_id)
+        with engine.begin() as con:
+            assert con.execute(text("SELECT revision, n_edges FROM snapshots")).one() == (4, 2)
+            assert con.execute(text("SELECT count(*) FROM snapshot_chunks")).scalar_one() == 1
+            con.execute(text("DELETE FROM models WHERE id = :m"), {"m": model_id})
+            assert con.execute(text("SELECT count(*) FROM snapshots")).scalar_one() == 0
+            assert con.execute(text("SELECT count(*) FROM snapshot_chunks")).scalar_one() == 0
+        engine.dispose()
+        command.downgrade(alembic_config(url), "0003")
+        assert "snapshots" not in inspect(engine).get_table_names()
     finally:
         engine.dispose()

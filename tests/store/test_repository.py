@@ -68,8 +68,10 @@ def stored(session, model_id):
 
 def test_migrations_build_the_design_schema(engine):
     insp = inspect(engine)
-    assert {"envs", "models", "edges", "aliases", "alembic_version"} <= set(
-        insp.get_table_names())
+    assert {"envs", "models", "edges", "aliases", "snapshots", "snapshot_chunks",
+            "alembic_version"} <= set(insp.get_table_names())
+    assert insp.get_pk_constraint("snapshot_chunks")["constrained_columns"] == ["model_id",
+                                                                               "chunk"]
     assert insp.get_pk_constraint("edges")["constrained_columns"] == ["model_id", "src", "action"]
     indexes = {i["name"]: i["column_names"] for i in insp.get_indexes("edges")}
     assert indexes["ix_edges_src_dst_model"] == ["src", "dst", "model_id"]

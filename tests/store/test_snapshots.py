@@ -1,0 +1,159 @@
+"""Sealed models' snapshots (app/store/snapshots.py), on SQLite and PostgreSQL: exact columns in
+the smallest dtypes, chunks, and a snapshot that is stale or damaged is rebuilt, never served."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+from sqlalchemy import Engine, text
+from sqlalchemy.orm import Session
+
+from app.graph import ModelEdges
+from app.store import repository as repo
+from app.store import snapshots
+from app.store.db import make_engine, upgrade
+from app.store.subgraph import GraphCache, load_graph
+from app.store.tables import Env
+
+
+@pytest.fixture(scope="module")
+def engine(databases) -> Iterator[Engine]:
+    url = databases.new("snap")
+    upgrade(url)
+    engine = make_engine(url)
+    yield engine
+    engine.dispose()
+
+
+BIG = 2**40 + 3
+EDGES = [  # (src, action, dst, q, reward, visits), in key order
+    (0, 0, 1, 1.5, 2.0, 3),
+    (0, 1, 2, -0.25, None, 0),
+    (1, 0, 2, 1e300, -7.0, 2**33),
+    (2, 1, 0, 0.0, 0.125, 1),
+]
+
+
+def sealed_model(engine: Engine, name: str, edges=EDGES, n_states: int = 3) -> tuple[Env, int]:
+    with Session(engine, expire_on_commit=False) as session:
+        env = repo.create_env(session, name=name, n_states=n_states, n_actions=2, start=0,
+                              goals=[n_states - 1], horizon=10)
+        model = repo.create_model(session, env, task="t", algorithm="external", gamma=0.5)
+        repo.upsert_edges(session, [(model.id, *e) for e in edges])
+        repo.seal_model(session, model)
+        session.commit()
+        return env, model.id
+
+
+def ref(engine: Engine, model_id: int) -> repo.ModelRef:
+    with Session(engine) as session:
+        return repo.get_model_refs(session, [model_id])[model_id]
+
+
+def same_edges(got: ModelEdges, want: ModelEdges) -> None:
+    for name in snapshots.COLUMNS:
+        a, b = getattr(got, name), getattr(want, name)
+        assert np.array_equal(a, b, equal_nan=True), name
+
+
+def test_columns_are_exact_in_the_smallest_dtypes() -> None:
+    edges = ModelEdges(
+        src=np.array([0, 5, BIG]), action=np.array([0, 1, 3]), dst=np.array([5, BIG, 0]),
+        q=np.array([0.1, -0.0, 1e-310]), reward=np.array([np.nan, 2.5, -1e308]),
+        visits=np.array([0, 70_000, 1]), gamma=0.5)
+    layout, block = snapshots.encode(edges)
+    dtypes = {c["name"]: np.dtype(c["dtype"]) for c in layout}
+    assert dtypes == {"src": np.int64, "action": np.int8, "dst": np.int64, "q": np.float64,
+                      "reward": np.float64, "visits": np.int32}
+    assert all(c["offset"] % 8 == 0 for c in layout)
+    decoded = snapshots.decode(layout, block, 0.5, edges.meta)
+    assert decoded is not None
+    same_edges(decoded, edges)
+    assert math.copysign(1.0, decoded.q[1]) == -1.0  # bit for bit: the sign of −0.0 too
+    small = ModelEdges(*(np.array(c) for c in ([1, 2], [0, 1], [2, 30_000], [0.0, 1.0],
+                                                [1.0, 2.0], [1, 1])), gamma=0.5)
+    dtypes = {c["name"]: np.dtype(c["dtype"]) for c in snapshots.encode(small)[0]}
+    assert (dtypes["src"], dtypes["dst"], dtypes["visits"]) == (np.int8, np.int16, np.int8)
+
+
+def test_a_sealed_models_snapshot_holds_its_edges_in_chunks(engine, monkeypatch) -> None:
+    monkeypatch.setattr(snapshots, "CHUNK_BYTES", 16)  # several chunks of one small block
+    _, model_id = sealed_model(engine, "snap-chunks")
+    assert snapshots.store(engine, model_id)
+    with engine.connect() as conn:
+        chunks = conn.execute(text("SELECT count(*) FROM snapshot_chunks WHERE model_id = :m"),
+                              {"m": model_id}).scalar_one()
+    assert chunks > 4
+    with Session(engine) as session:
+        got = snapshots.read(session, ref(engine, model_id))
+        want = repo.load_edges(session, model_id, 0.5)
+    assert got is not None
+    same_edges(got, want)
+    assert got.src.dtype == np.int8 and got.visits.dtype == np.int64  # 2^33 visits
+    assert math.isnan(got.reward[1])
+
+
+@pytest.mark.parametrize("damage", ["revision", "crc", "bytes", "missing-chunk", "none"])
+def test_a_stale_or_damaged_snapshot_is_rebuilt_never_served(engine, damage) -> None:
+    env, model_id = sealed_model(engine, f"snap-{damage}")
+    assert snapshots.store(engine, model_id)
+    sql = {
+        "revision": "UPDATE snapshots SET revision = revision - 1 WHERE model_id = :m",
+        "crc": "UPDATE snapshot_chunks SET crc32 = crc32 + 1 WHERE model_id = :m",
+        # the stored bytes changed, the checksum did not: read as the damage it is
+        "bytes": "UPDATE snapshot_chunks SET data = :d WHERE model_id = :m",
+        "missing-chunk": "DELETE FROM snapshot_chunks WHERE model_id = :m",
+        "none": "DELETE FROM snapshots WHERE model_id = :m",
+    }[damage]
+    with Session(engine) as session:
+        good = snapshots.read(session, ref(engine, model_id))
+        assert good is not None
+        n_bytes = session.execute(text("SELECT n_bytes FROM snapshots WHERE model_id = :m"),
+                                  {"m": model_id}).scalar_one()
+    with engine.begin() as conn:
+        conn.execute(text(sql), {"m": model_id, "d": b"\x01" * n_bytes})
+    model = ref(engine, model_id)
+    with Session(engine) as session:
+        assert snapshots.read(session, model) is None
+        edges, from_snapshot = snapshots.load(session, model)
+        assert not from_snapshot
+        same_edges(edges, repo.load_edges(session, model_id, 0.5))
+    with Session(engine) as session:
+        # rebuilt for the model's revision: the next load is served by it
+        again, from_snapshot = snapshots.load(session, model)
+        assert from_snapshot
+        same_edges(again, edges)
+        graph = load_graph(session, env, [model, model], 0)
+    assert graph.n_terms == 2 and graph.stats.edges_per_term == (4, 4)
+
+
+def test_a_model_still_training_gets_no_snapshot(engine) -> None:
+    with Session(engine) as session:
+        env = repo.create_env(session, name="snap-training", n_states=3, n_actions=2, start=0,
+                              goals=[2], horizon=10)
+        model = repo.create_model(session, env, task="t", algorithm="external", gamma=0.5)
+        repo.upsert_edges(session, [(model.id, *e) for e in EDGES])
+        session.commit()
+        model_id = model.id
+    assert not snapshots.store(engine, model_id)
+    with engine.connect() as conn:
+        assert conn.execute(text("SELECT count(*) FROM snapshots WHERE model_id = :m"),
+                            {"m": model_id}).scalar_one() == 0
+
+
+def test_a_graph_past_the_cache_bound_is_not_kept_and_evicts_nothing(engine) -> None:
+    env, model_id = sealed_model(engine, "snap-cache")
+    model = ref(engine, model_id)
+    with Session(engine) as session:
+        graph = load_graph(session, env, [model], 0)
+    assert graph.n_edges == 4
+    cache = GraphCache(max_edges=4)
+    cache.put((0, ((1, 1),)), graph)
+    cache.put((0, ((2, 1),)), graph)  # both together are past the bound: the older goes
+    assert cache.get((0, ((1, 1),))) is None and cache.get((0, ((2, 1),))) is graph
+    small = GraphCache(max_edges=3)
+    small.put((0, ((1, 1),)), graph)
+    assert len(small) == 0
