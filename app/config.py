@@ -80,7 +80,7 @@ class Settings(BaseSettings):
     checks it may make (422)."""
     max_oracle_calls: int = Field(default=100_000, ge=1)
     """Exact solves OLS may make for one convex coverage set (422)."""
-    max_solve_work: int = Field(default=2_000_000_000, ge=1)
+    max_solve_work: int = Field(default=1_000_000_000, ge=1)
     """The most work a compose's solver may be estimated to do before it starts (horizon ×
     edges for backward induction, the candidates budget for enumeration, episodes × steps
     for scratch): past it, a 422 naming the estimate instead of a long stall."""
