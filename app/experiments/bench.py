@@ -254,11 +254,12 @@ def _table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-BENCHES = ("all", "compose", "graph", "ingest", "latency", "vector", "front")
+BENCHES = ("all", "compose", "graph", "ingest", "latency", "vector", "front", "scale")
 """The same names as ``app.cli.BENCHES`` (a test keeps them equal)."""
 """What ``run_bench`` runs; ``graph`` and ``ingest`` include PostgreSQL when it is reachable
-(``QSTORE_BENCH_POSTGRES_URL``), ``latency`` runs on both databases, ``vector`` on SQLite and,
-when it is reachable, PostgreSQL."""
+(``QSTORE_BENCH_POSTGRES_URL``), ``latency`` and ``scale`` run on both databases, ``vector`` on
+SQLite and, when it is reachable, PostgreSQL. ``all`` is every one but ``scale``, which takes
+hours at its full sizes and runs only when named."""
 
 
 def run_bench(which: str, out_dir: str = "bench/results", quick: bool = False) -> None:
@@ -290,6 +291,11 @@ def run_bench(which: str, out_dir: str = "bench/results", quick: bool = False) -
             print("ingest over HTTP into PostgreSQL vs raw psycopg COPY ...", flush=True)
             results["ingest_postgres"] = [bench_postgres.bench_ingest_postgres(
                 60 if quick else 400, repeats=1 if quick else 3)]
+    if which == "scale":
+        from app.experiments.bench_scale import run_bench_scale
+
+        run_bench_scale(quick, out_dir)
+        return
     if which in ("all", "latency"):
         print("compose latency under load ...", flush=True)
         results["latency"] = bench_latency.bench_latency(

@@ -1,0 +1,490 @@
+"""``qstore bench scale``: two terms of 10⁴ … 10⁷ edges each, on SQLite and PostgreSQL, a
+right/down grid (a DAG) and a four-move grid (cycles everywhere).
+
+For every database, shape and size, in a fresh database and in fresh processes (so that each
+peak RSS is that step's own):
+
+- *prepare*: one term through the store's ingest path (NDJSON parsed, staged and merged in
+  requests of 50 000 lines, as a worker's requests are, without the HTTP transport) beside the
+  other loaded raw (SQLite ``executemany``, PostgreSQL binary ``COPY`` into the same indexed
+  table); each sealed, its snapshot written (the seal), beside one plain fetch of its rows;
+- *compose*: a cold compose split into load (the snapshots) / build / solve (``exact``), its
+  peak RSS over the process's own baseline, a warm compose (the service's ``compose`` on the
+  cached graph), and the raw ceilings in the same process: fetching the snapshots' bytes, and
+  one numpy pass over the loaded columns; at one size, two cold composes at once against the
+  same two one after the other.
+
+Results go to ``OUT/scale.json``, a table, and ``OUT/scale.png`` (log-log, each step against
+edges a term).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import math
+import resource
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import AsyncIterator, Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from sqlalchemy import Engine
+from sqlalchemy.orm import Session
+
+from app.compose import compose
+from app.config import Settings
+from app.graph import ModelEdges, build_graph
+from app.rl.recorder import EdgeBatch
+from app.schemas import ComposeRequest
+from app.solvers import Objective, exact, warm_up
+from app.store import repository as repo
+from app.store import snapshots
+from app.store.db import make_engine, upgrade, write_session
+from app.store.db import session_factory as sessions_of
+from app.store.ingest import ingest
+from app.store.subgraph import GraphCache, cache_key, load_graph, load_terms
+
+SIZES = (10_000, 100_000, 1_000_000, 10_000_000)
+QUICK_SIZES = (1_000, 10_000)
+SHAPES = ("dag", "cycles")
+REQUEST_LINES = 50_000
+CONCURRENT_SIZE = 1_000_000
+"""The size at which two cold composes run at once (the quick run: its largest)."""
+CYCLE_HORIZON = 16
+"""With cycles, backward induction costs horizon × edges: a short horizon, a goal it reaches."""
+
+
+# -- the graphs ---------------------------------------------------------------------------------
+
+
+def _width(shape: str, edges: int) -> int:
+    """The grid side whose edge count is nearest ``edges``: 2W(W−1) or 4W(W−1)."""
+    per = 2 if shape == "dag" else 4
+    return max(2, round((1 + math.sqrt(1 + 4 * edges / per)) / 2))
+
+
+def grid(shape: str, edges: int) -> dict[str, Any]:
+    """The env and its edges sorted by ``(src, action)``: right/down moves (a DAG), or all four
+    (cycles); off-grid moves do not exist."""
+    w = _width(shape, edges)
+    moves = [(0, 1), (1, 0)] if shape == "dag" else [(0, 1), (1, 0), (0, -1), (-1, 0)]
+    cells = np.arange(w * w, dtype=np.int64)
+    r, c = cells // w, cells % w
+    parts = []
+    for a, (dr, dc) in enumerate(moves):
+        ok = (r + dr >= 0) & (r + dr < w) & (c + dc >= 0) & (c + dc < w)
+        parts.append((cells[ok], np.full(int(ok.sum()), a, dtype=np.int64),
+                      ((r + dr) * w + c + dc)[ok]))
+    src, action, dst = (np.concatenate([p[i] for p in parts]) for i in range(3))
+    order = np.lexsort((action, src))
+    if shape == "dag":
+        goal, horizon = w * w - 1, 4 * w
+    else:
+        k = min(CYCLE_HORIZON // 2, w - 1)
+        goal, horizon = k * w + k, CYCLE_HORIZON
+    return {"W": w, "n_states": w * w, "n_actions": len(moves), "goal": goal,
+            "horizon": horizon, "src": src[order], "action": action[order], "dst": dst[order]}
+
+
+def term(g: dict[str, Any], seed: int) -> EdgeBatch:
+    """One term's values on the grid's edges: integer rewards in −5..5, a random q, visits."""
+    rng = np.random.default_rng(seed)
+    n = len(g["src"])
+    return EdgeBatch(g["src"], g["action"], g["dst"], rng.random(n),
+                     rng.integers(-5, 6, n).astype(np.float64), rng.integers(1, 100, n))
+
+
+def _rows(model_id: int, batch: EdgeBatch) -> list[tuple[Any, ...]]:
+    return list(zip([model_id] * len(batch), batch.src.tolist(), batch.action.tolist(),
+                    batch.dst.tolist(), batch.q.tolist(), batch.reward.tolist(),
+                    batch.visits.tolist(), strict=True))
+
+
+# -- measuring ----------------------------------------------------------------------------------
+
+
+def rss_mb() -> float:
+    """This process's peak resident set so far (Linux reports KiB)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def timed(fn: Callable[[], object]) -> float:
+    t0 = time.perf_counter()
+    fn()
+    return time.perf_counter() - t0
+
+
+def _is_postgres(url: str) -> bool:
+    return url.startswith("postgresql")
+
+
+async def _one_request(body: bytes) -> AsyncIterator[bytes]:
+    for k in range(0, len(body), 1 << 16):
+        yield body[k:k + (1 << 16)]
+
+
+def ingest_path(engine: Engine, model_id: int, edges: EdgeBatch) -> float:
+    """Seconds in the store's ingest (parse, stage, merge), one request per 50 000 lines;
+    encoding the NDJSON, the client's work, is not counted."""
+    total = 0.0
+    for part in edges.chunks(REQUEST_LINES):
+        body = part.to_ndjson()
+        t0 = time.perf_counter()
+        asyncio.run(ingest(engine, model_id, _one_request(body), 20_000, 60.0))
+        total += time.perf_counter() - t0
+    return total
+
+
+def raw_load(url: str, model_id: int, edges: EdgeBatch) -> float:
+    """Seconds of a raw load of the same kind of rows into ``edges`` (building the tuples is
+    not counted): SQLite ``executemany`` of the upsert, PostgreSQL binary ``COPY``, one
+    transaction per 50 000 rows."""
+    from app.experiments.bench_postgres import COPY_EDGES, EDGE_TYPES, libpq
+
+    total = 0.0
+    if _is_postgres(url):
+        import psycopg
+
+        with psycopg.connect(libpq(url)) as pg, pg.cursor() as cur:
+            for part in edges.chunks(REQUEST_LINES):
+                rows = _rows(model_id, part)
+                t0 = time.perf_counter()
+                with cur.copy(COPY_EDGES) as copy:
+                    copy.set_types(EDGE_TYPES)
+                    for row in rows:
+                        copy.write_row(row)
+                pg.commit()
+                total += time.perf_counter() - t0
+        return total
+    import sqlite3
+
+    con = sqlite3.connect(url.removeprefix("sqlite:///"), isolation_level=None)
+    con.execute("PRAGMA synchronous=NORMAL")
+    sql = ("INSERT INTO edges (model_id, src, action, dst, q, reward, visits)"
+           " VALUES (?, ?, ?, ?, ?, ?, ?)")
+    for part in edges.chunks(REQUEST_LINES):
+        rows = _rows(model_id, part)
+        t0 = time.perf_counter()
+        con.execute("BEGIN IMMEDIATE")
+        con.executemany(sql, rows)
+        con.execute("COMMIT")
+        total += time.perf_counter() - t0
+    con.close()
+    return total
+
+
+def fetch_rows(engine: Engine, model_id: int) -> float:
+    """Seconds of one plain fetch of a model's rows in key order on the driver's cursor."""
+    with engine.connect() as conn:
+        cursor = conn.connection.cursor()
+        p = "?" if conn.dialect.name == "sqlite" else "%s"
+        t0 = time.perf_counter()
+        cursor.execute("SELECT src, action, dst, q, reward, visits FROM edges"
+                       f" WHERE model_id = {p} ORDER BY src, action", (model_id,))
+        while cursor.fetchmany(65_536):
+            pass
+        elapsed = time.perf_counter() - t0
+        cursor.close()
+    return elapsed
+
+
+def prepare(url: str, shape: str, edges: int) -> dict[str, Any]:
+    """Register the env and two models, store their edges (one through the ingest path, one
+    raw), seal them and write their snapshots."""
+    engine = make_engine(url)
+    g = grid(shape, edges)
+    name = f"{shape}-{g['W']}"
+    with write_session(sessions_of(engine)) as session:
+        env = repo.create_env(session, name=name, n_states=g["n_states"],
+                              n_actions=g["n_actions"], start=0, goals=[g["goal"]],
+                              horizon=g["horizon"])
+        ids = [repo.create_model(session, env, task=t, algorithm="external", gamma=1.0).id
+               for t in ("a", "b")]
+    a, b = term(g, 1), term(g, 2)
+    ingest_s = ingest_path(engine, ids[0], a)
+    raw_s = raw_load(url, ids[1], b)
+    seal_s, read_s = [], []
+    for model_id in ids:
+        with write_session(sessions_of(engine)) as session:
+            found = repo.get_model(session, model_id)
+            assert found is not None
+            repo.seal_model(session, found[0])
+        read_s.append(fetch_rows(engine, model_id))
+        t0 = time.perf_counter()
+        assert snapshots.store(engine, model_id)
+        seal_s.append(time.perf_counter() - t0)
+    engine.dispose()
+    n = len(g["src"])
+    return {"env": name, "ids": ids, "edges_per_term": n, "W": g["W"],
+            "ingest_rows_per_s": n / ingest_s, "raw_rows_per_s": n / raw_s,
+            "seal_s": statistics.fmean(seal_s), "read_rows_s": statistics.fmean(read_s),
+            "prepare_rss_mb": rss_mb()}
+
+
+def _snapshot_bytes(engine: Engine, ids: list[int]) -> float:
+    """Seconds to fetch the snapshots' chunks and nothing else: the floor under a load."""
+    with engine.connect() as conn:
+        cursor = snapshots._cursor(conn)
+        p = "?" if conn.dialect.name == "sqlite" else "%s"
+        t0 = time.perf_counter()
+        for model_id in ids:
+            cursor.execute(f"SELECT data FROM snapshot_chunks WHERE model_id = {p}"
+                           " ORDER BY chunk", (model_id,))
+            while cursor.fetchone() is not None:
+                pass
+        elapsed = time.perf_counter() - t0
+        cursor.close()
+    return elapsed
+
+
+def _numpy_pass(terms: list[ModelEdges]) -> float:
+    """Seconds of one numpy reduction over every loaded column: the floor of any pass."""
+    t0 = time.perf_counter()
+    for t in terms:
+        for name in snapshots.COLUMNS:
+            np.add.reduce(getattr(t, name))
+    return time.perf_counter() - t0
+
+
+def _cold(engine: Engine, env: Any, refs: list[repo.ModelRef]) -> dict[str, float]:
+    """One cold compose, step by step: load the terms, build the graph, solve it."""
+    goals = np.asarray(env.goals, dtype=np.int64)
+    with Session(engine) as session:
+        t0 = time.perf_counter()
+        terms = load_terms(session, env, refs, env.start)
+        t1 = time.perf_counter()
+    graph = build_graph(terms, env.n_actions, env.start, goals)
+    t2 = time.perf_counter()
+    solution = exact(graph, Objective((1.0, 1.0), goals, env.horizon))
+    t3 = time.perf_counter()
+    return {"load_s": t1 - t0, "build_s": t2 - t1, "solve_s": t3 - t2, "return": solution.ret,
+            "graph_edges": graph.n_edges, "numpy_pass_s": _numpy_pass(terms)}
+
+
+def compose_run(url: str, env_name: str, ids: list[int], concurrent: bool) -> dict[str, Any]:
+    """A cold compose in a fresh process, its peak RSS, a warm one, the raw ceilings."""
+    warm_up()
+    engine = make_engine(url)
+    with Session(engine) as session:
+        env = repo.get_env(session, env_name)
+        assert env is not None
+        refs_by_id = repo.get_model_refs(session, ids)
+        refs = [refs_by_id[m] for m in ids]
+        for ref in refs:  # the snapshots must serve the load, not the edge table
+            assert snapshots.read(session, ref) is not None
+    baseline = rss_mb()
+    cold = _cold(engine, env, refs)
+    peak = rss_mb()
+    out: dict[str, Any] = {**cold, "cold_s": cold["load_s"] + cold["build_s"] + cold["solve_s"],
+                           "baseline_rss_mb": baseline, "peak_rss_mb": peak}
+    cache = GraphCache(10**9)
+    settings = Settings(database_url=url)
+    with Session(engine) as session:
+        cache.put(cache_key(refs, env.start), load_graph(session, env, refs, env.start))
+        cache.envs[env.name] = env
+        request = ComposeRequest.model_validate(
+            {"env": env.name, "terms": [{"model": m} for m in ids]})
+        warm = [timed(lambda: compose(session, cache, request, settings)) for _ in range(3)]
+    out["warm_s"] = statistics.median(warm)
+    out["snapshot_bytes_s"] = _snapshot_bytes(engine, ids)
+    if concurrent:
+        def one() -> None:
+            _cold(engine, env, refs)
+
+        def both() -> None:
+            one()
+            one()
+
+        sequential = timed(both)
+        threads = [threading.Thread(target=one) for _ in range(2)]
+        t0 = time.perf_counter()
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        out["concurrent_vs_sequential"] = (time.perf_counter() - t0) / sequential
+    engine.dispose()
+    return out
+
+
+# -- the run ------------------------------------------------------------------------------------
+
+
+def _child(*args: str) -> dict[str, Any]:
+    """Run one step in a fresh interpreter; its result is the last line it prints."""
+    done = subprocess.run([sys.executable, "-m", "app.experiments.bench_scale", *args],
+                          check=True, capture_output=True, text=True)
+    result: dict[str, Any] = json.loads(done.stdout.strip().splitlines()[-1])
+    return result
+
+
+@contextmanager
+def _database(kind: str, tmp: Path, label: str) -> Iterator[str]:
+    if kind == "postgresql":
+        from app.experiments.bench_postgres import scratch_database
+
+        with scratch_database() as url:
+            yield url
+        return
+    path = tmp / f"{label}.db"
+    url = f"sqlite:///{path}"
+    upgrade(url)
+    try:
+        yield url
+    finally:
+        for suffix in ("", "-wal", "-shm"):
+            Path(f"{path}{suffix}").unlink(missing_ok=True)
+
+
+def slope(xs: list[float], ys: list[float]) -> float | None:
+    """Least-squares slope of log y against log x."""
+    if len(xs) < 2:
+        return None
+    return float(np.polyfit(np.log10(xs), np.log10(ys), 1)[0])
+
+
+def run_scale(quick: bool, kinds: list[str], sizes: tuple[int, ...] | None = None,
+              shapes: tuple[str, ...] = SHAPES) -> list[dict[str, Any]]:
+    sizes = sizes or (QUICK_SIZES if quick else SIZES)
+    concurrent_at = sizes[-1] if quick else CONCURRENT_SIZE
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for kind in kinds:
+            for shape in shapes:
+                for size in sizes:
+                    print(f"scale: {kind} {shape} {size} edges a term ...", flush=True)
+                    with _database(kind, Path(tmp), f"{shape}-{size}") as url:
+                        prepared = _child("prepare", url, shape, str(size))
+                        composed = _child("compose", url, prepared["env"],
+                                          ",".join(map(str, prepared["ids"])),
+                                          "1" if size == concurrent_at else "0")
+                    n = prepared["edges_per_term"]
+                    rows.append({
+                        "database": kind, "shape": shape, **prepared, **composed,
+                        "ingest_vs_raw": prepared["ingest_rows_per_s"]
+                        / prepared["raw_rows_per_s"],
+                        "seal_vs_read": prepared["seal_s"] / prepared["read_rows_s"],
+                        "bytes_per_edge_term": (composed["peak_rss_mb"]
+                                                - composed["baseline_rss_mb"]) * 2**20 / (2 * n),
+                    })
+    return rows
+
+
+SUMMARY = (("database", "db"), ("shape", "shape"), ("edges_per_term", "edges a term"),
+           ("ingest_rows_per_s", "ingest rows/s"), ("raw_rows_per_s", "raw load rows/s"),
+           ("ingest_vs_raw", "ingest / raw"), ("seal_s", "seal s"),
+           ("read_rows_s", "read rows s"), ("seal_vs_read", "seal / read"),
+           ("load_s", "load s"), ("build_s", "build s"), ("solve_s", "solve s"),
+           ("cold_s", "cold s"), ("warm_s", "warm s"), ("snapshot_bytes_s", "snapshot bytes s"),
+           ("numpy_pass_s", "numpy pass s"), ("peak_rss_mb", "peak RSS MB"),
+           ("bytes_per_edge_term", "B / edge-term"),
+           ("concurrent_vs_sequential", "2 at once / 1 after the other"))
+
+
+def table(rows: list[dict[str, Any]]) -> str:
+    def fmt(v: Any) -> str:
+        if v is None:
+            return ""
+        if isinstance(v, float):
+            return f"{v:,.0f}" if abs(v) >= 100 else f"{v:.3g}"
+        return f"{v:,}" if isinstance(v, int) else str(v)
+
+    lines = ["| " + " | ".join(h for _, h in SUMMARY) + " |", "|" + "---|" * len(SUMMARY)]
+    lines += ["| " + " | ".join(fmt(r.get(k)) for k, _ in SUMMARY) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def slopes(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The log-log slope of the cold compose and its steps against edges, from 10⁵ edges up
+    (the whole run's sizes in a quick run)."""
+    out = []
+    groups = sorted({(r["database"], r["shape"]) for r in rows})
+    for db, shape in groups:
+        rs = [r for r in rows if (r["database"], r["shape"]) == (db, shape)]
+        big = [r for r in rs if r["edges_per_term"] >= 90_000] or rs
+        xs = [float(r["edges_per_term"]) for r in big]
+        out.append({"database": db, "shape": shape, **{
+            f"slope_{k}": slope(xs, [max(float(r[k]), 1e-6) for r in big])
+            for k in ("cold_s", "load_s", "build_s", "solve_s", "seal_s", "peak_rss_mb")}})
+    return out
+
+
+def plot(rows: list[dict[str, Any]], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    groups = sorted({(r["database"], r["shape"]) for r in rows})
+    fig, axes = plt.subplots(1, len(groups), figsize=(5.5 * len(groups), 4.6), squeeze=False)
+    series = (("cold_s", "cold compose"), ("load_s", "load (snapshots)"), ("build_s", "build"),
+              ("solve_s", "solve"), ("warm_s", "warm compose"), ("seal_s", "seal"),
+              ("read_rows_s", "read rows once"), ("snapshot_bytes_s", "snapshot bytes (raw)"),
+              ("numpy_pass_s", "numpy pass (raw)"), ("ingest_s", "ingest a term"))
+    for ax, (db, shape) in zip(axes[0], groups, strict=True):
+        rs = sorted((r for r in rows if (r["database"], r["shape"]) == (db, shape)),
+                    key=lambda r: r["edges_per_term"])
+        xs = [r["edges_per_term"] for r in rs]
+        for key, label in series:
+            ys = [r["edges_per_term"] / r["ingest_rows_per_s"] if key == "ingest_s" else r[key]
+                  for r in rs]
+            style = ":" if "raw" in label else "-"
+            ax.loglog(xs, ys, style, marker="o", markersize=3, label=label)
+        ax.set_title(f"{db}, {shape}")
+        ax.set_xlabel("edges a term (two terms)")
+        ax.set_ylabel("seconds")
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0][0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def run_bench_scale(quick: bool, out_dir: str) -> list[dict[str, Any]]:
+    from app.experiments.bench_postgres import unreachable
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    kinds = ["sqlite"]
+    problem = unreachable()
+    if problem is None:
+        kinds.append("postgresql")
+    else:
+        print(f"{problem}: the PostgreSQL half is skipped", flush=True)
+    rows = run_scale(quick, kinds)
+    fitted = slopes(rows)
+    (out / "scale.json").write_text(json.dumps({"rows": rows, "slopes": fitted}, indent=2)
+                                    + "\n")
+    plot(rows, out / "scale.png")
+    print(f"\n## scale\n\n{table(rows)}\n")
+    for s in fitted:
+        print(s)
+    print(f"\nresults in {out}/ (scale.json, scale.png)")
+    return rows
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(prog="bench_scale")
+    parser.add_argument("step", choices=("prepare", "compose"))
+    parser.add_argument("args", nargs="+")
+    args = parser.parse_args()
+    if args.step == "prepare":
+        url, shape, size = args.args
+        result = prepare(url, shape, int(size))
+    else:
+        url, env, ids, concurrent = args.args
+        result = compose_run(url, env, [int(i) for i in ids.split(",")], concurrent == "1")
+    print(json.dumps(result))
+
+
+if __name__ == "__main__":
+    main()

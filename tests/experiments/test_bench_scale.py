@@ -1,0 +1,38 @@
+"""``qstore bench scale`` as a smoke test at a small size, on both databases: every step runs
+in its own process, the snapshots serve the compose, and its answer is the one the same edges
+give in memory."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from app.experiments import bench_scale
+from app.graph import ModelEdges, build_graph
+from app.solvers import Objective, exact
+
+
+def in_memory_return(shape: str, edges: int) -> float:
+    g = bench_scale.grid(shape, edges)
+    terms = [bench_scale.term(g, seed) for seed in (1, 2)]
+    graph = build_graph([ModelEdges(t.src, t.action, t.dst, t.q, t.reward, t.visits, 1.0)
+                         for t in terms], g["n_actions"], 0, np.array([g["goal"]]))
+    return exact(graph, Objective((1.0, 1.0), np.array([g["goal"]]), g["horizon"])).ret
+
+
+def test_bench_scale_quick(databases, tmp_path) -> None:
+    kind = databases.kind  # the PostgreSQL half skips (or fails under CI) without a server
+    # a shape on each database: every step is a fresh process, which takes seconds to start
+    shape = "dag" if kind == "sqlite" else "cycles"
+    rows = bench_scale.run_scale(quick=True, kinds=[kind], sizes=(2_000,), shapes=(shape,))
+    assert [(r["database"], r["shape"]) for r in rows] == [(kind, shape)]
+    for r in rows:
+        assert r["return"] == in_memory_return(r["shape"], 2_000)
+        assert r["graph_edges"] > 0 and r["edges_per_term"] > 1_500
+        for key in ("ingest_rows_per_s", "raw_rows_per_s", "seal_s", "read_rows_s", "load_s",
+                    "build_s", "solve_s", "warm_s", "snapshot_bytes_s", "numpy_pass_s"):
+            assert r[key] > 0, key
+        assert r["peak_rss_mb"] >= r["baseline_rss_mb"] > 0
+        assert 0 < r["concurrent_vs_sequential"] < 10
+    bench_scale.plot(rows, tmp_path / "scale.png")
+    assert (tmp_path / "scale.png").stat().st_size > 10_000
+    assert "| db | shape |" in bench_scale.table(rows)
