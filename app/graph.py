@@ -222,7 +222,9 @@ def _flat_keys(terms: Sequence[ModelEdges]) -> tuple[IntArray, IntArray, IntArra
     sorted already, as a snapshot or the edge table hands it over)."""
     offsets = np.zeros(len(terms) + 1, dtype=np.int64)
     np.cumsum([len(t) for t in terms], out=offsets[1:])
-    flat = [np.concatenate([np.asarray(getattr(t, c)) for t in terms]).astype(np.int64, copy=False)
+    # in the terms' own integer dtypes (a snapshot's are the smallest that fit): these are the
+    # build's largest temporaries
+    flat = [np.concatenate([np.asarray(getattr(t, c)) for t in terms])
             for c in ("src", "action", "dst")]
     src, action, dst = flat
     orders: list[IntArray | None] = []
@@ -288,9 +290,10 @@ def build_graph(
     n_union, conflicts, n_common = int(n_union), int(conflicts), rows.shape[1]
     first = rows[0]
     states, lsrc, ldst, lstart = _local_states(src[first], dst[first], int(start))
+    del src, dst  # done with: freed before the outputs are allocated
     reach = gk.reachable(gk.csr_indptr(lsrc, len(states)), ldst, lstart)
     kept, lsrc, ldst, lstart_kept, _ = gk.compact(lsrc, ldst, lstart, reach)
-    lstart = int(lstart_kept)
+    lstart, n_kept = int(lstart_kept), len(kept)
     states = states[reach]
     n = len(states)
     indptr = gk.csr_indptr(lsrc, n)
@@ -302,6 +305,7 @@ def build_graph(
         perm, levels, inverse, order, indptr = gk.level_order(indptr, height)
         ldst = inverse[ldst[order]]
         edge = kept[order]
+        del kept, order
         max_depth = int(height[lstart])
         lstart = int(inverse[lstart])
         states = states[perm]
@@ -333,7 +337,7 @@ def build_graph(
             edges_per_term=tuple(len(t) for t in terms),
             left_out=n_union - n_common - conflicts,
             conflicts=conflicts,
-            unreachable=n_common - len(kept),
+            unreachable=n_common - n_kept,
             recovered=tuple(recovered),
             max_residual=tuple(residuals),
         ),

@@ -5,6 +5,8 @@ sparse state ids."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -34,7 +36,8 @@ def assert_same_graph(got: Graph, want: Graph) -> None:
 
 def _terms(p: Problem, data: st.DataObject, *, scale: int, shuffled: bool) -> list[ModelEdges]:
     """The problem's terms with random q and visits, some destinations of later terms moved
-    (conflicts), relabelled by ``scale`` (sparse ids), sorted by key unless ``shuffled``."""
+    (conflicts), relabelled by ``scale`` (sparse ids), sorted by key unless ``shuffled``; ids
+    in the smallest integer dtypes (as a snapshot stores them) for some terms."""
     rng = np.random.default_rng(data.draw(st.integers(0, 2**32 - 1)))
     terms = []
     for i, t in enumerate(p.model_edges(gamma=data.draw(st.sampled_from([0.0, 0.5, 1.0])))):
@@ -48,10 +51,12 @@ def _terms(p: Problem, data: st.DataObject, *, scale: int, shuffled: bool) -> li
         if rng.random() < 0.2 and n and scale < 1000:
             # recovered from q for this term (recovery allocates by the largest id)
             reward[rng.random(n) < 0.5] = np.nan
+        ids = np.int16 if scale < 1000 and rng.random() < 0.5 else np.int64
         terms.append(ModelEdges(
-            src=t.src[order] * scale, action=t.action[order], dst=dst[order] * scale,
-            q=rng.normal(size=n)[order], reward=reward[order],
-            visits=rng.integers(0, 2**40, size=n)[order], gamma=t.gamma,
+            src=(t.src[order] * scale).astype(ids), action=t.action[order].astype(
+                np.int8 if ids == np.int16 else np.int64),
+            dst=(dst[order] * scale).astype(ids), q=rng.normal(size=n)[order],
+            reward=reward[order], visits=rng.integers(0, 2**40, size=n)[order], gamma=t.gamma,
         ))
     return terms
 
@@ -64,8 +69,11 @@ def test_the_linear_build_is_the_reference_build(
     terms = _terms(p, data, scale=scale, shuffled=shuffled)
     goals = np.array(sorted(g * scale for g in p.goals), dtype=np.int64)
     start = p.start * scale
+    # the reference build keys edges by src·|A| + action, which only int64 ids can hold
+    wide = [replace(t, src=t.src.astype(np.int64), action=t.action.astype(np.int64),
+                    dst=t.dst.astype(np.int64)) for t in terms]
     assert_same_graph(build_graph(terms, p.n_actions, start, goals),
-                      reference_build_graph(terms, p.n_actions, start, goals))
+                      reference_build_graph(wide, p.n_actions, start, goals))
 
 
 @pytest.mark.parametrize("shape", ["dag", "cycles"])
