@@ -10,6 +10,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from functools import cached_property
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -18,6 +19,7 @@ from app import graph_kernels as gk
 
 IntArray = NDArray[np.int64]
 FloatArray = NDArray[np.float64]
+AnyInt = NDArray[np.signedinteger[Any]]
 
 
 @dataclass(frozen=True)
@@ -210,22 +212,29 @@ def recover_rewards(edges: ModelEdges, goals: IntArray) -> tuple[FloatArray, flo
     return np.where(have, edges.reward, recovered), residual
 
 
+INT32 = np.iinfo(np.int32)
 DENSE_SPAN = 4
 """Env ids spanning at most this many times the edges (plus a page) are numbered by a table
 over the span; sparser ids by a sort."""
 
 
-def _flat_keys(terms: Sequence[ModelEdges]) -> tuple[IntArray, IntArray, IntArray, IntArray,
+def _flat_keys(terms: Sequence[ModelEdges]) -> tuple[AnyInt, AnyInt, AnyInt, IntArray,
                                                       list[IntArray | None]]:
     """Every term's ``(src, action, dst)`` sorted by ``(src, action)``, one after the other in
     flat arrays, their offsets, and per term the order that sorts it (``None`` when it is
     sorted already, as a snapshot or the edge table hands it over)."""
     offsets = np.zeros(len(terms) + 1, dtype=np.int64)
     np.cumsum([len(t) for t in terms], out=offsets[1:])
-    # in the terms' own integer dtypes (a snapshot's are the smallest that fit): these are the
-    # build's largest temporaries
-    flat = [np.concatenate([np.asarray(getattr(t, c)) for t in terms])
-            for c in ("src", "action", "dst")]
+    # int32 where every id fits (the build's largest temporaries, halved), else int64: one
+    # of two dtypes, whatever the terms bring, so that the kernels are compiled for two only
+    key: np.dtype[np.signedinteger[Any]] = np.dtype(np.int32)
+    for t in terms:
+        for c in (t.src, t.action, t.dst):
+            if np.asarray(c).dtype.itemsize > 4 and len(c) and (
+                    int(c.max()) > INT32.max or int(c.min()) < INT32.min):
+                key = np.dtype(np.int64)
+    flat = [np.concatenate([np.asarray(getattr(t, c)) for t in terms], dtype=key,
+                           casting="unsafe") for c in ("src", "action", "dst")]
     src, action, dst = flat
     orders: list[IntArray | None] = []
     for i in range(len(terms)):
@@ -243,11 +252,13 @@ def _flat_keys(terms: Sequence[ModelEdges]) -> tuple[IntArray, IntArray, IntArra
 
 
 def _local_states(
-    src: IntArray, dst: IntArray, start: int
+    src: AnyInt, dst: AnyInt, start: int
 ) -> tuple[IntArray, IntArray, IntArray, int]:
     """Env ids to local ids ascending with the env id: ``(states, lsrc, ldst, lstart)``."""
-    lo = min(int(src.min(initial=start)), int(dst.min(initial=start)), start)
-    hi = max(int(src.max(initial=start)), int(dst.max(initial=start)), start)
+    lo, hi = start, start
+    if len(src):
+        lo = min(lo, int(src.min()), int(dst.min()))
+        hi = max(hi, int(src.max()), int(dst.max()))
     if hi - lo + 1 <= DENSE_SPAN * (len(src) + 1) + 4096:
         states, lsrc, ldst, lstart = gk.dense_states(src, dst, start, lo, hi - lo + 1)
         return states, lsrc, ldst, int(lstart)
@@ -312,15 +323,13 @@ def build_graph(
     m, n_edges = len(terms), len(edge)
     reward, q, visits = np.empty((m, n_edges)), np.empty((m, n_edges)), np.empty(
         (m, n_edges), dtype=np.int64)
+    # numpy's gathers release the GIL as the kernels do
     for i, (t, sort_order) in enumerate(zip(terms, orders, strict=True)):
         r = rows[i][edge]  # term i's row of every graph edge, in the term's own order
         if sort_order is not None:
             r = sort_order[r]
-        gk.gather(rewards[i], r, reward[i])
-        gk.gather(t.q, r, q[i])
-        gk.gather(t.visits, r, visits[i])
-    graph_action = np.empty(n_edges, dtype=np.int64)
-    gk.gather(action, first[edge], graph_action)
+        reward[i], q[i], visits[i] = rewards[i][r], t.q[r], t.visits[r]
+    graph_action = action[first[edge]].astype(np.int64)
     return Graph(
         n_actions=n_actions,
         states=states,
@@ -348,13 +357,15 @@ def build_graph(
 
 
 def warm_up() -> None:
-    """Compile (or load from numba's cache) the build's kernels on a two-term graph with a
-    sorted and an unsorted term, a DAG and a cycle, so that no request pays for it."""
+    """Compile (or load from numba's cache) the build's kernels for both key dtypes, on two
+    terms (one sorted, one not), a DAG and a cycle, so that no request pays for it."""
     one = np.ones(2, dtype=np.int64)
-    for dst in (np.array([1, 2]), np.array([1, 0])):
-        terms = [ModelEdges(np.array(s), np.zeros(2, dtype=np.int64), dst[list(s)], np.zeros(2),
-                            np.zeros(2), one, 1.0) for s in ([0, 1], [1, 0])]
-        build_graph(terms, 1, 0, np.array([2]))
+    for base in (0, 2**40):  # int32 keys, int64 keys
+        for dst in (np.array([1, 2]), np.array([1, 0])):
+            terms = [ModelEdges(base + np.array(s), np.zeros(2, dtype=np.int64),
+                                base + dst[list(s)], np.zeros(2), np.zeros(2), one, 1.0)
+                     for s in ([0, 1], [1, 0])]
+            build_graph(terms, 1, base, np.array([base + 2]))
 
 
 def _gather(indptr: IntArray, targets: IntArray, frontier: IntArray) -> IntArray:

@@ -76,13 +76,6 @@ def merge_join(src: IntArray, action: IntArray, dst: IntArray, offsets: IntArray
 
 
 @njit(nogil=True, cache=True)
-def gather(column, rows: IntArray, out) -> None:  # type: ignore[no-untyped-def]
-    """``out[j] = column[rows[j]]``: numpy's fancy indexing, without holding the GIL."""
-    for j in range(len(rows)):
-        out[j] = column[rows[j]]
-
-
-@njit(nogil=True, cache=True)
 def dense_states(src: AnyInt, dst: AnyInt, start: int, lo: int, span: int):  # type: ignore[no-untyped-def]
     """Local ids for env ids in ``[lo, lo + span)``, ascending with the env id (what
     ``np.unique`` + ``searchsorted`` give), by one table of ``span`` entries instead of a sort.
