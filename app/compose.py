@@ -41,7 +41,6 @@ from app.solvers import (
     SolverOptions,
     dqn_note,
 )
-from app.solvers.work import estimate_work
 from app.store import catalog
 from app.store import repository as repo
 from app.store.repository import ModelRef
@@ -139,7 +138,7 @@ def _check_work(solver: str, graph: Graph, objective: Objective, options: Solver
                 settings: Settings, solves: int = 1) -> None:
     """Refuse, before it starts, a solve (or a batch of ``solves``) estimated past
     ``QSTORE_MAX_SOLVE_WORK``."""
-    work = estimate_work(solver, graph, objective, options) * solves
+    work = REGISTRY[solver].work(graph, objective, options) * solves
     if work > settings.max_solve_work:
         raise Invalid(
             f"solver {solver!r} is estimated at {work} steps of work on this graph "

@@ -43,6 +43,7 @@ from sqlalchemy.orm import Session
 from app.compose import compose
 from app.config import Settings
 from app.graph import ModelEdges, build_graph
+from app.graph import warm_up as warm_up_graph
 from app.rl.recorder import EdgeBatch
 from app.schemas import ComposeRequest
 from app.solvers import Objective, exact, warm_up
@@ -272,6 +273,7 @@ def _cold(engine: Engine, env: Any, refs: list[repo.ModelRef]) -> dict[str, floa
 
 def compose_run(url: str, env_name: str, ids: list[int], concurrent: bool) -> dict[str, Any]:
     """A cold compose in a fresh process, its peak RSS, a warm one, the raw ceilings."""
+    warm_up_graph()
     warm_up()
     engine = make_engine(url)
     with Session(engine) as session:

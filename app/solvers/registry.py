@@ -27,11 +27,13 @@ from app.solvers.fronts.pareto import warm_up as warm_up_pareto
 from app.solvers.greedy_k import greedy_k
 from app.solvers.nonzero_discount import ex_nonzero_discount
 from app.solvers.nonzero_discount import warm_up as warm_up_nonzero
+from app.solvers.work import dynamic_programming, enumeration, training
 from app.solvers.zero_discount import ex_zero_discount
 
 Solver = Callable[[Graph, Objective, SolverOptions], Solution]
 BatchSolver = Callable[[Graph, FloatArray, Objective, SolverOptions], list[Solution]]
 """Solves every row of a weight matrix (the objective gives goals, horizon and γ)."""
+WorkEstimate = Callable[[Graph, Objective, SolverOptions], int]
 
 _STRICT = ConfigDict(extra="forbid")
 
@@ -155,6 +157,9 @@ class SolverSpec:
     """The TypedDict of its ``Solution.stats``."""
     warm_up: Callable[[], None] | None = None
     """Compiles its kernels (``qstore serve`` runs it at start-up)."""
+    work: WorkEstimate = dynamic_programming
+    """An upper bound of its work on a graph (:mod:`app.solvers.work`), checked against
+    ``QSTORE_MAX_SOLVE_WORK`` before it runs."""
     reproduce: bool = False
     """``qstore reproduce`` compares it on every grid setting."""
     batch: BatchSolver | None = None
@@ -185,7 +190,8 @@ REGISTRY: dict[str, SolverSpec] = {spec.name: spec for spec in (
                stats=ZeroDiscountStats, reproduce=True),
     # it tightens its visit-count bounds with the env's transitions
     SolverSpec("ex-nonzero-discount", ex_nonzero_discount, reads_q=False, needs_env=True,
-               stats=NonzeroDiscountStats, warm_up=warm_up_nonzero, reproduce=True),
+               stats=NonzeroDiscountStats, warm_up=warm_up_nonzero, reproduce=True,
+               work=enumeration),
     SolverSpec("greedy-k", greedy_k, reads_q=True, needs_env=False, stats=GreedyKStats,
                reproduce=True),
     # compared by the DQN part of ``qstore reproduce``, on DQN models
@@ -195,7 +201,8 @@ REGISTRY: dict[str, SolverSpec] = {spec.name: spec for spec in (
     SolverSpec("gpi", gpi, reads_q=True, needs_env=False, stats=GpiStats, reproduce=True),
     # trains in the built-in env (else on the stored graph); reproduce runs it itself as the
     # ground truth
-    SolverSpec("scratch", scratch, reads_q=False, needs_env=True, stats=ScratchStats),
+    SolverSpec("scratch", scratch, reads_q=False, needs_env=True, stats=ScratchStats,
+               work=training),
     # exact's answer from the graph's convex coverage set (OLS over exact), cached per graph;
     # its warm-up compiles the Pareto kernels, which POST /front uses
     SolverSpec("ccs", ccs, reads_q=False, needs_env=False, stats=CcsStats,

@@ -7,6 +7,8 @@ an upper bound of what the solver may do, from the graph's shape and the request
 - dynamic programming over the graph (``exact``, ``greedy-k``, ``dqn-greedy``, ``gpi``,
   ``transfer``, ``ex-zero-discount``): ``|E|`` on a DAG whose longest path fits the horizon
   (one backward pass), else ``horizon × |E|`` (backward induction);
+
+Each solver's entry in :mod:`app.solvers.registry` names its estimate.
 - ``ex-nonzero-discount``: that for its bounds, plus its enumeration budget ``max_candidates``
   × the longest a path may be;
 - ``scratch``: ``episodes × steps``, the steps of an episode capped by the horizon.
@@ -19,25 +21,28 @@ from app.solvers.baselines import training_config
 from app.solvers.common import Objective, SolverOptions
 
 
-def _dynamic_programming(graph: Graph, horizon: int) -> int:
+def dynamic_programming(graph: Graph, objective: Objective, _options: SolverOptions) -> int:
+    """One backward pass on a DAG the horizon does not bind, else one per step of it."""
     edges = max(graph.n_edges, 1)
-    if graph.max_depth is not None and graph.max_depth <= horizon:
+    h = int(objective.horizon)
+    if graph.max_depth is not None and graph.max_depth <= h:
         return edges
-    return edges * max(horizon, 1)
+    return edges * max(h, 1)
 
 
 def _path_length(graph: Graph, horizon: int) -> int:
     return max(1, horizon if graph.max_depth is None else min(horizon, graph.max_depth))
 
 
-def estimate_work(solver: str, graph: Graph, objective: Objective, options: SolverOptions) -> int:
-    """An upper bound of the work ``solver`` does on ``graph`` for ``objective``."""
-    h = int(objective.horizon)
-    if solver == "scratch":
-        # in the env's own model when it has one, episodes run to the env's horizon
-        steps = _path_length(graph, h) if options.env is None else max(options.env.horizon, 1)
-        return max(training_config(graph).episodes, 1) * steps
-    work = _dynamic_programming(graph, h)
-    if solver == "ex-nonzero-discount":
-        work += options.max_candidates * _path_length(graph, h)
-    return work
+def enumeration(graph: Graph, objective: Objective, options: SolverOptions) -> int:
+    """The bounds' dynamic programming, then up to ``max_candidates`` paths walked."""
+    return (dynamic_programming(graph, objective, options)
+            + options.max_candidates * _path_length(graph, int(objective.horizon)))
+
+
+def training(graph: Graph, objective: Objective, options: SolverOptions) -> int:
+    """Episodes × steps; in the env's own model when it has one, episodes run to its
+    horizon."""
+    steps = (_path_length(graph, int(objective.horizon)) if options.env is None
+             else max(options.env.horizon, 1))
+    return max(training_config(graph).episodes, 1) * steps

@@ -1,4 +1,5 @@
-"""Solver work estimates (app/solvers/work.py): upper bounds from the graph's shape."""
+"""Solver work estimates (app/solvers/work.py, named by each registry entry): upper bounds
+from the graph's shape."""
 
 from __future__ import annotations
 
@@ -6,11 +7,15 @@ import numpy as np
 
 from app.graph import TermMeta, build_graph
 from app.solvers import Objective, SolverOptions
-from app.solvers.work import estimate_work
+from app.solvers.registry import REGISTRY
 from tests.randgraphs import model_edges
 
 CHAIN = {(0, 0): 1, (1, 0): 2, (2, 0): 3}  # a DAG, longest path 3
 LOOP = {(0, 0): 1, (1, 0): 0, (1, 1): 2}  # a cycle 0 <-> 1, exit to 2
+
+
+def estimate_work(solver, graph, objective, options) -> int:
+    return REGISTRY[solver].work(graph, objective, options)
 
 
 def graph_of(base, episodes=None):
