@@ -340,7 +340,8 @@ def _reproduce(args: argparse.Namespace) -> None:
         raise SystemExit(f"qstore reproduce: {exc}") from exc
 
 
-BENCHES = ("all", "compose", "graph", "ingest", "latency", "vector", "front", "scale")
+BENCHES = ("all", "compose", "graph", "ingest", "latency", "vector", "front", "scale",
+           "partitions")
 """What ``qstore bench`` runs (kept here so ``--help`` needs no heavy import)."""
 
 

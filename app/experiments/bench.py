@@ -254,12 +254,13 @@ def _table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-BENCHES = ("all", "compose", "graph", "ingest", "latency", "vector", "front", "scale")
+BENCHES = ("all", "compose", "graph", "ingest", "latency", "vector", "front", "scale",
+           "partitions")
 """The same names as ``app.cli.BENCHES`` (a test keeps them equal)."""
 """What ``run_bench`` runs; ``graph`` and ``ingest`` include PostgreSQL when it is reachable
 (``QSTORE_BENCH_POSTGRES_URL``), ``latency`` and ``scale`` run on both databases, ``vector`` on
-SQLite and, when it is reachable, PostgreSQL. ``all`` is every one but ``scale``, which takes
-hours at its full sizes and runs only when named."""
+SQLite and, when it is reachable, PostgreSQL, ``partitions`` on PostgreSQL. ``all`` is every
+one but ``scale`` (hours at its full sizes) and ``partitions``, which run only when named."""
 
 
 def run_bench(which: str, out_dir: str = "bench/results", quick: bool = False) -> None:
@@ -296,6 +297,13 @@ def run_bench(which: str, out_dir: str = "bench/results", quick: bool = False) -
 
         run_bench_scale(quick, out_dir)
         return
+    if which == "partitions":
+        from app.experiments.bench_partitions import bench_partitions
+
+        if postgres_problem is not None:
+            raise SystemExit(f"{postgres_problem}: qstore bench partitions needs PostgreSQL")
+        results["partitions"] = bench_partitions(10_000 if quick else 1_000_000,
+                                                 rounds=1 if quick else 2)
     if which in ("all", "latency"):
         print("compose latency under load ...", flush=True)
         results["latency"] = bench_latency.bench_latency(

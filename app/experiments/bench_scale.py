@@ -355,7 +355,10 @@ def slope(xs: list[float], ys: list[float]) -> float | None:
 
 
 def run_scale(quick: bool, kinds: list[str], sizes: tuple[int, ...] | None = None,
-              shapes: tuple[str, ...] = SHAPES) -> list[dict[str, Any]]:
+              shapes: tuple[str, ...] = SHAPES, log: Path | None = None
+              ) -> list[dict[str, Any]]:
+    """Every database × shape × size; each row is also appended to ``log`` (JSON lines) as it
+    is measured, so that a long run's finished rows survive it."""
     sizes = sizes or (QUICK_SIZES if quick else SIZES)
     concurrent_at = sizes[-1] if quick else CONCURRENT_SIZE
     rows = []
@@ -378,6 +381,9 @@ def run_scale(quick: bool, kinds: list[str], sizes: tuple[int, ...] | None = Non
                         "bytes_per_edge_term": (composed["peak_rss_mb"]
                                                 - composed["baseline_rss_mb"]) * 2**20 / (2 * n),
                     })
+                    if log is not None:
+                        with log.open("a") as f:
+                            f.write(json.dumps(rows[-1]) + "\n")
     return rows
 
 
@@ -451,6 +457,18 @@ def plot(rows: list[dict[str, Any]], path: Path) -> None:
     plt.close(fig)
 
 
+def report(rows: list[dict[str, Any]], out: Path) -> None:
+    """``scale.json``, ``scale.png`` and the table, from the measured rows."""
+    fitted = slopes(rows)
+    (out / "scale.json").write_text(json.dumps({"rows": rows, "slopes": fitted}, indent=2)
+                                    + "\n")
+    plot(rows, out / "scale.png")
+    print(f"\n## scale\n\n{table(rows)}\n")
+    for s in fitted:
+        print(s)
+    print(f"\nresults in {out}/ (scale.json, scale.png)")
+
+
 def run_bench_scale(quick: bool, out_dir: str) -> list[dict[str, Any]]:
     from app.experiments.bench_postgres import unreachable
 
@@ -462,15 +480,8 @@ def run_bench_scale(quick: bool, out_dir: str) -> list[dict[str, Any]]:
         kinds.append("postgresql")
     else:
         print(f"{problem}: the PostgreSQL half is skipped", flush=True)
-    rows = run_scale(quick, kinds)
-    fitted = slopes(rows)
-    (out / "scale.json").write_text(json.dumps({"rows": rows, "slopes": fitted}, indent=2)
-                                    + "\n")
-    plot(rows, out / "scale.png")
-    print(f"\n## scale\n\n{table(rows)}\n")
-    for s in fitted:
-        print(s)
-    print(f"\nresults in {out}/ (scale.json, scale.png)")
+    rows = run_scale(quick, kinds, log=out / "scale.jsonl")
+    report(rows, out)
     return rows
 
 
