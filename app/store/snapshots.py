@@ -54,12 +54,14 @@ def encode(edges: ModelEdges) -> tuple[list[dict[str, Any]], np.ndarray[Any, np.
         column = np.asarray(getattr(edges, name))
         dtype = _smallest_int(column) if name in INT_COLUMNS else np.dtype(np.float64)
         data = np.ascontiguousarray(column, dtype=dtype)
-        layout.append({"name": name, "dtype": dtype.str, "offset": offset, "count": len(data)})
+        # a reward of k components is k columns one after the other: rows of a [k, E] block
+        layout.append({"name": name, "dtype": dtype.str, "offset": offset,
+                       "count": int(data.size), "shape": list(data.shape)})
         parts.append((offset, data))
         offset += -(-data.nbytes // 8) * 8
     block = np.zeros(offset, dtype=np.uint8)
     for start, data in parts:
-        block[start:start + data.nbytes] = data.view(np.uint8)
+        block[start:start + data.nbytes] = data.reshape(-1).view(np.uint8)
     return layout, block
 
 
@@ -73,11 +75,11 @@ def decode(layout: list[dict[str, Any]], block: np.ndarray[Any, np.dtype[np.uint
             offset, count = int(entry["offset"]), int(entry["count"])
             if offset < 0 or offset + count * dtype.itemsize > len(block):
                 return None
-            columns[str(entry["name"])] = np.frombuffer(block, dtype=dtype, count=count,
-                                                        offset=offset)
+            columns[str(entry["name"])] = np.frombuffer(
+                block, dtype=dtype, count=count, offset=offset).reshape(entry.get("shape", count))
     except (KeyError, TypeError, ValueError):
         return None
-    if set(columns) != set(COLUMNS) or len({len(c) for c in columns.values()}) != 1:
+    if set(columns) != set(COLUMNS) or len({c.shape[-1] for c in columns.values()}) != 1:
         return None
     return ModelEdges(src=columns["src"], action=columns["action"], dst=columns["dst"],
                       q=columns["q"], reward=columns["reward"], visits=columns["visits"],

@@ -79,6 +79,19 @@ def test_columns_are_exact_in_the_smallest_dtypes() -> None:
     assert (dtypes["src"], dtypes["dst"], dtypes["visits"]) == (np.int8, np.int16, np.int8)
 
 
+def test_a_reward_of_k_components_is_k_columns() -> None:
+    rewards = np.array([[1.0, 2.0, np.nan], [-3.0, 0.5, 4.0]])
+    edges = ModelEdges(np.array([0, 1, 2]), np.zeros(3, dtype=np.int64), np.array([1, 2, 0]),
+                       np.array([0.0, np.nan, 1.0]), rewards, np.ones(3, dtype=np.int64), 0.5)
+    layout, block = snapshots.encode(edges)
+    reward = next(c for c in layout if c["name"] == "reward")
+    assert reward["shape"] == [2, 3] and reward["count"] == 6
+    decoded = snapshots.decode(layout, block, 0.5, edges.meta)
+    assert decoded is not None
+    same_edges(decoded, edges)
+    assert decoded.reward.base is not None  # a view into the block, not a copy
+
+
 def test_a_sealed_models_snapshot_holds_its_edges_in_chunks(engine, monkeypatch) -> None:
     monkeypatch.setattr(snapshots, "CHUNK_BYTES", 16)  # several chunks of one small block
     _, model_id = sealed_model(engine, "snap-chunks")
