@@ -313,10 +313,8 @@ def build_graph(
     max_depth = None
     edge = kept
     if height[0] >= 0:  # no cycle (``heights`` is [-1] when there is one)
-        perm, levels, inverse, order, indptr = gk.level_order(indptr, height)
-        ldst = inverse[ldst[order]]
-        edge = kept[order]
-        del kept, order
+        perm, levels, inverse, ldst, edge, indptr = gk.level_order(indptr, height, ldst, kept)
+        del kept
         max_depth = int(height[lstart])
         lstart = int(inverse[lstart])
         states = states[perm]

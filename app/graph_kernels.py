@@ -209,10 +209,13 @@ def heights(indptr: IntArray, ldst: IntArray) -> IntArray:
 
 
 @njit(nogil=True, cache=True)
-def level_order(indptr: IntArray, height: IntArray):  # type: ignore[no-untyped-def]
+def level_order(  # type: ignore[no-untyped-def]
+    indptr: IntArray, height: IntArray, ldst: IntArray, edge: IntArray
+):
     """States by level, ascending ids within a level (a stable counting sort), and the edges
-    moved with their sources. Returns ``(perm, levels, inverse, edge order, new indptr)``:
-    ``perm[new] = old``, ``levels`` the offsets of each level."""
+    moved with their sources. Returns ``(perm, levels, inverse, ldst, edge, indptr)`` in the
+    new numbering: ``perm[new] = old``, ``levels`` the offsets of each level, ``ldst`` the
+    edges' new destinations, ``edge`` what each edge was in ``edge``."""
     n = len(height)
     n_levels = 0
     for s in range(n):
@@ -235,10 +238,12 @@ def level_order(indptr: IntArray, height: IntArray):  # type: ignore[no-untyped-
     for t in range(n):
         s = perm[t]
         new_indptr[t + 1] = new_indptr[t] + indptr[s + 1] - indptr[s]
-    order = np.empty(indptr[n], dtype=np.int64)
+    new_ldst = np.empty(indptr[n], dtype=np.int64)
+    new_edge = np.empty(indptr[n], dtype=np.int64)
     for t in range(n):
         s = perm[t]
         base = new_indptr[t] - indptr[s]
         for e in range(indptr[s], indptr[s + 1]):
-            order[base + e] = e
-    return perm, levels, inverse, order, new_indptr
+            new_ldst[base + e] = inverse[ldst[e]]
+            new_edge[base + e] = edge[e]
+    return perm, levels, inverse, new_ldst, new_edge, new_indptr
