@@ -1,10 +1,11 @@
 """Sealed models' snapshots: each model's edges written once as a columnar block, read at
 memory speed by every compose (and every API process: the block lives in the database).
 
-The block holds one column after another — ``src``, ``action``, ``dst``, ``q``, ``reward``,
-``visits`` — sorted by ``(src, action)`` as the edge table's key orders them, each in the
-smallest integer dtype that holds its values exactly (floats stay float64; a missing reward is
-NaN), at 8-byte aligned offsets that the ``layout`` records. It is stored in chunks of
+The block holds one column after another — ``src``, ``action``, ``dst``, ``q``, ``reward``
+(a vector-reward model's k components: k columns, a ``[k, E]`` block), ``visits`` — sorted by
+``(src, action)`` as the edge table's key orders them, each in the smallest integer dtype that
+holds its values exactly (floats stay float64; a missing q or reward is NaN), at 8-byte
+aligned offsets that the ``layout`` records. It is stored in chunks of
 :data:`CHUNK_BYTES` (PostgreSQL's bytea and SQLite's blobs stop at 1 GB), each with its CRC-32.
 
 A snapshot is valid for one revision of its model. A reader gets ``None`` — and the caller
@@ -66,8 +67,9 @@ def encode(edges: ModelEdges) -> tuple[list[dict[str, Any]], np.ndarray[Any, np.
 
 
 def decode(layout: list[dict[str, Any]], block: np.ndarray[Any, np.dtype[np.uint8]],
-           gamma: float, meta: TermMeta) -> ModelEdges | None:
-    """The edges a block holds (views into it, no copy); ``None`` if the layout does not fit."""
+           gamma: float, meta: TermMeta, components: tuple[str, ...] = ()) -> ModelEdges | None:
+    """The edges a block holds (views into it, no copy); ``None`` if the layout does not fit
+    the block or the model (a ``[k, E]`` reward for its k ``components``, else one column)."""
     columns: dict[str, np.ndarray[Any, Any]] = {}
     try:
         for entry in layout:
@@ -76,14 +78,18 @@ def decode(layout: list[dict[str, Any]], block: np.ndarray[Any, np.dtype[np.uint
             if offset < 0 or offset + count * dtype.itemsize > len(block):
                 return None
             columns[str(entry["name"])] = np.frombuffer(
-                block, dtype=dtype, count=count, offset=offset).reshape(entry.get("shape", count))
+                block, dtype=dtype, count=count, offset=offset).reshape(entry["shape"])
     except (KeyError, TypeError, ValueError):
         return None
     if set(columns) != set(COLUMNS) or len({c.shape[-1] for c in columns.values()}) != 1:
         return None
+    want = (len(components), len(columns["src"])) if components else (len(columns["src"]),)
+    if columns["reward"].shape != want or any(
+            columns[c].ndim != 1 for c in COLUMNS if c != "reward"):
+        return None
     return ModelEdges(src=columns["src"], action=columns["action"], dst=columns["dst"],
                       q=columns["q"], reward=columns["reward"], visits=columns["visits"],
-                      gamma=gamma, meta=meta)
+                      gamma=gamma, meta=meta, components=components)
 
 
 def _cursor(conn: Connection) -> Any:
@@ -127,7 +133,7 @@ def read(session: Session, model: repo.ModelRef) -> ModelEdges | None:
             return None
     finally:
         cursor.close()
-    return decode(header.layout, block, model.gamma, model.meta)
+    return decode(header.layout, block, model.gamma, model.meta, model.components or ())
 
 
 def write(conn: Connection, model_id: int, revision: int, edges: ModelEdges) -> None:
@@ -158,7 +164,7 @@ def store(engine: Engine, model_id: int) -> bool:
         ref = repo.get_model_refs(session, [model_id]).get(model_id)
         if ref is None or ref.status != "ready":
             return False
-        edges = repo.load_edges(session, model_id, ref.gamma)
+        edges = repo.load_edges(session, model_id, ref.gamma, components=ref.components or ())
     return _store(engine, model_id, ref.revision, edges)
 
 
@@ -188,7 +194,8 @@ def load(session: Session, model: repo.ModelRef) -> tuple[ModelEdges, bool]:
     edges = read(session, model)
     if edges is not None:
         return edges, True
-    edges = repo.load_edges(session, model.id, model.gamma, None, model.meta)
+    edges = repo.load_edges(session, model.id, model.gamma, None, model.meta,
+                            model.components or ())
     bind = session.get_bind()
     _store(bind if isinstance(bind, Engine) else bind.engine, model.id, model.revision, edges)
     return edges, False

@@ -82,14 +82,20 @@ def test_columns_are_exact_in_the_smallest_dtypes() -> None:
 def test_a_reward_of_k_components_is_k_columns() -> None:
     rewards = np.array([[1.0, 2.0, np.nan], [-3.0, 0.5, 4.0]])
     edges = ModelEdges(np.array([0, 1, 2]), np.zeros(3, dtype=np.int64), np.array([1, 2, 0]),
-                       np.array([0.0, np.nan, 1.0]), rewards, np.ones(3, dtype=np.int64), 0.5)
+                       np.array([0.0, np.nan, 1.0]), rewards, np.ones(3, dtype=np.int64), 0.5,
+                       components=("time", "treasure"))
     layout, block = snapshots.encode(edges)
     reward = next(c for c in layout if c["name"] == "reward")
     assert reward["shape"] == [2, 3] and reward["count"] == 6
-    decoded = snapshots.decode(layout, block, 0.5, edges.meta)
+    decoded = snapshots.decode(layout, block, 0.5, edges.meta, ("time", "treasure"))
     assert decoded is not None
     same_edges(decoded, edges)
+    assert decoded.components == ("time", "treasure")
     assert decoded.reward.base is not None  # a view into the block, not a copy
+    np.testing.assert_array_equal(decoded.component("treasure").reward, rewards[1])
+    # a block that does not fit the model's components is not served
+    assert snapshots.decode(layout, block, 0.5, edges.meta) is None
+    assert snapshots.decode(layout, block, 0.5, edges.meta, ("a", "b", "c")) is None
 
 
 def test_a_sealed_models_snapshot_holds_its_edges_in_chunks(engine, monkeypatch) -> None:
