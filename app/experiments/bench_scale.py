@@ -5,9 +5,10 @@ For every database, shape and size, in a fresh database and in fresh processes (
 peak RSS is that step's own):
 
 - *prepare*: one term through the store's ingest path (NDJSON parsed, staged and merged in
-  requests of 50 000 lines, as a worker's requests are, without the HTTP transport) beside the
-  other loaded raw (SQLite ``executemany``, PostgreSQL binary ``COPY`` into the same indexed
-  table); each sealed, its snapshot written (the seal), beside one plain fetch of its rows;
+  requests of 50 000 lines, as a worker's requests are, without the HTTP transport; up to
+  2·10⁶ edges a term, past which both go in raw) beside the other loaded raw (SQLite
+  ``executemany``, PostgreSQL binary ``COPY`` into the same indexed table); each sealed, its
+  snapshot written (the seal), beside one plain fetch of its rows;
 - *compose*: a cold compose split into load (the snapshots) / build / solve (``exact``), its
   peak RSS over the process's own baseline, a warm compose (the service's ``compose`` on the
   cached graph), and the raw ceilings in the same process: fetching the snapshots' bytes, and
@@ -58,6 +59,8 @@ SIZES = (10_000, 100_000, 1_000_000, 10_000_000)
 QUICK_SIZES = (1_000, 10_000)
 SHAPES = ("dag", "cycles")
 REQUEST_LINES = 50_000
+INGEST_UP_TO = 2_000_000
+"""Edges a term up to which one term goes in through the ingest path (the other raw)."""
 CONCURRENT_SIZE = 1_000_000
 """The size at which two cold composes run at once (the quick run: its largest)."""
 CYCLE_HORIZON = 16
@@ -211,7 +214,10 @@ def prepare(url: str, shape: str, edges: int) -> dict[str, Any]:
         ids = [repo.create_model(session, env, task=t, algorithm="external", gamma=1.0).id
                for t in ("a", "b")]
     a, b = term(g, 1), term(g, 2)
-    ingest_s = ingest_path(engine, ids[0], a)
+    # past INGEST_UP_TO both terms go in raw: the ingest path's rate is per row, measured below
+    ingest_s = ingest_path(engine, ids[0], a) if edges <= INGEST_UP_TO else None
+    if ingest_s is None:
+        raw_load(url, ids[0], a)
     raw_s = raw_load(url, ids[1], b)
     seal_s, read_s = [], []
     for model_id in ids:
@@ -226,7 +232,8 @@ def prepare(url: str, shape: str, edges: int) -> dict[str, Any]:
     engine.dispose()
     n = len(g["src"])
     return {"env": name, "ids": ids, "edges_per_term": n, "W": g["W"],
-            "ingest_rows_per_s": n / ingest_s, "raw_rows_per_s": n / raw_s,
+            "ingest_rows_per_s": None if ingest_s is None else n / ingest_s,
+            "raw_rows_per_s": n / raw_s,
             "seal_s": statistics.fmean(seal_s), "read_rows_s": statistics.fmean(read_s),
             "prepare_rss_mb": rss_mb()}
 
@@ -375,8 +382,8 @@ def run_scale(quick: bool, kinds: list[str], sizes: tuple[int, ...] | None = Non
                     n = prepared["edges_per_term"]
                     rows.append({
                         "database": kind, "shape": shape, **prepared, **composed,
-                        "ingest_vs_raw": prepared["ingest_rows_per_s"]
-                        / prepared["raw_rows_per_s"],
+                        "ingest_vs_raw": None if prepared["ingest_rows_per_s"] is None
+                        else prepared["ingest_rows_per_s"] / prepared["raw_rows_per_s"],
                         "seal_vs_read": prepared["seal_s"] / prepared["read_rows_s"],
                         "bytes_per_edge_term": (composed["peak_rss_mb"]
                                                 - composed["baseline_rss_mb"]) * 2**20 / (2 * n),
@@ -441,12 +448,13 @@ def plot(rows: list[dict[str, Any]], path: Path) -> None:
     for ax, (db, shape) in zip(axes[0], groups, strict=True):
         rs = sorted((r for r in rows if (r["database"], r["shape"]) == (db, shape)),
                     key=lambda r: r["edges_per_term"])
-        xs = [r["edges_per_term"] for r in rs]
         for key, label in series:
-            ys = [r["edges_per_term"] / r["ingest_rows_per_s"] if key == "ingest_s" else r[key]
-                  for r in rs]
+            pts = [(r["edges_per_term"], r["edges_per_term"] / r["ingest_rows_per_s"]
+                    if key == "ingest_s" else r[key]) for r in rs
+                   if key != "ingest_s" or r["ingest_rows_per_s"] is not None]
             style = ":" if "raw" in label else "-"
-            ax.loglog(xs, ys, style, marker="o", markersize=3, label=label)
+            ax.loglog([p[0] for p in pts], [p[1] for p in pts], style, marker="o",
+                      markersize=3, label=label)
         ax.set_title(f"{db}, {shape}")
         ax.set_xlabel("edges a term (two terms)")
         ax.set_ylabel("seconds")
