@@ -241,7 +241,7 @@ def prepare(url: str, shape: str, edges: int) -> dict[str, Any]:
 def _snapshot_bytes(engine: Engine, ids: list[int]) -> float:
     """Seconds to fetch the snapshots' chunks and nothing else: the floor under a load."""
     with engine.connect() as conn:
-        cursor = snapshots._cursor(conn)
+        cursor = snapshots.driver_cursor(conn)
         p = "?" if conn.dialect.name == "sqlite" else "%s"
         t0 = time.perf_counter()
         for model_id in ids:

@@ -92,7 +92,7 @@ def decode(layout: list[dict[str, Any]], block: np.ndarray[Any, np.dtype[np.uint
                       gamma=gamma, meta=meta, components=components)
 
 
-def _cursor(conn: Connection) -> Any:
+def driver_cursor(conn: Connection) -> Any:
     """The driver's cursor; on psycopg in binary mode, so that bytea travels as bytes rather
     than as twice as many hex digits."""
     if conn.dialect.name == "postgresql" and conn.dialect.driver == "psycopg":
@@ -115,7 +115,7 @@ def read(session: Session, model: repo.ModelRef) -> ModelEdges | None:
         return None
     block = np.empty(int(header.n_bytes), dtype=np.uint8)
     conn = session.connection()
-    cursor = _cursor(conn)
+    cursor = driver_cursor(conn)
     try:
         cursor.execute(f"SELECT chunk, crc32, data FROM snapshot_chunks WHERE model_id = {_p(conn)}"
                        " ORDER BY chunk", (model.id,))
@@ -144,7 +144,7 @@ def write(conn: Connection, model_id: int, revision: int, edges: ModelEdges) -> 
     conn.execute(insert(Snapshot).values(model_id=model_id, revision=revision,
                                          n_edges=len(edges), n_bytes=len(block), layout=layout))
     p = _p(conn)
-    cursor = _cursor(conn)
+    cursor = driver_cursor(conn)
     try:
         for chunk, start in enumerate(range(0, len(block), CHUNK_BYTES)):
             data = block[start:start + CHUNK_BYTES].tobytes()
