@@ -440,12 +440,14 @@ def plot(rows: list[dict[str, Any]], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     groups = sorted({(r["database"], r["shape"]) for r in rows})
-    fig, axes = plt.subplots(1, len(groups), figsize=(5.5 * len(groups), 4.6), squeeze=False)
+    cols = min(2, len(groups))
+    lines = -(-len(groups) // cols)
+    fig, axes = plt.subplots(lines, cols, figsize=(6.5 * cols, 4.8 * lines), squeeze=False)
     series = (("cold_s", "cold compose"), ("load_s", "load (snapshots)"), ("build_s", "build"),
               ("solve_s", "solve"), ("warm_s", "warm compose"), ("seal_s", "seal"),
               ("read_rows_s", "read rows once"), ("snapshot_bytes_s", "snapshot bytes (raw)"),
               ("numpy_pass_s", "numpy pass (raw)"), ("ingest_s", "ingest a term"))
-    for ax, (db, shape) in zip(axes[0], groups, strict=True):
+    for ax, (db, shape) in zip(axes.flat, groups, strict=False):
         rs = sorted((r for r in rows if (r["database"], r["shape"]) == (db, shape)),
                     key=lambda r: r["edges_per_term"])
         for key, label in series:
@@ -459,6 +461,8 @@ def plot(rows: list[dict[str, Any]], path: Path) -> None:
         ax.set_xlabel("edges a term (two terms)")
         ax.set_ylabel("seconds")
         ax.grid(True, which="both", alpha=0.3)
+    for ax in list(axes.flat)[len(groups):]:
+        ax.set_visible(False)
     axes[0][0].legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
