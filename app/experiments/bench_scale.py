@@ -22,7 +22,7 @@ edges a term).
 from __future__ import annotations
 
 import argparse
-import asyncio
+import io
 import json
 import math
 import resource
@@ -32,7 +32,7 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import AsyncIterator, Callable, Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -131,11 +131,6 @@ def _is_postgres(url: str) -> bool:
     return url.startswith("postgresql")
 
 
-async def _one_request(body: bytes) -> AsyncIterator[bytes]:
-    for k in range(0, len(body), 1 << 16):
-        yield body[k:k + (1 << 16)]
-
-
 def ingest_path(engine: Engine, model_id: int, edges: EdgeBatch) -> float:
     """Seconds in the store's ingest (parse, stage, merge), one request per 50 000 lines;
     encoding the NDJSON, the client's work, is not counted."""
@@ -143,7 +138,7 @@ def ingest_path(engine: Engine, model_id: int, edges: EdgeBatch) -> float:
     for part in edges.chunks(REQUEST_LINES):
         body = part.to_ndjson()
         t0 = time.perf_counter()
-        asyncio.run(ingest(engine, model_id, _one_request(body), 20_000, 60.0))
+        ingest(engine, model_id, io.BytesIO(body), 20_000)
         total += time.perf_counter() - t0
     return total
 
