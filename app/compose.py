@@ -2,13 +2,11 @@
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, replace
-from functools import lru_cache
 from typing import Any, Protocol
 
 import numpy as np
@@ -16,9 +14,10 @@ import orjson
 from sqlalchemy.orm import Session
 
 from app.config import Settings
+from app.envs import registry
+from app.envs.registry import BuiltEnv
 from app.errors import Conflict, Invalid, NotFound
 from app.graph import FloatArray, Graph, MissingQError
-from app.rl.grid import make_grid
 from app.rl.mdp import TabularMDP
 from app.schemas import (
     BatchComposeResponse,
@@ -48,33 +47,27 @@ from app.store.subgraph import GraphCache, cache_key, load_graph
 from app.store.tables import Env
 
 
-@lru_cache(maxsize=8)
-def _built_in(kind: str, params_json: str, n_states: int, n_actions: int) -> TabularMDP | None:
-    """The full model of a built-in env from its registered kind and params, or ``None`` if
-    they do not build one of this shape (an env registered by hand under a built-in kind)."""
-    params: dict[str, Any] = json.loads(params_json)
-    size = params.get("size")
-    if kind != "grid" or (type(size) is int and size * size > n_states):
-        # a grid has at least size² states: this one cannot be the env, and building it
-        # first would cost what its params say, not what the env holds
+def built_env(env: Env) -> BuiltEnv | None:
+    """The env's model and codec when its ``kind`` is a registered env kind and its params
+    build an env of its shape (cached by the registry); ``None`` otherwise (an env registered
+    by hand, or under a kind's name with params that build another env)."""
+    if not registry.is_known(env.kind) or env.params is None:
         return None
+    assert env.kind is not None
     try:
-        mdp = make_grid(**params)
-    except (TypeError, ValueError):
+        # capped at the env's own size: params that say more cost nothing to refuse
+        built = registry.build(env.kind, env.params, max_states=int(env.n_states))
+    except (registry.EnvBuildError, MemoryError):
         return None
-    if mdp.n_states != n_states or mdp.n_actions != n_actions:
+    if built.mdp.n_states != env.n_states or built.mdp.n_actions != env.n_actions:
         return None
-    return mdp
+    return built
 
 
 def simulator(env: Env) -> TabularMDP | None:
-    """The env's full model when it is a built-in env (``kind`` and ``params`` as a worker
-    registers them), cached per kind and params; ``None`` otherwise."""
-    if env.kind is None or env.params is None:
-        return None
-    mdp = _built_in(env.kind, json.dumps(env.params, sort_keys=True), int(env.n_states),
-                    int(env.n_actions))
-    return None if mdp is None else replace(mdp, name=env.name)
+    """The env's full model when its kind is registered (see :func:`built_env`)."""
+    built = built_env(env)
+    return None if built is None else replace(built.mdp, name=env.name)
 
 
 Scalar = float | int | str | bool | None

@@ -145,40 +145,16 @@ class DQNConfig:
 
 
 def state_embedding(mdp: TabularMDP, cache_dir: str | Path | None = None) -> FloatArray:
-    """``[n_states, d]``: a vector per state (module docstring, ``embedding``)."""
-    if mdp.kind == "query":
-        return _query_embedding(mdp, cache_dir)
-    if mdp.kind == "grid":
-        size = int(mdp.params["size"])
-        n_cells = size * size
-        state = np.arange(mdp.n_states, dtype=np.int64)
-        row, col = np.divmod(state % n_cells, size)
-        mask = state // n_cells
-        n_bits = max(int(mask.max()).bit_length(), 0)
-        bits = (mask[:, None] >> np.arange(n_bits, dtype=np.int64)[None, :]) & 1
-        scale = max(size - 1, 1)
-        return np.column_stack([row / scale, col / scale, bits]).astype(np.float64)
-    raise ValueError(f"no built-in state embedding for an env of kind {mdp.kind!r}: "
-                     "use observation='onehot'")
+    """``[n_states, d]``: a vector per state (module docstring, ``embedding``), as the env's
+    kind in the registry (:mod:`app.envs.kinds`) defines it."""
+    from app.envs import registry
 
-
-def _query_embedding(mdp: TabularMDP, cache_dir: str | Path | None) -> FloatArray:
-    from app.rl.corpus import load_corpus
-    from app.rl.embeddings import embed, resolve_backend
-    from app.rl.query import query_text
-
-    params = mdp.params
-    feats = tuple(params["features"])
-    docs = load_corpus(params.get("corpus"))
-    if params.get("corpus_digest") not in (None, docs.digest):
-        raise ValueError(f"env {mdp.name} was built on another corpus than {docs.source}: "
-                         "pass its embeddings as features=")
-    texts = [*feats, *(query_text(feats, s) for s in range(1, mdp.n_states))]
-    emb = embed(docs, texts, resolve_backend(params["embeddings"]), fit_extra=feats,
-                cache_dir=cache_dir)
-    vectors = np.vstack([np.zeros((1, emb.texts.shape[1])), emb.texts[len(feats):]])
-    used = np.abs(vectors).max(axis=0) > 0
-    return np.asarray(vectors[:, used], dtype=np.float64)
+    features = (registry.get_kind(mdp.kind).state_features(mdp, cache_dir)
+                if registry.is_known(mdp.kind) else None)
+    if features is None:
+        raise ValueError(f"no built-in state embedding for an env of kind {mdp.kind!r}: "
+                         "use observation='onehot'")
+    return features
 
 
 # --- the Gymnasium env ---------------------------------------------------------------------

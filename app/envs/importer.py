@@ -1,0 +1,396 @@
+"""Gymnasium and MO-Gymnasium envs by id, as a :class:`~app.rl.mdp.TabularMDP` and a codec.
+
+The model comes from the env's own dynamics:
+
+- **its ``P`` table** where it has one (the toy-text envs: FrozenLake, CliffWalking, Taxi):
+  ``P[s][a]`` lists ``(p, s', r, done)``; more than one outcome is stochastic (refused);
+- otherwise **breadth-first enumeration through the env's own ``step``**, for the families
+  whose internal state :data:`FAMILIES` knows how to save and restore (every deep-sea-treasure
+  map, fruit-tree at any depth, four-room, resource-gathering): from the reset observation,
+  every action of every state reached is stepped from a restored copy of that state, then
+  stepped again from the same copy with the env's RNG seeded anew; any difference (next
+  observation, reward, end of episode) is stochastic dynamics (refused). A state's id is the
+  codec's id of its observation, so a path's ids decode back to what the env returns; two
+  different internal states with one observation would make the observation not Markov
+  (refused).
+
+Entering a state where the episode terminates makes it a goal (absorbing); the registered
+``TimeLimit`` is the default horizon (else the number of states reached, which no simple path
+exceeds); the reward vector's components are the model's reward tables, named by the family
+(``treasure``, ``time`` for deep-sea-treasure; a scalar env's one component is ``reward``).
+
+Needs the extra ``gym`` (gymnasium, and mo-gymnasium for its envs); imported lazily.
+"""
+
+from __future__ import annotations
+
+import copy
+import difflib
+import hashlib
+import json
+from collections import deque
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from app.envs.codec import ArrayCodec, Codec, ObservationError, UnsupportedSpace, codec_for_space
+from app.envs.registry import BuiltEnv, EnvBuildError, MissingExtra, TooManyStates
+from app.rl.mdp import FloatArray, TabularMDP
+
+STOCHASTIC = "stochastic envs are a later issue"
+RESTEPS = 2
+"""Re-steps of every transition, each with the env's RNG seeded anew (a seed per transition
+and try, so the check is the same on every run): a random transition shows up as a
+difference."""
+
+
+class StochasticEnv(EnvBuildError):
+    """The dynamics are not deterministic."""
+
+
+class NotMarkov(EnvBuildError):
+    """Two internal states share an observation."""
+
+
+class UnsupportedEnv(EnvBuildError):
+    """No way to read this env's dynamics (no ``P``, no known family), or a space without a
+    codec."""
+
+
+@dataclass(frozen=True)
+class Family:
+    """How to read the dynamics of one env class by stepping it."""
+
+    attrs: tuple[str, ...]
+    """The attributes that hold the env's whole internal state (saved and restored)."""
+    reward_names: tuple[str, ...] | None = None
+    action_names: tuple[str, ...] | None = None
+    codec: Callable[[Any], Codec] | None = None
+    """A codec tighter than the declared observation space (the env's real bounds)."""
+
+
+def _four_room_codec(env: Any) -> Codec:
+    # The declared Box bounds every element by the maze's height; a collected flag is 0 or 1.
+    n_shapes = len(env.shape_ids)
+    high = (env.height - 1, env.width - 1, *(1,) * n_shapes)
+    return ArrayCodec("Box", (0,) * len(high), high, (len(high),), "int32")
+
+
+FAMILIES: Mapping[str, Family] = {
+    "DeepSeaTreasure": Family(("current_state",), ("treasure", "time"),
+                              ("up", "down", "left", "right")),
+    "FruitTreeEnv": Family(("current_state", "terminal"),
+                           ("protein", "carbs", "fats", "vitamins", "minerals", "water"),
+                           ("left", "right")),
+    "FourRoom": Family(("state",), ("shape-1", "shape-2", "shape-3"),
+                       ("left", "up", "right", "down"), _four_room_codec),
+    "ResourceGathering": Family(("current_pos", "has_gem", "has_gold"),
+                                ("enemy", "gold", "gem"), ("up", "down", "left", "right")),
+}
+"""Env classes (``type(env.unwrapped).__name__``) enumerated through ``step``."""
+
+P_ACTIONS: Mapping[str, tuple[str, ...]] = {
+    "FrozenLakeEnv": ("left", "down", "right", "up"),
+    "CliffWalkingEnv": ("up", "right", "down", "left"),
+    "TaxiEnv": ("south", "north", "east", "west", "pickup", "dropoff"),
+}
+"""Action names of the ``P``-table envs qstore knows."""
+
+
+def _gymnasium(mo: bool) -> Any:
+    kind = "mo-gymnasium" if mo else "gymnasium"
+    try:
+        import gymnasium
+
+        if mo:
+            import mo_gymnasium  # noqa: F401 - registers its envs with gymnasium
+    except ImportError as exc:
+        raise MissingExtra(
+            f"env kind {kind!r} needs the extra 'gym' (gymnasium, mo-gymnasium), which is not "
+            "installed here: pip install -e \".[gym]\"", extra="gym") from exc
+    return gymnasium
+
+
+def make_env(env_id: str, kwargs: Mapping[str, Any], mo: bool) -> Any:
+    """``gymnasium.make(env_id, **kwargs)``; an unknown id lists the close matches."""
+    gymnasium = _gymnasium(mo)
+    known = list(gymnasium.registry)
+    if env_id not in gymnasium.registry:
+        lowered = {k.lower(): k for k in known}
+        close = [lowered[m] for m in difflib.get_close_matches(env_id.lower(), list(lowered),
+                                                               n=5, cutoff=0.6)]
+        hint = f"; close matches: {', '.join(close)}" if close else ""
+        where = "mo-gymnasium's or gymnasium's" if mo else "gymnasium's"
+        raise EnvBuildError(f"no env {env_id!r} in {where} registry{hint}",
+                            field="params.id", close_matches=close)
+    try:
+        return gymnasium.make(env_id, **dict(kwargs))
+    except Exception as exc:  # the env's constructor: any error is the caller's settings
+        raise EnvBuildError(f"gymnasium.make({env_id!r}, **{dict(kwargs)!r}) failed: "
+                            f"{type(exc).__name__}: {exc}", field="params.kwargs") from exc
+
+
+def env_codec(env: Any) -> Codec:
+    """The codec of an env's observations (its family's, or its declared space's)."""
+    unwrapped = env.unwrapped
+    family = FAMILIES.get(type(unwrapped).__name__)
+    if family is not None and family.codec is not None:
+        return family.codec(unwrapped)
+    try:
+        return codec_for_space(env.observation_space)
+    except UnsupportedSpace as exc:
+        raise UnsupportedEnv(f"{env.spec.id if env.spec else type(unwrapped).__name__}: "
+                             f"observation space {exc}", field="params.id") from exc
+
+
+def _n_actions(env: Any) -> tuple[int, int]:
+    space = env.action_space
+    if type(space).__name__ != "Discrete":
+        raise UnsupportedEnv(f"action space {space!r} is not Discrete: qstore's actions are "
+                             "numbered 0..n-1", field="params.id")
+    return int(space.n), int(space.start)
+
+
+def _reward_names(count: int, family: Family | None, scalar: bool) -> tuple[str, ...]:
+    if scalar:
+        return ("reward",)
+    if family is not None and family.reward_names is not None \
+            and len(family.reward_names) == count:
+        return family.reward_names
+    return tuple(f"r{i}" for i in range(count))
+
+
+def mdp_name(env_id: str, kwargs: Mapping[str, Any]) -> str:
+    """The model's name: the id (``/`` → ``-``), and a digest of non-default kwargs."""
+    name = env_id.replace("/", "-")
+    if kwargs:
+        blob = json.dumps(dict(kwargs), sort_keys=True, default=str)
+        name += "-" + hashlib.sha256(blob.encode()).hexdigest()[:8]
+    return name
+
+
+@dataclass
+class _Tables:
+    """Transitions as they are found, then dense tables over the codec's ids."""
+
+    n_actions: int
+    sources: list[int]
+    actions: list[int]
+    targets: list[int]
+    rewards: list[np.ndarray[Any, Any]]
+
+    def dense(self, n_states: int, names: tuple[str, ...]
+              ) -> tuple[np.ndarray[Any, Any], dict[str, FloatArray]]:
+        next_state = np.full((n_states, self.n_actions), -1, dtype=np.int64)
+        src = np.asarray(self.sources, dtype=np.int64)
+        act = np.asarray(self.actions, dtype=np.int64)
+        next_state[src, act] = np.asarray(self.targets, dtype=np.int64)
+        values = (np.vstack(self.rewards) if self.rewards
+                  else np.zeros((0, len(names)), dtype=np.float64))
+        tables: dict[str, FloatArray] = {}
+        for i, name in enumerate(names):
+            table = np.zeros((n_states, self.n_actions), dtype=np.float64)
+            table[src, act] = values[:, i]
+            tables[name] = table
+        return next_state, tables
+
+
+def _same(a: Any, b: Any) -> bool:
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        return bool(np.array_equal(np.asarray(a), np.asarray(b)))
+    if isinstance(a, tuple | list) and isinstance(b, tuple | list):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b, strict=True))
+    return bool(a == b)
+
+
+def _from_p_table(env: Any, codec: Codec, n_actions: int, max_states: int | None
+                  ) -> tuple[_Tables, set[int], int]:
+    table = env.unwrapped.P
+    n_states = codec.size
+    if max_states is not None and n_states > max_states:
+        raise TooManyStates(f"the env has {n_states} states, more than this server's limit of "
+                            f"{max_states} (QSTORE_MAX_ENV_STATES)", limit="max_env_states")
+    found = _Tables(n_actions, [], [], [], [])
+    terminal: set[int] = set()
+    for s in range(n_states):
+        for a in range(n_actions):
+            outcomes = {(int(s2), float(r), bool(done))
+                        for p, s2, r, done in table[s][a] if p > 0}
+            if len(outcomes) > 1:
+                raise StochasticEnv(
+                    f"state {s}, action {a} has {len(outcomes)} possible outcomes in the env's "
+                    f"P table: {STOCHASTIC}", field="params", state=s, action=a)
+            ((s2, r, done),) = outcomes
+            found.sources.append(s)
+            found.actions.append(a)
+            found.targets.append(s2)
+            found.rewards.append(np.array([r]))
+            if done:
+                terminal.add(s2)
+    return found, terminal, n_states
+
+
+class _Stepper:
+    """Steps the unwrapped env from saved internal states."""
+
+    def __init__(self, env: Any, family: Family) -> None:
+        self.env = env
+        self.attrs = family.attrs
+
+    def save(self) -> tuple[Any, ...]:
+        return tuple(copy.deepcopy(getattr(self.env, a)) for a in self.attrs)
+
+    def restore(self, state: tuple[Any, ...]) -> None:
+        for a, v in zip(self.attrs, state, strict=True):
+            setattr(self.env, a, copy.deepcopy(v))
+
+    def step(self, state: tuple[Any, ...], action: int, seed: int
+             ) -> tuple[Any, np.ndarray[Any, Any], bool]:
+        self.restore(state)
+        self.env.np_random, _ = _seeding().np_random(seed)
+        obs, reward, terminated, _truncated, _info = self.env.step(action)
+        return obs, np.atleast_1d(np.asarray(reward, dtype=np.float64)).ravel(), bool(terminated)
+
+
+def _seeding() -> Any:
+    from gymnasium.utils import seeding
+
+    return seeding
+
+
+def _by_stepping(env: Any, family: Family, codec: Codec, n_actions: int, action_start: int,
+                 start_obs: Any, max_states: int | None, env_id: str
+                 ) -> tuple[_Tables, set[int], int, int]:
+    if max_states is not None and codec.size > max_states:
+        raise TooManyStates(
+            f"{env_id}'s observation space ({codec.describe()}) has {codec.size} ids, more "
+            f"than this server's limit of {max_states} states (QSTORE_MAX_ENV_STATES)",
+            limit="max_env_states")
+    stepper = _Stepper(env.unwrapped, family)
+    start = codec.encode(start_obs)
+    saved = {start: stepper.save()}
+    queue = deque([start])
+    found = _Tables(n_actions, [], [], [], [])
+    terminal: dict[int, bool] = {}
+    """Whether entering a state ends the episode (the start is never entered to begin)."""
+    steps = 0
+    while queue:
+        s = queue.popleft()
+        state = saved[s]
+        for a in range(n_actions):
+            seed = (s * n_actions + a) * (RESTEPS + 1)
+            obs, reward, done = stepper.step(state, a + action_start, seed)
+            after = stepper.save()
+            steps += 1
+            for k in range(1, RESTEPS + 1):
+                obs2, reward2, done2 = stepper.step(state, a + action_start, seed + k)
+                steps += 1
+                if not (_same(obs, obs2) and _same(reward, reward2) and done == done2):
+                    raise StochasticEnv(
+                        f"{env_id}: stepping action {a} from the observation "
+                        f"{codec.decode_json(s)} twice gave different results: {STOCHASTIC}",
+                        field="params.id", observation=codec.decode_json(s), action=a)
+            try:
+                s2 = codec.encode(obs)
+            except ObservationError as exc:
+                raise UnsupportedEnv(f"{env_id} returned an observation outside its space: "
+                                     f"{exc}", field="params.id") from exc
+            if s2 in saved:
+                if not _same(saved[s2], after):
+                    raise NotMarkov(
+                        f"{env_id}: the observation {codec.decode_json(s2)} stands for two "
+                        "different internal states of the env, so it is not Markov: qstore "
+                        "needs a state the observation determines", field="params.id",
+                        observation=codec.decode_json(s2))
+                if terminal.setdefault(s2, done) != done:
+                    raise NotMarkov(
+                        f"{env_id}: entering the observation {codec.decode_json(s2)} ends the "
+                        "episode from one state and not from another: not Markov",
+                        field="params.id", observation=codec.decode_json(s2))
+            else:
+                if max_states is not None and len(saved) >= max_states:
+                    raise TooManyStates(
+                        f"{env_id}: the enumeration passed this server's limit of {max_states} "
+                        "states (QSTORE_MAX_ENV_STATES)", limit="max_env_states")
+                saved[s2] = after
+                terminal[s2] = done
+                if not done:
+                    queue.append(s2)
+            found.sources.append(s)
+            found.actions.append(a)
+            found.targets.append(s2)
+            found.rewards.append(reward)
+    if terminal.get(start):
+        raise UnsupportedEnv(
+            f"{env_id}: entering the start observation {codec.decode_json(start)} ends the "
+            "episode, so the start would be a goal, and qstore's goals are absorbing",
+            field="params.id")
+    return found, {s for s, t in terminal.items() if t}, len(saved), steps
+
+
+@dataclass(frozen=True)
+class ImportStats:
+    method: str
+    """``P`` (the env's table) or ``step`` (enumerated through ``step``)."""
+    states: int
+    """States reached (``P``: every state of the table)."""
+    steps: int
+    """Env steps taken (``P``: none)."""
+
+
+def import_env(env_id: str, kwargs: Mapping[str, Any] | None = None, seed: int = 0,
+               mo: bool = False, max_states: int | None = None,
+               kind: str | None = None) -> tuple[BuiltEnv, ImportStats]:
+    """The model and codec of a registered Gymnasium (``mo``: MO-Gymnasium) env."""
+    kwargs = dict(kwargs or {})
+    env = make_env(env_id, kwargs, mo)
+    try:
+        return _import(env, env_id, kwargs, seed, max_states,
+                       kind or ("mo-gymnasium" if mo else "gymnasium"))
+    finally:
+        env.close()
+
+
+def _import(env: Any, env_id: str, kwargs: dict[str, Any], seed: int, max_states: int | None,
+            kind: str) -> tuple[BuiltEnv, ImportStats]:
+    unwrapped = env.unwrapped
+    cls = type(unwrapped).__name__
+    codec = env_codec(env)
+    n_actions, action_start = _n_actions(env)
+    start_obs, _ = env.reset(seed=seed)
+    start = codec.encode(start_obs)
+    family = FAMILIES.get(cls)
+    if hasattr(unwrapped, "P") and family is None:
+        found, goals, reached = _from_p_table(env, codec, n_actions, max_states)
+        method, steps = "P", 0
+        names: tuple[str, ...] = ("reward",)
+        action_names = P_ACTIONS.get(cls)
+    elif family is not None:
+        found, goals, reached, steps = _by_stepping(env, family, codec, n_actions, action_start,
+                                                    start_obs, max_states, env_id)
+        method = "step"
+        width = len(found.rewards[0]) if found.rewards else 1
+        scalar = not hasattr(unwrapped, "reward_space") and width == 1
+        names = _reward_names(width, family, scalar)
+        action_names = family.action_names
+    else:
+        raise UnsupportedEnv(
+            f"{env_id} ({cls}) has no P table and qstore does not know how to save and restore "
+            f"its state to enumerate it; it knows {', '.join(sorted(FAMILIES))}",
+            field="params.id")
+    next_state, rewards = found.dense(codec.size, names)
+    goal_ids = np.asarray(sorted(goals), dtype=np.int64)
+    next_state[goal_ids] = -1  # goals are absorbing: the episode has ended
+    limit = env.spec.max_episode_steps if env.spec is not None else None
+    horizon = int(limit) if limit else max(reached, 1)
+    if action_names is None or len(action_names) != n_actions:
+        action_names = tuple(str(a + action_start) for a in range(n_actions))
+    mdp = TabularMDP(
+        name=mdp_name(env_id, kwargs), kind=kind, next_state=next_state, rewards=rewards,
+        start=start, goals=goal_ids, horizon=horizon, action_names=action_names,
+        params={"id": env_id, "kwargs": kwargs, "seed": seed, "method": method,
+                "reachable_states": reached, "observation_space": codec.describe()},
+    )
+    return BuiltEnv(mdp, codec), ImportStats(method, reached, steps)

@@ -1,0 +1,189 @@
+"""The env registry: one place per env kind (Gymnasium's ``register``/``make`` is the model).
+
+An env kind (``grid``, ``query``, ``gymnasium``, ``mo-gymnasium``) is an :class:`EnvKind`: a
+frozen params dataclass, how to build the env's full model (:class:`~app.rl.mdp.TabularMDP`,
+whose ``goals``, ``horizon`` and reward tables are the kind's defaults and reward
+components) and the codec between its observations and qstore's state ids. Each kind is one
+module of :mod:`app.envs.kinds`, which registers itself when imported; :func:`get_kind` imports
+them all on first use, so adding a kind is adding one module there (and its test).
+
+Everything that builds a known env — the CLI, ``POST /envs``, the compose simulator, the
+Q-table upload, DQN, the experiments — goes through :func:`build`, which caches the last
+builds by kind and params.
+"""
+
+from __future__ import annotations
+
+import difflib
+import importlib
+import json
+import pkgutil
+from abc import ABC, abstractmethod
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, fields
+from functools import lru_cache
+from pathlib import Path
+from typing import Any, ClassVar, Generic, TypeVar
+
+from pydantic import TypeAdapter, ValidationError
+
+from app.envs.codec import Codec
+from app.rl.mdp import FloatArray, TabularMDP
+
+
+class EnvBuildError(ValueError):
+    """An env that cannot be built; the API answers 422 with ``extra`` as problem members."""
+
+    def __init__(self, detail: str, **extra: Any) -> None:
+        super().__init__(detail)
+        self.extra = extra
+
+
+class MissingExtra(EnvBuildError):
+    """The kind needs an optional extra that is not installed."""
+
+
+@dataclass(frozen=True)
+class BuiltEnv:
+    """An env's full model and its codec."""
+
+    mdp: TabularMDP
+    codec: Codec
+
+    @property
+    def reward_names(self) -> tuple[str, ...]:
+        """The reward components (the MDP's tasks), in order."""
+        return self.mdp.tasks
+
+    def observation(self, state: int) -> Any:
+        """A state's observation as plain JSON."""
+        return self.codec.decode_json(state)
+
+
+P = TypeVar("P")
+
+
+class EnvKind(ABC, Generic[P]):
+    """How one kind of env is built. ``Params`` is a frozen dataclass of its settings."""
+
+    name: ClassVar[str]
+    params_type: type[P]
+    derived: ClassVar[frozenset[str]] = frozenset()
+    """Keys a built env's ``params`` report beside the settings (counts, digests): accepted,
+    and ignored, when the stored params are read back."""
+
+    def parse(self, params: Mapping[str, Any] | None) -> P:
+        """The settings from JSON (unknown keys, wrong types: :class:`EnvBuildError`)."""
+        given = dict(params or {})
+        names = {f.name for f in fields(self.params_type)}  # type: ignore[arg-type]
+        unknown = sorted(set(given) - names - self.derived)
+        if unknown:
+            raise EnvBuildError(
+                f"an env of kind {self.name!r} has no setting {unknown[0]!r}; it has "
+                f"{', '.join(sorted(names))}", field=f"params.{unknown[0]}")
+        settings = {k: v for k, v in given.items() if k in names}
+        try:
+            # strict JSON validation: 8 is a size, "8" is not; a JSON array is a tuple
+            return TypeAdapter(self.params_type).validate_json(
+                json.dumps(settings, default=str), strict=True)
+        except ValidationError as exc:
+            first = exc.errors()[0]
+            where = ".".join(str(p) for p in first["loc"])
+            raise EnvBuildError(f"bad params for an env of kind {self.name!r}: {where}: "
+                                f"{first['msg']}", field=f"params.{where}") from exc
+        except (TypeError, ValueError) as exc:  # the dataclass's own checks
+            raise EnvBuildError(f"bad params for an env of kind {self.name!r}: {exc}",
+                                field="params") from exc
+
+    @abstractmethod
+    def build(self, params: P, max_states: int | None = None) -> BuiltEnv:
+        """The env's model and codec; :class:`EnvBuildError` if it cannot be built, and
+        :class:`TooManyStates` past ``max_states`` states."""
+
+    def codec(self, params: P) -> Codec:
+        """The env's codec; kinds whose model is slow to build give it without building."""
+        return self.build(params).codec
+
+    def state_features(self, mdp: TabularMDP, cache_dir: str | Path | None = None
+                       ) -> FloatArray | None:
+        """``[n_states, d]``: a vector per state for a neural network's input (DQN's
+        ``embedding`` observation), or ``None`` where the kind has none."""
+        del mdp, cache_dir
+        return None
+
+
+class TooManyStates(EnvBuildError):
+    """An enumeration passed ``QSTORE_MAX_ENV_STATES``."""
+
+
+_KINDS: dict[str, EnvKind[Any]] = {}
+_loaded = False
+
+
+def register(kind: EnvKind[Any]) -> EnvKind[Any]:
+    """Add a kind (each module of :mod:`app.envs.kinds` calls this once)."""
+    if kind.name in _KINDS:
+        raise ValueError(f"an env kind {kind.name!r} is already registered")
+    _KINDS[kind.name] = kind
+    return kind
+
+
+def _load() -> None:
+    global _loaded
+    if _loaded:
+        return
+    from app.envs import kinds
+
+    for info in pkgutil.iter_modules(kinds.__path__):
+        importlib.import_module(f"{kinds.__name__}.{info.name}")
+    _loaded = True
+
+
+def kind_names() -> tuple[str, ...]:
+    _load()
+    return tuple(sorted(_KINDS))
+
+
+def is_known(kind: str | None) -> bool:
+    return kind is not None and kind in kind_names()
+
+
+def get_kind(name: str) -> EnvKind[Any]:
+    _load()
+    kind = _KINDS.get(name)
+    if kind is None:
+        close = difflib.get_close_matches(name, list(_KINDS), n=3)
+        hint = f" (did you mean {', '.join(close)}?)" if close else ""
+        raise EnvBuildError(f"no env kind {name!r}{hint}; the kinds are "
+                            f"{', '.join(sorted(_KINDS))}", field="kind")
+    return kind
+
+
+def canonical(params: Any) -> str:
+    """A params dataclass (or mapping) as the JSON that keys the build cache."""
+    value = asdict(params) if hasattr(params, "__dataclass_fields__") else params
+    return json.dumps(value, sort_keys=True, default=str)
+
+
+def build(kind: str, params: Mapping[str, Any] | None = None,
+          max_states: int | None = None) -> BuiltEnv:
+    """Build an env of a registered kind from JSON params (cached)."""
+    parsed = get_kind(kind).parse(params)
+    return _build(kind, canonical(parsed), max_states)
+
+
+def codec(kind: str, params: Mapping[str, Any] | None = None) -> Codec:
+    """The codec of an env of a registered kind (cached)."""
+    return _codec(kind, canonical(get_kind(kind).parse(params)))
+
+
+@lru_cache(maxsize=64)
+def _codec(kind: str, params_json: str) -> Codec:
+    env_kind = get_kind(kind)
+    return env_kind.codec(env_kind.parse(json.loads(params_json)))
+
+
+@lru_cache(maxsize=16)
+def _build(kind: str, params_json: str, max_states: int | None) -> BuiltEnv:
+    env_kind = get_kind(kind)
+    return env_kind.build(env_kind.parse(json.loads(params_json)), max_states)
