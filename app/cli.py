@@ -1,4 +1,4 @@
-"""``qstore``: serve, train, compose, front, models, edges, demo, reproduce, bench."""
+"""``qstore``: serve, env, train, compose, front, models, edges, demo, reproduce, bench."""
 
 from __future__ import annotations
 
@@ -61,14 +61,33 @@ def _query_kwargs(args: argparse.Namespace) -> dict[str, object]:
     }
 
 
-def _env_from(args: argparse.Namespace):  # type: ignore[no-untyped-def]
+def _json_object(text: str | None, option: str) -> dict[str, Any]:
+    if text is None:
+        return {}
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise SystemExit(f"qstore: {option} is not JSON: {exc}") from exc
+    if not isinstance(value, dict):
+        raise SystemExit(f"qstore: {option} must be a JSON object")
+    return value
+
+
+def _env_params(args: argparse.Namespace) -> dict[str, Any]:
+    """The registry params of ``--env`` from its options."""
     if args.env == "query":
-        from app.rl.query import make_query
+        return _query_kwargs(args)
+    if args.env == "grid":
+        return {"size": args.size, "moves": args.moves, "hazard_seed": args.hazard_seed}
+    if not args.id:
+        raise SystemExit(f"qstore: --env {args.env} needs --id (a registered env id)")
+    return {"id": args.id, "kwargs": _json_object(args.kwargs, "--kwargs")}
 
-        return make_query(**_query_kwargs(args))  # type: ignore[arg-type]
-    from app.rl.grid import make_grid
 
-    return make_grid(args.size, moves=args.moves, hazard_seed=args.hazard_seed)
+def _env_from(args: argparse.Namespace):  # type: ignore[no-untyped-def]
+    from app.envs import registry
+
+    return registry.build(args.env, _env_params(args)).mdp
 
 
 def _train(args: argparse.Namespace) -> None:
@@ -300,6 +319,21 @@ def _edges(args: argparse.Namespace) -> None:
                   e["visits"]] for e in edges])
 
 
+def _env_add(args: argparse.Namespace) -> None:
+    """``qstore env add NAME KIND[:ID]``: the server builds the env from its kind."""
+    kind, _, env_id = args.spec.partition(":")
+    params = _json_object(args.params, "--params")
+    if env_id:
+        params["id"] = env_id
+    if args.kwargs is not None:
+        params["kwargs"] = _json_object(args.kwargs, "--kwargs")
+    body: dict[str, Any] = {"name": args.name, "kind": kind, "params": params}
+    if args.horizon is not None:
+        body["horizon"] = args.horizon
+    env = _api_call(args, lambda client: client.request("POST", "/envs", json=body))
+    print(json.dumps(env, indent=2))
+
+
 def _token_arg(p: argparse.ArgumentParser, write: bool) -> None:
     env_names = ["QSTORE_API_TOKEN"] if write else ["QSTORE_READ_TOKEN", "QSTORE_API_TOKEN"]
     default = next((os.environ[n] for n in env_names if os.environ.get(n)), None)
@@ -387,6 +421,9 @@ def _query_args(p: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from app.envs.registry import kind_names
+
+    kinds = kind_names()
     parser = argparse.ArgumentParser(prog="qstore", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND",
                                 help="what to do (qstore COMMAND --help for its options)")
@@ -401,12 +438,33 @@ def build_parser() -> argparse.ArgumentParser:
                    help="uvicorn's log level (default info)")
     p.set_defaults(func=_serve)
 
+    p = sub.add_parser("env", help="register envs on a server")
+    env_sub = p.add_subparsers(dest="env_command", required=True)
+    e = env_sub.add_parser("add", help="register an env the server builds from its kind: "
+                           "qstore env add dst mo-gymnasium:deep-sea-treasure-v0")
+    e.add_argument("name", metavar="NAME", help="the env's name in the store")
+    e.add_argument("spec", metavar="KIND[:ID]",
+                   help=f"an env kind ({', '.join(kinds)}), with a Gymnasium id after ':' "
+                        "for gymnasium and mo-gymnasium")
+    e.add_argument("--params", metavar="JSON", help="the kind's params as a JSON object "
+                   "(grid: '{\"size\": 8}')")
+    e.add_argument("--kwargs", metavar="JSON",
+                   help="gymnasium.make's keyword arguments as a JSON object "
+                        "('{\"is_slippery\": false}')")
+    e.add_argument("--horizon", type=int, help="default: the env's registered time limit")
+    _server_arg(e)
+    _token_arg(e, write=True)
+    e.set_defaults(func=_env_add)
+
     p = sub.add_parser("train", help="a worker: train one task and stream its edges")
     _server_arg(p)
-    p.add_argument("--env", default="grid", choices=["grid", "query"],
-                   help="the built-in env to train on (default grid)")
+    p.add_argument("--env", default="grid", choices=kinds,
+                   help="the env's kind (its options below)")
     _grid_args(p)
     _query_args(p)
+    g = p.add_argument_group("gymnasium, mo-gymnasium (--env gymnasium | mo-gymnasium)")
+    g.add_argument("--id", help="a registered env id (deep-sea-treasure-v0); extra 'gym'")
+    g.add_argument("--kwargs", metavar="JSON", help="gymnasium.make's keyword arguments")
     p.add_argument("--task", required=True,
                    help="grid: path, gold, hazard, step-cost; query: closeness, coverage")
     p.add_argument("--algorithm", default="q-learning", choices=["q-learning", "sarsa", "dqn"],

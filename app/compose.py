@@ -15,6 +15,7 @@ from sqlalchemy.orm import Session
 
 from app.config import Settings
 from app.envs import registry
+from app.envs.codec import Codec
 from app.envs.registry import BuiltEnv
 from app.errors import Conflict, Invalid, NotFound
 from app.graph import FloatArray, Graph, MissingQError
@@ -54,6 +55,8 @@ def built_env(env: Env) -> BuiltEnv | None:
     if not registry.is_known(env.kind) or env.params is None:
         return None
     assert env.kind is not None
+    if registry.server_refuses(env.kind, env.params) is not None:
+        return None
     try:
         # capped at the env's own size: params that say more cost nothing to refuse
         built = registry.build(env.kind, env.params, max_states=int(env.n_states))
@@ -394,16 +397,35 @@ def solve_batch(
         return spec.solve_many(graph, weights, objective, options)
 
 
+def env_codec(env: Env) -> Codec | None:
+    """The codec of the env's kind (cached by the registry), or ``None``: an env registered
+    by hand, or one whose kind cannot give it here (say, the extra ``gym`` missing)."""
+    if not registry.is_known(env.kind) or env.params is None:
+        return None
+    assert env.kind is not None
+    if registry.server_refuses(env.kind, env.params) is not None:
+        return None
+    try:
+        codec = registry.codec(env.kind, env.params)
+    except registry.EnvBuildError:
+        return None
+    return codec if codec.size == env.n_states else None
+
+
 def _steps(env: Env, solution: Solution) -> list[dict[str, Any]]:
-    """The path's steps as :class:`~app.schemas.PathStep` fields."""
+    """The path's steps as :class:`~app.schemas.PathStep` fields, each state's observation
+    decoded by the env's codec (only the path's states are)."""
     names = env.action_names
+    codec = env_codec(env)
+    states = solution.states.tolist()
+    seen = [None] * len(states) if codec is None else [codec.decode_json(s) for s in states]
     return [
         {"state": s, "action": a, "action_name": names[a] if names else None,
-         "next_state": s2, "reward": r}
-        for s, a, s2, r in zip(
-            solution.states[:-1].tolist(), solution.actions.tolist(),
-            solution.states[1:].tolist(), solution.step_rewards.tolist(), strict=True,
-        )
+         "next_state": s2, "reward": r, "observation": seen[i], "next_observation": seen[i + 1]}
+        for i, (s, a, s2, r) in enumerate(zip(
+            states[:-1], solution.actions.tolist(), states[1:], solution.step_rewards.tolist(),
+            strict=True,
+        ))
     ]
 
 

@@ -94,6 +94,9 @@ class Settings(BaseSettings):
     max_subgraph_depth: int = Field(default=1_000, ge=1)
     """The largest ``depth`` of ``GET /envs/{name}/subgraph`` (422): its walk costs a query
     per step, whatever the step finds."""
+    max_env_states: int = Field(default=1_000_000, ge=1)
+    """States (state ids) of an env the server builds from its kind (``POST /envs`` without
+    ``n_states``): an enumeration stops past it (422)."""
 
 
 @lru_cache

@@ -62,7 +62,9 @@ GRID_PARAMS: dict[str, Any] = {"size": 8, "moves": 2, "hazard_seed": 0, "hazard_
 ENV_EXAMPLE: dict[str, Any] = {
     "id": 1, "name": "grid-8", "n_states": 64, "n_actions": 2,
     "action_names": ["right", "down"], "start": 0, "goals": [63], "horizon": 100,
-    "kind": "grid", "params": GRID_PARAMS, "created_at": "2026-01-05T09:30:00Z",
+    "kind": "grid", "params": GRID_PARAMS,
+    "reward_names": ["path", "gold", "hazard", "step-cost"],
+    "created_at": "2026-01-05T09:30:00Z",
 }
 MODEL_EXAMPLE: dict[str, Any] = {
     "id": 1, "env": "grid-8", "task": "path", "algorithm": "q-learning", "gamma": 0.99,
@@ -80,21 +82,39 @@ class EnvCreate(BaseModel):
         json_schema_extra={"examples": [
             {k: v for k, v in ENV_EXAMPLE.items() if k not in ("id", "created_at")},
             {"name": "chain-5", "n_states": 5, "n_actions": 2, "goals": [4], "horizon": 10},
+            {"name": "dst", "kind": "mo-gymnasium", "params": {"id": "deep-sea-treasure-v0"}},
+            {"name": "lake", "kind": "gymnasium",
+             "params": {"id": "FrozenLake-v1", "kwargs": {"is_slippery": False}}},
         ]},
     )
 
     name: Name
-    n_states: Annotated[int, Field(ge=1, le=MAX_INT64)]
-    n_actions: Annotated[int, Field(ge=1, le=MAX_INT32)]
+    n_states: Annotated[int, Field(ge=1, le=MAX_INT64)] | None = None
+    """Omitted (with ``n_actions``) for an env of a registered ``kind``: the server builds it
+    from ``params`` and fills in every field not given (``GET /envs`` lists the kinds' use)."""
+    n_actions: Annotated[int, Field(ge=1, le=MAX_INT32)] | None = None
     action_names: list[Text] | None = None
     start: StateId = 0
     goals: list[StateId] = Field(default_factory=list)
     horizon: Annotated[int, Field(ge=1, le=MAX_INT32)] = 100
     kind: Annotated[Text, Field(max_length=50)] | None = None
     params: dict[str, Any] | None = None
+    reward_names: list[Name] | None = None
+    """The env's reward components (a vector-reward model's, in order)."""
 
     @model_validator(mode="after")
     def _consistent(self) -> EnvCreate:
+        if self.reward_names is not None and len(set(self.reward_names)) != len(
+                self.reward_names):
+            raise ValueError("reward_names must be distinct")
+        if self.n_states is None or self.n_actions is None:
+            if self.n_states is not None or self.n_actions is not None:
+                raise ValueError("give n_states and n_actions, or neither (an env of a "
+                                 "registered kind, built by the server)")
+            if self.kind is None:
+                raise ValueError("n_states and n_actions are required unless kind names a "
+                                 "registered env kind, which the server builds")
+            return self
         if self.action_names is not None and len(self.action_names) != self.n_actions:
             raise ValueError(f"action_names has {len(self.action_names)} names for "
                              f"{self.n_actions} actions")
@@ -122,6 +142,7 @@ class EnvOut(BaseModel):
     horizon: int
     kind: str | None
     params: dict[str, Any] | None
+    reward_names: list[str] | None
     created_at: UtcDatetime
 
 
@@ -396,6 +417,10 @@ class ComposeRequest(BaseModel):
     ``QSTORE_MAX_WEIGHTS`` vectors."""
 
 
+Observation = int | float | list[Any]
+"""An observation as the env returns it, as JSON (an int, or nested lists of numbers)."""
+
+
 class PathStep(BaseModel):
     state: int
     action: int
@@ -403,6 +428,13 @@ class PathStep(BaseModel):
     next_state: int
     reward: float
     """Composed reward of the step, undiscounted."""
+    observation: Observation | None = None
+    """The env's observation of ``state`` (its kind's codec decodes the id), so that the path
+    replays in the env itself: ``env.reset()`` gives the first step's, ``env.step(action)``
+    the next step's. ``null`` for an env registered by hand (no kind)."""
+    next_observation: Observation | None = None
+    """The observation of ``next_state`` (the next step's ``observation``; the last step's is
+    where the path ends)."""
 
 
 class TermReturn(BaseModel):

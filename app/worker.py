@@ -42,6 +42,7 @@ def env_create(mdp: TabularMDP) -> EnvCreate:
         name=mdp.name, n_states=mdp.n_states, n_actions=mdp.n_actions,
         action_names=list(mdp.action_names), start=int(mdp.start), goals=mdp.goals.tolist(),
         horizon=int(mdp.horizon), kind=mdp.kind, params=dict(mdp.params),
+        reward_names=list(mdp.tasks),
     )
 
 

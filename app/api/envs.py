@@ -1,14 +1,16 @@
 from __future__ import annotations
 
 from collections import defaultdict
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 from urllib.parse import quote
 
-from fastapi import APIRouter, Query, Response, status
-from pydantic import Field
+from fastapi import APIRouter, Query, Request, Response, status
+from pydantic import Field, ValidationError
+from sqlalchemy.orm import Session, sessionmaker
 
-from app.api.deps import SessionDep, SettingsDep, WriteSessionDep
+from app.api.deps import SessionDep, SettingsDep
 from app.api.docs import example_content, problems
+from app.envs import registry
 from app.errors import Invalid, NotFound
 from app.schemas import (
     ENV_EXAMPLE,
@@ -24,6 +26,7 @@ from app.schemas import (
 )
 from app.store import catalog
 from app.store import repository as repo
+from app.store.db import IMMEDIATE
 from app.store.tables import Env
 
 router = APIRouter(prefix="/envs", tags=["envs"])
@@ -36,14 +39,66 @@ def require_env(session: SessionDep, name: str) -> Env:
     return env
 
 
+def _built_fields(body: EnvCreate, max_states: int) -> dict[str, Any]:
+    """An env of a registered kind given without its shape: the server builds it (slow for a
+    large enumeration: this runs in a worker thread, before any transaction opens) and fills
+    in what the request left out."""
+    assert body.kind is not None
+    try:
+        refused = registry.server_refuses(body.kind, body.params)
+        if refused is not None:
+            raise Invalid(refused, field="params")
+        built = registry.build(body.kind, body.params, max_states)
+    except registry.EnvBuildError as exc:
+        raise Invalid(str(exc), **exc.extra) from exc
+    mdp = built.mdp
+    given = body.model_fields_set
+    fields = body.model_dump()
+    fields.update(
+        n_states=mdp.n_states, n_actions=mdp.n_actions, params=dict(mdp.params),
+        reward_names=list(built.reward_names) if body.reward_names is None
+        else body.reward_names,
+        action_names=list(mdp.action_names) if body.action_names is None else body.action_names,
+        start=body.start if "start" in given else mdp.start,
+        goals=body.goals if "goals" in given else mdp.goals.tolist(),
+        horizon=body.horizon if "horizon" in given else mdp.horizon,
+    )
+    try:
+        return EnvCreate.model_validate(fields).model_dump()
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        raise Invalid(f"the built env: {first['msg']}",
+                      field=".".join(str(p) for p in first["loc"]) or None) from exc
+
+
 @router.post("", status_code=status.HTTP_201_CREATED, responses=problems(409, 422))
-def create_env(body: EnvCreate, session: WriteSessionDep, response: Response) -> EnvOut:
-    """Register an env; 409 if the name is taken."""
-    env = repo.create_env(session, **body.model_dump())
-    # before the commit: nothing may fail between it and the answer
-    response.headers["Location"] = f"/envs/{quote(env.name, safe='')}"
-    session.commit()
-    return EnvOut.model_validate(env)
+def create_env(body: EnvCreate, request: Request, settings: SettingsDep,
+               response: Response) -> EnvOut:
+    """Register an env; 409 if the name is taken. An env of a registered ``kind``
+    (``grid``, ``query``, ``gymnasium``, ``mo-gymnasium``) may omit ``n_states`` and
+    ``n_actions``: the server builds its model from ``params`` and fills in its shape, action
+    names, start, goals, horizon and reward components (those given win, the shape's
+    excepted). ``{"kind": "mo-gymnasium", "params": {"id": "deep-sea-treasure-v0"}}`` reads
+    the env's dynamics (its ``P`` table, or by stepping it); 422 for an unknown id (listing
+    close matches), an unsupported space, stochastic dynamics or more states than
+    ``QSTORE_MAX_ENV_STATES``."""
+    if body.n_states is None:
+        if not registry.is_known(body.kind):
+            raise Invalid(f"{body.kind!r} is not a registered env kind, so n_states and "
+                          f"n_actions are needed; the kinds are "
+                          f"{', '.join(registry.kind_names())}", field="kind")
+        fields = _built_fields(body, settings.max_env_states)
+    else:
+        fields = body.model_dump()
+    sessions: sessionmaker[Session] = request.app.state.sessions
+    with sessions() as session:
+        session.connection(execution_options={IMMEDIATE: True})
+        env = repo.create_env(session, **fields)
+        out = EnvOut.model_validate(env)
+        # before the commit: nothing may fail between it and the answer
+        response.headers["Location"] = f"/envs/{quote(out.name, safe='')}"
+        session.commit()
+    return out
 
 
 @router.get("", responses={200: example_content([ENV_EXAMPLE])})

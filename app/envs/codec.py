@@ -30,6 +30,11 @@ MAX_IDS = 2**63 - 1
 """State ids are BIGINTs: a space with more observations than this has no codec."""
 
 Json = int | float | list[Any]
+IntArray = np.ndarray[Any, np.dtype[np.int64]]
+
+
+def _empty() -> IntArray:
+    return np.zeros(0, dtype=np.int64)
 
 
 class UnsupportedSpace(ValueError):
@@ -168,9 +173,18 @@ class ArrayCodec(Codec):
         object.__setattr__(self, "_radices", tuple(h - lo + 1 for lo, h in
                                                    zip(self.low, self.high, strict=True)))
         object.__setattr__(self, "_size", _radix_size(self._radices, self.describe()))
+        weights = [1] * len(self._radices)  # row-major place values
+        for i in range(len(weights) - 2, -1, -1):
+            weights[i] = weights[i + 1] * self._radices[i + 1]
+        object.__setattr__(self, "_weights", np.asarray(weights, dtype=np.int64))
+        object.__setattr__(self, "_lows", np.asarray(self.low, dtype=np.int64))
+        object.__setattr__(self, "_highs", np.asarray(self.high, dtype=np.int64))
 
     _radices: tuple[int, ...] = field(init=False, repr=False, compare=False, default=())
     _size: int = field(init=False, repr=False, compare=False, default=0)
+    _weights: IntArray = field(init=False, repr=False, compare=False, default_factory=_empty)
+    _lows: IntArray = field(init=False, repr=False, compare=False, default_factory=_empty)
+    _highs: IntArray = field(init=False, repr=False, compare=False, default_factory=_empty)
 
     @property
     def size(self) -> int:
@@ -187,13 +201,19 @@ class ArrayCodec(Codec):
         if arr.dtype.kind not in "iu":
             raise ObservationError(f"an observation of {self.describe()} holds integers, "
                                    f"not {arr.dtype}")
-        flat = [int(v) for v in arr.ravel().tolist()]
-        for i, (v, lo, h) in enumerate(zip(flat, self.low, self.high, strict=True)):
-            if not lo <= v <= h:
-                where = np.unravel_index(i, self.shape) if len(self.shape) > 1 else i
-                raise ObservationError(f"element {where} of the observation is {v}, outside "
-                                       f"{lo}..{h} of {self.describe()}")
-        return _ravel([v - lo for v, lo in zip(flat, self.low, strict=True)], self._radices)
+        flat = arr.ravel()
+        if flat.dtype.kind == "u" and flat.dtype.itemsize == 8:
+            flat = flat.astype(object)  # past int64: compare as Python ints
+        else:
+            flat = flat.astype(np.int64)
+        outside = (flat < self._lows) | (flat > self._highs)
+        if outside.any():
+            i = int(np.flatnonzero(outside)[0])
+            where = np.unravel_index(i, self.shape) if len(self.shape) > 1 else i
+            raise ObservationError(f"element {where} of the observation is {flat[i]}, outside "
+                                   f"{self.low[i]}..{self.high[i]} of {self.describe()}")
+        # the id fits in an int64 (size ≤ MAX_IDS), and so does every partial sum
+        return int(np.dot(flat.astype(np.int64) - self._lows, self._weights))
 
     def decode(self, state: int) -> np.ndarray[Any, Any]:
         digits = _unravel(self._check_id(state), self._radices)

@@ -24,10 +24,10 @@ Needs the extra ``gym`` (gymnasium, and mo-gymnasium for its envs); imported laz
 
 from __future__ import annotations
 
-import copy
 import difflib
 import hashlib
 import json
+import pickle
 from collections import deque
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -171,30 +171,22 @@ def mdp_name(env_id: str, kwargs: Mapping[str, Any]) -> str:
     return name
 
 
-@dataclass
 class _Tables:
-    """Transitions as they are found, then dense tables over the codec's ids."""
+    """Dense tables over the codec's ids, filled as transitions are found."""
 
-    n_actions: int
-    sources: list[int]
-    actions: list[int]
-    targets: list[int]
-    rewards: list[np.ndarray[Any, Any]]
+    def __init__(self, n_states: int, n_actions: int, n_rewards: int) -> None:
+        self.next_state = np.full((n_states, n_actions), -1, dtype=np.int64)
+        self.reward = np.zeros((n_rewards, n_states, n_actions), dtype=np.float64)
 
-    def dense(self, n_states: int, names: tuple[str, ...]
-              ) -> tuple[np.ndarray[Any, Any], dict[str, FloatArray]]:
-        next_state = np.full((n_states, self.n_actions), -1, dtype=np.int64)
-        src = np.asarray(self.sources, dtype=np.int64)
-        act = np.asarray(self.actions, dtype=np.int64)
-        next_state[src, act] = np.asarray(self.targets, dtype=np.int64)
-        values = (np.vstack(self.rewards) if self.rewards
-                  else np.zeros((0, len(names)), dtype=np.float64))
-        tables: dict[str, FloatArray] = {}
-        for i, name in enumerate(names):
-            table = np.zeros((n_states, self.n_actions), dtype=np.float64)
-            table[src, act] = values[:, i]
-            tables[name] = table
-        return next_state, tables
+    def add(self, s: int, a: int, s2: int, reward: np.ndarray[Any, Any]) -> None:
+        if len(reward) != self.reward.shape[0]:
+            raise UnsupportedEnv(f"the env's reward has {len(reward)} components here and "
+                                 f"{self.reward.shape[0]} elsewhere", field="params.id")
+        self.next_state[s, a] = s2
+        self.reward[:, s, a] = reward
+
+    def tables(self, names: tuple[str, ...]) -> dict[str, FloatArray]:
+        return {name: self.reward[i] for i, name in enumerate(names)}
 
 
 def _same(a: Any, b: Any) -> bool:
@@ -212,7 +204,7 @@ def _from_p_table(env: Any, codec: Codec, n_actions: int, max_states: int | None
     if max_states is not None and n_states > max_states:
         raise TooManyStates(f"the env has {n_states} states, more than this server's limit of "
                             f"{max_states} (QSTORE_MAX_ENV_STATES)", limit="max_env_states")
-    found = _Tables(n_actions, [], [], [], [])
+    found = _Tables(n_states, n_actions, 1)
     terminal: set[int] = set()
     for s in range(n_states):
         for a in range(n_actions):
@@ -223,10 +215,7 @@ def _from_p_table(env: Any, codec: Codec, n_actions: int, max_states: int | None
                     f"state {s}, action {a} has {len(outcomes)} possible outcomes in the env's "
                     f"P table: {STOCHASTIC}", field="params", state=s, action=a)
             ((s2, r, done),) = outcomes
-            found.sources.append(s)
-            found.actions.append(a)
-            found.targets.append(s2)
-            found.rewards.append(np.array([r]))
+            found.add(s, a, s2, np.array([r]))
             if done:
                 terminal.add(s2)
     return found, terminal, n_states
@@ -239,14 +228,15 @@ class _Stepper:
         self.env = env
         self.attrs = family.attrs
 
-    def save(self) -> tuple[Any, ...]:
-        return tuple(copy.deepcopy(getattr(self.env, a)) for a in self.attrs)
+    def save(self) -> bytes:
+        # pickled: a compact copy, and equal bytes for equal states (the Markov check)
+        return pickle.dumps(tuple(getattr(self.env, a) for a in self.attrs), protocol=5)
 
-    def restore(self, state: tuple[Any, ...]) -> None:
-        for a, v in zip(self.attrs, state, strict=True):
-            setattr(self.env, a, copy.deepcopy(v))
+    def restore(self, state: bytes) -> None:
+        for a, v in zip(self.attrs, pickle.loads(state), strict=True):
+            setattr(self.env, a, v)
 
-    def step(self, state: tuple[Any, ...], action: int, seed: int
+    def step(self, state: bytes, action: int, seed: int
              ) -> tuple[Any, np.ndarray[Any, Any], bool]:
         self.restore(state)
         self.env.np_random, _ = _seeding().np_random(seed)
@@ -272,7 +262,7 @@ def _by_stepping(env: Any, family: Family, codec: Codec, n_actions: int, action_
     start = codec.encode(start_obs)
     saved = {start: stepper.save()}
     queue = deque([start])
-    found = _Tables(n_actions, [], [], [], [])
+    found: _Tables | None = None
     terminal: dict[int, bool] = {}
     """Whether entering a state ends the episode (the start is never entered to begin)."""
     steps = 0
@@ -298,7 +288,8 @@ def _by_stepping(env: Any, family: Family, codec: Codec, n_actions: int, action_
                 raise UnsupportedEnv(f"{env_id} returned an observation outside its space: "
                                      f"{exc}", field="params.id") from exc
             if s2 in saved:
-                if not _same(saved[s2], after):
+                if saved[s2] != after and not _same(pickle.loads(saved[s2]),
+                                                     pickle.loads(after)):
                     raise NotMarkov(
                         f"{env_id}: the observation {codec.decode_json(s2)} stands for two "
                         "different internal states of the env, so it is not Markov: qstore "
@@ -318,15 +309,16 @@ def _by_stepping(env: Any, family: Family, codec: Codec, n_actions: int, action_
                 terminal[s2] = done
                 if not done:
                     queue.append(s2)
-            found.sources.append(s)
-            found.actions.append(a)
-            found.targets.append(s2)
-            found.rewards.append(reward)
+            if found is None:
+                found = _Tables(codec.size, n_actions, len(reward))
+            found.add(s, a, s2, reward)
     if terminal.get(start):
         raise UnsupportedEnv(
             f"{env_id}: entering the start observation {codec.decode_json(start)} ends the "
             "episode, so the start would be a goal, and qstore's goals are absorbing",
             field="params.id")
+    if found is None:
+        raise UnsupportedEnv(f"{env_id} has no transitions from its start", field="params.id")
     return found, {s for s, t in terminal.items() if t}, len(saved), steps
 
 
@@ -371,7 +363,7 @@ def _import(env: Any, env_id: str, kwargs: dict[str, Any], seed: int, max_states
         found, goals, reached, steps = _by_stepping(env, family, codec, n_actions, action_start,
                                                     start_obs, max_states, env_id)
         method = "step"
-        width = len(found.rewards[0]) if found.rewards else 1
+        width = found.reward.shape[0]
         scalar = not hasattr(unwrapped, "reward_space") and width == 1
         names = _reward_names(width, family, scalar)
         action_names = family.action_names
@@ -380,7 +372,7 @@ def _import(env: Any, env_id: str, kwargs: dict[str, Any], seed: int, max_states
             f"{env_id} ({cls}) has no P table and qstore does not know how to save and restore "
             f"its state to enumerate it; it knows {', '.join(sorted(FAMILIES))}",
             field="params.id")
-    next_state, rewards = found.dense(codec.size, names)
+    next_state, rewards = found.next_state, found.tables(names)
     goal_ids = np.asarray(sorted(goals), dtype=np.int64)
     next_state[goal_ids] = -1  # goals are absorbing: the episode has ended
     limit = env.spec.max_episode_steps if env.spec is not None else None

@@ -68,6 +68,9 @@ class EnvKind(ABC, Generic[P]):
 
     name: ClassVar[str]
     params_type: type[P]
+    local_files: ClassVar[frozenset[str]] = frozenset()
+    """Settings that name a file on the machine that builds the env: the service never reads
+    them for a request (:func:`server_refuses`)."""
     derived: ClassVar[frozenset[str]] = frozenset()
     """Keys a built env's ``params`` report beside the settings (counts, digests): accepted,
     and ignored, when the stored params are read back."""
@@ -84,8 +87,9 @@ class EnvKind(ABC, Generic[P]):
         settings = {k: v for k, v in given.items() if k in names}
         try:
             # strict JSON validation: 8 is a size, "8" is not; a JSON array is a tuple
-            return TypeAdapter(self.params_type).validate_json(
+            parsed: P = _adapter(self.params_type).validate_json(
                 json.dumps(settings, default=str), strict=True)
+            return parsed
         except ValidationError as exc:
             first = exc.errors()[0]
             where = ".".join(str(p) for p in first["loc"])
@@ -110,6 +114,16 @@ class EnvKind(ABC, Generic[P]):
         ``embedding`` observation), or ``None`` where the kind has none."""
         del mdp, cache_dir
         return None
+
+
+_ADAPTERS: dict[type[Any], TypeAdapter[Any]] = {}
+
+
+def _adapter(params_type: type[P]) -> TypeAdapter[P]:
+    adapter = _ADAPTERS.get(params_type)
+    if adapter is None:
+        adapter = _ADAPTERS[params_type] = TypeAdapter(params_type)
+    return adapter
 
 
 class TooManyStates(EnvBuildError):
@@ -157,6 +171,17 @@ def get_kind(name: str) -> EnvKind[Any]:
         raise EnvBuildError(f"no env kind {name!r}{hint}; the kinds are "
                             f"{', '.join(sorted(_KINDS))}", field="kind")
     return kind
+
+
+def server_refuses(kind: str, params: Mapping[str, Any] | None) -> str | None:
+    """Why the service does not build this env itself (a setting naming a local file), or
+    ``None``: a request must not make the server read its files."""
+    named = sorted(k for k in get_kind(kind).local_files if (params or {}).get(k) is not None)
+    if not named:
+        return None
+    return (f"the setting {named[0]!r} names a file, which the service does not read for a "
+            "request: register the env with its n_states and n_actions (as `qstore train` "
+            "does)")
 
 
 def canonical(params: Any) -> str:

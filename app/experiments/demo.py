@@ -21,11 +21,11 @@ from pathlib import Path
 from typing import Any
 
 from app.client import Client
+from app.envs.registry import build
 from app.experiments.render import grid_png, grid_text
 from app.rl.agents import TabularConfig
 from app.rl.corpus import Corpus, Review
 from app.rl.evaluate import ScratchResult, train_from_scratch, true_optimum
-from app.rl.grid import make_grid
 from app.rl.mdp import TabularMDP
 from app.rl.query import GOAL_BONUS, ActionSet, QueryEnv, build_query
 from app.server_process import running_server
@@ -154,7 +154,7 @@ def run_demo(
 ) -> None:
     """``path + gold`` on a ``size``×``size`` Grid World."""
     out = Path(out_dir)
-    mdp = make_grid(size)
+    mdp = build("grid", {"size": size}).mdp
     print(f"qstore demo: {size}×{size} Grid World")
     decay = GRID_EPSILON_DECAY if epsilon_decay is None else epsilon_decay
     loop = run_loop(mdp, GRID_TASKS, out, episodes, seed, decay)

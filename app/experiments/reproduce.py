@@ -35,16 +35,21 @@ import matplotlib.pyplot as plt
 import numpy as np
 from tqdm import tqdm
 
+from app.envs.registry import build
 from app.graph import Graph, ModelEdges, TermMeta, build_graph
 from app.rl.agents import Algorithm, TabularConfig, train_tabular
 from app.rl.evaluate import path_return, train_from_scratch, true_optimum
-from app.rl.grid import make_grid
 from app.rl.mdp import TabularMDP
 from app.rl.recorder import EdgeRecorder
 from app.solvers import SOLVERS, NoPathError, Objective, SolverLimitError, SolverOptions
 from app.solvers.registry import REPRODUCED
 
 Row = dict[str, Any]
+
+
+def grid(size: int, moves: int = 2) -> TabularMDP:
+    """The Grid World of the registry (:mod:`app.envs.kinds.grid`)."""
+    return build("grid", {"size": size, "moves": moves}).mdp
 
 
 @dataclass(frozen=True)
@@ -187,7 +192,7 @@ def rq1(scale: Scale, bar: tqdm) -> list[Row]:
     for size in scale.sizes:
         for algorithm, seed in _configs(scale):
             config = TabularConfig(algorithm=algorithm, seed=seed, episodes=scale.episodes)
-            rows += quality_rows(make_grid(size), ["path", "gold"], [1.0, 1.0], config,
+            rows += quality_rows(grid(size), ["path", "gold"], [1.0, 1.0], config,
                                  extra={"W": size})
             bar.update(1)
     return rows
@@ -199,13 +204,13 @@ def rq2(scale: Scale, bar: tqdm) -> tuple[list[Row], list[Row]]:
     for alpha, beta in ((2.0, 3.0), (0.5, 1.0)):
         for algorithm, seed in _configs(scale):
             config = TabularConfig(algorithm=algorithm, seed=seed, episodes=scale.episodes)
-            weighted += quality_rows(make_grid(size), ["path", "gold"], [alpha, beta], config,
+            weighted += quality_rows(grid(size), ["path", "gold"], [alpha, beta], config,
                                      extra={"W": size, "weights": f"({alpha:g}, {beta:g})"})
             bar.update(1)
     by_m = []
     for m in scale.terms:
         for algorithm, seed in _configs(scale):
-            mdp, tasks = with_linear_tasks(make_grid(size), m, seed)
+            mdp, tasks = with_linear_tasks(grid(size), m, seed)
             signs = np.random.default_rng(seed).choice([-1.0, 1.0], size=m)
             signs[:2] = 1.0  # the paper: R1 ± R2 ± … with the first terms added
             config = TabularConfig(algorithm=algorithm, seed=seed, episodes=scale.episodes)
@@ -220,7 +225,7 @@ def rq3_pruning(scale: Scale, bar: tqdm) -> list[Row]:
         for gamma in scale.gammas:
             for seed in scale.seeds:
                 config = TabularConfig(gamma=gamma, seed=seed, episodes=scale.episodes)
-                trained = train_sources(make_grid(size), ["path", "gold"], config)
+                trained = train_sources(grid(size), ["path", "gold"], config)
                 for hidden in (False, True):
                     graph = graph_of(trained, hidden=hidden)
                     objective = Objective((1.0, 1.0), trained.mdp.goals, trained.mdp.horizon)
@@ -236,7 +241,7 @@ def rq3_greedy_k(scale: Scale, bar: tqdm) -> list[Row]:
     rows = []
     size = 6
     for moves in (2, 4):
-        mdp = make_grid(size, moves=moves)
+        mdp = grid(size, moves)
         for seed in scale.seeds:
             trained = train_sources(mdp, ["path", "gold"],
                                     TabularConfig(seed=seed, episodes=scale.episodes))
@@ -256,7 +261,7 @@ def rq4(scale: Scale, bar: tqdm) -> list[Row]:
     size = 8 if 8 in scale.sizes else scale.sizes[-1]
     for m in (1, *scale.terms):
         for seed in scale.seeds:
-            mdp, tasks = with_linear_tasks(make_grid(size), max(m, 2), seed)
+            mdp, tasks = with_linear_tasks(grid(size), max(m, 2), seed)
             tasks = tasks[:m]
             trained = train_sources(mdp, tasks, TabularConfig(seed=seed, episodes=scale.episodes))
             t0 = time.perf_counter()

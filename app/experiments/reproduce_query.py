@@ -70,9 +70,10 @@ WEIGHTS = ((2.0, 3.0), (0.5, 1.0))
 
 
 def query_env(n: int, graph: str = "cyclic") -> TabularMDP:
-    from app.rl.query import features_for, make_query
+    from app.envs.registry import build
+    from app.rl.query import features_for
 
-    return make_query(features_for(n), wrap=graph == "cyclic")
+    return build("query", {"features": features_for(n), "wrap": graph == "cyclic"}).mdp
 
 
 def _extra(mdp: TabularMDP, n: int, graph: str, decay: float) -> Row:

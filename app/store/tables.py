@@ -38,6 +38,7 @@ class Env(Base):
     horizon: Mapped[int] = mapped_column(Integer)
     kind: Mapped[str | None] = mapped_column(String(50))
     params: Mapped[dict[str, Any] | None] = mapped_column(JSON)
+    reward_names: Mapped[list[str] | None] = mapped_column(JSON)
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), server_default=func.now())
 
 

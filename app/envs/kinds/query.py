@@ -34,6 +34,7 @@ class QueryParams:
 class QueryKind(EnvKind[QueryParams]):
     name = "query"
     params_type = QueryParams
+    local_files = frozenset({"corpus"})
     derived = frozenset({"n_reviews", "target_asin", "target_reviewer", "is_dag",
                          "reachable_states", "n_goals"})
 
