@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import struct
 
 import pytest
@@ -10,7 +11,7 @@ from sqlalchemy import inspect, text
 from sqlalchemy.exc import IntegrityError
 
 from app.store import snapshots
-from app.store.db import alembic_config, make_engine, upgrade
+from app.store.db import alembic_config, make_engine
 
 
 def test_0002_keeps_the_data_and_ids_are_never_reused(databases):
@@ -160,7 +161,7 @@ def test_0004_adds_snapshots_that_a_sealed_model_of_before_gets_and_loses_with_i
                              " VALUES (:m, 0, 0, 1, 1.5, 2), (:m, 1, 0, 2, 0.5, 1)"),
                         {"m": model_id})
         engine.dispose()
-        upgrade(url)
+        command.upgrade(alembic_config(url), "0004")
         with engine.begin() as con:
             assert con.execute(text("SELECT version_num FROM alembic_version")).scalar_one() \
                 == "0004"
@@ -176,5 +177,29 @@ def test_0004_adds_snapshots_that_a_sealed_model_of_before_gets_and_loses_with_i
         engine.dispose()
         command.downgrade(alembic_config(url), "0003")
         assert "snapshots" not in inspect(engine).get_table_names()
+    finally:
+        engine.dispose()
+
+
+def test_0005_gives_built_in_envs_their_reward_names(databases):
+    url = databases.new("migrate5")
+    command.upgrade(alembic_config(url), "0004")
+    engine = make_engine(url)
+    try:
+        with engine.begin() as con:
+            for name, kind in (("g", "grid"), ("q", "query"), ("h", None), ("t", "test")):
+                con.execute(text("INSERT INTO envs (name, n_states, n_actions, start, goals, "
+                                 "horizon, kind) VALUES (:n, 3, 1, 0, '[2]', 5, :k)"),
+                            {"n": name, "k": kind})
+        engine.dispose()
+        command.upgrade(alembic_config(url), "0005")
+        with engine.begin() as con:
+            rows = con.execute(text("SELECT name, reward_names FROM envs ORDER BY name")).all()
+        names = {n: (json.loads(r) if isinstance(r, str) else r) for n, r in rows}
+        assert names == {"g": ["path", "gold", "hazard", "step-cost"],
+                         "q": ["closeness", "coverage"], "h": None, "t": None}
+        engine.dispose()
+        command.downgrade(alembic_config(url), "0004")
+        assert "reward_names" not in {c["name"] for c in inspect(engine).get_columns("envs")}
     finally:
         engine.dispose()
