@@ -40,10 +40,10 @@ from app.envs.registry import BuiltEnv, EnvBuildError, MissingExtra, TooManyStat
 from app.rl.mdp import FloatArray, TabularMDP
 
 STOCHASTIC = "stochastic envs are a later issue"
-RESTEPS = 2
-"""Re-steps of every transition, each with the env's RNG seeded anew (a seed per transition
-and try, so the check is the same on every run): a random transition shows up as a
-difference."""
+RESTEPS = 1
+"""Re-steps of every transition, each drawing from its own random stream (the env's
+``np_random`` is swapped for it; seeded, so the check is the same on every run): a random
+transition shows up as a difference."""
 
 
 class StochasticEnv(EnvBuildError):
@@ -189,6 +189,15 @@ class _Tables:
         return {name: self.reward[i] for i, name in enumerate(names)}
 
 
+def _key(value: Any) -> Any:
+    """A value as something ``==`` compares exactly and fast (arrays by dtype, shape, bytes)."""
+    if isinstance(value, np.ndarray):
+        return value.dtype.str, value.shape, value.tobytes()
+    if isinstance(value, tuple | list):
+        return tuple(_key(v) for v in value)
+    return value
+
+
 def _same(a: Any, b: Any) -> bool:
     if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
         return bool(np.array_equal(np.asarray(a), np.asarray(b)))
@@ -227,6 +236,8 @@ class _Stepper:
     def __init__(self, env: Any, family: Family) -> None:
         self.env = env
         self.attrs = family.attrs
+        seeding = _seeding()
+        self.streams = [seeding.np_random(k)[0] for k in range(RESTEPS + 1)]
 
     def save(self) -> bytes:
         # pickled: a compact copy, and equal bytes for equal states (the Markov check)
@@ -236,10 +247,10 @@ class _Stepper:
         for a, v in zip(self.attrs, pickle.loads(state), strict=True):
             setattr(self.env, a, v)
 
-    def step(self, state: bytes, action: int, seed: int
+    def step(self, state: bytes, action: int, stream: int
              ) -> tuple[Any, np.ndarray[Any, Any], bool]:
         self.restore(state)
-        self.env.np_random, _ = _seeding().np_random(seed)
+        self.env.np_random = self.streams[stream]
         obs, reward, terminated, _truncated, _info = self.env.step(action)
         return obs, np.atleast_1d(np.asarray(reward, dtype=np.float64)).ravel(), bool(terminated)
 
@@ -263,6 +274,8 @@ def _by_stepping(env: Any, family: Family, codec: Codec, n_actions: int, action_
     saved = {start: stepper.save()}
     queue = deque([start])
     found: _Tables | None = None
+    ids: dict[Any, int] = {}
+    """The id of each observation seen (by :func:`_key`): each is encoded once."""
     terminal: dict[int, bool] = {}
     """Whether entering a state ends the episode (the start is never entered to begin)."""
     steps = 0
@@ -270,20 +283,22 @@ def _by_stepping(env: Any, family: Family, codec: Codec, n_actions: int, action_
         s = queue.popleft()
         state = saved[s]
         for a in range(n_actions):
-            seed = (s * n_actions + a) * (RESTEPS + 1)
-            obs, reward, done = stepper.step(state, a + action_start, seed)
+            obs, reward, done = stepper.step(state, a + action_start, 0)
             after = stepper.save()
             steps += 1
+            seen = (_key(obs), reward.tobytes(), done)
             for k in range(1, RESTEPS + 1):
-                obs2, reward2, done2 = stepper.step(state, a + action_start, seed + k)
+                obs2, reward2, done2 = stepper.step(state, a + action_start, k)
                 steps += 1
-                if not (_same(obs, obs2) and _same(reward, reward2) and done == done2):
+                if (_key(obs2), reward2.tobytes(), done2) != seen:
                     raise StochasticEnv(
                         f"{env_id}: stepping action {a} from the observation "
                         f"{codec.decode_json(s)} twice gave different results: {STOCHASTIC}",
                         field="params.id", observation=codec.decode_json(s), action=a)
             try:
-                s2 = codec.encode(obs)
+                s2 = ids.get(seen[0])
+                if s2 is None:
+                    s2 = ids[seen[0]] = codec.encode(obs)
             except ObservationError as exc:
                 raise UnsupportedEnv(f"{env_id} returned an observation outside its space: "
                                      f"{exc}", field="params.id") from exc

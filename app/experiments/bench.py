@@ -304,6 +304,15 @@ def run_bench(which: str, out_dir: str = "bench/results", quick: bool = False) -
             raise SystemExit(f"{postgres_problem}: qstore bench partitions needs PostgreSQL")
         results["partitions"] = bench_partitions(10_000 if quick else 1_000_000,
                                                  rounds=1 if quick else 2)
+    if which in ("all", "import"):
+        from app.experiments.bench_import import bench_import, missing_extra
+
+        if missing_extra() is not None and which == "all":
+            print(f"{missing_extra()}: the import benchmark is skipped", flush=True)
+        else:
+            print("importing Gymnasium / MO-Gymnasium envs (states enumerated per second) ...",
+                  flush=True)
+            results["import"] = bench_import(quick)
     if which in ("all", "latency"):
         print("compose latency under load ...", flush=True)
         results["latency"] = bench_latency.bench_latency(

@@ -204,7 +204,7 @@ def test_compose_action_names(client, new_name):
     model = post(client, env, 2, [(0, 1, 1, 1.0)], "a")
     result = compose(client, env=env, terms=[{"model": model}])
     assert result["path"] == [{"state": 0, "action": 1, "action_name": "go", "next_state": 1,
-                               "reward": 1.0}]
+                               "reward": 1.0, "observation": None, "next_observation": None}]
 
 
 @pytest.mark.parametrize(

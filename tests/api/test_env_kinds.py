@@ -166,3 +166,25 @@ def test_a_grid_path_carries_its_state_ids_as_observations(client):
     result = client.compose({"env": name, "terms": [{"model": ids["path"], "weight": 1}]})
     assert [s["observation"] for s in result["path"]] == [s["state"] for s in result["path"]]
     assert result["path"][-1]["next_observation"] == 8
+
+
+def test_qstore_env_add(server):
+    import json
+    import subprocess
+    import sys
+
+    name = unique_name("cli-dst")
+    done = subprocess.run(
+        [sys.executable, "-m", "app.cli", "env", "add", name,
+         "mo-gymnasium:deep-sea-treasure-concave-v0", "--server", server.base_url],
+        capture_output=True, text=True, timeout=120, check=False)
+    assert done.returncode == 0, done.stderr
+    env = json.loads(done.stdout)
+    assert (env["name"], env["kind"], env["reward_names"]) == (
+        name, "mo-gymnasium", ["treasure", "time"])
+    bad = subprocess.run(
+        [sys.executable, "-m", "app.cli", "env", "add", unique_name("x"), "gymnasium:FrozenLake-v1",
+         "--kwargs", '{"is_slippery": true}', "--server", server.base_url],
+        capture_output=True, text=True, timeout=120, check=False)
+    assert bad.returncode == 1
+    assert "stochastic envs are a later issue" in json.loads(bad.stderr)["detail"]
