@@ -15,7 +15,7 @@ from typing import Literal
 
 import numpy as np
 
-from app.rl.mdp import FloatArray, TabularMDP, TaskEnv
+from app.rl.mdp import FloatArray, TabularMDP
 from app.rl.recorder import EdgeRecorder
 
 Algorithm = Literal["q-learning", "sarsa"]
@@ -54,6 +54,12 @@ class TabularConfig:
             raise ValueError("episodes must be ≥ 0")
 
 
+def step(mdp: TabularMDP, reward: FloatArray, state: int, action: int) -> tuple[int, float]:
+    """One move in the MDP's tables: the next state and the reward (the action is available:
+    the agents choose among those only)."""
+    return int(mdp.next_state[state, action]), float(reward[state, action])
+
+
 EpisodeCallback = Callable[[int, float, FloatArray], None]
 """Called after each episode with its index, its undiscounted return and the Q-table."""
 
@@ -67,7 +73,6 @@ def train_tabular(
 ) -> FloatArray:
     """Train on one reward table; returns the Q-table ``[n_states, n_actions]``."""
     rng = np.random.default_rng(config.seed)
-    env = TaskEnv(mdp, reward)
     q = np.zeros((mdp.n_states, mdp.n_actions), dtype=np.float64)
     goal = np.zeros(mdp.n_states, dtype=bool)
     goal[mdp.goals] = True
@@ -96,13 +101,18 @@ def train_tabular(
     alpha, gamma = config.alpha, config.gamma
     epsilon = config.epsilon_start
     for episode in range(config.episodes):
-        s, _ = env.reset(seed=config.seed + episode)
+        s = mdp.start
         if not available(s):
             break
         a = choose(s, epsilon)
         total = 0.0
+        steps = 0
         while True:
-            s2, r, terminated, truncated, _ = env.step(a)
+            s2, r = step(mdp, reward, s, a)
+            steps += 1
+            terminated = bool(goal[s2])
+            # an episode ends on entering a goal, or after the horizon's steps
+            truncated = not terminated and steps >= mdp.horizon
             total += r
             acts2 = available(s2)
             a2 = choose(s2, epsilon) if acts2 and not terminated else -1

@@ -1,8 +1,9 @@
-"""Deterministic MDPs with several named reward functions (tasks), and a Gymnasium-shaped env.
+"""Deterministic MDPs with several named reward functions (tasks).
 
 A built-in env is small enough to hold its full model as tables: ``next_state[s, a]`` and one
 ``reward[s, a]`` table per task. Because the MDP is deterministic, ``r(s, a, s')`` is a function
-of ``(s, a)`` alone, so a table indexed ``[s, a]`` holds every task's reward exactly.
+of ``(s, a)`` alone, so a table indexed ``[s, a]`` holds every task's reward exactly. The Gymnasium
+env over one is :class:`app.rl.gym_env.TabularEnv`.
 """
 
 from __future__ import annotations
@@ -65,39 +66,3 @@ class TabularMDP:
         for task, weight in weights.items():
             total += weight * self.rewards[task]
         return total
-
-
-class TaskEnv:
-    """One task of a :class:`TabularMDP` in the Gymnasium shape.
-
-    ``reset(seed=...)`` returns ``(state, info)``; ``step(action)`` returns
-    ``(state, reward, terminated, truncated, info)``: terminated on entering a goal,
-    truncated once ``horizon`` steps have passed.
-    """
-
-    def __init__(self, mdp: TabularMDP, reward: FloatArray) -> None:
-        self.mdp = mdp
-        self.reward = reward
-        self._goal = np.zeros(mdp.n_states, dtype=bool)
-        self._goal[mdp.goals] = True
-        self._state = mdp.start
-        self._steps = 0
-
-    def reset(self, *, seed: int | None = None) -> tuple[int, dict[str, Any]]:
-        del seed  # deterministic: the start state is fixed
-        self._state = self.mdp.start
-        self._steps = 0
-        return self._state, {}
-
-    def step(self, action: int) -> tuple[int, float, bool, bool, dict[str, Any]]:
-        s = self._state
-        # checked before indexing: numpy would read action -1 as the last action
-        s2 = int(self.mdp.next_state[s, action]) if 0 <= action < self.mdp.n_actions else -1
-        if s2 < 0:
-            raise ValueError(f"action {action} is not available in state {s}")
-        r = float(self.reward[s, action])
-        self._state = s2
-        self._steps += 1
-        terminated = bool(self._goal[s2])
-        truncated = not terminated and self._steps >= self.mdp.horizon
-        return s2, r, terminated, truncated, {}

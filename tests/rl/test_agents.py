@@ -11,7 +11,7 @@ from app.rl import agents as agents_module
 from app.rl.agents import Algorithm, TabularConfig, train_tabular
 from app.rl.evaluate import greedy_rollout, path_return, train_from_scratch, true_optimum
 from app.rl.grid import make_grid
-from app.rl.mdp import TabularMDP, TaskEnv
+from app.rl.mdp import TabularMDP
 from app.rl.recorder import EdgeRecorder
 
 PATH_GOLD = {"path": 1.0, "gold": 1.0}
@@ -171,21 +171,22 @@ def test_episode_callback_and_steps(monkeypatch) -> None:
     returns: dict[int, float] = {}
     steps: list[list[float]] = [[]]
 
-    class CountingEnv(TaskEnv):
-        def reset(self, *, seed=None):
-            steps.append([])
-            return super().reset(seed=seed)
+    real_step = agents_module.step
 
-        def step(self, action):
-            out = super().step(action)
-            steps[-1].append(out[1])
-            return out
+    def counting_step(mdp, reward, state, action):
+        out = real_step(mdp, reward, state, action)
+        steps[-1].append(out[1])
+        return out
 
-    monkeypatch.setattr(agents_module, "TaskEnv", CountingEnv)
+    def on_episode(i, ret, _q):
+        returns[i] = ret
+        steps.append([])
+
+    monkeypatch.setattr(agents_module, "step", counting_step)
     train_tabular(g, g.rewards["path"], TabularConfig(episodes=30, seed=2),
-                  on_episode=lambda i, ret, _q: returns.__setitem__(i, ret))
+                  on_episode=on_episode)
     assert sorted(returns) == list(range(30))
-    per_episode = steps[1:]
+    per_episode = steps[:-1]
     assert len(per_episode) == 30
     for i, rewards in enumerate(per_episode):
         assert 1 <= len(rewards) <= 12

@@ -27,7 +27,6 @@ from gymnasium import spaces
 from app.client import Client
 from app.rl.dqn import (
     DQNConfig,
-    TabularGymEnv,
     dqn_edges,
     random_policy_return,
     rollout_return,
@@ -38,6 +37,7 @@ from app.rl.dqn import (
 from app.rl.embeddings import CACHE_DIR_ENV
 from app.rl.evaluate import true_optimum
 from app.rl.grid import make_grid
+from app.rl.gym_env import TabularEnv
 from app.rl.mdp import TabularMDP
 from app.rl.query import make_query
 from tests.helpers import stored_edges, unique_name
@@ -70,7 +70,7 @@ def dead_end_mdp() -> TabularMDP:
 
 
 def test_one_hot_observations_are_the_state_ids(grid4):
-    env = TabularGymEnv(grid4, grid4.rewards["gold"])
+    env = TabularEnv(grid4, grid4.rewards["gold"])
     assert env.observation_space == spaces.Discrete(grid4.n_states)
     assert env.action_space == spaces.Discrete(2)
     obs, info = env.reset(seed=3)
@@ -89,7 +89,7 @@ def test_query_embedding_observations(tmp_path, monkeypatch):
     assert not feats[0].any()  # the empty query has no word
     norms = np.linalg.norm(feats[1:], axis=1)
     np.testing.assert_allclose(norms, 1.0)  # lossless: the dropped dimensions were all 0
-    env = TabularGymEnv(mdp, mdp.rewards["closeness"], observation="embedding", features=feats)
+    env = TabularEnv(mdp, mdp.rewards["closeness"], observation="embedding", features=feats)
     assert isinstance(env.observation_space, spaces.Box)
     obs, _ = env.reset()
     np.testing.assert_array_equal(obs, feats[mdp.start].astype(np.float32))
@@ -102,12 +102,12 @@ def test_grid_embedding_is_coordinates_and_gold_bits():
     assert feats.shape == (mdp.n_states, 2 + 2)
     s = 2 * 16 + 6  # gold bit 1 collected, cell (1, 2)
     np.testing.assert_allclose(feats[s], [1 / 3, 2 / 3, 0.0, 1.0])
-    env = TabularGymEnv(mdp, mdp.rewards["path"], observation="embedding")
+    env = TabularEnv(mdp, mdp.rewards["path"], observation="embedding")
     assert env.state_ids(env.all_obs()).tolist() == list(range(mdp.n_states))
 
 
 def test_an_unavailable_action_is_a_penalised_no_op(grid4):
-    env = TabularGymEnv(grid4, grid4.rewards["gold"], invalid_reward=-0.25)
+    env = TabularEnv(grid4, grid4.rewards["gold"], invalid_reward=-0.25)
     assert env.reward_scale == pytest.approx(1 / 100)
     env.reset()
     for _ in range(3):
@@ -129,7 +129,7 @@ def test_an_unavailable_action_is_a_penalised_no_op(grid4):
 
 def test_goals_and_dead_ends_end_the_episode():
     mdp = dead_end_mdp()
-    env = TabularGymEnv(mdp, mdp.rewards["r"], reward_scale=1.0)
+    env = TabularEnv(mdp, mdp.rewards["r"], reward_scale=1.0)
     env.reset()
     _, r, terminated, _, info = env.step(0)
     assert terminated and r == 1.0 and info["reached_goal"] and info["episode_env_return"] == 1
@@ -146,7 +146,7 @@ def test_bad_settings_are_refused(grid4):
     with pytest.raises(ValueError, match="kind"):
         state_embedding(dead_end_mdp())
     with pytest.raises(ValueError, match="does not match"):
-        TabularGymEnv(grid4, np.zeros((3, 2)))
+        TabularEnv(grid4, np.zeros((3, 2)))
 
 
 # --- training ------------------------------------------------------------------------------

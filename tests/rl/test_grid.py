@@ -1,4 +1,4 @@
-"""Grid World (app/rl/grid.py) and the Gymnasium-shaped TaskEnv (app/rl/mdp.py).
+"""Grid World (app/rl/grid.py).
 
 Expected numbers come from the documented definitions only: ``path`` pays
 ``dis(s) − dis(s')`` and 100 on entering the target, ``gold`` +1 per gold not yet collected and
@@ -21,7 +21,6 @@ from app.rl.grid import (
     grid_name,
     make_grid,
 )
-from app.rl.mdp import TaskEnv
 from app.solvers.common import NoPathError
 
 PATH_GOLD = {"path": 1.0, "gold": 1.0}
@@ -316,74 +315,3 @@ def test_true_optimum_respects_horizon() -> None:
     with pytest.raises(NoPathError):
         true_optimum(make_grid(size), PATH_GOLD, horizon=2 * size - 3)
     assert true_optimum(make_grid(size), PATH_GOLD, horizon=2 * size - 2).ret == 3 * size + 195
-
-
-# --- TaskEnv ------------------------------------------------------------------------------
-
-
-def test_task_env_reset_and_step_shape() -> None:
-    g = make_grid(3)
-    env = TaskEnv(g, g.rewards["path"])
-    state, info = env.reset(seed=123)
-    assert state == g.start and info == {}
-    out = env.step(RIGHT)
-    assert len(out) == 5
-    s2, r, terminated, truncated, info = out
-    assert isinstance(s2, int) and isinstance(r, float)
-    assert isinstance(terminated, bool) and isinstance(truncated, bool)
-    assert (s2, r, terminated, truncated, info) == (1, 1.0, False, False, {})
-
-
-def test_task_env_terminates_on_target() -> None:
-    g = make_grid(3)
-    env = TaskEnv(g, g.composed_reward(PATH_GOLD))
-    env.reset()
-    total, done = 0.0, False
-    for i, a in enumerate(staircase(3)):
-        _s, r, done, truncated, _ = env.step(a)
-        total += r
-        assert not truncated
-        assert done == (i == 3)
-    assert done and total == 3 * 3 + 195
-    # reset really resets
-    assert env.reset()[0] == 0
-    assert env.step(DOWN)[:4] == (3, 1.0, False, False)
-
-
-def test_task_env_truncates_at_horizon() -> None:
-    g = make_grid(4, moves=4, horizon=3)
-    env = TaskEnv(g, g.rewards["step-cost"])
-    env.reset()
-    flags = [env.step(a)[2:4] for a in (RIGHT, LEFT, RIGHT)]
-    assert flags == [(False, False), (False, False), (False, True)]
-
-
-def test_task_env_reaching_target_at_horizon_is_terminated_not_truncated() -> None:
-    g = make_grid(2, horizon=2)
-    env = TaskEnv(g, g.rewards["gold"])
-    env.reset()
-    assert env.step(RIGHT)[2:4] == (False, False)
-    _, r, terminated, truncated, _ = env.step(DOWN)
-    assert (r, terminated, truncated) == (TARGET_BONUS, True, False)
-
-
-def test_task_env_unavailable_action() -> None:
-    g = make_grid(3, moves=4)
-    env = TaskEnv(g, g.rewards["path"])
-    env.reset()
-    with pytest.raises(ValueError):
-        env.step(LEFT)
-    with pytest.raises(ValueError):
-        env.step(UP)
-    # out of range, either side (numpy alone would take -1 as the last action, "up")
-    for bad in (-1, -4, 4, 99):
-        with pytest.raises(ValueError):
-            env.step(bad)
-    assert env.step(RIGHT)[0] == 1  # a refused action leaves the state as it was
-    g2 = make_grid(3)
-    env2 = TaskEnv(g2, g2.rewards["path"])
-    env2.reset()
-    env2.step(RIGHT)
-    env2.step(RIGHT)
-    with pytest.raises(ValueError):
-        env2.step(RIGHT)

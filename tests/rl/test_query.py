@@ -25,7 +25,6 @@ from app.rl.agents import TabularConfig, train_tabular
 from app.rl.corpus import Corpus, load_corpus
 from app.rl.embeddings import CACHE_DIR_ENV, embed
 from app.rl.evaluate import full_graph, path_return, train_from_scratch, true_optimum
-from app.rl.mdp import TaskEnv
 from app.rl.query import (
     COVERAGE_THRESHOLD,
     DEFAULT_FEATURES,
@@ -218,15 +217,15 @@ def test_rewards_match_their_definitions(env, cache):
     assert float((reviews @ feats.T).max()) < 0.5 <= COVERAGE_THRESHOLD["minilm"]
 
 
-def test_a_task_episode_in_the_gymnasium_shape(env):
-    task = TaskEnv(env.mdp, env.mdp.rewards["closeness"])
+def test_a_task_episode_in_the_gymnasium_env(env):
+    gym_env = pytest.importorskip("app.rl.gym_env")
+    task = gym_env.TabularEnv(env.mdp, env.mdp.rewards["closeness"], reward_scale=1.0)
     s, _ = task.reset(seed=1)
     assert s == CAMERA
     s2, r, terminated, truncated, _ = task.step(ADD)
     assert s2 == CAMERA | WIDE and not terminated and not truncated
     assert r == pytest.approx(env.similarity[s2] - env.similarity[CAMERA])
-    with pytest.raises(ValueError):
-        TaskEnv(env.mdp, env.mdp.rewards["coverage"]).step(-1)
+    assert task.step(-1)[4]["invalid"]  # out of range: a no-op
 
 
 # --- goals --------------------------------------------------------------------------------

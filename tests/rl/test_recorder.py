@@ -14,7 +14,6 @@ from hypothesis import strategies as st
 from app.rl import agents as agents_module
 from app.rl.agents import TabularConfig, train_tabular
 from app.rl.grid import make_grid
-from app.rl.mdp import TaskEnv
 from app.rl.recorder import EdgeBatch, EdgeRecorder
 
 PATH_GOLD = {"path": 1.0, "gold": 1.0}
@@ -35,14 +34,14 @@ def counted_steps(monkeypatch):
     """Every (s, a, s', r) the env really stepped through, counted outside the recorder."""
     seen: Counter[tuple[int, int, int, float]] = Counter()
 
-    class CountingEnv(TaskEnv):
-        def step(self, action):
-            s = self._state
-            out = super().step(action)
-            seen[(s, action, out[0], out[1])] += 1
-            return out
+    real_step = agents_module.step
 
-    monkeypatch.setattr(agents_module, "TaskEnv", CountingEnv)
+    def counting_step(mdp, reward, state, action):
+        out = real_step(mdp, reward, state, action)
+        seen[(state, action, out[0], out[1])] += 1
+        return out
+
+    monkeypatch.setattr(agents_module, "step", counting_step)
     return seen
 
 
