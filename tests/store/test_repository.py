@@ -79,6 +79,7 @@ def test_migrations_build_the_design_schema(engine):
     head = ScriptDirectory.from_config(alembic_config(str(engine.url))).get_current_head()
     with engine.connect() as con:
         assert con.execute(text("SELECT version_num FROM alembic_version")).scalar_one() == head
+    assert "reward_names" in {c["name"] for c in insp.get_columns("envs")}
 
 
 def test_upgrade_is_idempotent(engine):
