@@ -48,7 +48,8 @@ def path_rows(path: Sequence[Mapping[str, Any]], max_steps: int
               ) -> tuple[list[str], list[list[object]]]:
     """The path as a table: one row a step, its action by name, its observation when the env
     has them; past ``max_steps`` (0: no limit) the first and last steps only."""
-    observed = any(s.get("observation") is not None for s in path)
+    # a column only where observations say more than the ids (a grid's are its state ids)
+    observed = any(s.get("observation") not in (None, s["state"]) for s in path)
     headers = ["t", "state", "action", "next", "reward", *(["observation"] if observed else [])]
     shown = list(enumerate(path))
     if 0 < max_steps < len(path):
