@@ -439,7 +439,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_serve)
 
     p = sub.add_parser("env", help="register envs on a server")
-    env_sub = p.add_subparsers(dest="env_command", required=True)
+    env_sub = p.add_subparsers(dest="env_command", required=True, metavar="add",
+                               help="add: register an env the server builds from its kind")
     e = env_sub.add_parser("add", help="register an env the server builds from its kind: "
                            "qstore env add dst mo-gymnasium:deep-sea-treasure-v0")
     e.add_argument("name", metavar="NAME", help="the env's name in the store")

@@ -255,12 +255,13 @@ def _table(rows: list[dict[str, Any]]) -> str:
 
 
 BENCHES = ("all", "compose", "graph", "ingest", "latency", "vector", "front", "scale",
-           "partitions")
+           "partitions", "import")
 """The same names as ``app.cli.BENCHES`` (a test keeps them equal)."""
 """What ``run_bench`` runs; ``graph`` and ``ingest`` include PostgreSQL when it is reachable
 (``QSTORE_BENCH_POSTGRES_URL``), ``latency`` and ``scale`` run on both databases, ``vector`` on
 SQLite and, when it is reachable, PostgreSQL, ``partitions`` on PostgreSQL. ``all`` is every
-one but ``scale`` (hours at its full sizes) and ``partitions``, which run only when named."""
+one but ``scale`` (hours at its full sizes) and ``partitions``, which run only when named;
+``import`` needs the extra ``gym`` (``all`` skips it without)."""
 
 
 def run_bench(which: str, out_dir: str = "bench/results", quick: bool = False) -> None:
