@@ -50,7 +50,7 @@ def test_deep_sea_treasure_convex_variant(gamma: float) -> None:
 @pytest.mark.parametrize("depth", [5, 6, 7])
 def test_fruit_tree(depth: int) -> None:
     pareto, convex, published, front = fronts("fruit-tree-v0", 1.0, depth=depth)
-    assert len(published) == 2 ** (depth - 1) and len(published[0]) == 6
+    assert len(published) == 2**depth and len(published[0]) == 6  # one fruit a leaf
     assert same_sets(pareto, published)
     assert same_sets(convex, convex_subset(published))
     for point in front.points:  # each at a weight where it is optimal, over the whole front
