@@ -112,7 +112,7 @@ def composed_rewards(graph: Graph, objective: Objective) -> FloatArray:
     return rc
 
 
-@njit(cache=True)
+@njit(nogil=True, cache=True)
 def score_steps(
     flat: IntArray, offsets: IntArray, reward: FloatArray, weights: FloatArray, gamma: float,
 ) -> tuple[FloatArray, FloatArray, FloatArray]:

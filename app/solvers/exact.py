@@ -115,7 +115,7 @@ def _walk(
     return path[:n]
 
 
-@njit(cache=True)
+@njit(nogil=True, cache=True)
 def _solve_into(
     indptr: IntArray, dst: IntArray, reward: FloatArray, w: FloatArray, goal: BoolArray,
     gamma: float, horizon: int, start: int, dag_budget: int, rc: FloatArray,
@@ -150,7 +150,7 @@ def _solve_into(
     return 0, _walk(indptr, dst, rc, goal, gamma, start, values, budget), passes
 
 
-@njit(cache=True)
+@njit(nogil=True, cache=True)
 def _solve_many(
     indptr: IntArray, dst: IntArray, reward: FloatArray, weights: FloatArray,
     goal: BoolArray, gamma: float, horizon: int, start: int, dag_budget: int,

@@ -46,7 +46,7 @@ COMPARES_PER_VECTOR = 64
 """The dominance checks the program may make, per vector it may store: its work cap."""
 
 
-@njit(cache=True)
+@njit(nogil=True, cache=True)
 def _weakly_dominates(a: FloatArray, b: FloatArray, tol: float) -> bool:
     """``a ≥ b`` on every objective, within ``tol`` relative to their size."""
     for i in range(a.shape[0]):  # noqa: SIM110 (numba compiles loops, not generators)
@@ -55,7 +55,7 @@ def _weakly_dominates(a: FloatArray, b: FloatArray, tol: float) -> bool:
     return True
 
 
-@njit(cache=True)
+@njit(nogil=True, cache=True)
 def _grow(arr: FloatArray, need: int) -> FloatArray:
     if need <= arr.shape[0]:
         return arr
@@ -64,7 +64,7 @@ def _grow(arr: FloatArray, need: int) -> FloatArray:
     return out
 
 
-@njit(cache=True)
+@njit(nogil=True, cache=True)
 def _grow_int(arr: IntArray, need: int) -> IntArray:
     if need <= arr.shape[0]:
         return arr
@@ -73,7 +73,7 @@ def _grow_int(arr: IntArray, need: int) -> IntArray:
     return out
 
 
-@njit(cache=True)
+@njit(nogil=True, cache=True)
 def _pareto(
     indptr: IntArray, dst: IntArray, reward: FloatArray, goal: BoolArray, gamma: float,
     horizon: int, start: int, one_pass: bool, max_vectors: int, max_compares: int, tol: float,
