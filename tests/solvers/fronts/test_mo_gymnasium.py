@@ -56,4 +56,4 @@ def test_fruit_tree(depth: int) -> None:
     for point in front.points:  # each at a weight where it is optimal, over the whole front
         w = np.asarray(point.weight)
         assert float(w @ np.asarray(point.returns)) >= max(
-            float(w @ np.asarray(v)) for v in published) - 1e-9
+            float(w @ np.asarray(v)) for v in published) - 1e-6  # the env pays float32
