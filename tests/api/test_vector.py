@@ -313,7 +313,7 @@ def test_cli_compose_names_components(client, server, new_name, capsys):
     assert [t["component"] for t in got["term_returns"]] == ["treasure", "time"]
     cli(["compose", "--server", server.base_url, "--env", env,
          "--term", "explore@latest/treasure", "--term", f"{vec}/time:-0.5"])
-    assert "explore@latest.treasure" in capsys.readouterr().out
+    assert "explore@latest/treasure (model" in capsys.readouterr().out  # the summary's term label
     cli(["front", "--server", server.base_url, "--env", env,
          "--term", "explore@latest/treasure", "--term", f"{vec}/time"])
     header = capsys.readouterr().out.splitlines()[0]
