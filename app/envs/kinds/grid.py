@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from app.envs.codec import DiscreteCodec
+from app.envs.codec import Codec, DiscreteCodec
 from app.envs.registry import BuiltEnv, EnvBuildError, EnvKind, TooManyStates, register
 from app.rl.grid import make_grid
 from app.rl.mdp import FloatArray, TabularMDP
@@ -25,8 +25,17 @@ class GridKind(EnvKind[GridParams]):
     name = "grid"
     params_type = GridParams
 
+    @staticmethod
+    def _n_states(params: GridParams) -> int:
+        return params.size**2 * (2 ** max(params.size - 2, 0) if params.moves == 4 else 1)
+
+    def codec(self, params: GridParams) -> Codec:
+        # from the params alone: a grid's state id is its observation, and building a grid the
+        # params oversize (a 4-state env posing as size 3000) would cost gigabytes
+        return DiscreteCodec(self._n_states(params))
+
     def build(self, params: GridParams, max_states: int | None = None) -> BuiltEnv:
-        n_states = params.size**2 * (2 ** max(params.size - 2, 0) if params.moves == 4 else 1)
+        n_states = self._n_states(params)
         if max_states is not None and n_states > max_states:
             raise TooManyStates(
                 f"a {params.size}×{params.size} grid with {params.moves} moves has {n_states} "
