@@ -48,18 +48,23 @@ from app.store.subgraph import GraphCache, cache_key, load_graph
 from app.store.tables import Env
 
 
+def _served_kind(env: Env) -> str | None:
+    """The env's kind when it is registered, has params and this server may build it."""
+    if env.kind is None or not registry.is_known(env.kind) or env.params is None:
+        return None
+    return None if registry.server_refuses(env.kind, env.params) is not None else env.kind
+
+
 def built_env(env: Env) -> BuiltEnv | None:
     """The env's model and codec when its ``kind`` is a registered env kind and its params
     build an env of its shape (cached by the registry); ``None`` otherwise (an env registered
     by hand, or under a kind's name with params that build another env)."""
-    if not registry.is_known(env.kind) or env.params is None:
-        return None
-    assert env.kind is not None
-    if registry.server_refuses(env.kind, env.params) is not None:
+    kind = _served_kind(env)
+    if kind is None or env.params is None:
         return None
     try:
         # capped at the env's own size: params that say more cost nothing to refuse
-        built = registry.build(env.kind, env.params, max_states=int(env.n_states))
+        built = registry.build(kind, env.params, max_states=int(env.n_states))
     except (registry.EnvBuildError, MemoryError):
         return None
     if built.mdp.n_states != env.n_states or built.mdp.n_actions != env.n_actions:
@@ -400,13 +405,11 @@ def solve_batch(
 def env_codec(env: Env) -> Codec | None:
     """The codec of the env's kind (cached by the registry), or ``None``: an env registered
     by hand, or one whose kind cannot give it here (say, the extra ``gym`` missing)."""
-    if not registry.is_known(env.kind) or env.params is None:
-        return None
-    assert env.kind is not None
-    if registry.server_refuses(env.kind, env.params) is not None:
+    kind = _served_kind(env)
+    if kind is None or env.params is None:
         return None
     try:
-        codec = registry.codec(env.kind, env.params)
+        codec = registry.codec(kind, env.params)
     except registry.EnvBuildError:
         return None
     return codec if codec.size == env.n_states else None
