@@ -138,11 +138,17 @@ def test_kill_9_at_random_moments_while_a_worker_streams(server, stream):
         except BaseException as exc:  # reported below
             errors.append(exc)
 
+    # Kill moments are picked along the stream, not along the clock: on a fast machine a
+    # clock-timed kill can come after the worker has finished, and then nothing is tested.
+    targets = sorted(rng.sample(range(5, len(bodies) - 5, 5), KILLS))
     thread = threading.Thread(target=worker, daemon=True)
     thread.start()
     states = []
-    for _ in range(KILLS):
-        time.sleep(rng.uniform(0.3, 1.2))
+    for target in targets:
+        deadline = time.monotonic() + 120
+        while len(acknowledged) < target and thread.is_alive() and time.monotonic() < deadline:
+            time.sleep(0.002)
+        time.sleep(rng.uniform(0.0, 0.02))  # anywhere inside the next request
         if not thread.is_alive():
             break
         server.kill()
