@@ -76,6 +76,10 @@ class ModelEdges:
     meta: TermMeta = field(default_factory=TermMeta)
     components: tuple[str, ...] = ()
     """A vector-reward model's reward names (``reward`` is then ``[k, E]``)."""
+    stochastic: bool = False
+    """The model's env is stochastic: rows are sorted by ``(src, action, dst)``, several may
+    share ``(src, action)``, and ``visits`` is n(s, a, s'). Otherwise one row per ``(src,
+    action)``, sorted by it."""
 
     def __len__(self) -> int:
         return int(self.src.shape[0])

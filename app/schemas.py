@@ -35,6 +35,8 @@ def _as_utc(value: datetime) -> datetime:
 
 UtcDatetime = Annotated[datetime, AfterValidator(_as_utc)]
 """A timestamp in responses: always with its zone, UTC, on every database."""
+Dynamics = Literal["deterministic", "stochastic"]
+"""An env's dynamics (a model's are its env's)."""
 AlgorithmName = Literal["q-learning", "sarsa", "dqn", "random", "external"]
 """``random``: uniform actions (``qstore record --policy random``); ``external``: trained
 elsewhere."""
@@ -63,7 +65,7 @@ ENV_EXAMPLE: dict[str, Any] = {
     "id": 1, "name": "grid-8", "n_states": 64, "n_actions": 2,
     "action_names": ["right", "down"], "start": 0, "goals": [63], "horizon": 100,
     "kind": "grid", "params": GRID_PARAMS,
-    "reward_names": ["path", "gold", "hazard", "step-cost"],
+    "reward_names": ["path", "gold", "hazard", "step-cost"], "dynamics": "deterministic",
     "created_at": "2026-01-05T09:30:00Z",
 }
 MODEL_EXAMPLE: dict[str, Any] = {
@@ -101,6 +103,9 @@ class EnvCreate(BaseModel):
     params: dict[str, Any] | None = None
     reward_names: list[Name] | None = None
     """The env's reward components (a vector-reward model's, in order)."""
+    dynamics: Dynamics = "deterministic"
+    """``stochastic``: an ``(s, a)`` may lead to several states, each edge with its own count
+    n(s, a, s'); ``deterministic``: one successor per ``(s, a)``, a second one is refused."""
 
     @model_validator(mode="after")
     def _consistent(self) -> EnvCreate:
@@ -143,6 +148,7 @@ class EnvOut(BaseModel):
     kind: str | None
     params: dict[str, Any] | None
     reward_names: list[str] | None
+    dynamics: Dynamics
     created_at: UtcDatetime
 
 

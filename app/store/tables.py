@@ -39,6 +39,10 @@ class Env(Base):
     kind: Mapped[str | None] = mapped_column(String(50))
     params: Mapped[dict[str, Any] | None] = mapped_column(JSON)
     reward_names: Mapped[list[str] | None] = mapped_column(JSON)
+    dynamics: Mapped[str] = mapped_column(String(20), default="deterministic",
+                                          server_default="deterministic")
+    """``deterministic`` (one ``dst`` per ``(src, action)``) or ``stochastic`` (several, each
+    with its own count); a model's dynamics are its env's."""
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), server_default=func.now())
 
 

@@ -56,6 +56,17 @@ def test_env_defaults(client, new_name):
     env = client.http.post("/envs", json={"name": name, "n_states": 3, "n_actions": 1}).json()
     assert (env["start"], env["goals"], env["horizon"]) == (0, [], 100)
     assert env["action_names"] is None and env["kind"] is None and env["params"] is None
+    assert env["dynamics"] == "deterministic"
+
+
+def test_stochastic_env_says_so_in_every_answer(client, new_name):
+    name = new_name("env")
+    response = make_env(client, name, dynamics="stochastic")
+    assert response.status_code == 201, response.text
+    assert response.json()["dynamics"] == "stochastic"
+    assert client.http.get(f"/envs/{name}").json()["dynamics"] == "stochastic"
+    assert [e["dynamics"] for e in client.http.get("/envs").json() if e["name"] == name] == [
+        "stochastic"]
 
 
 def test_env_name_taken_is_409(client, server, new_name):
@@ -83,6 +94,8 @@ def test_env_name_taken_is_409(client, server, new_name):
         ({"colour": "blue"}, "colour"),
         ({"n_states": 2**64}, "n_states"),
         ({"n_actions": 2**40}, "n_actions"),
+        ({"dynamics": "slippery"}, "dynamics"),
+        ({"dynamics": None}, "dynamics"),
     ],
 )
 def test_bad_env_is_422_and_stores_nothing(client, server, new_name, change, field):

@@ -203,3 +203,39 @@ def test_0005_gives_built_in_envs_their_reward_names(databases):
         assert "reward_names" not in {c["name"] for c in inspect(engine).get_columns("envs")}
     finally:
         engine.dispose()
+
+
+def test_0006_carries_every_env_over_as_deterministic(databases):
+    url = databases.new("migrate6")
+    command.upgrade(alembic_config(url), "0005")
+    engine = make_engine(url)
+    try:
+        with engine.begin() as con:
+            for name, kind in (("g", "grid"), ("h", None)):
+                con.execute(text("INSERT INTO envs (name, n_states, n_actions, start, goals, "
+                                 "horizon, kind) VALUES (:n, 3, 1, 0, '[2]', 5, :k)"),
+                            {"n": name, "k": kind})
+        engine.dispose()
+        command.upgrade(alembic_config(url), "0006")
+        with engine.begin() as con:
+            assert con.execute(text("SELECT name, kind, n_states, dynamics FROM envs"
+                                    " ORDER BY name")).all() == [
+                ("g", "grid", 3, "deterministic"), ("h", None, 3, "deterministic")]
+            # a row written without it (an older writer) gets the default; NULL is refused
+            con.execute(text("INSERT INTO envs (name, n_states, n_actions, start, goals, "
+                             "horizon) VALUES ('i', 3, 1, 0, '[2]', 5)"))
+            con.execute(text("INSERT INTO envs (name, n_states, n_actions, start, goals, "
+                             "horizon, dynamics) VALUES ('s', 3, 1, 0, '[2]', 5, 'stochastic')"))
+            assert con.execute(text("SELECT name, dynamics FROM envs WHERE name IN ('i', 's')"
+                                    " ORDER BY name")).all() == [
+                ("i", "deterministic"), ("s", "stochastic")]
+            with pytest.raises(IntegrityError), con.begin_nested():
+                con.execute(text("INSERT INTO envs (name, n_states, n_actions, start, goals, "
+                                 "horizon, dynamics) VALUES ('n', 3, 1, 0, '[2]', 5, NULL)"))
+        engine.dispose()
+        command.downgrade(alembic_config(url), "0005")
+        assert "dynamics" not in {c["name"] for c in inspect(engine).get_columns("envs")}
+        with engine.connect() as con:
+            assert con.execute(text("SELECT count(*) FROM envs")).scalar_one() == 4
+    finally:
+        engine.dispose()
