@@ -1,8 +1,8 @@
 """``qstore bench front``: fronts in-process, and a batch compose against single composes.
 
 - The Pareto front and the CCS of MO-Gymnasium's Deep Sea Treasure (concave) and of fruit
-  tree at depth 7 (6 objectives), on their full models, in-process (the extra ``gym``); the
-  CCS's oracle calls against its size.
+  tree at depths 5, 6 and 7 (6 objectives), on their full models, in-process (the extra
+  ``gym``); the CCS's oracle calls against its size.
 - 1 000 weight vectors in one ``POST /compose`` (``weights``) against 1 000 single composes
   of the same vectors over HTTP, on one warm connection, in one run.
 """
@@ -99,12 +99,12 @@ def _mo_env(env_id: str, **kwargs: Any) -> TabularMDP:
 
 
 def bench_fronts(repeats: int = 5) -> list[dict[str, Any]]:
-    """The Pareto front and the CCS of DST (concave) and fruit tree 7, in-process."""
+    """The Pareto front and the CCS of DST (concave) and fruit trees 5–7, in-process."""
     warm_up()
     rows = []
     for name, env_id, kwargs, gammas in (
         ("dst-concave", "deep-sea-treasure-concave-v0", {}, (1.0, 0.99)),
-        ("fruit-tree-7", "fruit-tree-v0", {"depth": 7}, (1.0,)),
+        *((f"fruit-tree-{d}", "fruit-tree-v0", {"depth": d}, (1.0,)) for d in (5, 6, 7)),
     ):
         mdp = _mo_env(env_id, **kwargs)
         tasks = list(mdp.tasks)

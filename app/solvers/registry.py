@@ -23,7 +23,7 @@ from app.solvers.dqn_greedy import dqn_greedy
 from app.solvers.exact import exact, exact_many
 from app.solvers.exact import warm_up as warm_up_exact
 from app.solvers.fronts.ccs import ccs, ccs_many
-from app.solvers.fronts.pareto import warm_up as warm_up_pareto
+from app.solvers.fronts.ccs import warm_up as warm_up_fronts
 from app.solvers.greedy_k import greedy_k
 from app.solvers.nonzero_discount import ex_nonzero_discount
 from app.solvers.nonzero_discount import warm_up as warm_up_nonzero
@@ -204,9 +204,9 @@ REGISTRY: dict[str, SolverSpec] = {spec.name: spec for spec in (
     SolverSpec("scratch", scratch, reads_q=False, needs_env=True, stats=ScratchStats,
                work=training),
     # exact's answer from the graph's convex coverage set (OLS over exact), cached per graph;
-    # its warm-up compiles the Pareto kernels, which POST /front uses
+    # its warm-up compiles the fronts' kernels (Pareto and OLS), which POST /front uses
     SolverSpec("ccs", ccs, reads_q=False, needs_env=False, stats=CcsStats,
-               warm_up=warm_up_pareto, batch=ccs_many),
+               warm_up=warm_up_fronts, batch=ccs_many),
 )}
 """Every solver by its API name."""
 

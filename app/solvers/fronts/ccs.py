@@ -22,6 +22,7 @@ import numpy as np
 from app.graph import FloatArray, Graph
 from app.solvers.common import Objective, Solution, SolverLimitError, SolverOptions, score_path
 from app.solvers.exact import GUARANTEE as EXACT_GUARANTEE
+from app.solvers.fronts import convex, pareto
 from app.solvers.fronts.convex import convex_front
 from app.solvers.fronts.pareto import Front
 
@@ -130,6 +131,13 @@ def ccs_many(
                    solver=NAME, guarantee=guarantee, goal=goal, stats=stats)
         for row, j in zip(w, best, strict=True)
     ]
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) the fronts' kernels: ``POST /front`` and this
+    solver's cold cache run them."""
+    pareto.warm_up()
+    convex.warm_up()
 
 
 def ccs(graph: Graph, objective: Objective, options: SolverOptions | None = None) -> Solution:

@@ -25,12 +25,13 @@ from __future__ import annotations
 import time
 
 import numpy as np
+from numba import njit
 from scipy.spatial import HalfspaceIntersection, QhullError
 
 from app.graph import FloatArray, Graph, IntArray
 from app.solvers.common import Objective, SolverLimitError, SolverOptions
 from app.solvers.exact import exact_many
-from app.solvers.fronts.pareto import REL_TOL, Front, FrontPoint
+from app.solvers.fronts.pareto import REL_TOL, BoolArray, Front, FrontPoint
 
 CONVEX_GUARANTEE = (
     "exact over the stored graph: the convex coverage set (every vector of per-term returns "
@@ -38,6 +39,10 @@ CONVEX_GUARANTEE = (
     "steps from the start that end on entering a goal, over the edges every term recorded; "
     "each point with a path that attains it and a weight at which it is optimal"
 )
+
+
+SAME_WEIGHT = 1e-9
+"""Two corner weights within this on every coordinate are one corner."""
 
 
 def _tol(x: FloatArray) -> FloatArray:
@@ -77,11 +82,113 @@ def corner_weights(vectors: FloatArray) -> FloatArray:
 
 
 def _unique_rows(w: FloatArray) -> FloatArray:
-    keep: list[FloatArray] = []
-    for row in w:
-        if not any(np.all(np.abs(row - k) <= 1e-9) for k in keep):
-            keep.append(row)
-    return np.array(keep).reshape(len(keep), w.shape[1])
+    return w[_first_of_near(np.ascontiguousarray(w), SAME_WEIGHT)]
+
+
+@njit(nogil=True, cache=True)
+def _within(a: FloatArray, b: FloatArray, tol: float) -> bool:
+    for i in range(a.shape[0]):  # noqa: SIM110 (numba compiles loops, not generators)
+        if abs(a[i] - b[i]) > tol:
+            return False
+    return True
+
+
+@njit(nogil=True, cache=True)
+def _keys(rows: FloatArray, tol: float) -> tuple[FloatArray, float]:
+    """A generic projection of the rows, and how far apart two rows within ``tol`` on every
+    coordinate can project (twice the bound: the projection rounds). Rows to compare are
+    found as neighbours in it, since corners often share coordinates (0 on a face of the
+    simplex) but not a projection: ``O(n log n)`` for corners that are apart, where
+    comparing every pair is quadratic (a fruit tree of depth 7 has 10⁴ corners)."""
+    m = rows.shape[1]
+    p = np.sqrt(np.arange(2.0, m + 2.0))
+    return rows @ p, 2.0 * tol * p.sum()
+
+
+@njit(nogil=True, cache=True)
+def _first_of_near(rows: FloatArray, tol: float) -> BoolArray:
+    """Which rows to keep, in order: each unless a row kept before it is within ``tol`` on
+    every coordinate."""
+    n = rows.shape[0]
+    key, width = _keys(rows, tol)
+    order = np.argsort(key, kind="mergesort")
+    pos = np.empty(n, dtype=np.int64)
+    pos[order] = np.arange(n)
+    keep = np.zeros(n, dtype=np.bool_)
+    for i in range(n):
+        hit = False
+        for step in (-1, 1):
+            q = pos[i] + step
+            while not hit and 0 <= q < n and abs(key[order[q]] - key[i]) <= width:
+                j = order[q]
+                hit = j < i and keep[j] and _within(rows[i], rows[j], tol)
+                q += step
+        keep[i] = not hit
+    return keep
+
+
+@njit(nogil=True, cache=True)
+def _near_any(rows: FloatArray, ref: FloatArray, tol: float) -> BoolArray:
+    """Whether each row is within ``tol`` on every coordinate of some row of ``ref``."""
+    ref_key, width = _keys(ref, tol)
+    order = np.argsort(ref_key, kind="mergesort")
+    sorted_key = ref_key[order]
+    key, _ = _keys(rows, tol)
+    out = np.zeros(rows.shape[0], dtype=np.bool_)
+    for i in range(rows.shape[0]):
+        q = np.searchsorted(sorted_key, key[i] - width)
+        while not out[i] and q < sorted_key.shape[0] and sorted_key[q] <= key[i] + width:
+            out[i] = _within(rows[i], ref[order[q]], tol)
+            q += 1
+    return out
+
+
+@njit(nogil=True, cache=True)
+def _admit(pending: FloatArray, values: FloatArray, found: FloatArray, n_found: int,
+           tol: float) -> tuple[IntArray, int]:
+    """OLS's update of a round, in the corners' order: the oracle's value at corner ``w``
+    joins the partial CCS (``found[:n_found]``, with room for every corner) if ``w·value``
+    beats the best ``w·V`` there by more than ``tol`` (relative) and no vector there equals it
+    within ``tol``. Returns the corners admitted and the new ``n_found``."""
+    m = values.shape[1]
+    admitted = np.empty(pending.shape[0], dtype=np.int64)
+    k = 0
+    for c in range(pending.shape[0]):
+        own = 0.0
+        for t in range(m):
+            own += pending[c, t] * values[c, t]
+        best = -np.inf
+        for f in range(n_found):
+            at = 0.0
+            for t in range(m):
+                at += pending[c, t] * found[f, t]
+            best = max(best, at)
+        if n_found and not own > best + tol * max(1.0, abs(best)):
+            continue
+        same = False
+        for f in range(n_found):
+            same = True
+            for t in range(m):
+                if abs(values[c, t] - found[f, t]) > tol * max(1.0, abs(found[f, t])):
+                    same = False
+                    break
+            if same:
+                break
+        if same:
+            continue
+        found[n_found] = values[c]
+        n_found += 1
+        admitted[k] = c
+        k += 1
+    return admitted[:k], n_found
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) the kernels."""
+    rows = np.array([[0.0, 1.0], [0.5, 0.5], [0.0, 1.0]])
+    _first_of_near(rows, SAME_WEIGHT)
+    _near_any(rows, rows[:1], SAME_WEIGHT)
+    _admit(rows, rows, np.empty((3, 2)), 0, REL_TOL)
 
 
 def convex_front(
@@ -94,8 +201,9 @@ def convex_front(
     t0 = time.perf_counter()
     m = graph.n_terms
     found: list[tuple[FloatArray, FloatArray, IntArray]] = []  # (returns, weight, edges)
+    values = np.empty((0, m))  # found's returns, with room for a round's admissions
     checked = np.empty((0, m))
-    pending = np.eye(m)
+    pending = corners = np.eye(m)
     calls = rounds = 0
     while len(pending):
         if calls + len(pending) > max_calls:
@@ -106,21 +214,17 @@ def convex_front(
         rounds += 1
         solutions = exact_many(graph, pending, objective, options)
         calls += len(pending)
-        grew = False
-        for w, sol in zip(pending, solutions, strict=True):
-            value = np.asarray(sol.term_returns, dtype=np.float64)
-            best = max((float(w @ r) for r, _, _ in found), default=-np.inf)
-            better = not found or w @ value > best + REL_TOL * max(1.0, abs(best))
-            if better and not any(np.all(np.abs(value - r) <= _tol(r)) for r, _, _ in found):
-                found.append((value, w, sol.edges))
-                grew = True
+        answers = np.array([sol.term_returns for sol in solutions], dtype=np.float64)
+        values = np.concatenate([values[: len(found)], np.empty_like(answers)])
+        admitted, _ = _admit(pending, answers, values, len(found), REL_TOL)
+        found.extend((answers[c], pending[c], solutions[c].edges) for c in admitted.tolist())
         checked = np.vstack([checked, pending])
-        if not grew:
+        if not len(admitted):
             break
-        corners = corner_weights(np.array([r for r, _, _ in found]))
-        new = [c for c in corners if not np.any(np.all(np.abs(checked - c) <= 1e-9, axis=1))]
-        pending = np.array(new).reshape(len(new), m)
-    kept = convex_indices(np.array([r for r, _, _ in found]))
+        corners = corner_weights(values[: len(found)])
+        pending = corners[~_near_any(corners, checked, SAME_WEIGHT)]
+    # the last corners are the found set's: they grew, or no corner was left unchecked
+    kept = convex_indices(values[: len(found)], corners)
     if len(kept) > max_points:
         raise SolverLimitError(
             f"the convex coverage set has {len(kept)} points, more than max_points = "
@@ -138,11 +242,13 @@ def convex_front(
     )
 
 
-def convex_indices(vectors: FloatArray) -> list[int]:
-    """The vectors whose region of optimal weights has an interior (in order)."""
+def convex_indices(vectors: FloatArray, corners: FloatArray | None = None) -> list[int]:
+    """The vectors whose region of optimal weights has an interior (in order); ``corners``:
+    their corner weights, if known."""
     if len(vectors) == 1:
         return [0]
-    corners = corner_weights(vectors)
+    if corners is None:
+        corners = corner_weights(vectors)
     values = corners @ vectors.T  # [corner, vector]
     best = values.max(axis=1, keepdims=True)
     optimal = values >= best - _tol(best)

@@ -7,7 +7,13 @@ import numpy as np
 import pytest
 
 from app.solvers import NoPathError, SolverLimitError
-from app.solvers.fronts.convex import convex_front, corner_weights
+from app.solvers.fronts.convex import (
+    SAME_WEIGHT,
+    _near_any,
+    _unique_rows,
+    convex_front,
+    corner_weights,
+)
 from tests.solvers.fronts.brute import (
     all_paths,
     check_paths,
@@ -72,3 +78,23 @@ def test_too_many_oracle_calls_is_a_422_limit() -> None:
     with pytest.raises(SolverLimitError) as info:
         convex_front(graph, objective, None, max_points=len(expected) - 1, max_calls=10**6)
     assert info.value.limit == "max_points"
+
+
+def test_corner_dedup_equals_pairwise_comparison() -> None:
+    # corners on the simplex's faces share coordinates (zeros), near-duplicates come within
+    # 1e-9, chains of them too: the sorted kernels keep and match what comparing every pair does
+    rng = np.random.default_rng(7)
+    for _ in range(30):
+        base = rng.dirichlet(np.ones(5), size=40)
+        base[rng.random(base.shape) < 0.3] = 0.0
+        rows = np.vstack([base, base[rng.integers(0, 40, 30)]
+                          + rng.choice([0.0, 4e-10, 9e-10, 1.5e-9, 2e-9], size=(30, 5))])
+        rows = rows[rng.permutation(len(rows))]
+        kept: list[np.ndarray] = []
+        for row in rows:
+            if not any(np.all(np.abs(row - k) <= SAME_WEIGHT) for k in kept):
+                kept.append(row)
+        assert np.array_equal(_unique_rows(rows), np.array(kept))
+        ref = rows[:25]
+        near = [bool(np.any(np.all(np.abs(ref - row) <= SAME_WEIGHT, axis=1))) for row in rows]
+        assert _near_any(rows, ref, SAME_WEIGHT).tolist() == near

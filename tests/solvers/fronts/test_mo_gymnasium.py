@@ -47,9 +47,7 @@ def test_deep_sea_treasure_convex_variant(gamma: float) -> None:
     assert same_sets(convex, convex_subset(published))
 
 
-# depth 7 (128 six-objective points) does not finish within minutes yet: a known gap of the
-# fronts (issue 9), kept out of the suite until it is fixed rather than left to hang CI.
-@pytest.mark.parametrize("depth", [5, 6])
+@pytest.mark.parametrize("depth", [5, 6, 7])
 def test_fruit_tree(depth: int) -> None:
     pareto, convex, published, front = fronts("fruit-tree-v0", 1.0, depth=depth)
     assert len(published) == 2**depth and len(published[0]) == 6  # one fruit a leaf
