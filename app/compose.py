@@ -67,15 +67,16 @@ def built_env(env: Env) -> BuiltEnv | None:
         built = registry.build(kind, env.params, max_states=int(env.n_states))
     except (registry.EnvBuildError, MemoryError):
         return None
-    if built.mdp.n_states != env.n_states or built.mdp.n_actions != env.n_actions:
+    if built.model.n_states != env.n_states or built.model.n_actions != env.n_actions:
         return None
     return built
 
 
 def simulator(env: Env) -> TabularMDP | None:
-    """The env's full model when its kind is registered (see :func:`built_env`)."""
+    """The env's full model when its kind is registered and deterministic (see
+    :func:`built_env`)."""
     built = built_env(env)
-    return None if built is None else replace(built.mdp, name=env.name)
+    return None if built is None or built.stochastic else replace(built.mdp, name=env.name)
 
 
 Scalar = float | int | str | bool | None

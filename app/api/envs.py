@@ -49,9 +49,9 @@ def _built_fields(body: EnvCreate, max_states: int) -> dict[str, Any]:
         if refused is not None:
             raise Invalid(refused, field="params")
         built = registry.build(body.kind, body.params, max_states)
+        mdp = built.mdp
     except registry.EnvBuildError as exc:
         raise Invalid(str(exc), **exc.extra) from exc
-    mdp = built.mdp
     given = body.model_fields_set
     fields = body.model_dump()
     fields.update(

@@ -3,14 +3,19 @@
 The model comes from the env's own dynamics:
 
 - **its ``P`` table** where it has one (the toy-text envs: FrozenLake, CliffWalking, Taxi):
-  ``P[s][a]`` lists ``(p, s', r, done)``; more than one outcome is stochastic (refused);
+  ``P[s][a]`` lists ``(p, s', r, done)``. One outcome per ``(s, a)`` is a
+  :class:`~app.rl.mdp.TabularMDP`; several (FrozenLake with ``is_slippery=True``, Gymnasium's
+  default) a :class:`~app.rl.mdp.StochasticMDP` with the table's probabilities (outcomes of one
+  ``s'`` added; two rewards for one ``(s, a, s')`` are refused: qstore's rewards are
+  ``r(s, a, s')``);
 - otherwise **breadth-first enumeration through the env's own ``step``**, for the families
   whose internal state :data:`FAMILIES` knows how to save and restore (every deep-sea-treasure
   map, fruit-tree at any depth, four-room, resource-gathering): from the reset observation,
   every action of every state reached is stepped from a restored copy of that state, then
   stepped again from the same copy with the env's RNG seeded anew; any difference (next
-  observation, reward, end of episode) is stochastic dynamics (refused). A state's id is the
-  codec's id of its observation, so a path's ids decode back to what the env returns; two
+  observation, reward, end of episode) is stochastic dynamics, refused: stepping shows that
+  outcomes differ, never their probabilities (resource-gathering's enemy attack). A state's id
+  is the codec's id of its observation, so a path's ids decode back to what the env returns; two
   different internal states with one observation would make the observation not Markov
   (refused).
 
@@ -37,9 +42,12 @@ import numpy as np
 
 from app.envs.codec import ArrayCodec, Codec, ObservationError, UnsupportedSpace, codec_for_space
 from app.envs.registry import BuiltEnv, EnvBuildError, MissingExtra, TooManyStates
-from app.rl.mdp import FloatArray, TabularMDP
+from app.rl.mdp import EnvModel, FloatArray, IntArray, StochasticMDP, TabularMDP
 
-STOCHASTIC = "stochastic envs are a later issue"
+STOCHASTIC = ("stepping an env shows that its outcomes differ, never their probabilities, so "
+              "its stochastic dynamics cannot be imported this way: record it (RecordEdges, "
+              "qstore record) into an env registered with its shape and dynamics "
+              "\"stochastic\"")
 RESTEPS = 1
 """Re-steps of every transition, each drawing from its own random stream (the env's
 ``np_random`` is swapped for it; seeded, so the check is the same on every run): a random
@@ -206,28 +214,56 @@ def _same(a: Any, b: Any) -> bool:
     return bool(a == b)
 
 
+@dataclass(frozen=True)
+class _Outcomes:
+    """A ``P`` table's outcomes ``(s, a, s', p, r)``, one per ``(s, a, s')``."""
+
+    src: IntArray
+    action: IntArray
+    dst: IntArray
+    prob: FloatArray
+    reward: FloatArray
+
+    @property
+    def stochastic(self) -> bool:
+        key = self.src * (int(self.action.max(initial=0)) + 1) + self.action
+        return len(np.unique(key)) < len(key)
+
+
 def _from_p_table(env: Any, codec: Codec, n_actions: int, max_states: int | None
-                  ) -> tuple[_Tables, set[int], int]:
+                  ) -> tuple[_Outcomes, set[int], int]:
     table = env.unwrapped.P
     n_states = codec.size
     if max_states is not None and n_states > max_states:
         raise TooManyStates(f"the env has {n_states} states, more than this server's limit of "
                             f"{max_states} (QSTORE_MAX_ENV_STATES)", limit="max_env_states")
-    found = _Tables(n_states, n_actions, 1)
+    rows: list[tuple[int, int, int, float, float]] = []
     terminal: set[int] = set()
     for s in range(n_states):
         for a in range(n_actions):
-            outcomes = {(int(s2), float(r), bool(done))
-                        for p, s2, r, done in table[s][a] if p > 0}
-            if len(outcomes) > 1:
-                raise StochasticEnv(
-                    f"state {s}, action {a} has {len(outcomes)} possible outcomes in the env's "
-                    f"P table: {STOCHASTIC}", field="params", state=s, action=a)
-            ((s2, r, done),) = outcomes
-            found.add(s, a, s2, np.array([r]))
-            if done:
-                terminal.add(s2)
-    return found, terminal, n_states
+            merged: dict[int, tuple[float, float]] = {}
+            for p, s2, r, done in table[s][a]:
+                if p <= 0:
+                    continue
+                s2, r = int(s2), float(r)
+                before = merged.get(s2)
+                if before is not None and before[1] != r:
+                    raise UnsupportedEnv(
+                        f"state {s}, action {a} reaches {s2} with two rewards ({before[1]!r} "
+                        f"and {r!r}) in the env's P table: qstore's rewards are functions of "
+                        "(s, a, s')", field="params", state=s, action=a)
+                merged[s2] = ((before[0] if before else 0.0) + float(p), r)
+                if done:
+                    terminal.add(s2)
+            total = sum(p for p, _ in merged.values())
+            if abs(total - 1.0) > 1e-6:
+                raise UnsupportedEnv(f"state {s}, action {a}: the env's P table's "
+                                     f"probabilities sum to {total!r}, not 1", field="params",
+                                     state=s, action=a)
+            rows += [(s, a, s2, p / total, r) for s2, (p, r) in sorted(merged.items())]
+    src, action, dst = (np.array([row[i] for row in rows], dtype=np.int64) for i in range(3))
+    prob, reward = (np.array([row[i] for row in rows], dtype=np.float64) for i in (3, 4))
+    return _Outcomes(src, action, dst, prob, reward), terminal, n_states
 
 
 class _Stepper:
@@ -369,11 +405,18 @@ def _import(env: Any, env_id: str, kwargs: dict[str, Any], seed: int, max_states
     start_obs, _ = env.reset(seed=seed)
     start = codec.encode(start_obs)
     family = FAMILIES.get(cls)
+    outcomes: _Outcomes | None = None
     if hasattr(unwrapped, "P") and family is None:
-        found, goals, reached = _from_p_table(env, codec, n_actions, max_states)
+        outcomes, goals, reached = _from_p_table(env, codec, n_actions, max_states)
         method, steps = "P", 0
         names: tuple[str, ...] = ("reward",)
         action_names = P_ACTIONS.get(cls)
+        found = _Tables(codec.size, n_actions, 1)
+        if not outcomes.stochastic:
+            for s, a, s2, r in zip(outcomes.src, outcomes.action, outcomes.dst,
+                                   outcomes.reward, strict=True):
+                found.add(int(s), int(a), int(s2), np.array([r]))
+            outcomes = None
     elif family is not None:
         found, goals, reached, steps = _by_stepping(env, family, codec, n_actions, action_start,
                                                     start_obs, max_states, env_id)
@@ -387,17 +430,27 @@ def _import(env: Any, env_id: str, kwargs: dict[str, Any], seed: int, max_states
             f"{env_id} ({cls}) has no P table and qstore does not know how to save and restore "
             f"its state to enumerate it; it knows {', '.join(sorted(FAMILIES))}",
             field="params.id")
-    next_state, rewards = found.next_state, found.tables(names)
     goal_ids = np.asarray(sorted(goals), dtype=np.int64)
-    next_state[goal_ids] = -1  # goals are absorbing: the episode has ended
     limit = env.spec.max_episode_steps if env.spec is not None else None
     horizon = int(limit) if limit else max(reached, 1)
     if action_names is None or len(action_names) != n_actions:
         action_names = tuple(str(a + action_start) for a in range(n_actions))
-    mdp = TabularMDP(
-        name=mdp_name(env_id, kwargs), kind=kind, next_state=next_state, rewards=rewards,
-        start=start, goals=goal_ids, horizon=horizon, action_names=action_names,
-        params={"id": env_id, "kwargs": kwargs, "seed": seed, "method": method,
-                "reachable_states": reached, "observation_space": codec.describe()},
-    )
-    return BuiltEnv(mdp, codec), ImportStats(method, reached, steps)
+    params = {"id": env_id, "kwargs": kwargs, "seed": seed, "method": method,
+              "reachable_states": reached, "observation_space": codec.describe()}
+    model: EnvModel
+    if outcomes is not None:
+        moving = ~np.isin(outcomes.src, goal_ids)  # goals are absorbing: the episode has ended
+        model = StochasticMDP.from_outcomes(
+            name=mdp_name(env_id, kwargs), kind=kind, n_states=codec.size,
+            action_names=action_names, src=outcomes.src[moving],
+            action=outcomes.action[moving], dst=outcomes.dst[moving],
+            prob=outcomes.prob[moving], rewards={names[0]: outcomes.reward[moving]},
+            start=start, goals=goal_ids, horizon=horizon, params=params)
+    else:
+        next_state = found.next_state
+        next_state[goal_ids] = -1  # goals are absorbing: the episode has ended
+        model = TabularMDP(
+            name=mdp_name(env_id, kwargs), kind=kind, next_state=next_state,
+            rewards=found.tables(names), start=start, goals=goal_ids, horizon=horizon,
+            action_names=action_names, params=params)
+    return BuiltEnv(model, codec), ImportStats(method, reached, steps)

@@ -23,12 +23,12 @@ from collections.abc import Mapping
 from dataclasses import asdict, dataclass, fields
 from functools import lru_cache
 from pathlib import Path
-from typing import Any, ClassVar, Generic, TypeVar
+from typing import Any, ClassVar, Generic, Literal, TypeVar
 
 from pydantic import TypeAdapter, ValidationError
 
 from app.envs.codec import Codec
-from app.rl.mdp import FloatArray, TabularMDP
+from app.rl.mdp import EnvModel, FloatArray, StochasticMDP, TabularMDP
 
 
 class EnvBuildError(ValueError):
@@ -43,17 +43,48 @@ class MissingExtra(EnvBuildError):
     """The kind needs an optional extra that is not installed."""
 
 
+class StochasticDynamics(EnvBuildError):
+    """A stochastic env where a deterministic model is needed."""
+
+
 @dataclass(frozen=True)
 class BuiltEnv:
     """An env's full model and its codec."""
 
-    mdp: TabularMDP
+    model: EnvModel
     codec: Codec
+
+    @property
+    def stochastic(self) -> bool:
+        return isinstance(self.model, StochasticMDP)
+
+    @property
+    def dynamics(self) -> Literal["deterministic", "stochastic"]:
+        """The env's ``dynamics`` as ``POST /envs`` stores it."""
+        return "stochastic" if self.stochastic else "deterministic"
+
+    @property
+    def mdp(self) -> TabularMDP:
+        """The deterministic model (``next_state[s, a]``); a stochastic env has none:
+        :class:`StochasticDynamics`. What serves both reads :attr:`model` or :attr:`outcomes`."""
+        if isinstance(self.model, StochasticMDP):
+            raise StochasticDynamics(
+                f"env {self.model.name} is stochastic (up to {self.model.max_successors} "
+                "successors per state-action pair): this needs one next state per action",
+                dynamics="stochastic")
+        return self.model
+
+    @property
+    def outcomes(self) -> StochasticMDP:
+        """The model as outcomes ``(s', P, r)`` per ``(s, a)``, whatever its dynamics."""
+        if isinstance(self.model, StochasticMDP):
+            return self.model
+        return StochasticMDP.from_tabular(self.model)
 
     @property
     def reward_names(self) -> tuple[str, ...]:
         """The reward components (the MDP's tasks), in order."""
-        return self.mdp.tasks
+        return self.model.tasks
 
     def observation(self, state: int) -> Any:
         """A state's observation as plain JSON."""
@@ -108,7 +139,7 @@ class EnvKind(ABC, Generic[P]):
         """The env's codec; kinds whose model is slow to build give it without building."""
         return self.build(params).codec
 
-    def state_features(self, mdp: TabularMDP, cache_dir: str | Path | None = None
+    def state_features(self, mdp: EnvModel, cache_dir: str | Path | None = None
                        ) -> FloatArray | None:
         """``[n_states, d]``: a vector per state for a neural network's input (DQN's
         ``embedding`` observation), or ``None`` where the kind has none."""

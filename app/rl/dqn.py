@@ -159,7 +159,9 @@ class DQNResult:
 
     @property
     def mdp(self) -> TabularMDP:
-        return self.env.mdp
+        mdp = self.env.mdp
+        assert isinstance(mdp, TabularMDP)  # DQN trains on deterministic envs (make_env)
+        return mdp
 
     def q_table(self) -> FloatArray:
         """``[n_states, n_actions]``: the network's Q on every state, in the env's units."""
@@ -186,7 +188,7 @@ def buffer_visits(model: DQN, env: TabularEnv) -> tuple[IntArray, int]:
     """Transitions per available ``(s, a)`` in the replay buffer, and how many transitions
     took an unavailable action (not edges)."""
     buf = model.replay_buffer
-    counts = np.zeros(env.mdp.next_state.shape, dtype=np.int64)
+    counts = np.zeros(env.valid.shape, dtype=np.int64)
     if buf is None:
         return counts, 0
     size = buf.size()

@@ -15,13 +15,19 @@ Tasks (a reward on each move; entering the target ends the episode):
 The combined optimum of ``path + gold`` from (0, 0) with right/down moves is 3W + 195: every
 move is one closer (2W − 3 moves before the last, which earns 100), and a staircase along the
 diagonal collects all W − 2 golds before its 100.
+
+With a ``slip`` probability (:func:`slippery`) a move goes sideways instead: right ↔ down
+with two moves (the grid stays a DAG), each perpendicular move with ``slip / 2`` with four
+(FrozenLake's rule); a sideways move that would leave the grid is not taken (its share stays
+with the intended move, so an edge cell never becomes a self-loop). Every task's reward is a
+function of the cell moved from and the state entered, so it is the outcome's ``r(s, a, s')``.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from app.rl.mdp import FloatArray, IntArray, TabularMDP
+from app.rl.mdp import FloatArray, IntArray, StochasticMDP, TabularMDP
 
 TARGET_BONUS = 100.0
 HAZARD_PENALTY = -5.0
@@ -118,9 +124,51 @@ def make_grid(
     )
 
 
-def grid_name(size: int, moves: int = 2) -> str:
-    """The env name workers register a grid under: ``grid-8``, ``grid-8-m4``."""
-    return f"grid-{size}" if moves == 2 else f"grid-{size}-m{moves}"
+def grid_name(size: int, moves: int = 2, slip: float = 0.0) -> str:
+    """The env name workers register a grid under: ``grid-8``, ``grid-8-m4``,
+    ``grid-8-slip0.1``."""
+    name = f"grid-{size}" if moves == 2 else f"grid-{size}-m{moves}"
+    return f"{name}-slip{slip:g}" if slip > 0 else name
+
+
+_SIDEWAYS = {"right": ("down", "up"), "down": ("right", "left"), "left": ("down", "up"),
+             "up": ("right", "left")}
+
+
+def slippery(mdp: TabularMDP, slip: float) -> StochasticMDP:
+    """The grid ``mdp`` with each move going sideways with probability ``slip`` (module
+    docstring): the outcomes of ``(s, a)`` are the deterministic moves ``b`` it may turn into,
+    each with ``b``'s next state and rewards."""
+    if not 0.0 < slip < 1.0:
+        raise ValueError(f"slip must be in [0, 1) (0: deterministic), got {slip!r}")
+    names = mdp.action_names
+    valid = mdp.valid
+    src, act, turn, weight = [], [], [], []
+    for a, name in enumerate(names):
+        sideways = [names.index(b) for b in _SIDEWAYS[name] if b in names]
+        share = slip / len(sideways)
+        kept = np.where(valid[:, a], 1.0, 0.0)
+        for b in sideways:
+            taken = valid[:, a] & valid[:, b]
+            kept -= np.where(taken, share, 0.0)
+            states = np.flatnonzero(taken)
+            src.append(states)
+            act.append(np.full(len(states), a))
+            turn.append(np.full(len(states), b))
+            weight.append(np.full(len(states), share))
+        states = np.flatnonzero(valid[:, a])
+        src.append(states)
+        act.append(np.full(len(states), a))
+        turn.append(np.full(len(states), a))
+        weight.append(kept[states])
+    s, taken_a, turned = (np.concatenate(x).astype(np.int64) for x in (src, act, turn))
+    return StochasticMDP.from_outcomes(
+        name=grid_name(int(mdp.params["size"]), len(names), slip), kind=mdp.kind,
+        n_states=mdp.n_states, action_names=names, src=s, action=taken_a,
+        dst=mdp.next_state[s, turned],
+        prob=np.concatenate(weight), rewards={t: r[s, turned] for t, r in mdp.rewards.items()},
+        start=mdp.start, goals=mdp.goals, horizon=mdp.horizon,
+        params={**mdp.params, "slip": slip})
 
 
 def cell_of(state: int, size: int) -> tuple[int, int]:

@@ -1,9 +1,16 @@
-"""The one Gymnasium env over a :class:`~app.rl.mdp.TabularMDP`: :class:`TabularEnv`.
+"""The one Gymnasium env over an env's full model: :class:`TabularEnv`.
 
-One task (a reward table) of the MDP as a real ``gymnasium.Env`` with a ``Discrete`` action
+One task (a reward table) of a :class:`~app.rl.mdp.TabularMDP` or a
+:class:`~app.rl.mdp.StochasticMDP` as a real ``gymnasium.Env`` with a ``Discrete`` action
 space, for stable-baselines3 (``app.rl.dqn``) or any Gymnasium agent. Needs gymnasium (the
 extras ``deep`` or ``gym``); the tabular agents (``app.rl.agents``) step the MDP's tables
 themselves and need none of it.
+
+- *Dynamics.* A step draws its outcome from ``P(· | s, a)`` with the env's ``np_random``, so
+  ``reset(seed=…)`` makes a stochastic env's episodes repeat exactly; a deterministic model is
+  the case of one outcome (no draw). The reward is the outcome's, ``r(s, a, s')``: a
+  ``[n_states, n_actions]`` table for a ``TabularMDP``, ``[n_out]`` per outcome for a
+  ``StochasticMDP``.
 
 - *Observations.* ``onehot`` (default): a ``Discrete(n_states)`` space, which stable-baselines3
   one-hot encodes inside the network, so the replay buffer stores the state id itself.
@@ -37,7 +44,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from app.rl.mdp import FloatArray, IntArray, TabularMDP
+from app.rl.mdp import EnvModel, FloatArray, IntArray, StochasticMDP
 
 Observation = Literal["onehot", "embedding"]
 OBSERVATIONS: tuple[Observation, ...] = ("onehot", "embedding")
@@ -45,7 +52,7 @@ MAX_ONEHOT_STATES = 65_536
 """A one-hot input layer wider than this is refused: use ``embedding``."""
 
 
-def state_embedding(mdp: TabularMDP, cache_dir: str | Path | None = None) -> FloatArray:
+def state_embedding(mdp: EnvModel, cache_dir: str | Path | None = None) -> FloatArray:
     """``[n_states, d]``: a vector per state (``embedding``, module docstring), as the env's
     kind in the registry (:mod:`app.envs.kinds`) defines it."""
     from app.envs import registry
@@ -63,7 +70,7 @@ class TabularEnv(gym.Env[Any, np.int64]):
 
     def __init__(
         self,
-        mdp: TabularMDP,
+        mdp: EnvModel,
         reward: FloatArray,
         observation: Observation = "onehot",
         reward_scale: float | None = None,
@@ -71,13 +78,20 @@ class TabularEnv(gym.Env[Any, np.int64]):
         features: FloatArray | None = None,
     ) -> None:
         super().__init__()
-        if reward.shape != mdp.next_state.shape:
-            raise ValueError(f"reward table {reward.shape} does not match the env "
-                             f"{mdp.next_state.shape}")
+        if isinstance(mdp, StochasticMDP):
+            model, shape = mdp, (mdp.n_outcomes,)
+        else:
+            model, shape = StochasticMDP.from_tabular(mdp), mdp.next_state.shape
+        if reward.shape != shape:
+            raise ValueError(f"reward table {reward.shape} does not match the env {shape}")
         self.mdp = mdp
         self.reward = reward
-        self.valid = mdp.next_state >= 0
-        peak = float(np.abs(np.where(self.valid, reward, 0.0)).max(initial=0.0))
+        self.model = model
+        """The dynamics as outcomes (a deterministic model's: one per available action)."""
+        self._outcome_reward = reward if isinstance(mdp, StochasticMDP) \
+            else reward[np.nonzero(model.valid)]
+        self.valid = model.valid
+        peak = float(np.abs(self._outcome_reward).max(initial=0.0))
         self.reward_scale = (1.0 / peak if peak > 0 else 1.0) if reward_scale is None \
             else float(reward_scale)
         self.invalid_reward = float(invalid_reward)
@@ -151,8 +165,11 @@ class TabularEnv(gym.Env[Any, np.int64]):
             self.episode_invalid += 1
             info["invalid"] = True
         else:
-            s2 = int(self.mdp.next_state[s, a])
-            env_r = float(self.reward[s, a])
+            where = self.model.outcomes(s, a)
+            k = where.start if where.stop - where.start == 1 \
+                else self.model.sample(s, a, float(self.np_random.random()))
+            s2 = int(self.model.dst[k])
+            env_r = float(self._outcome_reward[k])
             self.episode_return += env_r
             r = self.reward_scale * env_r
         self.state = s2

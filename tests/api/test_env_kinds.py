@@ -99,7 +99,7 @@ def test_a_grid_by_kind(client):
         ({"kind": "mo-gymnasium", "params": {"id": "deep-sea-treasur-v0"}},
          "deep-sea-treasure-v0", {"field": "params.id"}),
         ({"kind": "gymnasium", "params": {"id": "FrozenLake-v1"}},
-         "stochastic envs are a later issue", {}),
+         "stochastic", {"dynamics": "stochastic"}),
         ({"kind": "gymnasium", "params": {"id": "CartPole-v1"}}, "Box", {}),
         ({"kind": "gymnasium", "params": {"id": "FrozenLake-v1", "kwargs": {"nope": 1}}},
          "nope", {"field": "params.kwargs"}),
@@ -187,4 +187,4 @@ def test_qstore_env_add(server):
          "--kwargs", '{"is_slippery": true}', "--server", server.base_url],
         capture_output=True, text=True, timeout=120, check=False)
     assert bad.returncode == 1
-    assert "stochastic envs are a later issue" in json.loads(bad.stderr)["detail"]
+    assert "is stochastic" in json.loads(bad.stderr)["detail"]

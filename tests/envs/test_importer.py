@@ -16,7 +16,8 @@ import pytest
 from app.envs import registry
 from app.envs.importer import StochasticEnv, UnsupportedEnv, import_env
 from app.rl.evaluate import full_graph
-from app.rl.mdp import TabularMDP
+from app.rl.expected import optimal
+from app.rl.mdp import StochasticMDP, TabularMDP
 from app.solvers import Objective, exact
 
 gymnasium = pytest.importorskip("gymnasium")
@@ -213,10 +214,43 @@ def test_four_room_on_a_small_maze():
     assert best.ret == pytest.approx(4.0)
 
 
-def test_stochastic_envs_are_refused():
-    with pytest.raises(StochasticEnv, match="stochastic envs are a later issue"):
-        import_env("FrozenLake-v1")  # slippery by default
-    with pytest.raises(StochasticEnv, match="stochastic envs are a later issue"):
+@pytest.mark.parametrize("kwargs", [{}, {"map_name": "8x8"}])
+def test_a_slippery_frozen_lake_is_its_p_table(kwargs):
+    """``is_slippery=True`` (the default): every outcome of the env's ``P`` with its
+    probability, outcomes of one ``s'`` added."""
+    built, stats = import_env("FrozenLake-v1", kwargs)
+    m = built.model
+    assert isinstance(m, StochasticMDP) and built.dynamics == "stochastic"
+    assert stats.method == "P" and m.max_successors == 3 and m.tasks == ("reward",)
+    table = gymnasium.make("FrozenLake-v1", **kwargs).unwrapped.P
+    n_states = m.n_states
+    for s in range(n_states):
+        for a in range(m.n_actions):
+            where = m.outcomes(s, a)
+            if m.is_goal(s):
+                assert where.start == where.stop  # goals (holes and the goal) are absorbing
+                continue
+            want: dict[int, float] = {}
+            for p, s2, r, _ in table[s][a]:
+                want[s2] = want.get(s2, 0.0) + p
+                assert m.rewards["reward"][where][m.dst[where].tolist().index(s2)] == r
+            got = dict(zip(m.dst[where].tolist(), m.prob[where].tolist(), strict=True))
+            assert got.keys() == want.keys()
+            assert all(got[k] == pytest.approx(want[k], abs=1e-15) for k in want)
+    # the optimum on the imported model = value iteration on gymnasium's own P list
+    horizon = m.horizon
+    v = [0.0] * n_states
+    for _ in range(horizon):
+        v = [0.0 if m.is_goal(s) else max(
+            sum(p * (r + v[s2]) for p, s2, r, _ in table[s][a]) for a in range(4))
+            for s in range(n_states)]
+    assert optimal(m, m.rewards["reward"]).value == pytest.approx(v[m.start], abs=1e-12)
+    with pytest.raises(registry.StochasticDynamics, match="stochastic"):
+        _ = built.mdp  # no next_state table for what needs one
+
+
+def test_envs_that_are_random_when_stepped_are_refused():
+    with pytest.raises(StochasticEnv, match="never their probabilities"):
         import_env("resource-gathering-v0", mo=True)  # an enemy attacks one time in ten
 
 

@@ -9,8 +9,8 @@ import numpy as np
 
 from app.envs.codec import Codec, DiscreteCodec
 from app.envs.registry import BuiltEnv, EnvBuildError, EnvKind, TooManyStates, register
-from app.rl.grid import make_grid
-from app.rl.mdp import FloatArray, TabularMDP
+from app.rl.grid import make_grid, slippery
+from app.rl.mdp import EnvModel, FloatArray
 
 
 @dataclass(frozen=True)
@@ -19,6 +19,8 @@ class GridParams:
     moves: int = 2
     hazard_seed: int = 0
     hazard_density: float = 0.2
+    slip: float = 0.0
+    """The probability a move goes sideways (:func:`app.rl.grid.slippery`); 0: deterministic."""
 
 
 class GridKind(EnvKind[GridParams]):
@@ -44,12 +46,13 @@ class GridKind(EnvKind[GridParams]):
         try:
             mdp = make_grid(params.size, moves=params.moves, hazard_seed=params.hazard_seed,
                             hazard_density=params.hazard_density)
+            model = slippery(mdp, params.slip) if params.slip != 0.0 else mdp
         except ValueError as exc:
             raise EnvBuildError(f"bad grid: {exc}", field="params") from exc
         # a state id is the observation, as the env over the model returns it
-        return BuiltEnv(mdp, DiscreteCodec(mdp.n_states))
+        return BuiltEnv(model, DiscreteCodec(mdp.n_states))
 
-    def state_features(self, mdp: TabularMDP, cache_dir: str | Path | None = None
+    def state_features(self, mdp: EnvModel, cache_dir: str | Path | None = None
                        ) -> FloatArray:
         """``(row, col) / (W−1)`` and a bit per collected gold."""
         size = int(mdp.params["size"])

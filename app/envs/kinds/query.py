@@ -9,7 +9,7 @@ import numpy as np
 
 from app.envs.codec import DiscreteCodec
 from app.envs.registry import BuiltEnv, EnvBuildError, EnvKind, TooManyStates, register
-from app.rl.mdp import FloatArray, TabularMDP
+from app.rl.mdp import EnvModel, FloatArray
 from app.rl.query import GOAL_BONUS, ActionSet, Start, build_query
 
 
@@ -59,7 +59,7 @@ class QueryKind(EnvKind[QueryParams]):
                                 "built on", field="params.corpus")
         return BuiltEnv(env.mdp, DiscreteCodec(env.mdp.n_states))
 
-    def state_features(self, mdp: TabularMDP, cache_dir: str | Path | None = None
+    def state_features(self, mdp: EnvModel, cache_dir: str | Path | None = None
                        ) -> FloatArray:
         """The embedding of each state's query — the vectors the env chose its reviews with —
         restricted to the dimensions some query uses (every other one is 0 for every state)."""
