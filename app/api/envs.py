@@ -49,12 +49,16 @@ def _built_fields(body: EnvCreate, max_states: int) -> dict[str, Any]:
         if refused is not None:
             raise Invalid(refused, field="params")
         built = registry.build(body.kind, body.params, max_states)
-        mdp = built.mdp
     except registry.EnvBuildError as exc:
         raise Invalid(str(exc), **exc.extra) from exc
+    mdp = built.model
     given = body.model_fields_set
+    if built.stochastic and "dynamics" in given and body.dynamics == "deterministic":
+        raise Invalid(f"this env is stochastic (up to {built.outcomes.max_successors} "
+                      "successors per state-action pair), not deterministic", field="dynamics")
     fields = body.model_dump()
     fields.update(
+        dynamics="stochastic" if built.stochastic else body.dynamics,
         n_states=mdp.n_states, n_actions=mdp.n_actions, params=dict(mdp.params),
         reward_names=list(built.reward_names) if body.reward_names is None
         else body.reward_names,

@@ -84,6 +84,27 @@ def test_a_gymnasium_env_with_kwargs(client):
     assert env["params"]["kwargs"] == {"is_slippery": False}
 
 
+@pytest.mark.parametrize(("kind", "params", "n_states", "goals"), [
+    ("gymnasium", {"id": "FrozenLake-v1"}, 16, [5, 7, 11, 12, 15]),  # slippery by default
+    ("grid", {"size": 4, "slip": 0.1}, 16, [15]),
+])
+def test_a_stochastic_env_by_kind_says_so(client, kind, params, n_states, goals):
+    name = unique_name("ice")
+    r = client.http.post("/envs", json={"name": name, "kind": kind, "params": params})
+    assert r.status_code == 201, r.text
+    env = r.json()
+    assert (env["n_states"], env["goals"], env["dynamics"]) == (n_states, goals, "stochastic")
+    assert client.http.get(f"/envs/{name}").json()["dynamics"] == "stochastic"
+    same = client.http.post("/envs", json={"name": unique_name("ice"), "kind": kind,
+                                           "params": params, "dynamics": "stochastic"})
+    assert same.status_code == 201, same.text
+    flat = {**params, "slip": 0.0} if kind == "grid" else {**params,
+                                                            "kwargs": {"is_slippery": False}}
+    r = client.http.post("/envs", json={"name": unique_name("flat"), "kind": kind,
+                                        "params": flat})
+    assert r.json()["dynamics"] == "deterministic"
+
+
 def test_a_grid_by_kind(client):
     name = unique_name("grid")
     r = client.http.post("/envs", json={"name": name, "kind": "grid", "params": {"size": 4}})
@@ -98,8 +119,10 @@ def test_a_grid_by_kind(client):
     [
         ({"kind": "mo-gymnasium", "params": {"id": "deep-sea-treasur-v0"}},
          "deep-sea-treasure-v0", {"field": "params.id"}),
-        ({"kind": "gymnasium", "params": {"id": "FrozenLake-v1"}},
-         "stochastic", {"dynamics": "stochastic"}),
+        ({"kind": "mo-gymnasium", "params": {"id": "resource-gathering-v0"}},
+         "never their probabilities", {}),
+        ({"kind": "gymnasium", "params": {"id": "FrozenLake-v1"}, "dynamics": "deterministic"},
+         "is stochastic", {"field": "dynamics"}),
         ({"kind": "gymnasium", "params": {"id": "CartPole-v1"}}, "Box", {}),
         ({"kind": "gymnasium", "params": {"id": "FrozenLake-v1", "kwargs": {"nope": 1}}},
          "nope", {"field": "params.kwargs"}),
@@ -184,7 +207,7 @@ def test_qstore_env_add(server):
         name, "mo-gymnasium", ["treasure", "time"])
     bad = subprocess.run(
         [sys.executable, "-m", "app.cli", "env", "add", unique_name("x"), "gymnasium:FrozenLake-v1",
-         "--kwargs", '{"is_slippery": true}', "--server", server.base_url],
+         "--kwargs", '{"is_slipery": true}', "--server", server.base_url],
         capture_output=True, text=True, timeout=120, check=False)
     assert bad.returncode == 1
-    assert "is stochastic" in json.loads(bad.stderr)["detail"]
+    assert "is_slipery" in json.loads(bad.stderr)["detail"]
