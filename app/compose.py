@@ -41,9 +41,9 @@ from app.solvers import (
     SolverOptions,
     dqn_note,
 )
-from app.store import catalog
-from app.store import repository as repo
-from app.store.repository import ModelRef
+from app.store import aliases as alias_repo
+from app.store import envs as env_repo
+from app.store import models as model_repo
 from app.store.subgraph import GraphCache, cache_key, load_graph
 from app.store.tables import Env
 
@@ -159,7 +159,7 @@ def _split_ref(ref: str) -> tuple[str, str]:
 def _model_ids(session: Session, env: Env, request: TermsRequest) -> list[int]:
     """Each term's model id: as given, or its ``task@alias`` resolved within the env."""
     refs = {t.model: _split_ref(t.model) for t in request.terms if isinstance(t.model, str)}
-    resolved = catalog.resolve_refs(session, env.id, list(refs.values())) if refs else {}
+    resolved = alias_repo.resolve_refs(session, env.id, list(refs.values())) if refs else {}
     ids = []
     for i, term in enumerate(request.terms):
         if isinstance(term.model, int):
@@ -168,7 +168,7 @@ def _model_ids(session: Session, env: Env, request: TermsRequest) -> list[int]:
         task, alias = refs[term.model]
         model_id = resolved.get((task, alias))
         if model_id is None:
-            why = ("it has no ready version" if alias == catalog.LATEST
+            why = ("it has no ready version" if alias == alias_repo.LATEST
                    else f"no model of task {task!r} has that alias")
             raise Invalid(f"term {i}: no model {term.model!r} in env {env.name!r} ({why})",
                           field=f"terms.{i}.model", term=i)
@@ -182,7 +182,7 @@ class Resolved:
     start, goals and horizon it runs with (the request's, or the env's defaults)."""
 
     env: Env
-    models: list[ModelRef]
+    models: list[model_repo.ModelRef]
     components: list[str | None]
     """Per term, the component of a vector-reward model it composes."""
     start: int
@@ -200,14 +200,14 @@ class LoadedGraph:
 def _env(session: Session, cache: GraphCache, name: str) -> Env:
     env = cache.envs.get(name)
     if env is None:
-        env = repo.get_env(session, name)
+        env = env_repo.get_env(session, name)
         if env is None:
             raise NotFound(f"no env named {name!r}", env=name)
         cache.envs[env.name] = env
     return env
 
 
-def _check_component(i: int, term: Term, model: ModelRef) -> None:
+def _check_component(i: int, term: Term, model: model_repo.ModelRef) -> None:
     """A vector-reward model's term names one of its components; a one-reward model's none."""
     field = f"terms.{i}.component"
     if model.components is None:
@@ -227,11 +227,11 @@ def _check_component(i: int, term: Term, model: ModelRef) -> None:
                       component=term.component, components=list(model.components))
 
 
-def _ready_models(session: Session, env: Env, request: TermsRequest) -> list[ModelRef]:
+def _ready_models(session: Session, env: Env, request: TermsRequest) -> list[model_repo.ModelRef]:
     """Each term's model, sealed and of ``env``, with the component the term names if it
     has components."""
     ids = _model_ids(session, env, request)
-    found = repo.get_model_refs(session, ids)
+    found = model_repo.get_model_refs(session, ids)
     models = []
     for i, model_id in enumerate(ids):
         model = found.get(model_id)

@@ -12,22 +12,22 @@ from app.api.envs import require_env
 from app.api.models import ModelId, full_model_out
 from app.errors import Invalid, NotFound
 from app.schemas import ALIAS_PATTERN, AliasOut, ModelOut
-from app.store import catalog
-from app.store import repository as repo
+from app.store import aliases as alias_repo
+from app.store import models as model_repo
 
 router = APIRouter(tags=["aliases"])
 AliasPath = Annotated[str, Path(min_length=1, max_length=200, pattern=ALIAS_PATTERN)]
 TaskPath = Annotated[str, Path(min_length=1, max_length=200, pattern=ALIAS_PATTERN)]
 
 
-def alias_out(row: catalog.AliasRow) -> AliasOut:
+def alias_out(row: alias_repo.AliasRow) -> AliasOut:
     return AliasOut(env=row.env, task=row.task, alias=row.alias, model=row.model_id,
                     version=row.version, status=row.status,
                     updated_at=row.updated_at)
 
 
 def _not_latest(alias: str) -> None:
-    if alias == catalog.LATEST:
+    if alias == alias_repo.LATEST:
         raise Invalid("latest is implicit: it always names the task's newest ready version",
                       field="alias")
 
@@ -37,13 +37,13 @@ def put_alias(model_id: ModelId, alias: AliasPath, session: WriteSessionDep) -> 
     """Point ``alias`` of the model's task at this model, moving it from another version if
     it was set there. ``latest`` is implicit and cannot be set."""
     _not_latest(alias)
-    found = repo.get_model(session, model_id)
+    found = model_repo.get_model(session, model_id)
     if found is None:
         raise NotFound(f"no model with id {model_id}", model=model_id)
     model, env = found
-    catalog.set_alias(session, model, alias)
+    alias_repo.set_alias(session, model, alias)
     session.commit()
-    row = next(r for r in catalog.list_aliases(session, env, model.task) if r.alias == alias)
+    row = next(r for r in alias_repo.list_aliases(session, env, model.task) if r.alias == alias)
     return alias_out(row)
 
 
@@ -51,15 +51,15 @@ def put_alias(model_id: ModelId, alias: AliasPath, session: WriteSessionDep) -> 
 def list_aliases(name: str, session: SessionDep, task: str | None = None) -> list[AliasOut]:
     """Every task's ``latest`` and user-set aliases in the env, by task."""
     env = require_env(session, name)
-    return [alias_out(r) for r in catalog.list_aliases(session, env, task)]
+    return [alias_out(r) for r in alias_repo.list_aliases(session, env, task)]
 
 
 @router.get("/envs/{name}/aliases/{task}/{alias}", responses=problems(404, 422))
 def resolve_alias(name: str, task: TaskPath, alias: AliasPath, session: SessionDep) -> ModelOut:
     """The model ``task@alias`` names in the env now."""
     env = require_env(session, name)
-    model_id = catalog.resolve_refs(session, env.id, [(task, alias)]).get((task, alias))
-    found = None if model_id is None else repo.get_model(session, model_id)
+    model_id = alias_repo.resolve_refs(session, env.id, [(task, alias)]).get((task, alias))
+    found = None if model_id is None else model_repo.get_model(session, model_id)
     if found is None:
         raise NotFound(f"no model {task}@{alias} in env {name!r}", env=name, task=task,
                        alias=alias)
@@ -73,7 +73,7 @@ def delete_alias(name: str, task: TaskPath, alias: AliasPath,
     """Remove a user-set alias (the model stays)."""
     _not_latest(alias)
     env = require_env(session, name)
-    if not catalog.delete_alias(session, env.id, task, alias):
+    if not alias_repo.delete_alias(session, env.id, task, alias):
         raise NotFound(f"no alias {task}@{alias} in env {name!r}", env=name, task=task,
                        alias=alias)
     session.commit()

@@ -24,8 +24,9 @@ from app.schemas import (
     SubgraphModel,
     SubgraphNode,
 )
-from app.store import catalog
-from app.store import repository as repo
+from app.store import edges as edge_repo
+from app.store import envs as env_repo
+from app.store import models as model_repo
 from app.store.db import IMMEDIATE
 from app.store.tables import Env
 
@@ -33,7 +34,7 @@ router = APIRouter(prefix="/envs", tags=["envs"])
 
 
 def require_env(session: SessionDep, name: str) -> Env:
-    env = repo.get_env(session, name)
+    env = env_repo.get_env(session, name)
     if env is None:
         raise NotFound(f"no env named {name!r}", env=name)
     return env
@@ -97,7 +98,7 @@ def create_env(body: EnvCreate, request: Request, settings: SettingsDep,
     sessions: sessionmaker[Session] = request.app.state.sessions
     with sessions() as session:
         session.connection(execution_options={IMMEDIATE: True})
-        env = repo.create_env(session, **fields)
+        env = env_repo.create_env(session, **fields)
         out = EnvOut.model_validate(env)
         # before the commit: nothing may fail between it and the answer
         response.headers["Location"] = f"/envs/{quote(out.name, safe='')}"
@@ -107,7 +108,7 @@ def create_env(body: EnvCreate, request: Request, settings: SettingsDep,
 
 @router.get("", responses={200: example_content([ENV_EXAMPLE])})
 def list_envs(session: SessionDep) -> list[EnvOut]:
-    return [EnvOut.model_validate(e) for e in repo.list_envs(session)]
+    return [EnvOut.model_validate(e) for e in env_repo.list_envs(session)]
 
 
 @router.get("/{name}", responses=problems(404))
@@ -140,11 +141,11 @@ def subgraph(
     origin = env.start if start is None else start
     if origin >= env.n_states:
         raise Invalid(f"start {origin} is out of range 0..{env.n_states - 1}", field="start")
-    models = catalog.env_models(session, env.id, task=task, status=status, ids=model)
+    models = model_repo.env_models(session, env.id, task=task, status=status, ids=model)
     try:
-        reached = catalog.reach(session, [m.id for m in models], int(origin), depth,
+        reached = edge_repo.reach(session, [m.id for m in models], int(origin), depth,
                                 settings.max_subgraph_edges)
-    except catalog.TooManyEdges as exc:
+    except edge_repo.TooManyEdges as exc:
         raise Invalid(
             f"the subgraph holds more than {exc.edges} edge labels within {exc.depth} steps, "
             "this server's limit: lower depth or name fewer models",

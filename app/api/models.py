@@ -25,8 +25,10 @@ from app.schemas import (
     ModelPage,
     QTableJson,
 )
-from app.store import catalog, snapshots
-from app.store import repository as repo
+from app.store import aliases as alias_repo
+from app.store import edges as edge_repo
+from app.store import models as model_repo
+from app.store import snapshots
 from app.store.ingest import ingest
 from app.store.qtable import MEDIA_TYPES, check_dense_size, parse_table, store_table
 from app.store.tables import Env, Model
@@ -54,12 +56,12 @@ def model_out(model: Model, env: Env, n_edges: int, aliases: list[str] | None = 
 
 def full_model_out(session: Session, model: Model, env: Env) -> ModelOut:
     """The model as ``GET /models/{id}`` shows it: with its edge count and aliases."""
-    return model_out(model, env, repo.count_edges(session, [model.id])[model.id],
-                     catalog.aliases_of(session, [model.id])[model.id])
+    return model_out(model, env, edge_repo.count_edges(session, [model.id])[model.id],
+                     alias_repo.aliases_of(session, [model.id])[model.id])
 
 
 def _require_model(session: Session, model_id: int) -> tuple[Model, Env]:
-    found = repo.get_model(session, model_id)
+    found = model_repo.get_model(session, model_id)
     if found is None:
         raise NotFound(f"no model with id {model_id}", model=model_id)
     return found
@@ -82,7 +84,7 @@ def create_model(
 ) -> ModelOut:
     """Start a model of a task: the task's next version, status ``training``."""
     env = require_env(session, name)
-    model = repo.create_model(session, env, **body.model_dump())
+    model = model_repo.create_model(session, env, **body.model_dump())
     response.headers["Location"] = f"/models/{model.id}"
     session.commit()
     return model_out(model, env, 0)
@@ -124,7 +126,7 @@ def _upload(
     media: str, settings: Settings, seal: bool,
 ) -> ModelOut:
     with sessions() as session:
-        model, env = repo.require_training(session, model_id)
+        model, env = model_repo.require_training(session, model_id)
         if model.components is not None:
             # a table is q[s][a], and a vector model stores no q: its edges are posted
             raise Invalid(f"model {model_id} has components {model.components}: a Q-table "
@@ -202,7 +204,7 @@ def seal(
     model, env = _require_model(session, model_id)
     if model.status == "ready":
         raise Conflict(f"model {model_id} is sealed already", model=model_id)
-    repo.seal_model(session, model)
+    model_repo.seal_model(session, model)
     session.commit()
     cache.evict_model(model_id)
     snapshots.store(engine, model_id)
@@ -222,13 +224,13 @@ def list_models(
     """Models by id, filtered; a page at a time (pass ``next_cursor`` back as ``cursor``)."""
     _page_limit(limit, settings)
     after = None if cursor is None else cursors.decode(cursor, "m", 1)[0]
-    rows = catalog.page_models(session, env=env, task=task, status=status, after=after,
+    rows = model_repo.page_models(session, env=env, task=task, status=status, after=after,
                                limit=limit + 1)
     more = len(rows) > limit
     rows = rows[:limit]
     ids = [m.id for m, _ in rows]
-    counts = repo.count_edges(session, ids) if ids else {}
-    aliases = catalog.aliases_of(session, ids) if ids else {}
+    counts = edge_repo.count_edges(session, ids) if ids else {}
+    aliases = alias_repo.aliases_of(session, ids) if ids else {}
     items = [model_out(m, e, counts[m.id], aliases[m.id]) for m, e in rows]
     return ModelPage(items=items,
                      next_cursor=cursors.encode("m", [ids[-1]]) if more else None)
@@ -244,9 +246,9 @@ def get_model(model_id: ModelId, session: SessionDep) -> ModelOut:
                responses=problems(404, 422, 503))
 def delete_model(model_id: ModelId, session: WriteSessionDep, cache: CacheDep) -> Response:
     """Remove a model with its edges and aliases (sealed or not). Its id is never reused."""
-    if repo.get_model(session, model_id, lock=True) is None:
+    if model_repo.get_model(session, model_id, lock=True) is None:
         raise NotFound(f"no model with id {model_id}", model=model_id)
-    catalog.delete_model(session, model_id)
+    model_repo.delete_model(session, model_id)
     session.commit()
     cache.evict_model(model_id)
     return Response(status_code=status.HTTP_204_NO_CONTENT)
@@ -267,7 +269,7 @@ def list_edges(
     _page_limit(limit, settings)
     _require_model(session, model_id)
     after = None if cursor is None else cursors.decode(cursor, "e", 2)
-    rows = catalog.page_edges(session, model_id, src=src, dst=dst,
+    rows = edge_repo.page_edges(session, model_id, src=src, dst=dst,
                               after=None if after is None else (after[0], after[1]),
                               limit=limit + 1)
     more = len(rows) > limit

@@ -29,7 +29,9 @@ from app.rl.grid import make_grid
 from app.rl.recorder import EdgeBatch
 from app.server_process import running_server
 from app.solvers import Objective, exact
-from app.store import repository as repo
+from app.store import edges as edge_repo
+from app.store import envs as env_repo
+from app.store import models as model_repo
 from app.store.db import make_engine, session_factory, upgrade, write_session
 from app.store.subgraph import load_graph
 from app.store.tables import Model
@@ -79,9 +81,9 @@ def bench_compose(sizes: list[int], repeats: int = 3) -> list[dict[str, Any]]:
                 http_s = median_time(partial(client.compose, body), 200)
                 floor_s = median_time(client.health, 200)
                 with sessions() as session:
-                    env = repo.get_env(session, mdp.name)
+                    env = env_repo.get_env(session, mdp.name)
                     assert env is not None
-                    refs = repo.get_model_refs(session, [m["id"] for m in models])
+                    refs = model_repo.get_model_refs(session, [m["id"] for m in models])
                     graph = load_graph(session, env, [refs[m["id"]] for m in models], env.start)
                 objective = Objective((1.0, 1.0), mdp.goals, mdp.horizon)
                 inproc_s = median_time(partial(exact, graph, objective), 200)
@@ -130,8 +132,8 @@ def _store_env_models(url: str, size: int, tasks: list[str]) -> tuple[Any, list[
     """Register the grid env and one model per task; returns the env row and model ids."""
     sessions = session_factory(make_engine(url))
     with write_session(sessions) as session:
-        env = repo.create_env(session, **env_create(make_grid(size)).model_dump())
-        ids = [repo.create_model(session, env, task=t, algorithm="external", gamma=0.99).id
+        env = env_repo.create_env(session, **env_create(make_grid(size)).model_dump())
+        ids = [model_repo.create_model(session, env, task=t, algorithm="external", gamma=0.99).id
                for t in tasks]
     return env, ids
 
@@ -148,8 +150,8 @@ def bench_graph(size: int, repeats: int = 3) -> dict[str, Any]:
             rows = edge_rows(model_id, _grid_edges(size, task, seed=i))
             with write_session(sessions) as session:
                 for k in range(0, len(rows), 50_000):
-                    repo.upsert_edges(session, rows[k:k + 50_000])
-                repo.seal_model(session, session.get_one(Model, model_id))
+                    edge_repo.upsert_edges(session, rows[k:k + 50_000])
+                model_repo.seal_model(session, session.get_one(Model, model_id))
         n_rows = 2 * len(rows)
 
         con = sqlite3.connect(path)
@@ -163,7 +165,7 @@ def bench_graph(size: int, repeats: int = 3) -> dict[str, Any]:
         def our_fetch() -> None:
             with sessions() as session:
                 for m in ids:
-                    repo.load_edges(session, m, 0.99)
+                    edge_repo.load_edges(session, m, 0.99)
 
         raw_s = median_time(raw_fetch, repeats)
         ours_s = median_time(our_fetch, repeats)
@@ -187,8 +189,8 @@ def build_and_solve(
     """What a compose does with the loaded models: build the graph (timed alone, and with the
     load end to end through ``load_graph``), then solve it with ``exact``."""
     with sessions() as session:
-        refs = repo.get_model_refs(session, ids)
-        terms = [repo.load_edges(session, m, 0.99) for m in ids]
+        refs = model_repo.get_model_refs(session, ids)
+        terms = [edge_repo.load_edges(session, m, 0.99) for m in ids]
         t0 = time.perf_counter()
         graph = build_graph(terms, env.n_actions, env.start, np.asarray(env.goals, dtype=np.int64))
         build_s = time.perf_counter() - t0
@@ -210,7 +212,7 @@ def bench_ingest(size: int, repeats: int = 3, batch: int = 20_000) -> dict[str, 
     edges = _grid_edges(size, "path", seed=0)
     bodies = [part.to_ndjson() for part in edges.chunks(batch)]
     http_times, raw_times = [], []
-    upsert = repo.upsert_statement("?")  # the service's own statement, on raw sqlite3
+    upsert = edge_repo.upsert_statement("?")  # the service's own statement, on raw sqlite3
     with tempfile.TemporaryDirectory() as tmp:
         url, path = _sqlite_file(Path(tmp), "ingest.db")
         upgrade(url)

@@ -23,7 +23,9 @@ from sqlalchemy.orm import Session
 
 from app.experiments.bench_postgres import scratch_database
 from app.experiments.bench_scale import grid, ingest_path, raw_load, term
-from app.store import repository as repo
+from app.store import edges as edge_repo
+from app.store import envs as env_repo
+from app.store import models as model_repo
 from app.store import snapshots
 from app.store.db import make_engine, session_factory, write_session
 from app.store.subgraph import load_terms
@@ -60,10 +62,10 @@ def one_round(url: str, edges: int, round_: int) -> dict[str, float]:
     engine = make_engine(url)
     g = grid("dag", edges)
     with write_session(session_factory(engine)) as session:
-        env = repo.create_env(session, name=f"dag-{round_}", n_states=g["n_states"],
+        env = env_repo.create_env(session, name=f"dag-{round_}", n_states=g["n_states"],
                               n_actions=g["n_actions"], start=0, goals=[g["goal"]],
                               horizon=g["horizon"])
-        ids = [repo.create_model(session, env, task=t, algorithm="external", gamma=1.0).id
+        ids = [model_repo.create_model(session, env, task=t, algorithm="external", gamma=1.0).id
                for t in ("a", "b")]
     n = len(g["src"])
     ingest_s = ingest_path(engine, ids[0], term(g, 1))
@@ -71,19 +73,19 @@ def one_round(url: str, edges: int, round_: int) -> dict[str, float]:
     t0 = time.perf_counter()
     for model_id in ids:
         with write_session(session_factory(engine)) as session:
-            found = repo.get_model(session, model_id)
+            found = model_repo.get_model(session, model_id)
             assert found is not None
-            repo.seal_model(session, found[0])
+            model_repo.seal_model(session, found[0])
         assert snapshots.store(engine, model_id)
     seal_s = (time.perf_counter() - t0) / 2
     with Session(engine) as session:
-        refs = repo.get_model_refs(session, ids)
+        refs = model_repo.get_model_refs(session, ids)
         t0 = time.perf_counter()
         load_terms(session, env, [refs[m] for m in ids], env.start)
         snapshot_s = time.perf_counter() - t0
         t0 = time.perf_counter()
         for m in ids:
-            repo.load_edges(session, m, 1.0)
+            edge_repo.load_edges(session, m, 1.0)
         edge_table_s = time.perf_counter() - t0
     engine.dispose()
     return {"ingest_rows_per_s": n / ingest_s, "copy_rows_per_s": n / copy_s, "seal_s": seal_s,

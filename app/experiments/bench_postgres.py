@@ -25,7 +25,9 @@ from app.client import Client
 from app.experiments.bench import edge_rows
 from app.rl.recorder import EdgeBatch
 from app.server_process import running_server
-from app.store import repository as repo
+from app.store import edges as edge_repo
+from app.store import models as model_repo
+from app.store import staging
 from app.store.db import make_engine, session_factory, upgrade, write_session
 from app.store.tables import Model
 
@@ -34,7 +36,7 @@ EDGE_TYPES = ("int4", "int8", "int4", "int8", "float8", "float8", "int8")
 """``edges (model_id, src, action, dst, q, reward, visits)`` for a binary COPY."""
 COPY_EDGES = ("COPY edges (model_id, src, action, dst, q, reward, visits)"
               " FROM STDIN (FORMAT BINARY)")
-UPSERT = repo.upsert_statement("%s")
+UPSERT = edge_repo.upsert_statement("%s")
 """The service's own upsert, on psycopg's cursor."""
 
 
@@ -134,16 +136,16 @@ def staging_rates(url: str, edges: EdgeBatch, batch: int) -> dict[str, float]:
     out = {}
     try:
         with engine.connect() as conn:
-            for name, stage in (("copy", repo.stage_edges),
+            for name, stage in (("copy", staging.stage_edges),
                                 ("executemany", _stage_by_executemany)):
                 t0 = time.perf_counter()
                 for k in range(0, len(rows), batch):
                     with conn.begin():
-                        repo.open_staging(conn)
+                        staging.open_staging(conn)
                         stage(conn, rows[k:k + batch])
                 out[name] = len(rows) / (time.perf_counter() - t0)
             with conn.begin():
-                repo.open_staging(conn)
+                staging.open_staging(conn)
     finally:
         engine.dispose()
     return out
@@ -266,7 +268,7 @@ def bench_graph_postgres(size: int, repeats: int = 3) -> dict[str, Any]:
         sessions = session_factory(engine)
         with write_session(sessions) as session:
             for model_id in ids:
-                repo.seal_model(session, session.get_one(Model, model_id))
+                model_repo.seal_model(session, session.get_one(Model, model_id))
         with psycopg.connect(libpq(url), autocommit=True) as pg:
             pg.execute("VACUUM ANALYZE edges")
             n_rows = int(pg.execute("SELECT count(*) FROM edges").fetchone()[0])  # type: ignore[index]
@@ -283,14 +285,14 @@ def bench_graph_postgres(size: int, repeats: int = 3) -> dict[str, Any]:
         def our_fetch() -> None:
             with sessions() as session:
                 for m in ids:
-                    repo.load_edges(session, m, 0.99)
+                    edge_repo.load_edges(session, m, 0.99)
 
         reach_rows = 0
 
         def our_reach() -> None:
             nonlocal reach_rows
             with sessions() as session:
-                reach_rows = sum(len(repo.load_edges(session, m, 0.99, start=1)) for m in ids)
+                reach_rows = sum(len(edge_repo.load_edges(session, m, 0.99, start=1)) for m in ids)
 
         raw_fetch()  # warm the buffer cache for both sides alike
         raw_s = median_time(raw_fetch, repeats)

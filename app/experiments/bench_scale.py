@@ -48,7 +48,8 @@ from app.graph import warm_up as warm_up_graph
 from app.rl.recorder import EdgeBatch
 from app.schemas import ComposeRequest
 from app.solvers import Objective, exact, warm_up
-from app.store import repository as repo
+from app.store import envs as env_repo
+from app.store import models as model_repo
 from app.store import snapshots
 from app.store.db import make_engine, upgrade, write_session
 from app.store.db import session_factory as sessions_of
@@ -203,10 +204,10 @@ def prepare(url: str, shape: str, edges: int) -> dict[str, Any]:
     g = grid(shape, edges)
     name = f"{shape}-{g['W']}"
     with write_session(sessions_of(engine)) as session:
-        env = repo.create_env(session, name=name, n_states=g["n_states"],
+        env = env_repo.create_env(session, name=name, n_states=g["n_states"],
                               n_actions=g["n_actions"], start=0, goals=[g["goal"]],
                               horizon=g["horizon"])
-        ids = [repo.create_model(session, env, task=t, algorithm="external", gamma=1.0).id
+        ids = [model_repo.create_model(session, env, task=t, algorithm="external", gamma=1.0).id
                for t in ("a", "b")]
     a, b = term(g, 1), term(g, 2)
     # past INGEST_UP_TO both terms go in raw: the ingest path's rate is per row, measured below
@@ -217,9 +218,9 @@ def prepare(url: str, shape: str, edges: int) -> dict[str, Any]:
     seal_s, read_s = [], []
     for model_id in ids:
         with write_session(sessions_of(engine)) as session:
-            found = repo.get_model(session, model_id)
+            found = model_repo.get_model(session, model_id)
             assert found is not None
-            repo.seal_model(session, found[0])
+            model_repo.seal_model(session, found[0])
         read_s.append(fetch_rows(engine, model_id))
         t0 = time.perf_counter()
         assert snapshots.store(engine, model_id)
@@ -258,7 +259,7 @@ def _numpy_pass(terms: list[ModelEdges]) -> float:
     return time.perf_counter() - t0
 
 
-def _cold(engine: Engine, env: Any, refs: list[repo.ModelRef]) -> dict[str, float]:
+def _cold(engine: Engine, env: Any, refs: list[model_repo.ModelRef]) -> dict[str, float]:
     """One cold compose, step by step: load the terms, build the graph, solve it."""
     goals = np.asarray(env.goals, dtype=np.int64)
     with Session(engine) as session:
@@ -279,9 +280,9 @@ def compose_run(url: str, env_name: str, ids: list[int], concurrent: bool) -> di
     warm_up()
     engine = make_engine(url)
     with Session(engine) as session:
-        env = repo.get_env(session, env_name)
+        env = env_repo.get_env(session, env_name)
         assert env is not None
-        refs_by_id = repo.get_model_refs(session, ids)
+        refs_by_id = model_repo.get_model_refs(session, ids)
         refs = [refs_by_id[m] for m in ids]
         for ref in refs:  # the snapshots must serve the load, not the edge table
             assert snapshots.read(session, ref) is not None

@@ -10,7 +10,7 @@ from typing import Any
 
 from alembic import command
 from alembic.config import Config
-from sqlalchemy import Engine, create_engine, event, make_url, text
+from sqlalchemy import Connection, Engine, create_engine, event, make_url, text
 from sqlalchemy.orm import Session, sessionmaker
 from sqlalchemy.pool import NullPool
 
@@ -124,3 +124,13 @@ def _migration_lock(url: str) -> Iterator[None]:
             yield
         finally:
             fcntl.flock(lock, fcntl.LOCK_UN)
+
+
+IN_CHUNK = 500
+"""Values per ``IN (…)`` list: well under every database's limit on bound parameters."""
+
+
+def placeholder(bind: Session | Connection) -> str:
+    """The driver's parameter placeholder, for SQL run on its own cursor: ``?`` or ``%s``."""
+    dialect = bind.get_bind().dialect if isinstance(bind, Session) else bind.dialect
+    return "?" if dialect.name == "sqlite" else "%s"

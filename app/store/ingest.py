@@ -25,8 +25,7 @@ import orjson
 from sqlalchemy import Engine
 
 from app.errors import Invalid
-from app.store import vectors
-from app.store.repository import SelfContradiction
+from app.store import staging, vectors
 from app.store.staged_write import Contradiction, StagedWrite
 
 FIELDS = frozenset({"src", "action", "dst", "q", "reward", "visits"})
@@ -315,7 +314,7 @@ def _batches(
 
 def _as_bad_line(exc: Contradiction) -> BadLine:
     found = exc.found
-    if isinstance(found, SelfContradiction):
+    if isinstance(found, staging.SelfContradiction):
         return BadLine(found.line, f"dst {found.dst} contradicts line {found.earlier_line} "
                                    f"(src {found.src}, action {found.action}) -> "
                                    f"{found.earlier_dst}: the env is deterministic", "dst")

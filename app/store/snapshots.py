@@ -25,7 +25,8 @@ from sqlalchemy.exc import SQLAlchemyError
 from sqlalchemy.orm import Session
 
 from app.graph import ModelEdges, TermMeta
-from app.store import repository as repo
+from app.store import edges as edge_repo
+from app.store import models as model_repo
 from app.store.db import IMMEDIATE
 from app.store.tables import Model, Snapshot
 
@@ -104,7 +105,7 @@ def _p(conn: Connection) -> str:
     return "?" if conn.dialect.name == "sqlite" else "%s"
 
 
-def read(session: Session, model: repo.ModelRef) -> ModelEdges | None:
+def read(session: Session, model: model_repo.ModelRef) -> ModelEdges | None:
     """The model's snapshot for its current revision, checked chunk by chunk; ``None`` if it
     has none for that revision or it is damaged."""
     header = session.execute(
@@ -161,10 +162,10 @@ def store(engine: Engine, model_id: int) -> bool:
     """Write the snapshot of a sealed model from its edge table (at its seal). Returns whether
     it was written; a failure leaves the snapshot to the next compose."""
     with Session(engine) as session:
-        ref = repo.get_model_refs(session, [model_id]).get(model_id)
+        ref = model_repo.get_model_refs(session, [model_id]).get(model_id)
         if ref is None or ref.status != "ready":
             return False
-        edges = repo.load_edges(session, model_id, ref.gamma, components=ref.components or ())
+        edges = edge_repo.load_edges(session, model_id, ref.gamma, components=ref.components or ())
     return _store(engine, model_id, ref.revision, edges)
 
 
@@ -188,13 +189,13 @@ def _store(engine: Engine, model_id: int, revision: int, edges: ModelEdges) -> b
         return False
 
 
-def load(session: Session, model: repo.ModelRef) -> tuple[ModelEdges, bool]:
+def load(session: Session, model: model_repo.ModelRef) -> tuple[ModelEdges, bool]:
     """A sealed model's edges: from its snapshot, or else from the edge table, writing the
     snapshot for the next compose. Returns the edges and whether the snapshot served them."""
     edges = read(session, model)
     if edges is not None:
         return edges, True
-    edges = repo.load_edges(session, model.id, model.gamma, None, model.meta,
+    edges = edge_repo.load_edges(session, model.id, model.gamma, None, model.meta,
                             model.components or ())
     bind = session.get_bind()
     _store(bind if isinstance(bind, Engine) else bind.engine, model.id, model.revision, edges)

@@ -16,16 +16,16 @@ from typing import Any
 from sqlalchemy import Connection, delete
 from sqlalchemy.orm import Session
 
-from app.store import repository as repo
+from app.store import models as model_repo
+from app.store import staging
 from app.store.db import IMMEDIATE
-from app.store.repository import SelfContradiction, Staged, StoredContradiction
 from app.store.tables import Edge, Env, Model
 
 
 class Contradiction(Exception):
     """A staged ``dst`` differs from another staged line's or from the stored edge's."""
 
-    def __init__(self, found: SelfContradiction | StoredContradiction) -> None:
+    def __init__(self, found: staging.SelfContradiction | staging.StoredContradiction) -> None:
         super().__init__(found)
         self.found = found
 
@@ -40,33 +40,33 @@ class StagedWrite:
 
     def _require_training(self, lock: bool = False) -> tuple[Model, Env]:
         with Session(bind=self.conn) as session:
-            return repo.require_training(session, self.model_id, lock=lock)
+            return model_repo.require_training(session, self.model_id, lock=lock)
 
     def open(self) -> tuple[Model, Env]:
         """The model (404 if there is none, 409 if sealed) and its env; the staging table
         emptied for this write."""
         with self.conn.begin():
             found = self._require_training()
-            repo.open_staging(self.conn)
+            staging.open_staging(self.conn)
         return found
 
     def stage(self, rows: Sequence[tuple[Any, ...]], vector: bool = False) -> None:
         if rows:
             with self.conn.begin():
-                repo.stage_edges(self.conn, rows, vector=vector)
+                staging.stage_edges(self.conn, rows, vector=vector)
             self.staged += len(rows)
 
-    def check(self) -> Staged:
+    def check(self) -> staging.Staged:
         """What is staged; :class:`Contradiction` if two lines give one key two ``dst``."""
         with self.conn.begin():
-            staged = repo.staged_summary(self.conn)
-            clash = repo.staged_self_contradiction(self.conn) if staged.self_contradiction \
+            staged = staging.staged_summary(self.conn)
+            clash = staging.staged_self_contradiction(self.conn) if staged.self_contradiction \
                 else None
         if clash is not None:
             raise Contradiction(clash)
         return staged
 
-    def merge(self, staged: Staged | None = None, replace: bool = False,
+    def merge(self, staged: staging.Staged | None = None, replace: bool = False,
               seal: bool = False) -> int:
         """Merge what is staged into the model's edges (instead of them, with ``replace``)
         and bump its revision, or seal it; returns the keys written. :class:`Contradiction`
@@ -76,20 +76,20 @@ class StagedWrite:
         with self.conn.begin(), Session(bind=self.conn) as session:
             # It may have been sealed or deleted while the rows were staged. The model's row
             # stays locked until the merge commits: a seal cannot slip in between.
-            model, _ = repo.require_training(session, self.model_id, lock=True)
+            model, _ = model_repo.require_training(session, self.model_id, lock=True)
             if replace:
                 self.conn.execute(delete(Edge).where(Edge.model_id == self.model_id))
-            written = repo.merge_staged(self.conn, self.model_id, staged.repeated) \
+            written = staging.merge_staged(self.conn, self.model_id, staged.repeated) \
                 if staged.keys else 0
             if written != staged.keys:
-                stored = repo.staged_contradiction(self.conn, self.model_id)
+                stored = staging.staged_contradiction(self.conn, self.model_id)
                 if stored is None:  # pragma: no cover - the model's row lock rules it out
                     raise RuntimeError(f"merged {written} of {staged.keys} staged edges")
                 raise Contradiction(stored)
             if seal:
-                repo.seal_model(session, model)
+                model_repo.seal_model(session, model)
             else:
-                repo.bump_revision(session, self.model_id)
+                model_repo.bump_revision(session, self.model_id)
         return written
 
     def close(self) -> None:
@@ -98,4 +98,4 @@ class StagedWrite:
             self.conn.rollback()
         self.conn.execution_options(**{IMMEDIATE: False})
         with self.conn.begin():
-            repo.open_staging(self.conn)
+            staging.open_staging(self.conn)

@@ -21,9 +21,9 @@ import numpy as np
 from sqlalchemy.orm import Session
 
 from app.graph import Graph, ModelEdges, build_graph
-from app.store import repository as repo
+from app.store import edges as edge_repo
+from app.store import models as model_repo
 from app.store import snapshots
-from app.store.repository import ModelRef
 from app.store.tables import Env
 
 CacheKey = tuple[int, tuple[tuple[int, int, str | None], ...]]
@@ -73,14 +73,15 @@ class GraphCache:
 
 
 def cache_key(
-    models: Sequence[ModelRef], start: int, components: Sequence[str | None] | None = None
+    models: Sequence[model_repo.ModelRef], start: int,
+    components: Sequence[str | None] | None = None,
 ) -> CacheKey:
     names = components or [None] * len(models)
     return start, tuple((m.id, m.revision, c) for m, c in zip(models, names, strict=True))
 
 
 def load_terms(
-    session: Session, env: Env, models: Sequence[ModelRef], start: int,
+    session: Session, env: Env, models: Sequence[model_repo.ModelRef], start: int,
     components: Sequence[str | None] | None = None,
 ) -> list[ModelEdges]:
     """Each term's edges: one term per model, composing ``components[i]`` of a vector-reward
@@ -94,7 +95,7 @@ def load_terms(
         edges = loaded.get(m.id)
         if edges is None:
             edges = (snapshots.load(session, m)[0] if start == env.start
-                     else repo.load_edges(session, m.id, m.gamma, start, m.meta,
+                     else edge_repo.load_edges(session, m.id, m.gamma, start, m.meta,
                                           m.components or ()))
             loaded[m.id] = edges
         terms.append(edges if name is None else edges.component(name))
@@ -102,7 +103,7 @@ def load_terms(
 
 
 def load_graph(
-    session: Session, env: Env, models: Sequence[ModelRef], start: int,
+    session: Session, env: Env, models: Sequence[model_repo.ModelRef], start: int,
     components: Sequence[str | None] | None = None,
 ) -> Graph:
     """The common edges of ``models`` reachable from ``start``, built into a :class:`Graph`."""

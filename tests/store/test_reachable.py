@@ -12,7 +12,9 @@ import pytest
 from sqlalchemy import Engine
 from sqlalchemy.orm import Session
 
-from app.store import repository as repo
+from app.store import edges as edge_repo
+from app.store import envs as env_repo
+from app.store import models as model_repo
 from app.store.db import make_engine, session_factory, upgrade, write_session
 
 
@@ -63,23 +65,23 @@ def test_reachable_subgraph_equals_a_breadth_first_search(engine, seed):
     mine = random_edges(rng, n_states, n_actions, density)
     other = random_edges(rng, n_states, n_actions, 0.9)  # must never widen the reach
     with write_session(session_factory(engine)) as session:
-        env = repo.create_env(session, name=f"reach-{seed}-{rng.random()}", n_states=n_states,
+        env = env_repo.create_env(session, name=f"reach-{seed}-{rng.random()}", n_states=n_states,
                               n_actions=n_actions, start=0, goals=[n_states - 1], horizon=50)
-        ids = [repo.create_model(session, env, task=t, algorithm="external", gamma=0.9).id
+        ids = [model_repo.create_model(session, env, task=t, algorithm="external", gamma=0.9).id
                for t in ("mine", "other")]
         for model_id, edges in zip(ids, (mine, other), strict=True):
-            repo.upsert_edges(session, [(model_id, s, a, d, float(s), None if a else 1.0, 1)
+            edge_repo.upsert_edges(session, [(model_id, s, a, d, float(s), None if a else 1.0, 1)
                                         for (s, a), d in edges.items()])
     with Session(engine) as session:
         for start in [*rng.sample(range(n_states), 8), 0]:
-            loaded = repo.load_edges(session, ids[0], 0.9, start=start)
+            loaded = edge_repo.load_edges(session, ids[0], 0.9, start=start)
             reach = reachable(mine, start)
             want = sorted((s, a, d) for (s, a), d in mine.items() if s in reach)
             got = list(zip(loaded.src.tolist(), loaded.action.tolist(), loaded.dst.tolist(),
                            strict=True))
             assert got == want, (seed, start)
             assert np.isnan(loaded.reward).tolist() == [a != 0 for _, a, _ in want]
-        whole = repo.load_edges(session, ids[0], 0.9)
+        whole = edge_repo.load_edges(session, ids[0], 0.9)
         assert len(whole) == len(mine)
 
 
@@ -87,11 +89,11 @@ def test_a_long_chain_recurses_to_its_end(engine):
     """A path of 5000 states: one recursive query, however deep."""
     n = 5000
     with write_session(session_factory(engine)) as session:
-        env = repo.create_env(session, name=f"chain-{random.random()}", n_states=n + 1,
+        env = env_repo.create_env(session, name=f"chain-{random.random()}", n_states=n + 1,
                               n_actions=1, start=0, goals=[n], horizon=n)
-        model_id = repo.create_model(session, env, task="t", algorithm="external",
+        model_id = model_repo.create_model(session, env, task="t", algorithm="external",
                                      gamma=1.0).id
-        repo.upsert_edges(session, [(model_id, s, 0, s + 1, 0.0, 1.0, 1) for s in range(n)])
+        edge_repo.upsert_edges(session, [(model_id, s, 0, s + 1, 0.0, 1.0, 1) for s in range(n)])
     with Session(engine) as session:
-        assert len(repo.load_edges(session, model_id, 1.0, start=1)) == n - 1
-        assert len(repo.load_edges(session, model_id, 1.0, start=n - 3)) == 3
+        assert len(edge_repo.load_edges(session, model_id, 1.0, start=1)) == n - 1
+        assert len(edge_repo.load_edges(session, model_id, 1.0, start=n - 3)) == 3

@@ -17,8 +17,10 @@ from sqlalchemy import Engine, inspect, text
 from sqlalchemy.orm import Session
 
 from app.errors import Conflict
-from app.store import catalog
-from app.store import repository as repo
+from app.store import edges as edge_repo
+from app.store import envs as env_repo
+from app.store import models as model_repo
+from app.store import staging
 from app.store.db import alembic_config, make_engine, upgrade
 from app.store.tables import Env, Model
 
@@ -46,13 +48,13 @@ def session(engine) -> Iterator[Session]:
 
 @pytest.fixture
 def env(session) -> Env:
-    return repo.create_env(session, name="chain", n_states=10, n_actions=2, start=0, goals=[9],
+    return env_repo.create_env(session, name="chain", n_states=10, n_actions=2, start=0, goals=[9],
                            horizon=20)
 
 
 @pytest.fixture
 def model(session, env) -> Model:
-    return repo.create_model(session, env, task="t", algorithm="external", gamma=0.5)
+    return model_repo.create_model(session, env, task="t", algorithm="external", gamma=0.5)
 
 
 def rows_of(model_id, edges):
@@ -88,45 +90,46 @@ def test_upgrade_is_idempotent(engine):
 
 def test_each_test_starts_empty(session):
     assert session.execute(text("SELECT count(*) FROM edges")).scalar_one() == 0
-    assert repo.list_envs(session) == []
+    assert env_repo.list_envs(session) == []
 
 
 def test_create_env_conflict_keeps_the_transaction_usable(session, env):
     with pytest.raises(Conflict):
-        repo.create_env(session, name="chain", n_states=3, n_actions=1, start=0, goals=[],
+        env_repo.create_env(session, name="chain", n_states=3, n_actions=1, start=0, goals=[],
                         horizon=5)
-    assert [e.name for e in repo.list_envs(session)] == ["chain"]
-    assert repo.get_env(session, "chain").n_states == 10
+    assert [e.name for e in env_repo.list_envs(session)] == ["chain"]
+    assert env_repo.get_env(session, "chain").n_states == 10
 
 
 def test_model_versions(session, env):
-    first = repo.create_model(session, env, task="a", algorithm="sarsa", gamma=0.9)
-    other = repo.create_model(session, env, task="b", algorithm="sarsa", gamma=0.9)
-    second = repo.create_model(session, env, task="a", algorithm="sarsa", gamma=0.9)
+    first = model_repo.create_model(session, env, task="a", algorithm="sarsa", gamma=0.9)
+    other = model_repo.create_model(session, env, task="b", algorithm="sarsa", gamma=0.9)
+    second = model_repo.create_model(session, env, task="a", algorithm="sarsa", gamma=0.9)
     assert (first.version, other.version, second.version) == (1, 1, 2)
     assert first.status == "training" and first.revision == 0
-    found = repo.get_model(session, second.id)
+    found = model_repo.get_model(session, second.id)
     assert found is not None and found[0].id == second.id and found[1].name == "chain"
-    assert repo.get_model(session, 10_000) is None
-    assert [m.id for m, _ in catalog.page_models(session, env="chain", task="a")] == [
+    assert model_repo.get_model(session, 10_000) is None
+    assert [m.id for m, _ in model_repo.page_models(session, env="chain", task="a")] == [
         first.id, second.id]
 
 
 def test_upsert_counts_every_written_row(session, model):
     edges = [(0, 0, 1, 1.0, 0.5, 1), (1, 0, 2, 2.0, None, 2), (1, 1, 3, 3.0, 1.0, 3)]
-    assert repo.upsert_edges(session, rows_of(model.id, edges)) == 3
+    assert edge_repo.upsert_edges(session, rows_of(model.id, edges)) == 3
     assert stored(session, model.id) == edges
     # an update of the same (src, action) with the same dst counts as written
     again = [(0, 0, 1, 1.5, 0.75, 4), (1, 1, 3, 3.0, 1.0, 3)]
-    assert repo.upsert_edges(session, rows_of(model.id, again)) == 2
+    assert edge_repo.upsert_edges(session, rows_of(model.id, again)) == 2
     assert stored(session, model.id) == [again[0], edges[1], again[1]]
-    assert repo.upsert_edges(session, []) == 0
+    assert edge_repo.upsert_edges(session, []) == 0
 
 
 def test_upsert_of_a_contradicting_dst_is_a_no_op(session, model):
-    repo.upsert_edges(session, rows_of(model.id, [(0, 0, 1, 1.0, 0.5, 1), (1, 0, 2, 2.0, 0.0, 1)]))
+    edge_repo.upsert_edges(
+        session, rows_of(model.id, [(0, 0, 1, 1.0, 0.5, 1), (1, 0, 2, 2.0, 0.0, 1)]))
     batch = [(0, 0, 7, 9.0, 9.0, 9), (1, 0, 2, 2.5, 1.0, 2), (2, 0, 3, 1.0, 1.0, 1)]
-    assert repo.upsert_edges(session, rows_of(model.id, batch)) == 2  # short by one
+    assert edge_repo.upsert_edges(session, rows_of(model.id, batch)) == 2  # short by one
     assert stored(session, model.id) == [
         (0, 0, 1, 1.0, 0.5, 1),  # untouched: not even its q
         (1, 0, 2, 2.5, 1.0, 2),
@@ -136,53 +139,54 @@ def test_upsert_of_a_contradicting_dst_is_a_no_op(session, model):
 
 def test_staging_merges_with_the_last_line_winning(session, model):
     conn = session.connection()
-    repo.open_staging(conn)
-    repo.stage_edges(conn, [(1, 0, 0, 1, 1.0, None, 1), (2, 1, 0, 2, 2.0, 0.5, 1),
+    staging.open_staging(conn)
+    staging.stage_edges(conn, [(1, 0, 0, 1, 1.0, None, 1), (2, 1, 0, 2, 2.0, 0.5, 1),
                             (5, 0, 0, 1, 3.0, 1.5, 4)])
-    assert repo.staged_self_contradiction(conn) is None
-    assert repo.staged_contradiction(conn, model.id) is None
-    repo.merge_staged(conn, model.id)
+    assert staging.staged_self_contradiction(conn) is None
+    assert staging.staged_contradiction(conn, model.id) is None
+    staging.merge_staged(conn, model.id)
     got = stored(session, model.id)
     assert got[0][:3] == (0, 0, 1) and got[0][3:] == (3.0, 1.5, 4)  # line 5 beat line 1
     assert got[1] == (1, 0, 2, 2.0, 0.5, 1)
-    repo.open_staging(conn)  # empties it
-    repo.merge_staged(conn, model.id)
+    staging.open_staging(conn)  # empties it
+    staging.merge_staged(conn, model.id)
     assert stored(session, model.id) == got
 
 
 def test_staging_finds_contradictions_with_their_lines(session, model):
     conn = session.connection()
-    repo.upsert_edges(session, rows_of(model.id, [(3, 1, 4, 1.0, 0.0, 1)]))
-    repo.open_staging(conn)
-    repo.stage_edges(conn, [(1, 0, 0, 1, 1.0, None, 1), (4, 3, 1, 4, 1.0, None, 1),
+    edge_repo.upsert_edges(session, rows_of(model.id, [(3, 1, 4, 1.0, 0.0, 1)]))
+    staging.open_staging(conn)
+    staging.stage_edges(conn, [(1, 0, 0, 1, 1.0, None, 1), (4, 3, 1, 4, 1.0, None, 1),
                             (7, 3, 1, 5, 1.0, None, 1), (9, 0, 0, 2, 1.0, None, 1)])
     # within the request: (0, 0) -> 1 on line 1, -> 2 on line 9; (3, 1) -> 4 then 5
-    assert repo.staged_self_contradiction(conn) == repo.SelfContradiction(9, 0, 0, 2, 1, 1)
-    repo.open_staging(conn)
-    repo.stage_edges(conn, [(2, 3, 1, 4, 1.0, None, 1), (6, 3, 1, 9, 1.0, None, 1)])
-    assert repo.staged_contradiction(conn, model.id) == repo.StoredContradiction(6, 3, 1, 9, 4)
+    assert staging.staged_self_contradiction(conn) == staging.SelfContradiction(9, 0, 0, 2, 1, 1)
+    staging.open_staging(conn)
+    staging.stage_edges(conn, [(2, 3, 1, 4, 1.0, None, 1), (6, 3, 1, 9, 1.0, None, 1)])
+    found = staging.staged_contradiction(conn, model.id)
+    assert found == staging.StoredContradiction(6, 3, 1, 9, 4)
 
 
 def test_contradiction_within_one_batch(session, model):
     batch = [(4, 1, 5, 1.0, 1.0, 1), (4, 1, 6, 2.0, 2.0, 2)]
-    assert repo.upsert_edges(session, rows_of(model.id, batch)) == 1
+    assert edge_repo.upsert_edges(session, rows_of(model.id, batch)) == 1
     assert stored(session, model.id) == [(4, 1, 5, 1.0, 1.0, 1)]
 
 
 def test_edges_are_per_model(session, env, model):
-    other = repo.create_model(session, env, task="u", algorithm="external", gamma=0.5)
-    repo.upsert_edges(session, rows_of(model.id, [(0, 0, 1, 1.0, 1.0, 1)]))
-    assert repo.upsert_edges(session, rows_of(other.id, [(0, 0, 2, 1.0, 1.0, 1)])) == 1
-    assert repo.count_edges(session, [model.id, other.id, 10_000]) == {
+    other = model_repo.create_model(session, env, task="u", algorithm="external", gamma=0.5)
+    edge_repo.upsert_edges(session, rows_of(model.id, [(0, 0, 1, 1.0, 1.0, 1)]))
+    assert edge_repo.upsert_edges(session, rows_of(other.id, [(0, 0, 2, 1.0, 1.0, 1)])) == 1
+    assert edge_repo.count_edges(session, [model.id, other.id, 10_000]) == {
         model.id: 1, other.id: 1, 10_000: 0}
 
 
 def test_seal_and_revisions(session, model):
-    repo.bump_revision(session, model.id)
-    repo.bump_revision(session, model.id)
+    model_repo.bump_revision(session, model.id)
+    model_repo.bump_revision(session, model.id)
     session.refresh(model)
     assert model.revision == 2
-    repo.seal_model(session, model)
+    model_repo.seal_model(session, model)
     assert (model.status, model.revision) == ("ready", 3) and model.sealed_at is not None
 
 
@@ -215,19 +219,19 @@ def same(rows, expected):
 
 @pytest.fixture
 def graph(session, model):
-    repo.upsert_edges(session, rows_of(model.id, reversed(GRAPH)))
+    edge_repo.upsert_edges(session, rows_of(model.id, reversed(GRAPH)))
     return model
 
 
 def test_load_whole_model(session, graph):
-    edges = repo.load_edges(session, graph.id, graph.gamma)
+    edges = edge_repo.load_edges(session, graph.id, graph.gamma)
     same(as_rows(edges), GRAPH)  # every edge, ordered by (src, action)
     assert edges.gamma == 0.5
     assert edges.src.dtype == np.int64 and edges.q.dtype == np.float64
 
 
 def test_null_reward_comes_back_as_nan(session, graph):
-    edges = repo.load_edges(session, graph.id, graph.gamma)
+    edges = edge_repo.load_edges(session, graph.id, graph.gamma)
     assert np.isnan(edges.reward).tolist() == [r[4] is None for r in GRAPH]
     assert not np.isinf(edges.reward).any()
 
@@ -244,7 +248,7 @@ def test_null_reward_comes_back_as_nan(session, graph):
     ],
 )
 def test_load_reachable_from_a_start(session, graph, start, srcs):
-    edges = repo.load_edges(session, graph.id, graph.gamma, start=start)
+    edges = edge_repo.load_edges(session, graph.id, graph.gamma, start=start)
     rows = as_rows(edges)
     assert [r[0] for r in rows] == srcs
     same(rows, [e for e in GRAPH if e[0] in set(srcs)])
@@ -252,14 +256,14 @@ def test_load_reachable_from_a_start(session, graph, start, srcs):
 
 def test_load_reachable_ignores_other_models(session, env, graph):
     """Another model's edge out of a reachable state must not widen the reach."""
-    other = repo.create_model(session, env, task="u", algorithm="external", gamma=0.5)
-    repo.upsert_edges(session, rows_of(other.id, [(3, 0, 5, 1.0, 1.0, 1)]))
-    rows = as_rows(repo.load_edges(session, graph.id, graph.gamma, start=0))
+    other = model_repo.create_model(session, env, task="u", algorithm="external", gamma=0.5)
+    edge_repo.upsert_edges(session, rows_of(other.id, [(3, 0, 5, 1.0, 1.0, 1)]))
+    rows = as_rows(edge_repo.load_edges(session, graph.id, graph.gamma, start=0))
     assert [r[0] for r in rows] == [0, 1, 1, 2, 2]
-    assert as_rows(repo.load_edges(session, other.id, 0.5, start=0)) == []
+    assert as_rows(edge_repo.load_edges(session, other.id, 0.5, start=0)) == []
 
 
 def test_load_empty_model(session, model):
-    edges = repo.load_edges(session, model.id, model.gamma)
+    edges = edge_repo.load_edges(session, model.id, model.gamma)
     assert len(edges) == 0 and edges.src.dtype == np.int64
-    assert len(repo.load_edges(session, model.id, model.gamma, start=0)) == 0
+    assert len(edge_repo.load_edges(session, model.id, model.gamma, start=0)) == 0

@@ -12,7 +12,9 @@ from sqlalchemy import Engine, text
 from sqlalchemy.orm import Session
 
 from app.graph import ModelEdges
-from app.store import repository as repo
+from app.store import edges as edge_repo
+from app.store import envs as env_repo
+from app.store import models as model_repo
 from app.store import snapshots
 from app.store.db import make_engine, upgrade
 from app.store.subgraph import GraphCache, load_graph
@@ -39,18 +41,18 @@ EDGES = [  # (src, action, dst, q, reward, visits), in key order
 
 def sealed_model(engine: Engine, name: str, edges=EDGES, n_states: int = 3) -> tuple[Env, int]:
     with Session(engine, expire_on_commit=False) as session:
-        env = repo.create_env(session, name=name, n_states=n_states, n_actions=2, start=0,
+        env = env_repo.create_env(session, name=name, n_states=n_states, n_actions=2, start=0,
                               goals=[n_states - 1], horizon=10)
-        model = repo.create_model(session, env, task="t", algorithm="external", gamma=0.5)
-        repo.upsert_edges(session, [(model.id, *e) for e in edges])
-        repo.seal_model(session, model)
+        model = model_repo.create_model(session, env, task="t", algorithm="external", gamma=0.5)
+        edge_repo.upsert_edges(session, [(model.id, *e) for e in edges])
+        model_repo.seal_model(session, model)
         session.commit()
         return env, model.id
 
 
-def ref(engine: Engine, model_id: int) -> repo.ModelRef:
+def ref(engine: Engine, model_id: int) -> model_repo.ModelRef:
     with Session(engine) as session:
-        return repo.get_model_refs(session, [model_id])[model_id]
+        return model_repo.get_model_refs(session, [model_id])[model_id]
 
 
 def same_edges(got: ModelEdges, want: ModelEdges) -> None:
@@ -108,7 +110,7 @@ def test_a_sealed_models_snapshot_holds_its_edges_in_chunks(engine, monkeypatch)
     assert chunks > 4
     with Session(engine) as session:
         got = snapshots.read(session, ref(engine, model_id))
-        want = repo.load_edges(session, model_id, 0.5)
+        want = edge_repo.load_edges(session, model_id, 0.5)
     assert got is not None
     same_edges(got, want)
     assert got.src.dtype == np.int8 and got.visits.dtype == np.int64  # 2^33 visits
@@ -139,7 +141,7 @@ def test_a_stale_or_damaged_snapshot_is_rebuilt_never_served(engine, damage) -> 
         assert snapshots.read(session, model) is None
         edges, from_snapshot = snapshots.load(session, model)
         assert not from_snapshot
-        same_edges(edges, repo.load_edges(session, model_id, 0.5))
+        same_edges(edges, edge_repo.load_edges(session, model_id, 0.5))
     with Session(engine) as session:
         # rebuilt for the model's revision: the next load is served by it
         again, from_snapshot = snapshots.load(session, model)
@@ -151,10 +153,10 @@ def test_a_stale_or_damaged_snapshot_is_rebuilt_never_served(engine, damage) -> 
 
 def test_a_model_still_training_gets_no_snapshot(engine) -> None:
     with Session(engine) as session:
-        env = repo.create_env(session, name="snap-training", n_states=3, n_actions=2, start=0,
+        env = env_repo.create_env(session, name="snap-training", n_states=3, n_actions=2, start=0,
                               goals=[2], horizon=10)
-        model = repo.create_model(session, env, task="t", algorithm="external", gamma=0.5)
-        repo.upsert_edges(session, [(model.id, *e) for e in EDGES])
+        model = model_repo.create_model(session, env, task="t", algorithm="external", gamma=0.5)
+        edge_repo.upsert_edges(session, [(model.id, *e) for e in EDGES])
         session.commit()
         model_id = model.id
     assert not snapshots.store(engine, model_id)

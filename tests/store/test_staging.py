@@ -13,7 +13,10 @@ import pytest
 from sqlalchemy import Connection, Engine, text
 from sqlalchemy.orm import Session
 
-from app.store import repository as repo
+from app.store import edges as edge_repo
+from app.store import envs as env_repo
+from app.store import models as model_repo
+from app.store import staging
 from app.store.db import make_engine, session_factory, upgrade, write_session
 from app.store.tables import Env, Model
 
@@ -36,9 +39,9 @@ def engine(url) -> Iterator[Engine]:
 def model_id(engine, request) -> int:
     sessions = session_factory(engine)
     with write_session(sessions) as session:
-        env = repo.create_env(session, name=f"staging-{request.node.name}-{random.random()}",
+        env = env_repo.create_env(session, name=f"staging-{request.node.name}-{random.random()}",
                               n_states=1000, n_actions=4, start=0, goals=[999], horizon=50)
-        return repo.create_model(session, env, task="t", algorithm="external", gamma=0.9).id
+        return model_repo.create_model(session, env, task="t", algorithm="external", gamma=0.9).id
 
 
 def stored(conn: Connection, model_id: int) -> list[tuple]:
@@ -61,8 +64,8 @@ def relation_size(conn: Connection) -> int:
 
 def stage(conn: Connection, rows: list[tuple]) -> None:
     with conn.begin():
-        repo.open_staging(conn)
-        repo.stage_edges(conn, rows)
+        staging.open_staging(conn)
+        staging.stage_edges(conn, rows)
 
 
 def test_merge_of_many_repeated_keys_keeps_each_key_s_last_line(engine, model_id):
@@ -80,15 +83,15 @@ def test_merge_of_many_repeated_keys_keeps_each_key_s_last_line(engine, model_id
     with engine.connect() as conn:
         # some keys are stored already, with the same dst: they are updated
         with conn.begin():
-            repo.upsert_edges(Session(bind=conn), [
+            edge_repo.upsert_edges(Session(bind=conn), [
                 (model_id, s, a, (s * 7 + a) % 1000, -1.0, None, 0) for s in range(0, 200, 3)
                 for a in range(4)])
         stage(conn, rows)
         with conn.begin():
-            staged = repo.staged_summary(conn)
-            assert staged == repo.Staged(keys=len(expected), repeated=True,
+            staged = staging.staged_summary(conn)
+            assert staged == staging.Staged(keys=len(expected), repeated=True,
                                          self_contradiction=False)
-            assert repo.merge_staged(conn, model_id, staged.repeated) == len(expected)
+            assert staging.merge_staged(conn, model_id, staged.repeated) == len(expected)
         got = {(r[0], r[1]): r for r in stored(conn, model_id) if r[3] != -1.0}
         assert got == expected
 
@@ -96,14 +99,14 @@ def test_merge_of_many_repeated_keys_keeps_each_key_s_last_line(engine, model_id
 def test_merge_counts_a_contradiction_with_a_stored_edge_as_not_written(engine, model_id):
     with engine.connect() as conn:
         with conn.begin():
-            repo.upsert_edges(Session(bind=conn), [(model_id, 1, 0, 2, 1.0, 1.0, 1)])
+            edge_repo.upsert_edges(Session(bind=conn), [(model_id, 1, 0, 2, 1.0, 1.0, 1)])
         stage(conn, [(1, 0, 0, 1, 1.0, None, 1), (2, 1, 0, 3, 9.0, 9.0, 9),
                      (3, 2, 0, 3, 1.0, None, 1)])
         with conn.begin():
-            staged = repo.staged_summary(conn)
+            staged = staging.staged_summary(conn)
             assert (staged.keys, staged.repeated) == (3, False)
-            assert repo.merge_staged(conn, model_id) == 2  # short by the contradicting line
-            assert repo.staged_contradiction(conn, model_id) == repo.StoredContradiction(
+            assert staging.merge_staged(conn, model_id) == 2  # short by the contradicting line
+            assert staging.staged_contradiction(conn, model_id) == staging.StoredContradiction(
                 2, 1, 0, 3, 2)
             conn.rollback()
         assert stored(conn, model_id) == [(1, 0, 2, 1.0, 1.0, 1)]
@@ -113,11 +116,12 @@ def test_summary_sees_a_self_contradiction(engine):
     with engine.connect() as conn:
         stage(conn, [(1, 0, 0, 1, 1.0, None, 1), (2, 0, 0, 2, 1.0, None, 1)])
         with conn.begin():
-            assert repo.staged_summary(conn) == repo.Staged(1, True, True)
-            assert repo.staged_self_contradiction(conn) == repo.SelfContradiction(2, 0, 0, 2, 1, 1)
+            assert staging.staged_summary(conn) == staging.Staged(1, True, True)
+            found = staging.staged_self_contradiction(conn)
+            assert found == staging.SelfContradiction(2, 0, 0, 2, 1, 1)
         stage(conn, [])
         with conn.begin():
-            assert repo.staged_summary(conn) == repo.Staged(0, False, False)
+            assert staging.staged_summary(conn) == staging.Staged(0, False, False)
 
 
 def test_staging_is_private_to_its_connection(engine):
@@ -136,12 +140,12 @@ def test_table_of_a_rolled_back_transaction_is_made_again(url, model_id):
             conn.exec_driver_sql("DROP TABLE IF EXISTS qstore_staging")
             conn.commit()
             with conn.begin():
-                repo.open_staging(conn)
-                repo.stage_edges(conn, [(1, 0, 0, 1, 1.0, None, 1)])
+                staging.open_staging(conn)
+                staging.stage_edges(conn, [(1, 0, 0, 1, 1.0, None, 1)])
                 conn.rollback()
             stage(conn, [(1, 3, 0, 4, 2.0, 1.0, 2)])
             with conn.begin():
-                assert repo.merge_staged(conn, model_id) == 1
+                assert staging.merge_staged(conn, model_id) == 1
             assert stored(conn, model_id) == [(3, 0, 4, 2.0, 1.0, 2)]
     finally:
         pool.dispose()
@@ -159,7 +163,7 @@ def test_a_pooled_connection_carries_no_staged_rows_to_its_next_request(url):
             assert second.connection.dbapi_connection is raw  # the same pooled connection
             assert staged_count(second) == 2
             with second.begin():
-                repo.open_staging(second)
+                staging.open_staging(second)
             assert staged_count(second) == 0
     finally:
         pool.dispose()
@@ -216,17 +220,17 @@ def test_concurrent_new_versions_of_a_task_wait_for_each_other(engine, url):
     (no duplicate version, no integrity error)."""
     sessions = session_factory(engine)
     with write_session(sessions) as session:
-        env = repo.create_env(session, name=f"versions-{random.random()}", n_states=3,
+        env = env_repo.create_env(session, name=f"versions-{random.random()}", n_states=3,
                               n_actions=1, start=0, goals=[2], horizon=5)
     env_id = env.id
 
     def second() -> int:
         with write_session(sessions) as session:
-            return repo.create_model(session, session.get_one(Env, env_id), task="a",
+            return model_repo.create_model(session, session.get_one(Env, env_id), task="a",
                                      algorithm="external", gamma=0.5).version
 
     with write_session(sessions) as session:
-        first = repo.create_model(session, session.get_one(Env, env_id), task="a",
+        first = model_repo.create_model(session, session.get_one(Env, env_id), task="a",
                                   algorithm="external", gamma=0.5)
         thread, out = _in_thread(second)
         time.sleep(0.5)
@@ -239,19 +243,19 @@ def test_a_locked_model_holds_up_its_seal(engine):
     """An ingest's merge holds the model's row: a seal of it waits until the merge commits."""
     sessions = session_factory(engine)
     with write_session(sessions) as session:
-        env = repo.create_env(session, name=f"lock-{random.random()}", n_states=3, n_actions=1,
+        env = env_repo.create_env(session, name=f"lock-{random.random()}", n_states=3, n_actions=1,
                               start=0, goals=[2], horizon=5)
-        model_id = repo.create_model(session, env, task="a", algorithm="external",
+        model_id = model_repo.create_model(session, env, task="a", algorithm="external",
                                      gamma=0.5).id
 
     def seal() -> str:
         with write_session(sessions) as session:
             model = session.get_one(Model, model_id)
-            repo.seal_model(session, model)
+            model_repo.seal_model(session, model)
             return model.status
 
     with write_session(sessions) as session:
-        found = repo.get_model(session, model_id, lock=True)
+        found = model_repo.get_model(session, model_id, lock=True)
         assert found is not None and found[0].status == "training"
         thread, out = _in_thread(seal)
         time.sleep(0.5)

@@ -10,7 +10,10 @@ import pytest
 from sqlalchemy import Engine
 from sqlalchemy.orm import Session
 
-from app.store import repository as repo
+from app.store import edges as edge_repo
+from app.store import envs as env_repo
+from app.store import models as model_repo
+from app.store import staging
 from app.store.db import make_engine, upgrade
 from app.store.ingest import Bounds, parse_lines
 from app.store.subgraph import cache_key, load_graph
@@ -47,36 +50,36 @@ def store(session: Session, model_id: int, edges, components=()) -> None:
              for s, a, d, r in edges]
     rows = parse_lines(lines, list(range(1, len(lines) + 1)), Bounds(10, 2, components))
     conn = session.connection()
-    repo.open_staging(conn)
-    repo.stage_edges(conn, rows, vector=bool(components))
-    assert repo.merge_staged(conn, model_id) == len(edges)
+    staging.open_staging(conn)
+    staging.stage_edges(conn, rows, vector=bool(components))
+    assert staging.merge_staged(conn, model_id) == len(edges)
 
 
 def test_a_vector_model_loads_as_k_rows_of_rewards_once_per_compose(session, monkeypatch):
-    env = repo.create_env(session, name="dst", n_states=10, n_actions=2, start=0, goals=[3],
+    env = env_repo.create_env(session, name="dst", n_states=10, n_actions=2, start=0, goals=[3],
                           horizon=10)
-    model = repo.create_model(session, env, task="explore", algorithm="external", gamma=1.0,
+    model = model_repo.create_model(session, env, task="explore", algorithm="external", gamma=1.0,
                               components=list(NAMES))
     store(session, model.id, EDGES, NAMES)
-    ref = repo.get_model_refs(session, [model.id])[model.id]
+    ref = model_repo.get_model_refs(session, [model.id])[model.id]
     assert ref.components == NAMES
 
-    whole = repo.load_edges(session, model.id, 1.0, components=NAMES)
+    whole = edge_repo.load_edges(session, model.id, 1.0, components=NAMES)
     assert whole.reward.shape == (2, len(EDGES))
     np.testing.assert_array_equal(whole.reward.T, [r for *_, r in EDGES])
     assert np.isnan(whole.q).all() and whole.components == NAMES
-    reached = repo.load_edges(session, model.id, 1.0, start=1, components=NAMES)
+    reached = edge_repo.load_edges(session, model.id, 1.0, start=1, components=NAMES)
     assert reached.src.tolist() == [1, 1, 2]
     np.testing.assert_array_equal(reached.reward.T, [r for *_, r in EDGES[1:4]])
 
     calls = []
-    real = repo.load_edges
+    real = edge_repo.load_edges
 
     def counting(*args, **kwargs):
         calls.append(args[1])
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(repo, "load_edges", counting)
+    monkeypatch.setattr(edge_repo, "load_edges", counting)
     graph = load_graph(session, env, [ref, ref, ref], 0, ["time", "treasure", "time"])
     assert calls == [model.id]
     assert graph.n_terms == 3 and graph.n_edges == 4
@@ -90,9 +93,9 @@ def test_a_vector_model_loads_as_k_rows_of_rewards_once_per_compose(session, mon
 
 
 def test_an_empty_vector_model_loads_as_k_empty_rows(session):
-    env = repo.create_env(session, name="empty", n_states=4, n_actions=1, start=0, goals=[3],
+    env = env_repo.create_env(session, name="empty", n_states=4, n_actions=1, start=0, goals=[3],
                           horizon=10)
-    model = repo.create_model(session, env, task="t", algorithm="external", gamma=1.0,
+    model = model_repo.create_model(session, env, task="t", algorithm="external", gamma=1.0,
                               components=["a", "b", "c"])
-    edges = repo.load_edges(session, model.id, 1.0, components=("a", "b", "c"))
+    edges = edge_repo.load_edges(session, model.id, 1.0, components=("a", "b", "c"))
     assert edges.reward.shape == (3, 0) and len(edges) == 0

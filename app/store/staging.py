@@ -1,0 +1,201 @@
+"""An ingest's staging table: SQL of staging a request's rows, checking them, and merging
+them into ``edges``.
+
+An ingest request stages its rows in a temporary table of its own connection, then merges
+them into ``edges`` in one short write transaction: a slow or stalled upload holds no lock
+on the store (a SQLite temp table lives outside the main database file; a PostgreSQL one is
+private to its session and takes no lock that another session waits for).
+
+The table outlives a request: it is created once per pooled connection, emptied when a
+request opens it and again when the request ends, and recreated if the transaction that
+created it was rolled back (PostgreSQL drops it then). On PostgreSQL it is emptied with
+TRUNCATE: autovacuum never visits temporary tables, so DELETE would leave every staged row
+behind as a dead tuple for the life of the connection. A staged request spans several
+transactions on one connection, so a PostgreSQL pooler in front of qstore must pool by
+session (PgBouncer's ``pool_mode = session``), not by transaction.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from sqlalchemy import Connection
+
+from app.store.db import placeholder
+from app.store.edges import ON_CONFLICT
+
+_STAGING = "qstore_staging"
+_STAGING_COLUMNS = "line, src, action, dst, q, reward, visits"
+_VECTOR_COLUMNS = "line, src, action, dst, q, rewards, visits"
+"""A vector model's row carries its packed rewards where a scalar one has its reward."""
+_STAGING_TYPES = ("int8", "int8", "int8", "int8", "float8", "float8", "int8")
+"""PostgreSQL types of the staging columns, for a binary COPY."""
+_VECTOR_TYPES = ("int8", "int8", "int8", "int8", "float8", "bytea", "int8")
+
+
+def _cursor_executemany(conn: Connection, sql: str, rows: Sequence[tuple[Any, ...]]) -> None:
+    cursor = conn.connection.cursor()
+    try:
+        cursor.executemany(sql, rows)
+    finally:
+        cursor.close()
+
+
+def _is_psycopg(conn: Connection) -> bool:
+    return conn.dialect.name == "postgresql" and conn.dialect.driver == "psycopg"
+
+
+def open_staging(conn: Connection) -> None:
+    """Create (once per connection) and empty this connection's staging table."""
+    conn.exec_driver_sql(
+        f"CREATE TEMP TABLE IF NOT EXISTS {_STAGING} (line BIGINT NOT NULL, src BIGINT NOT NULL,"
+        " action BIGINT NOT NULL, dst BIGINT NOT NULL, q DOUBLE PRECISION,"
+        f" reward DOUBLE PRECISION, rewards {_blob(conn)}, visits BIGINT NOT NULL)"
+    )
+    if conn.dialect.name == "postgresql":
+        conn.exec_driver_sql(f"TRUNCATE {_STAGING}")
+    else:
+        conn.exec_driver_sql(f"DELETE FROM {_STAGING}")
+
+
+def _blob(conn: Connection) -> str:
+    return "BLOB" if conn.dialect.name == "sqlite" else "BYTEA"
+
+
+def stage_edges(conn: Connection, rows: Sequence[tuple[Any, ...]], vector: bool = False) -> None:
+    """Add ``(line, src, action, dst, q, reward, visits)`` rows to the staging table; with
+    ``vector``, ``reward`` is a vector model's packed rewards (:mod:`app.store.vectors`).
+
+    On PostgreSQL (psycopg 3) the rows go in by one binary ``COPY … FROM STDIN``: several
+    times the rows per second of ``executemany``, which costs a round of parameter binding
+    per row.
+    """
+    columns = _VECTOR_COLUMNS if vector else _STAGING_COLUMNS
+    if _is_psycopg(conn):
+        cursor = conn.connection.cursor()
+        try:
+            with cursor.copy(
+                f"COPY {_STAGING} ({columns}) FROM STDIN (FORMAT BINARY)"
+            ) as copy:
+                copy.set_types(_VECTOR_TYPES if vector else _STAGING_TYPES)
+                write = copy.write_row
+                for row in rows:
+                    write(row)
+        finally:
+            cursor.close()
+        return
+    p = placeholder(conn)
+    _cursor_executemany(
+        conn, f"INSERT INTO {_STAGING} ({columns}) VALUES ({p}, {p}, {p}, {p}, {p}, {p}, {p})",
+        rows,
+    )
+
+
+@dataclass(frozen=True)
+class Staged:
+    """What the staging table holds: its distinct ``(src, action)`` keys, whether a key was
+    staged more than once, and whether a key was given two different ``dst``."""
+
+    keys: int
+    repeated: bool
+    self_contradiction: bool
+
+
+def staged_summary(conn: Connection) -> Staged:
+    """One pass over the staging table (the common case needs no other)."""
+    row = conn.exec_driver_sql(
+        "SELECT COUNT(*), COALESCE(MAX(n), 0), COALESCE(SUM(CASE WHEN lo <> hi THEN 1 END), 0)"
+        f" FROM (SELECT COUNT(*) AS n, MIN(dst) AS lo, MAX(dst) AS hi FROM {_STAGING}"
+        " GROUP BY src, action) AS k"
+    ).one()
+    return Staged(keys=int(row[0]), repeated=int(row[1]) > 1, self_contradiction=int(row[2]) > 0)
+
+
+@dataclass(frozen=True)
+class SelfContradiction:
+    """Two staged lines give one ``(src, action)`` two ``dst``."""
+
+    line: int
+    src: int
+    action: int
+    dst: int
+    earlier_line: int
+    earlier_dst: int
+
+
+@dataclass(frozen=True)
+class StoredContradiction:
+    """A staged line's ``dst`` differs from the model's stored edge's."""
+
+    line: int
+    src: int
+    action: int
+    dst: int
+    stored_dst: int
+
+
+def staged_self_contradiction(conn: Connection) -> SelfContradiction | None:
+    """The first staged ``(src, action)`` given two different ``dst`` (at its first
+    contradicting line), or ``None``."""
+    key = conn.exec_driver_sql(
+        f"SELECT src, action FROM {_STAGING} GROUP BY src, action"
+        " HAVING MIN(dst) <> MAX(dst) ORDER BY MIN(line) LIMIT 1"
+    ).first()
+    if key is None:
+        return None
+    p = placeholder(conn)
+    lines = conn.exec_driver_sql(
+        f"SELECT line, dst FROM {_STAGING} WHERE src = {p} AND action = {p} ORDER BY line",
+        (key[0], key[1]),
+    ).all()
+    first_line, first_dst = lines[0]
+    line, dst = next((ln, d) for ln, d in lines if d != first_dst)
+    return SelfContradiction(int(line), int(key[0]), int(key[1]), int(dst), int(first_line),
+                             int(first_dst))
+
+
+def staged_contradiction(conn: Connection, model_id: int) -> StoredContradiction | None:
+    """The first staged line whose ``dst`` contradicts the model's stored edge, or
+    ``None``."""
+    p = placeholder(conn)
+    row = conn.exec_driver_sql(
+        f"SELECT s.line, s.src, s.action, s.dst, e.dst FROM {_STAGING} s"
+        f" JOIN edges e ON e.model_id = {p} AND e.src = s.src AND e.action = s.action"
+        " WHERE e.dst <> s.dst ORDER BY s.line LIMIT 1",
+        (model_id,),
+    ).first()
+    return None if row is None else StoredContradiction(*(int(v) for v in row))
+
+
+def merge_staged(conn: Connection, model_id: int, repeated: bool | None = None) -> int:
+    """Upsert the staged rows into the model's edges; of a key staged twice the last line
+    wins (values are absolute). Returns how many keys were written.
+
+    A staged row whose ``dst`` contradicts the stored edge is not written (the conflict
+    arbiter's own probe finds it, at no extra cost), so fewer keys written than staged
+    means a contradiction: the caller finds it with :func:`staged_contradiction` and rolls
+    back. ``repeated`` is :attr:`Staged.repeated` when the caller knows it already.
+    """
+    p = placeholder(conn)
+    if repeated is None:
+        repeated = conn.exec_driver_sql(
+            f"SELECT 1 FROM {_STAGING} GROUP BY src, action HAVING COUNT(*) > 1 LIMIT 1"
+        ).first() is not None
+    last_only = (
+        f" AND line IN (SELECT MAX(line) FROM {_STAGING} GROUP BY src, action)"
+        if repeated else ""
+    )
+    # `WHERE TRUE` keeps SQLite's parser from reading ON CONFLICT as a join constraint. With
+    # one row per key (PostgreSQL refuses to update a row twice in one statement; lines are
+    # unique, so MAX(line) picks one row of each key), in key order: the index is written in
+    # order, and two merges into the same rows can never take their row locks in opposite
+    # orders (the caller holds the model's row lock as well).
+    result = conn.exec_driver_sql(
+        "INSERT INTO edges (model_id, src, action, dst, q, reward, rewards, visits)"
+        f" SELECT {p}, src, action, dst, q, reward, rewards, visits FROM {_STAGING}"
+        f" WHERE TRUE{last_only} ORDER BY src, action" + ON_CONFLICT,
+        (model_id,),
+    )
+    return int(result.rowcount)
