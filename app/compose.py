@@ -433,6 +433,43 @@ def _steps(env: Env, solution: Solution) -> list[dict[str, Any]]:
     ]
 
 
+def _batch_paths(env: Env, solutions: Sequence[Solution]) -> list[orjson.Fragment]:
+    """Each solution's path as the JSON of :func:`_steps` by orjson, byte for byte, for a
+    batch's thousands of steps: a step's fields but its reward are serialized once per
+    distinct path (a batch's vectors share few) into a template, every reward in one call,
+    and no dict is built per step."""
+    names = env.action_names
+    codec = env_codec(env)
+    templates: dict[tuple[bytes, bytes], bytes] = {}
+    lengths = [len(sol.actions) for sol in solutions]
+    # a float's JSON holds no comma: the list's items are the rewards' own JSON
+    rewards = orjson.dumps(np.concatenate([sol.step_rewards for sol in solutions]).tolist()
+                           )[1:-1].split(b",") if sum(lengths) else []
+    out = []
+    at = 0
+    for sol, n in zip(solutions, lengths, strict=True):
+        key = (sol.states.tobytes(), sol.actions.tobytes())
+        template = templates.get(key)
+        if template is None:
+            states, actions = sol.states.tolist(), sol.actions.tolist()
+            seen = [None] * len(states) if codec is None else [codec.decode_json(s)
+                                                              for s in states]
+            # {"state": …, "next_state": …,"reward": %b, "observation": …, "next_observation": …}
+            steps = [
+                orjson.dumps({"state": s, "action": a,
+                              "action_name": names[a] if names else None,
+                              "next_state": s2})[:-1].replace(b"%", b"%%")
+                + b',"reward":%b,'
+                + orjson.dumps({"observation": seen[i],
+                                "next_observation": seen[i + 1]})[1:].replace(b"%", b"%%")
+                for i, (s, a, s2) in enumerate(zip(states[:-1], actions, states[1:],
+                                                   strict=True))]
+            template = templates[key] = b"[" + b",".join(steps) + b"]"
+        out.append(orjson.Fragment(template % tuple(rewards[at:at + n])))
+        at += n
+    return out
+
+
 def _path(env: Env, solution: Solution) -> list[PathStep]:
     return [PathStep(**step) for step in _steps(env, solution)]
 
@@ -516,7 +553,7 @@ class BatchAnswer:
     head: BatchComposeResponse
     """Everything but ``results`` (empty there)."""
     results: list[dict[str, Any]]
-    """:class:`~app.schemas.BatchResult` fields, by alias."""
+    """:class:`~app.schemas.BatchResult` fields, by alias; each ``path`` already JSON."""
 
     def to_json(self) -> bytes:
         body = self.head.model_dump(mode="json", by_alias=True)
@@ -534,11 +571,12 @@ def shape_batch_response(
     guarantee = solutions[0].guarantee
     sstats = _scalars(solutions[0].stats)
     results = [
-        {"weights": row, "path": _steps(resolved.env, sol), "return": sol.ret,
+        {"weights": row, "path": path, "return": sol.ret,
          "term_returns": list(sol.term_returns), "reached_goal": sol.reached_goal,
          "guarantee": None if sol.guarantee == guarantee
          else full_guarantee(graph, sol.guarantee, request.solver)}
-        for row, sol in zip(weights.tolist(), solutions, strict=True)
+        for row, sol, path in zip(weights.tolist(), solutions,
+                                  _batch_paths(resolved.env, solutions), strict=True)
     ]
     head = BatchComposeResponse(
         env=resolved.env.name,

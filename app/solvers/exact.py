@@ -17,6 +17,7 @@ same code in numpy pays a fixed cost per level or per step that dominates small 
 
 from __future__ import annotations
 
+import itertools
 import time
 
 import numpy as np
@@ -268,19 +269,20 @@ def exact_many(
     after = graph.dst[flat]
     ends = np.where(offsets[1:] > offsets[:-1], after[np.maximum(offsets[1:] - 1, 0)],
                     graph.start) if len(flat) else np.full(len(w), graph.start)
-    reached = goal[ends]
-    states_after, actions = graph.states[after], graph.action[flat]
-    start = graph.states[graph.start : graph.start + 1]
+    reached = goal[ends].tolist()
+    actions = graph.action[flat]
+    # every path's states back to back, each from the start: path j's at offsets[j] + j
+    states = np.insert(graph.states[after], offsets[:-1], graph.states[graph.start])
     share = (time.perf_counter() - t0) * 1000.0 / max(1, len(w))
     guarantee = GUARANTEE.format(h=h)
-    out = []
-    for j in range(len(w)):
-        a, b = int(offsets[j]), int(offsets[j + 1])
-        out.append(Solution(
-            edges=flat[a:b], states=np.concatenate([start, states_after[a:b]]),
-            actions=actions[a:b], step_rewards=steps[a:b], ret=float(rets[j]),
-            term_returns=tuple(terms[j].tolist()), reached_goal=bool(reached[j]),
-            solver="exact", guarantee=guarantee,
-            stats={"method": method, "iterations": int(passes[j]), "solve_ms": share},
-        ))
-    return out
+    bounds, returns, term_returns = offsets.tolist(), rets.tolist(), terms.tolist()
+    iterations = passes.tolist()
+    return [
+        Solution(
+            edges=flat[a:b], states=states[a + j : b + j + 1], actions=actions[a:b],
+            step_rewards=steps[a:b], ret=returns[j], term_returns=tuple(term_returns[j]),
+            reached_goal=reached[j], solver="exact", guarantee=guarantee,
+            stats={"method": method, "iterations": iterations[j], "solve_ms": share},
+        )
+        for j, (a, b) in enumerate(itertools.pairwise(bounds))
+    ]

@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from app.envs import registry
 from app.schemas import BatchComposeResponse, FrontResponse
 from tests.api.test_compose import DAG, post, register
 from tests.helpers import assert_problem, stored_counts
@@ -71,6 +72,43 @@ def test_batch_answers_equal_one_by_one_answers(client, dag, solver) -> None:
             assert result["path"] == one["path"]
         assert result["reached_goal"] == one["reached_goal"]
         assert (result["guarantee"] or batch["guarantee"]) == one["guarantee"]
+
+
+@pytest.mark.parametrize("kind", ["names", "grid"])
+def test_batch_paths_are_single_composes_paths_with_names_and_observations(
+        client, new_name, kind) -> None:
+    # a batch writes its paths' JSON from templates: action names that JSON escapes or that
+    # hold '%' (the template's own marker), and a kind's observations, come out as one by one
+    env = new_name("fnames")
+    if kind == "names":
+        names = ['50% "left" \\ %b', "→ %%s\n"]
+        r = client.http.post("/envs", json={"name": env, "n_states": 7, "n_actions": 2,
+                                            "goals": [6], "horizon": 20, "action_names": names})
+        assert r.status_code == 201, r.text
+        models = [post(client, env, 7, [(s, x, d, ra) for s, x, d, ra, _ in DAG], "a"),
+                  post(client, env, 7, [(s, x, d, rb) for s, x, d, _, rb in DAG], "b")]
+    else:
+        r = client.http.post("/envs", json={"name": env, "kind": "grid", "params": {"size": 4}})
+        assert r.status_code == 201, r.text
+        mdp = registry.build("grid", {"size": 4}).mdp
+        models = [post(client, env, mdp.n_states, [
+            (int(s), int(a), int(mdp.next_state[s, a]), float(mdp.rewards[task][s, a]))
+            for s, a in zip(*np.nonzero(mdp.next_state >= 0), strict=True)], task, gamma=1.0)
+            for task in ("path", "gold")]
+    rng = np.random.default_rng(2)
+    weights = np.round(rng.uniform(-2.0, 3.0, size=(25, 2)), 3).tolist()
+    batch = ok(client, "/compose", {"env": env, "terms": [{"model": m} for m in models],
+                                    "weights": weights})
+    steps = 0
+    for w, result in zip(weights, batch["results"], strict=True):
+        one = ok(client, "/compose", {"env": env, "terms": [
+            {"model": m, "weight": x} for m, x in zip(models, w, strict=True)]})
+        assert result["path"] == one["path"]
+        steps += len(one["path"])
+    assert steps
+    seen = {(s["action_name"], s["observation"] is None) for r in batch["results"]
+            for s in r["path"]}
+    assert all(a is not None and (o if kind == "names" else not o) for a, o in seen)
 
 
 def test_batch_bad_inputs_are_422s_naming_what(client, server, dag, monkeypatch) -> None:
