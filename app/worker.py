@@ -46,6 +46,15 @@ def env_create(mdp: TabularMDP) -> EnvCreate:
     )
 
 
+def _register(client: Client, mdp: TabularMDP, model: ModelCreate) -> int:
+    """Register the env (if new) and a new model of one of its tasks; returns its id."""
+    if model.task not in mdp.rewards:
+        raise ValueError(
+            f"env {mdp.name} has no task {model.task!r}; it has {', '.join(mdp.tasks)}")
+    client.ensure_env(env_create(mdp))
+    return int(client.create_model(mdp.name, model)["id"])
+
+
 def train_and_stream(
     client: Client,
     mdp: TabularMDP,
@@ -58,15 +67,9 @@ def train_and_stream(
     """Register the env (if new) and a model, train, stream the edges, seal; returns the
     sealed model as the server reports it."""
     stream = stream or StreamConfig()
-    if task not in mdp.rewards:
-        raise ValueError(f"env {mdp.name} has no task {task!r}; it has {', '.join(mdp.tasks)}")
-    client.ensure_env(env_create(mdp))
-    model = client.create_model(
-        mdp.name,
-        ModelCreate(task=task, algorithm=config.algorithm, gamma=config.gamma,
-                    alpha=config.alpha, episodes=config.episodes, seed=config.seed),
-    )
-    model_id = int(model["id"])
+    model_id = _register(client, mdp, ModelCreate(
+        task=task, algorithm=config.algorithm, gamma=config.gamma, alpha=config.alpha,
+        episodes=config.episodes, seed=config.seed))
     recorder = EdgeRecorder(mdp.n_states, mdp.n_actions)
     bar = tqdm(total=config.episodes, desc=f"{task} (model {model_id})", unit="ep",
                disable=not progress, position=position, leave=True)
@@ -113,16 +116,9 @@ def train_dqn_and_stream(
     from app.rl.dqn import dqn_edges, rollout_return, train_dqn, write_curve
 
     stream = stream or StreamConfig()
-    if task not in mdp.rewards:
-        raise ValueError(f"env {mdp.name} has no task {task!r}; it has {', '.join(mdp.tasks)}")
-    client.ensure_env(env_create(mdp))
-    model = client.create_model(
-        mdp.name,
-        ModelCreate(task=task, algorithm="dqn", gamma=config.gamma,
-                    alpha=config.learning_rate if config.learning_rate <= 1.0 else None,
-                    seed=config.seed),
-    )
-    model_id = int(model["id"])
+    model_id = _register(client, mdp, ModelCreate(
+        task=task, algorithm="dqn", gamma=config.gamma,
+        alpha=config.learning_rate if config.learning_rate <= 1.0 else None, seed=config.seed))
 
     def snapshot(result: DQNResult) -> None:
         _post_batches(client, model_id, dqn_edges(result, edges), stream.batch_edges)

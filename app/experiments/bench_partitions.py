@@ -63,8 +63,8 @@ def one_round(url: str, edges: int, round_: int) -> dict[str, float]:
     g = grid("dag", edges)
     with write_session(session_factory(engine)) as session:
         env = env_repo.create_env(session, name=f"dag-{round_}", n_states=g["n_states"],
-                              n_actions=g["n_actions"], start=0, goals=[g["goal"]],
-                              horizon=g["horizon"])
+                                  n_actions=g["n_actions"], start=0, goals=[g["goal"]],
+                                  horizon=g["horizon"])
         ids = [model_repo.create_model(session, env, task=t, algorithm="external", gamma=1.0).id
                for t in ("a", "b")]
     n = len(g["src"])

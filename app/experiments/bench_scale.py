@@ -205,8 +205,8 @@ def prepare(url: str, shape: str, edges: int) -> dict[str, Any]:
     name = f"{shape}-{g['W']}"
     with write_session(sessions_of(engine)) as session:
         env = env_repo.create_env(session, name=name, n_states=g["n_states"],
-                              n_actions=g["n_actions"], start=0, goals=[g["goal"]],
-                              horizon=g["horizon"])
+                                  n_actions=g["n_actions"], start=0, goals=[g["goal"]],
+                                  horizon=g["horizon"])
         ids = [model_repo.create_model(session, env, task=t, algorithm="external", gamma=1.0).id
                for t in ("a", "b")]
     a, b = term(g, 1), term(g, 2)

@@ -196,7 +196,7 @@ def load(session: Session, model: model_repo.ModelRef) -> tuple[ModelEdges, bool
     if edges is not None:
         return edges, True
     edges = edge_repo.load_edges(session, model.id, model.gamma, None, model.meta,
-                            model.components or ())
+                                 model.components or ())
     bind = session.get_bind()
     _store(bind if isinstance(bind, Engine) else bind.engine, model.id, model.revision, edges)
     return edges, False

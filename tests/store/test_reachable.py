@@ -5,26 +5,15 @@ from __future__ import annotations
 
 import random
 from collections import deque
-from collections.abc import Iterator
 
 import numpy as np
 import pytest
-from sqlalchemy import Engine
 from sqlalchemy.orm import Session
 
 from app.store import edges as edge_repo
 from app.store import envs as env_repo
 from app.store import models as model_repo
-from app.store.db import make_engine, session_factory, upgrade, write_session
-
-
-@pytest.fixture(scope="module")
-def engine(databases) -> Iterator[Engine]:
-    url = databases.new("reach")
-    upgrade(url)
-    engine = make_engine(url)
-    yield engine
-    engine.dispose()
+from app.store.db import session_factory, write_session
 
 
 def test_postgresql_is_15_or_newer(engine):
@@ -66,7 +55,7 @@ def test_reachable_subgraph_equals_a_breadth_first_search(engine, seed):
     other = random_edges(rng, n_states, n_actions, 0.9)  # must never widen the reach
     with write_session(session_factory(engine)) as session:
         env = env_repo.create_env(session, name=f"reach-{seed}-{rng.random()}", n_states=n_states,
-                              n_actions=n_actions, start=0, goals=[n_states - 1], horizon=50)
+                                  n_actions=n_actions, start=0, goals=[n_states - 1], horizon=50)
         ids = [model_repo.create_model(session, env, task=t, algorithm="external", gamma=0.9).id
                for t in ("mine", "other")]
         for model_id, edges in zip(ids, (mine, other), strict=True):
@@ -90,9 +79,9 @@ def test_a_long_chain_recurses_to_its_end(engine):
     n = 5000
     with write_session(session_factory(engine)) as session:
         env = env_repo.create_env(session, name=f"chain-{random.random()}", n_states=n + 1,
-                              n_actions=1, start=0, goals=[n], horizon=n)
+                                  n_actions=1, start=0, goals=[n], horizon=n)
         model_id = model_repo.create_model(session, env, task="t", algorithm="external",
-                                     gamma=1.0).id
+                                           gamma=1.0).id
         edge_repo.upsert_edges(session, [(model_id, s, 0, s + 1, 0.0, 1.0, 1) for s in range(n)])
     with Session(engine) as session:
         assert len(edge_repo.load_edges(session, model_id, 1.0, start=1)) == n - 1

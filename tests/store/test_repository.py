@@ -1,55 +1,28 @@
-"""The repository against a schema built by the real Alembic migrations.
-
-Each test runs in one outer transaction that is rolled back at the end; the session under test
-joins it through SAVEPOINTs, so a repository function that rolls back (``create_env`` on a taken
-name) undoes only its own work.
-"""
+"""The store's SQL modules (envs, models, edges, staging) against a schema built by the real
+Alembic migrations (the fixtures in conftest.py: each test's work is rolled back)."""
 
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
 
 import numpy as np
 import pytest
 from alembic.script import ScriptDirectory
-from sqlalchemy import Engine, inspect, text
-from sqlalchemy.orm import Session
+from sqlalchemy import inspect, text
 
 from app.errors import Conflict
 from app.store import edges as edge_repo
 from app.store import envs as env_repo
 from app.store import models as model_repo
 from app.store import staging
-from app.store.db import alembic_config, make_engine, upgrade
+from app.store.db import alembic_config, upgrade
 from app.store.tables import Env, Model
-
-
-@pytest.fixture(scope="module")
-def engine(databases) -> Iterator[Engine]:
-    url = databases.new("repo")
-    upgrade(url)
-    engine = make_engine(url)
-    yield engine
-    engine.dispose()
-
-
-@pytest.fixture
-def session(engine) -> Iterator[Session]:
-    with engine.connect() as connection:
-        outer = connection.begin()
-        session = Session(bind=connection, join_transaction_mode="create_savepoint")
-        try:
-            yield session
-        finally:
-            session.close()
-            outer.rollback()
 
 
 @pytest.fixture
 def env(session) -> Env:
     return env_repo.create_env(session, name="chain", n_states=10, n_actions=2, start=0, goals=[9],
-                           horizon=20)
+                               horizon=20)
 
 
 @pytest.fixture
@@ -96,7 +69,7 @@ def test_each_test_starts_empty(session):
 def test_create_env_conflict_keeps_the_transaction_usable(session, env):
     with pytest.raises(Conflict):
         env_repo.create_env(session, name="chain", n_states=3, n_actions=1, start=0, goals=[],
-                        horizon=5)
+                            horizon=5)
     assert [e.name for e in env_repo.list_envs(session)] == ["chain"]
     assert env_repo.get_env(session, "chain").n_states == 10
 

@@ -4,7 +4,6 @@ the smallest dtypes, chunks, and a snapshot that is stale or damaged is rebuilt,
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
 
 import numpy as np
 import pytest
@@ -16,19 +15,8 @@ from app.store import edges as edge_repo
 from app.store import envs as env_repo
 from app.store import models as model_repo
 from app.store import snapshots
-from app.store.db import make_engine, upgrade
 from app.store.subgraph import GraphCache, load_graph
 from app.store.tables import Env
-
-
-@pytest.fixture(scope="module")
-def engine(databases) -> Iterator[Engine]:
-    url = databases.new("snap")
-    upgrade(url)
-    engine = make_engine(url)
-    yield engine
-    engine.dispose()
-
 
 BIG = 2**40 + 3
 EDGES = [  # (src, action, dst, q, reward, visits), in key order
@@ -42,7 +30,7 @@ EDGES = [  # (src, action, dst, q, reward, visits), in key order
 def sealed_model(engine: Engine, name: str, edges=EDGES, n_states: int = 3) -> tuple[Env, int]:
     with Session(engine, expire_on_commit=False) as session:
         env = env_repo.create_env(session, name=name, n_states=n_states, n_actions=2, start=0,
-                              goals=[n_states - 1], horizon=10)
+                                  goals=[n_states - 1], horizon=10)
         model = model_repo.create_model(session, env, task="t", algorithm="external", gamma=0.5)
         edge_repo.upsert_edges(session, [(model.id, *e) for e in edges])
         model_repo.seal_model(session, model)
@@ -154,7 +142,7 @@ def test_a_stale_or_damaged_snapshot_is_rebuilt_never_served(engine, damage) -> 
 def test_a_model_still_training_gets_no_snapshot(engine) -> None:
     with Session(engine) as session:
         env = env_repo.create_env(session, name="snap-training", n_states=3, n_actions=2, start=0,
-                              goals=[2], horizon=10)
+                                  goals=[2], horizon=10)
         model = model_repo.create_model(session, env, task="t", algorithm="external", gamma=0.5)
         edge_repo.upsert_edges(session, [(model.id, *e) for e in EDGES])
         session.commit()

@@ -40,7 +40,7 @@ def model_id(engine, request) -> int:
     sessions = session_factory(engine)
     with write_session(sessions) as session:
         env = env_repo.create_env(session, name=f"staging-{request.node.name}-{random.random()}",
-                              n_states=1000, n_actions=4, start=0, goals=[999], horizon=50)
+                                  n_states=1000, n_actions=4, start=0, goals=[999], horizon=50)
         return model_repo.create_model(session, env, task="t", algorithm="external", gamma=0.9).id
 
 
@@ -90,7 +90,7 @@ def test_merge_of_many_repeated_keys_keeps_each_key_s_last_line(engine, model_id
         with conn.begin():
             staged = staging.staged_summary(conn)
             assert staged == staging.Staged(keys=len(expected), repeated=True,
-                                         self_contradiction=False)
+                                            self_contradiction=False)
             assert staging.merge_staged(conn, model_id, staged.repeated) == len(expected)
         got = {(r[0], r[1]): r for r in stored(conn, model_id) if r[3] != -1.0}
         assert got == expected
@@ -221,17 +221,17 @@ def test_concurrent_new_versions_of_a_task_wait_for_each_other(engine, url):
     sessions = session_factory(engine)
     with write_session(sessions) as session:
         env = env_repo.create_env(session, name=f"versions-{random.random()}", n_states=3,
-                              n_actions=1, start=0, goals=[2], horizon=5)
+                                  n_actions=1, start=0, goals=[2], horizon=5)
     env_id = env.id
 
     def second() -> int:
         with write_session(sessions) as session:
             return model_repo.create_model(session, session.get_one(Env, env_id), task="a",
-                                     algorithm="external", gamma=0.5).version
+                                           algorithm="external", gamma=0.5).version
 
     with write_session(sessions) as session:
         first = model_repo.create_model(session, session.get_one(Env, env_id), task="a",
-                                  algorithm="external", gamma=0.5)
+                                        algorithm="external", gamma=0.5)
         thread, out = _in_thread(second)
         time.sleep(0.5)
         assert out == []  # waiting for the first writer's transaction
@@ -244,9 +244,9 @@ def test_a_locked_model_holds_up_its_seal(engine):
     sessions = session_factory(engine)
     with write_session(sessions) as session:
         env = env_repo.create_env(session, name=f"lock-{random.random()}", n_states=3, n_actions=1,
-                              start=0, goals=[2], horizon=5)
+                                  start=0, goals=[2], horizon=5)
         model_id = model_repo.create_model(session, env, task="a", algorithm="external",
-                                     gamma=0.5).id
+                                           gamma=0.5).id
 
     def seal() -> str:
         with write_session(sessions) as session:

@@ -3,18 +3,13 @@ of its components a compose names, from the env's start and from any other."""
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-
 import numpy as np
-import pytest
-from sqlalchemy import Engine
 from sqlalchemy.orm import Session
 
 from app.store import edges as edge_repo
 from app.store import envs as env_repo
 from app.store import models as model_repo
 from app.store import staging
-from app.store.db import make_engine, upgrade
 from app.store.ingest import Bounds, parse_lines
 from app.store.subgraph import cache_key, load_graph
 
@@ -22,27 +17,6 @@ NAMES = ("treasure", "time")
 # a chain 0 → 1 → 2 → 3 (goal) with a shortcut 1 → 3, and an edge 5 → 6 off the chain
 EDGES = [(0, 0, 1, [1.0, -1.0]), (1, 0, 2, [0.0, -1.0]), (1, 1, 3, [5.0, -4.0]),
          (2, 0, 3, [2.0, -1.0]), (5, 0, 6, [9.0, 9.0])]
-
-
-@pytest.fixture(scope="module")
-def engine(databases) -> Iterator[Engine]:
-    url = databases.new("vecload")
-    upgrade(url)
-    engine = make_engine(url)
-    yield engine
-    engine.dispose()
-
-
-@pytest.fixture
-def session(engine) -> Iterator[Session]:
-    with engine.connect() as connection:
-        outer = connection.begin()
-        session = Session(bind=connection, join_transaction_mode="create_savepoint")
-        try:
-            yield session
-        finally:
-            session.close()
-            outer.rollback()
 
 
 def store(session: Session, model_id: int, edges, components=()) -> None:
@@ -57,9 +31,9 @@ def store(session: Session, model_id: int, edges, components=()) -> None:
 
 def test_a_vector_model_loads_as_k_rows_of_rewards_once_per_compose(session, monkeypatch):
     env = env_repo.create_env(session, name="dst", n_states=10, n_actions=2, start=0, goals=[3],
-                          horizon=10)
+                              horizon=10)
     model = model_repo.create_model(session, env, task="explore", algorithm="external", gamma=1.0,
-                              components=list(NAMES))
+                                    components=list(NAMES))
     store(session, model.id, EDGES, NAMES)
     ref = model_repo.get_model_refs(session, [model.id])[model.id]
     assert ref.components == NAMES
@@ -94,8 +68,8 @@ def test_a_vector_model_loads_as_k_rows_of_rewards_once_per_compose(session, mon
 
 def test_an_empty_vector_model_loads_as_k_empty_rows(session):
     env = env_repo.create_env(session, name="empty", n_states=4, n_actions=1, start=0, goals=[3],
-                          horizon=10)
+                              horizon=10)
     model = model_repo.create_model(session, env, task="t", algorithm="external", gamma=1.0,
-                              components=["a", "b", "c"])
+                                    components=["a", "b", "c"])
     edges = edge_repo.load_edges(session, model.id, 1.0, components=("a", "b", "c"))
     assert edges.reward.shape == (3, 0) and len(edges) == 0
