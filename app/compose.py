@@ -18,7 +18,8 @@ from app.envs import registry
 from app.envs.codec import Codec
 from app.envs.registry import BuiltEnv
 from app.errors import Conflict, Invalid, NotFound
-from app.graph import FloatArray, Graph, MissingQError
+from app.graph import FloatArray, MissingQError
+from app.graph_stochastic import AnyGraph, RewardsNeededError, StochasticGraph
 from app.rl.mdp import TabularMDP
 from app.schemas import (
     BatchComposeResponse,
@@ -27,6 +28,7 @@ from app.schemas import (
     ComposeResponse,
     ComposeStats,
     PathStep,
+    PolicyStep,
     Term,
     TermModel,
     TermReturn,
@@ -136,11 +138,11 @@ def _check_limits(request: TermsRequest, settings: Settings) -> None:
                       field="max_candidates")
 
 
-def _check_work(solver: str, graph: Graph, objective: Objective, options: SolverOptions,
+def _check_work(solver: str, graph: AnyGraph, objective: Objective, options: SolverOptions,
                 settings: Settings, solves: int = 1) -> None:
     """Refuse, before it starts, a solve (or a batch of ``solves``) estimated past
     ``QSTORE_MAX_SOLVE_WORK``."""
-    work = REGISTRY[solver].work(graph, objective, options) * solves
+    work = REGISTRY[solver].estimate(graph, objective, options) * solves
     if work > settings.max_solve_work:
         raise Invalid(
             f"solver {solver!r} is estimated at {work} steps of work on this graph "
@@ -192,7 +194,7 @@ class Resolved:
 
 @dataclass(frozen=True)
 class LoadedGraph:
-    graph: Graph
+    graph: AnyGraph
     cache_hit: bool
     load_ms: float
 
@@ -295,7 +297,7 @@ def get_graph(session: Session, cache: GraphCache, resolved: Resolved) -> Loaded
     try:
         graph = load_graph(session, resolved.env, resolved.models, resolved.start,
                            resolved.components)
-    except MissingQError as exc:
+    except (MissingQError, RewardsNeededError) as exc:
         raise Invalid(str(exc), model=exc.model_id) from exc
     cache.put(key, graph)
     return LoadedGraph(graph, cache_hit=False, load_ms=(time.perf_counter() - t_load) * 1e3)
@@ -312,6 +314,7 @@ def build_objective(
         deadline=time.monotonic() + settings.solver_timeout,
         max_front_points=settings.max_front_points,
         max_oracle_calls=settings.max_oracle_calls,
+        seed=request.seed,
         **({} if request.max_candidates is None else {"max_candidates": request.max_candidates}),
     )
     return objective, options
@@ -368,7 +371,7 @@ def refusals() -> Iterator[None]:
         raise Invalid(str(exc), limit=exc.limit) from exc
 
 
-def _require_q(graph: Graph, solver: str) -> None:
+def _require_q(graph: AnyGraph, solver: str) -> None:
     """A solver that reads q needs it on every edge it runs on, for every term."""
     for i, missing in enumerate(graph.missing_q()):
         if missing:
@@ -381,25 +384,25 @@ def _require_q(graph: Graph, solver: str) -> None:
 
 
 def solve(
-    request: ComposeRequest, graph: Graph, objective: Objective, options: SolverOptions
+    request: ComposeRequest, graph: AnyGraph, objective: Objective, options: SolverOptions
 ) -> Solution:
     """The request's solver on the graph; its refusals as 422s."""
     spec = REGISTRY[request.solver]
-    if spec.reads_q:
-        _require_q(graph, spec.name)
     with refusals():
-        return spec.solve(graph, objective, options)
+        if spec.reads_q and spec.supports(graph):
+            _require_q(graph, spec.name)
+        return spec.run(graph, objective, options)
 
 
 def solve_batch(
-    request: ComposeRequest, graph: Graph, weights: FloatArray, objective: Objective,
+    request: ComposeRequest, graph: AnyGraph, weights: FloatArray, objective: Objective,
     options: SolverOptions,
 ) -> list[Solution]:
     """The request's solver for every row of ``weights``; its refusals as 422s."""
     spec = REGISTRY[request.solver]
-    if spec.reads_q:
-        _require_q(graph, spec.name)
     with refusals():
+        if spec.reads_q and spec.supports(graph):
+            _require_q(graph, spec.name)
         return spec.solve_many(graph, weights, objective, options)
 
 
@@ -474,6 +477,27 @@ def _path(env: Env, solution: Solution) -> list[PathStep]:
     return [PathStep(**step) for step in _steps(env, solution)]
 
 
+def policy_fields(env: Env, solution: Solution) -> dict[str, Any]:
+    """A stochastic answer's policy fields of :class:`~app.schemas.ComposeResponse` (and of a
+    batch's results), as plain data; ``{}`` for a path."""
+    policy = solution.policy
+    if policy is None:
+        return {}
+    names = env.action_names
+    codec = env_codec(env)
+    states = policy.states.tolist()
+    rows = [
+        {"state": s, "steps_left": None if k < 0 else k, "action": a,
+         "action_name": names[a] if names else None,
+         "observation": None if codec is None else codec.decode_json(s)}
+        for s, k, a in zip(states, policy.steps_left.tolist(), policy.actions.tolist(),
+                           strict=True)
+    ]
+    return {"policy": rows, "expected_return": policy.expected_return,
+            "expected_returns": list(policy.expected_returns),
+            "min_visits": policy.min_visits, "goal_probability": policy.goal_probability}
+
+
 def graph_report(loaded: LoadedGraph, t0: float, solve_ms: float) -> dict[str, Any]:
     """The :class:`~app.schemas.GraphReport` fields; ``t0`` is when the request began."""
     graph = loaded.graph
@@ -488,6 +512,8 @@ def graph_report(loaded: LoadedGraph, t0: float, solve_ms: float) -> dict[str, A
         "rewards_recovered": list(gstats.recovered),
         "max_residual": list(gstats.max_residual),
         "is_dag": graph.is_dag,
+        "stochastic": isinstance(graph, StochasticGraph),
+        "state_actions": graph.n_choices if isinstance(graph, StochasticGraph) else None,
         "cache_hit": loaded.cache_hit,
         "load_ms": loaded.load_ms,
         "solve_ms": solve_ms,
@@ -495,7 +521,7 @@ def graph_report(loaded: LoadedGraph, t0: float, solve_ms: float) -> dict[str, A
     }
 
 
-def full_guarantee(graph: Graph, guarantee: str, solver: str) -> str:
+def full_guarantee(graph: AnyGraph, guarantee: str, solver: str) -> str:
     """A solver's guarantee with what the graph adds to it."""
     recovered = any(graph.stats.recovered)
     return (guarantee + ("; rewards recovered from q by the Bellman residual" if recovered
@@ -541,7 +567,15 @@ def shape_response(
             solver_stats=sstats,
         ),
         source=source,
+        **_policy_models(resolved.env, solution),
     )
+
+
+def _policy_models(env: Env, solution: Solution) -> dict[str, Any]:
+    fields = policy_fields(env, solution)
+    if fields:
+        fields["policy"] = [PolicyStep(**row) for row in fields["policy"]]
+    return fields
 
 
 @dataclass(frozen=True)
@@ -574,7 +608,8 @@ def shape_batch_response(
         {"weights": row, "path": path, "return": sol.ret,
          "term_returns": list(sol.term_returns), "reached_goal": sol.reached_goal,
          "guarantee": None if sol.guarantee == guarantee
-         else full_guarantee(graph, sol.guarantee, request.solver)}
+         else full_guarantee(graph, sol.guarantee, request.solver),
+         **policy_fields(resolved.env, sol)}
         for row, sol, path in zip(weights.tolist(), solutions,
                                   _batch_paths(resolved.env, solutions), strict=True)
     ]

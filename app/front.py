@@ -22,6 +22,8 @@ from app.compose import (
 )
 from app.config import Settings
 from app.errors import Invalid
+from app.graph import Graph
+from app.graph_stochastic import StochasticGraph
 from app.schemas import (
     FrontMetricsOut,
     FrontPointOut,
@@ -68,14 +70,22 @@ def _check(request: FrontRequest, settings: Settings) -> int:
 def _compute(resolved: Resolved, loaded: LoadedGraph, request: FrontRequest, settings: Settings,
              max_points: int) -> tuple[Front, dict[str, Any]]:
     objective = objective_of(resolved, [1.0] * len(request.terms), request.gamma)
+    graph = loaded.graph
     if request.kind == "pareto":
-        front = pareto_front(loaded.graph, objective, max_points=max_points,
+        if isinstance(graph, StochasticGraph):
+            raise SolverLimitError(
+                "kind 'pareto' is not computed on a stochastic model: the expected return "
+                "vectors of its deterministic policies are not the non-dominated sums of its "
+                "successors' (a policy picks one action per state and steps left for every "
+                "branch at once), and enumerating the policies is exponential in the states; "
+                "kind 'convex' (OLS over the exact expected returns) is", limit="stochastic")
+        front = pareto_front(graph, objective, max_points=max_points,
                              max_vectors=settings.max_front_work)
         return front, dict(front.stats)
     options = SolverOptions(deadline=time.monotonic() + settings.solver_timeout,
                             max_front_points=settings.max_front_points,
                             max_oracle_calls=settings.max_oracle_calls)
-    front, cached = cached_ccs(loaded.graph, objective, options)
+    front, cached = cached_ccs(graph, objective, options)
     if len(front.points) > max_points:
         raise SolverLimitError(f"the convex coverage set has {len(front.points)} points, more "
                                f"than max_points = {max_points}", limit="max_points")
@@ -83,15 +93,18 @@ def _compute(resolved: Resolved, loaded: LoadedGraph, request: FrontRequest, set
 
 
 def _point(resolved: Resolved, loaded: LoadedGraph, point: FrontPoint) -> FrontPointOut:
+    """A front's point, its path as steps; a stochastic model's path is one rollout of the
+    point's policy (its edges are outcomes)."""
     graph, names = loaded.graph, resolved.env.action_names
     e = point.edges
-    src = graph.states[graph.src_of(e)].tolist() if len(e) else []
+    edge = e if isinstance(graph, Graph) else graph.choice_of(e)
+    src = graph.states[graph.src_of(edge)].tolist() if len(e) else []
     rewards = graph.reward[:, e].T.tolist()
     steps = [
         FrontStep.model_construct(state=s, action=a, action_name=names[a] if names else None,
                                   next_state=d, rewards=r)
-        for s, a, d, r in zip(src, graph.action[e].tolist(), graph.states[graph.dst[e]].tolist(),
-                              rewards, strict=True)
+        for s, a, d, r in zip(src, graph.action[edge].tolist(),
+                              graph.states[graph.dst[e]].tolist(), rewards, strict=True)
     ]
     return FrontPointOut.model_construct(
         returns=list(point.returns), path=steps,

@@ -16,6 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from app import graph_kernels as gk
+from app import graph_stochastic_kernels as sk
 
 IntArray = NDArray[np.int64]
 FloatArray = NDArray[np.float64]
@@ -79,7 +80,7 @@ class ModelEdges:
     stochastic: bool = False
     """The model's env is stochastic: rows are sorted by ``(src, action, dst)``, several may
     share ``(src, action)``, and ``visits`` is n(s, a, s'). Otherwise one row per ``(src,
-    action)``, sorted by it."""
+    action)``, sorted by it (:mod:`app.graph_stochastic` builds a stochastic model's graph)."""
 
     def __len__(self) -> int:
         return int(self.src.shape[0])
@@ -110,8 +111,32 @@ class GraphStats:
     """Per term with recovered rewards where it can tell: the largest |residual| left."""
 
 
+class LocalIds:
+    """Env state ids to a graph's local ids, for a graph with ``states`` (local -> env id)."""
+
+    states: IntArray
+
+    @property
+    def n_states(self) -> int:
+        return int(self.states.shape[0])
+
+    @cached_property
+    def _by_state(self) -> tuple[IntArray, IntArray]:
+        order = np.argsort(self.states)
+        return self.states[order], order
+
+    def local(self, env_states: Sequence[int] | IntArray) -> IntArray:
+        """Local ids of env states, ``-1`` for those not in the graph."""
+        env = np.asarray(env_states, dtype=np.int64)
+        if self.n_states == 0:
+            return np.full(env.shape, -1, dtype=np.int64)
+        sorted_states, order = self._by_state
+        pos = np.minimum(np.searchsorted(sorted_states, env), self.n_states - 1)
+        return np.where(sorted_states[pos] == env, order[pos], -1)
+
+
 @dataclass(frozen=True)
-class Graph:
+class Graph(LocalIds):
     """m terms' common edges reachable from ``start``, CSR by local source state."""
 
     n_actions: int
@@ -140,10 +165,6 @@ class Graph:
     """Per term, how its model was trained (``gamma`` always set)."""
 
     @property
-    def n_states(self) -> int:
-        return int(self.states.shape[0])
-
-    @property
     def n_edges(self) -> int:
         return int(self.action.shape[0])
 
@@ -159,20 +180,6 @@ class Graph:
         """Per term, how many of the graph's edges have no stored q (a solver that reads q
         cannot run on a term that has any)."""
         return tuple(int(n) for n in np.isnan(self.q).sum(axis=1))
-
-    @cached_property
-    def _by_state(self) -> tuple[IntArray, IntArray]:
-        order = np.argsort(self.states)
-        return self.states[order], order
-
-    def local(self, env_states: Sequence[int] | IntArray) -> IntArray:
-        """Local ids of env states, ``-1`` for those not in the graph."""
-        env = np.asarray(env_states, dtype=np.int64)
-        if self.n_states == 0:
-            return np.full(env.shape, -1, dtype=np.int64)
-        sorted_states, order = self._by_state
-        pos = np.minimum(np.searchsorted(sorted_states, env), self.n_states - 1)
-        return np.where(sorted_states[pos] == env, order[pos], -1)
 
     def src_of(self, edges: IntArray) -> IntArray:
         """Local source state of each edge index."""
@@ -222,11 +229,12 @@ DENSE_SPAN = 4
 over the span; sparser ids by a sort."""
 
 
-def _flat_keys(terms: Sequence[ModelEdges]) -> tuple[AnyInt, AnyInt, AnyInt, IntArray,
-                                                      list[IntArray | None]]:
-    """Every term's ``(src, action, dst)`` sorted by ``(src, action)``, one after the other in
-    flat arrays, their offsets, and per term the order that sorts it (``None`` when it is
-    sorted already, as a snapshot or the edge table hands it over)."""
+def flat_keys(terms: Sequence[ModelEdges], stochastic: bool = False
+              ) -> tuple[AnyInt, AnyInt, AnyInt, IntArray, list[IntArray | None]]:
+    """Every term's ``(src, action, dst)`` sorted by ``(src, action)`` (``stochastic``: by
+    ``(src, action, dst)``, several rows a key), one after the other in flat arrays, their
+    offsets, and per term the order that sorts it (``None`` when it is sorted already, as a
+    snapshot or the edge table hands it over)."""
     offsets = np.zeros(len(terms) + 1, dtype=np.int64)
     np.cumsum([len(t) for t in terms], out=offsets[1:])
     # int32 where every id fits (the build's largest temporaries, halved), else int64: one
@@ -241,21 +249,28 @@ def _flat_keys(terms: Sequence[ModelEdges]) -> tuple[AnyInt, AnyInt, AnyInt, Int
                            casting="unsafe") for c in ("src", "action", "dst")]
     src, action, dst = flat
     orders: list[IntArray | None] = []
+    def ordered(part: slice) -> bool:
+        if stochastic:
+            return bool(sk.sorted_unique_outcomes(src[part], action[part], dst[part]))
+        return bool(gk.sorted_unique_keys(src[part], action[part]))
+
     for i in range(len(terms)):
         part = slice(offsets[i], offsets[i + 1])
-        if gk.sorted_unique_keys(src[part], action[part]):
+        if ordered(part):
             orders.append(None)
             continue
-        order: IntArray = np.lexsort((action[part], src[part]))
+        order: IntArray = np.lexsort(((dst[part],) if stochastic else ())
+                                     + (action[part], src[part]))
         for column in flat:
             column[part] = column[part][order]
-        if not gk.sorted_unique_keys(src[part], action[part]):
-            raise ValueError("a term records some (src, action) twice")
+        if not ordered(part):
+            raise ValueError("a term records some (src, action" + (", dst" if stochastic else "")
+                             + ") twice")
         orders.append(order)
     return src, action, dst, offsets, orders
 
 
-def _local_states(
+def local_states(
     src: AnyInt, dst: AnyInt, start: int
 ) -> tuple[IntArray, IntArray, IntArray, int]:
     """Env ids to local ids ascending with the env id: ``(states, lsrc, ldst, lstart)``."""
@@ -288,6 +303,9 @@ def build_graph(
     if any(t.reward.ndim != 1 for t in terms):
         raise ValueError("a vector-reward model is one term per component: "
                          "pass ModelEdges.component(name)")
+    if any(t.stochastic for t in terms):
+        raise ValueError("a stochastic model's graph is app.graph_stochastic's "
+                         "(build_any_graph)")
     recovered: list[bool] = []
     residuals: list[float | None] = []
     rewards: list[FloatArray] = []
@@ -300,11 +318,11 @@ def build_graph(
         recovered.append(missing)
         residuals.append(residual)
         rewards.append(reward)
-    src, action, dst, offsets, orders = _flat_keys(terms)
+    src, action, dst, offsets, orders = flat_keys(terms)
     rows, n_union, conflicts = gk.merge_join(src, action, dst, offsets)
     n_union, conflicts, n_common = int(n_union), int(conflicts), rows.shape[1]
     first = rows[0]
-    states, lsrc, ldst, lstart = _local_states(src[first], dst[first], int(start))
+    states, lsrc, ldst, lstart = local_states(src[first], dst[first], int(start))
     del src, dst  # done with: freed before the outputs are allocated
     reach = gk.reachable(gk.csr_indptr(lsrc, len(states)), ldst, lstart)
     kept, lsrc, ldst, lstart_kept, _ = gk.compact(lsrc, ldst, lstart, reach)

@@ -15,6 +15,7 @@ from app.api import aliases, compose, docs, envs, fronts, health, models, proble
 from app.api.guard import DOCS_ASSETS, Guard
 from app.config import Settings, get_settings
 from app.graph import warm_up as warm_up_graph
+from app.graph_stochastic import warm_up as warm_up_stochastic_graph
 from app.solvers import warm_up
 from app.store.db import make_engine, session_factory
 from app.store.subgraph import GraphCache
@@ -24,6 +25,7 @@ from app.store.subgraph import GraphCache
 async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     # the first compose should not pay for compiling the build's and the solvers' kernels
     await run_in_threadpool(warm_up_graph)
+    await run_in_threadpool(warm_up_stochastic_graph)
     await run_in_threadpool(warm_up)
     yield
     offload.shutdown()

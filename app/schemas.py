@@ -421,6 +421,9 @@ class ComposeRequest(BaseModel):
     ``weight`` (a request with both, or with an empty list, is a 422). The answer is a
     :class:`BatchComposeResponse`, one result per vector, in order. At most
     ``QSTORE_MAX_WEIGHTS`` vectors."""
+    seed: Annotated[int, Field(ge=-MAX_INT64 - 1, le=MAX_INT64)] = 0
+    """A stochastic model: the seed of the rollout sampled as the answer's ``path`` (the
+    policy and its expected returns do not depend on it)."""
 
 
 Observation = int | float | list[Any]
@@ -441,6 +444,18 @@ class PathStep(BaseModel):
     next_observation: Observation | None = None
     """The observation of ``next_state`` (the next step's ``observation``; the last step's is
     where the path ends)."""
+
+
+class PolicyStep(BaseModel):
+    """One row of a stochastic model's policy: the action at ``state`` with ``steps_left``
+    steps left, or with any number of steps left not in a row of its own (``null``)."""
+
+    state: int
+    steps_left: int | None
+    action: int
+    action_name: str | None = None
+    observation: Observation | None = None
+    """The env's observation of ``state`` (as in :class:`PathStep`)."""
 
 
 class TermReturn(BaseModel):
@@ -470,6 +485,12 @@ class GraphReport(BaseModel):
     rewards_recovered: list[bool]
     max_residual: list[float | None]
     is_dag: bool
+    stochastic: bool = False
+    """The env's dynamics are stochastic: ``edges`` counts ``(s, a, s')`` outcomes, and
+    ``left_out``, ``conflicts`` (``(s, a)`` whose terms saw different successors) and
+    ``unreachable`` count ``(s, a)``."""
+    state_actions: int | None = None
+    """A stochastic model: the ``(s, a)`` the solver chose among."""
     cache_hit: bool
     load_ms: float
     solve_ms: float
@@ -543,6 +564,20 @@ class ComposeResponse(BaseModel):
     stats: ComposeStats
     source: TransferSource | None = None
     """transfer (and gpi when it falls back to it): the source whose policy won."""
+    policy: list[PolicyStep] | None = None
+    """A stochastic model: the policy, one row per state it reaches from the start (and per
+    steps left where its action there depends on them); ``path`` is then one rollout of it
+    sampled with ``seed``, and ``return``, ``term_returns`` and ``reached_goal`` are that
+    rollout's. ``null`` for a deterministic model, whose answer is its path."""
+    expected_return: float | None = None
+    """A stochastic model: the policy's expected composed return under the estimated model."""
+    expected_returns: list[float] | None = None
+    """Per term (in the order of ``terms``), the policy's expected return."""
+    min_visits: int | None = None
+    """A stochastic model: the least n(s, a) among the ``(s, a)`` the policy takes."""
+    goal_probability: float | None = None
+    """A stochastic model: the probability under the estimated model of entering a goal
+    within the horizon."""
 
 
 class TermModel(BaseModel):
@@ -567,6 +602,12 @@ class BatchResult(BaseModel):
     reached_goal: bool
     guarantee: str | None = None
     """Only where it differs from the batch's ``guarantee``."""
+    policy: list[PolicyStep] | None = None
+    """A stochastic model: as in :class:`ComposeResponse`, with the next four."""
+    expected_return: float | None = None
+    expected_returns: list[float] | None = None
+    min_visits: int | None = None
+    goal_probability: float | None = None
 
 
 class BatchStats(GraphReport):

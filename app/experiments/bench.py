@@ -22,7 +22,7 @@ import numpy as np
 from sqlalchemy.orm import Session, sessionmaker
 
 from app.client import Client
-from app.graph import build_graph
+from app.graph import Graph, build_graph
 from app.rl.agents import TabularConfig
 from app.rl.evaluate import train_from_scratch, true_optimum
 from app.rl.grid import make_grid
@@ -85,6 +85,7 @@ def bench_compose(sizes: list[int], repeats: int = 3) -> list[dict[str, Any]]:
                     assert env is not None
                     refs = model_repo.get_model_refs(session, [m["id"] for m in models])
                     graph = load_graph(session, env, [refs[m["id"]] for m in models], env.start)
+                assert isinstance(graph, Graph)  # a built-in grid is deterministic
                 objective = Objective((1.0, 1.0), mdp.goals, mdp.horizon)
                 inproc_s = median_time(partial(exact, graph, objective), 200)
                 scratch = [train_from_scratch(mdp, WEIGHTS, TabularConfig(seed=s))

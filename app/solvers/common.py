@@ -10,7 +10,8 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-from app.graph import FloatArray, Graph, IntArray
+from app.graph import FloatArray, Graph, IntArray, LocalIds
+from app.graph_stochastic import AnyGraph
 from app.rl.mdp import TabularMDP
 
 
@@ -53,7 +54,7 @@ class Objective:
         if self.horizon < 0:
             raise ValueError(f"horizon must be ≥ 0, got {self.horizon}")
 
-    def goal_mask(self, graph: Graph) -> NDArray[np.bool_]:
+    def goal_mask(self, graph: LocalIds) -> NDArray[np.bool_]:
         mask = np.zeros(graph.n_states, dtype=bool)
         local = graph.local(self.goals)
         mask[local[local >= 0]] = True
@@ -74,6 +75,8 @@ class SolverOptions:
     """Front solvers (and ``ccs``): the most points a front may have before refusing."""
     max_oracle_calls: int = 100_000
     """OLS (and ``ccs``): the most exact solves it may make before refusing."""
+    seed: int = 0
+    """A stochastic model's answer samples one rollout of its policy with this seed."""
     deadline: float | None = None
     """A :func:`time.monotonic` instant past which a solver stops with :class:`SolverTimeout`
     (checked where cheap: inside ex-nonzero-discount's enumeration, every episode of scratch's
@@ -85,8 +88,32 @@ class SolverOptions:
 
 
 @dataclass(frozen=True)
+class Policy:
+    """A policy on a stochastic model, one row per state it reaches from the start (with
+    positive probability under P̂): the action at state ``states[j]`` with ``k`` steps left is
+    that of its row with ``steps_left == k`` if it has one, else that of its row with
+    ``steps_left == -1`` (any steps left). Rows with a ``steps_left`` exist only where the
+    action there differs from the state's other row's."""
+
+    states: IntArray
+    """Env state ids, ascending."""
+    steps_left: IntArray
+    """``-1``: any."""
+    actions: IntArray
+    expected_return: float
+    """``E[Σ_t γ^t r_c]`` over at most ``horizon`` steps, stopping at a goal, under P̂."""
+    expected_returns: tuple[float, ...]
+    """The same per term."""
+    min_visits: int | None
+    """The least n(s, a) among the ``(s, a)`` the policy takes (``None``: it takes none)."""
+    goal_probability: float
+    """The probability under P̂ of entering a goal within the horizon."""
+
+
+@dataclass(frozen=True)
 class Solution:
-    """A path (edge indices into the graph), its composed and per-term returns."""
+    """A path (edge indices into the graph), its composed and per-term returns; on a
+    stochastic model, one sampled rollout of :attr:`policy` (edge indices are outcomes)."""
 
     edges: IntArray
     states: IntArray
@@ -100,9 +127,11 @@ class Solution:
     solver: str
     guarantee: str
     stats: dict[str, float | int | str | bool | None] = field(default_factory=dict)
+    policy: Policy | None = None
+    """A stochastic model's answer: the policy the rollout follows, with its expectations."""
 
 
-def composed_rewards(graph: Graph, objective: Objective) -> FloatArray:
+def composed_rewards(graph: AnyGraph, objective: Objective) -> FloatArray:
     """``r_c`` on every edge, refusing weights so large that it overflows."""
     rc = graph.composed_reward(objective.weights)
     if not np.isfinite(rc).all():

@@ -27,7 +27,7 @@ from dataclasses import replace
 import numpy as np
 from numpy.typing import NDArray
 
-from app.graph import Graph, _longest_from
+from app.graph import FloatArray, Graph, IntArray, _longest_from
 from app.solvers.common import (
     NoPathError,
     Objective,
@@ -50,15 +50,22 @@ GUARANTEE = (
 def top_k_mask(graph: Graph, k: int) -> BoolArray:
     """Per edge: is it among the top-k out-edges of its source by some term's Q?
     Ties go to the lowest action (edges are stored by action within a state)."""
-    keep = np.zeros(graph.n_edges, dtype=bool)
-    if graph.n_edges == 0:
+    return top_k_choices(graph.indptr, graph.q, k)
+
+
+def top_k_choices(indptr: IntArray, q: FloatArray, k: int) -> BoolArray:
+    """Per action of a CSR by state (``q`` is ``[m, actions]``): is it among its state's top-k
+    by some term's Q? Ties go to the lowest index (actions are stored by action)."""
+    n_edges = q.shape[1]
+    keep = np.zeros(n_edges, dtype=bool)
+    if n_edges == 0:
         return keep
-    src = graph.src_of(np.arange(graph.n_edges, dtype=np.int64))
-    edge = np.arange(graph.n_edges, dtype=np.int64)
-    for i in range(graph.n_terms):
+    edge = np.arange(n_edges, dtype=np.int64)
+    src = np.searchsorted(indptr, edge, side="right") - 1
+    for i in range(q.shape[0]):
         # sorted by state, then by Q descending, then by action: the first k of each state
-        order = np.lexsort((edge, -graph.q[i], src))
-        rank = np.arange(graph.n_edges, dtype=np.int64) - graph.indptr[src[order]]
+        order = np.lexsort((edge, -q[i], src))
+        rank = edge - indptr[src[order]]
         keep[order[rank < k]] = True
     return keep
 

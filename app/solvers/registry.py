@@ -17,8 +17,9 @@ from pydantic import ConfigDict, TypeAdapter, with_config
 from typing_extensions import NotRequired, TypedDict  # noqa: UP035
 
 from app.graph import FloatArray, Graph
+from app.graph_stochastic import AnyGraph, StochasticGraph
 from app.solvers.baselines import gpi, scratch, transfer
-from app.solvers.common import Objective, Solution, SolverOptions
+from app.solvers.common import Objective, Solution, SolverLimitError, SolverOptions
 from app.solvers.dqn_greedy import dqn_greedy
 from app.solvers.exact import exact, exact_many
 from app.solvers.exact import warm_up as warm_up_exact
@@ -27,6 +28,14 @@ from app.solvers.fronts.ccs import warm_up as warm_up_fronts
 from app.solvers.greedy_k import greedy_k
 from app.solvers.nonzero_discount import ex_nonzero_discount
 from app.solvers.nonzero_discount import warm_up as warm_up_nonzero
+from app.solvers.stochastic import exact_stochastic
+from app.solvers.stochastic import warm_up as warm_up_stochastic
+from app.solvers.stochastic import work as stochastic_work
+from app.solvers.stochastic_sources import (
+    gpi_stochastic,
+    greedy_k_stochastic,
+    transfer_stochastic,
+)
 from app.solvers.work import dynamic_programming, enumeration, training
 from app.solvers.zero_discount import ex_zero_discount
 
@@ -34,6 +43,8 @@ Solver = Callable[[Graph, Objective, SolverOptions], Solution]
 BatchSolver = Callable[[Graph, FloatArray, Objective, SolverOptions], list[Solution]]
 """Solves every row of a weight matrix (the objective gives goals, horizon and γ)."""
 WorkEstimate = Callable[[Graph, Objective, SolverOptions], int]
+StochasticSolver = Callable[[StochasticGraph, Objective, SolverOptions], Solution]
+"""A solver's version for a stochastic model: a policy on P̂ (``Solution.policy``)."""
 
 _STRICT = ConfigDict(extra="forbid")
 
@@ -165,17 +176,50 @@ class SolverSpec:
     batch: BatchSolver | None = None
     """Solves a batch of weight vectors at once (``weights`` in ``POST /compose``); without
     it a batch is solved one vector at a time."""
+    stochastic: StochasticSolver | None = None
+    """Its version for a stochastic model; ``None``: it refuses one (a 422 saying
+    :attr:`deterministic_only`)."""
+    deterministic_only: str = "it has no version for a stochastic model"
+    """Why it refuses a stochastic model."""
 
-    def solve_many(self, graph: Graph, weights: FloatArray, objective: Objective,
+    @property
+    def supports_stochastic(self) -> bool:
+        return self.stochastic is not None
+
+    def supports(self, graph: AnyGraph) -> bool:
+        """It composes ``graph``: any deterministic one; a stochastic one if it has a version
+        for it."""
+        return isinstance(graph, Graph) or self.supports_stochastic
+
+    def run(self, graph: AnyGraph, objective: Objective, options: SolverOptions) -> Solution:
+        """:attr:`solve`, or :attr:`stochastic` on a stochastic model; a solver without one
+        refuses it (:class:`SolverLimitError`, ``limit: "stochastic"``)."""
+        if isinstance(graph, Graph):
+            return self.solve(graph, objective, options)
+        if self.stochastic is None:
+            raise SolverLimitError(
+                f"solver {self.name!r} does not compose a stochastic model: "
+                f"{self.deterministic_only}; use one of "
+                f"{', '.join(repr(n) for n in STOCHASTIC)}", limit="stochastic")
+        return self.stochastic(graph, objective, options)
+
+    def estimate(self, graph: AnyGraph, objective: Objective, options: SolverOptions) -> int:
+        """:attr:`work` on a deterministic graph; on a stochastic one, its dynamic programming
+        over the outcomes (with a value column per term)."""
+        if isinstance(graph, Graph):
+            return self.work(graph, objective, options)
+        return stochastic_work(graph, objective, graph.n_terms)
+
+    def solve_many(self, graph: AnyGraph, weights: FloatArray, objective: Objective,
                    options: SolverOptions) -> list[Solution]:
-        """Every row of ``weights``: by :attr:`batch`, else one :attr:`solve` a row."""
-        if self.batch is not None:
+        """Every row of ``weights``: by :attr:`batch`, else one :meth:`run` a row."""
+        if self.batch is not None and isinstance(graph, Graph):
             return self.batch(graph, weights, objective, options)
         out = []
         for j, row in enumerate(weights):
             options.check_deadline(self.name, f"after {j} of {len(weights)} weight vectors")
-            out.append(self.solve(graph, replace(objective, weights=tuple(row.tolist())),
-                                  options))
+            out.append(self.run(graph, replace(objective, weights=tuple(row.tolist())),
+                                options))
         return out
 
     def check_stats(self, stats: dict[str, object]) -> None:
@@ -183,32 +227,50 @@ class SolverSpec:
         TypeAdapter(self.stats).validate_python(stats, strict=True)
 
 
+ONE_SUCCESSOR = "its derivation assumes one successor per action"
 REGISTRY: dict[str, SolverSpec] = {spec.name: spec for spec in (
     SolverSpec("exact", exact, reads_q=False, needs_env=False, stats=ExactStats,
-               warm_up=warm_up_exact, reproduce=True, batch=exact_many),
+               warm_up=warm_up_exact, reproduce=True, batch=exact_many,
+               stochastic=exact_stochastic),
     SolverSpec("ex-zero-discount", ex_zero_discount, reads_q=True, needs_env=False,
-               stats=ZeroDiscountStats, reproduce=True),
+               stats=ZeroDiscountStats, reproduce=True,
+               deterministic_only=f"{ONE_SUCCESSOR} (paper Alg. 2: a greedy walk on Σ w_i Q_i "
+                                  "follows the one state each action leads to)"),
     # it tightens its visit-count bounds with the env's transitions
     SolverSpec("ex-nonzero-discount", ex_nonzero_discount, reads_q=False, needs_env=True,
                stats=NonzeroDiscountStats, warm_up=warm_up_nonzero, reproduce=True,
-               work=enumeration),
+               work=enumeration,
+               deterministic_only=f"{ONE_SUCCESSOR} (paper Alg. 3–6: BackTrackDAG bounds and "
+                                  "ForwardLookUp enumerate paths, and a policy under slip is "
+                                  "not a path)"),
     SolverSpec("greedy-k", greedy_k, reads_q=True, needs_env=False, stats=GreedyKStats,
-               reproduce=True),
+               reproduce=True, stochastic=greedy_k_stochastic),
     # compared by the DQN part of ``qstore reproduce``, on DQN models
-    SolverSpec("dqn-greedy", dqn_greedy, reads_q=True, needs_env=False, stats=GreedyKStats),
+    SolverSpec("dqn-greedy", dqn_greedy, reads_q=True, needs_env=False, stats=GreedyKStats,
+               deterministic_only=f"{ONE_SUCCESSOR} (the paper's DQN Greedy expands each "
+                                  "source's greedy action to the one state it leads to)"),
     SolverSpec("transfer", transfer, reads_q=True, needs_env=False, stats=TransferStats,
-               reproduce=True),
-    SolverSpec("gpi", gpi, reads_q=True, needs_env=False, stats=GpiStats, reproduce=True),
+               reproduce=True, stochastic=transfer_stochastic),
+    SolverSpec("gpi", gpi, reads_q=True, needs_env=False, stats=GpiStats, reproduce=True,
+               stochastic=gpi_stochastic),
     # trains in the built-in env (else on the stored graph); reproduce runs it itself as the
     # ground truth
     SolverSpec("scratch", scratch, reads_q=False, needs_env=True, stats=ScratchStats,
-               work=training),
+               work=training,
+               deterministic_only="it trains on a deterministic simulator (the env's "
+                                  "next-state table, or the stored graph as one)"),
     # exact's answer from the graph's convex coverage set (OLS over exact), cached per graph;
     # its warm-up compiles the fronts' kernels (Pareto and OLS), which POST /front uses
     SolverSpec("ccs", ccs, reads_q=False, needs_env=False, stats=CcsStats,
-               warm_up=warm_up_fronts, batch=ccs_many),
+               warm_up=warm_up_fronts, batch=ccs_many,
+               deterministic_only="its cached front keeps each point's path, not a policy; "
+                                  "POST /front with kind 'convex' gives a stochastic model's "
+                                  "convex coverage set"),
 )}
 """Every solver by its API name."""
+
+STOCHASTIC = tuple(name for name, spec in REGISTRY.items() if spec.supports_stochastic)
+"""The solvers that compose a stochastic model."""
 
 SOLVER_NAMES: tuple[str, ...] = tuple(REGISTRY)
 SOLVERS: dict[str, Solver] = {name: spec.solve for name, spec in REGISTRY.items()}
@@ -225,9 +287,10 @@ def warm_up() -> None:
     for spec in REGISTRY.values():
         if spec.warm_up is not None:
             spec.warm_up()
+    warm_up_stochastic()
 
 
-def dqn_note(graph: Graph, solver: str) -> str:
+def dqn_note(graph: AnyGraph, solver: str) -> str:
     """What a compose response's ``guarantee`` must add when some terms are DQN models
     (``algorithm == "dqn"``), ``""`` when none is.
 
@@ -268,6 +331,7 @@ __all__ = [
     "REPRODUCED",
     "SOLVERS",
     "SOLVER_NAMES",
+    "STOCHASTIC",
     "BatchSolver",
     "Solver",
     "SolverSpec",

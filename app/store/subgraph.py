@@ -20,7 +20,8 @@ from collections.abc import Sequence
 import numpy as np
 from sqlalchemy.orm import Session
 
-from app.graph import Graph, ModelEdges, build_graph
+from app.graph import ModelEdges
+from app.graph_stochastic import AnyGraph, build_any_graph
 from app.store import edges as edge_repo
 from app.store import models as model_repo
 from app.store import snapshots
@@ -38,18 +39,18 @@ class GraphCache:
         self.envs: dict[str, Env] = {}
         """Envs by name. An env is never changed once registered, so a copy is always
         current: the compose hot path reads only the models' rows."""
-        self._graphs: OrderedDict[CacheKey, Graph] = OrderedDict()
+        self._graphs: OrderedDict[CacheKey, AnyGraph] = OrderedDict()
         self._edges = 0
         self._lock = threading.Lock()
 
-    def get(self, key: CacheKey) -> Graph | None:
+    def get(self, key: CacheKey) -> AnyGraph | None:
         with self._lock:
             graph = self._graphs.get(key)
             if graph is not None:
                 self._graphs.move_to_end(key)
             return graph
 
-    def put(self, key: CacheKey, graph: Graph) -> None:
+    def put(self, key: CacheKey, graph: AnyGraph) -> None:
         """Keep ``graph``, evicting the least recently used past the bound; a graph larger than
         the bound on its own is not kept (it was composed, streamed through)."""
         if graph.n_edges > self.max_edges:
@@ -105,8 +106,9 @@ def load_terms(
 def load_graph(
     session: Session, env: Env, models: Sequence[model_repo.ModelRef], start: int,
     components: Sequence[str | None] | None = None,
-) -> Graph:
-    """The common edges of ``models`` reachable from ``start``, built into a :class:`Graph`."""
+) -> AnyGraph:
+    """The common edges of ``models`` reachable from ``start``, built into a graph (a
+    stochastic model's into a :class:`~app.graph_stochastic.StochasticGraph`)."""
     terms = load_terms(session, env, models, start, components)
     goals = np.asarray(sorted(env.goals), dtype=np.int64)
-    return build_graph(terms, int(env.n_actions), start, goals)
+    return build_any_graph(terms, int(env.n_actions), start, goals)

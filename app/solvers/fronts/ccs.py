@@ -20,6 +20,7 @@ from collections import OrderedDict
 import numpy as np
 
 from app.graph import FloatArray, Graph
+from app.graph_stochastic import AnyGraph
 from app.solvers.common import Objective, Solution, SolverLimitError, SolverOptions, score_path
 from app.solvers.exact import GUARANTEE as EXACT_GUARANTEE
 from app.solvers.fronts import convex, pareto
@@ -37,16 +38,16 @@ class CcsCache:
 
     def __init__(self, max_entries: int = 64) -> None:
         self.max_entries = max_entries
-        self._entries: OrderedDict[Key, tuple[weakref.ref[Graph], Front]] = OrderedDict()
+        self._entries: OrderedDict[Key, tuple[weakref.ref[AnyGraph], Front]] = OrderedDict()
         self._lock = threading.Lock()
 
     @staticmethod
-    def key(graph: Graph, objective: Objective) -> Key:
+    def key(graph: AnyGraph, objective: Objective) -> Key:
         goals = np.asarray(objective.goals, dtype=np.int64)
         return (id(graph), np.unique(goals).tobytes(), int(objective.horizon),
                 float(objective.gamma))
 
-    def get(self, graph: Graph, objective: Objective) -> Front | None:
+    def get(self, graph: AnyGraph, objective: Objective) -> Front | None:
         key = self.key(graph, objective)
         with self._lock:
             entry = self._entries.get(key)
@@ -59,10 +60,10 @@ class CcsCache:
             self._entries.move_to_end(key)
             return front
 
-    def put(self, graph: Graph, objective: Objective, front: Front) -> None:
+    def put(self, graph: AnyGraph, objective: Objective, front: Front) -> None:
         key = self.key(graph, objective)
 
-        def drop(_ref: weakref.ref[Graph]) -> None:
+        def drop(_ref: weakref.ref[AnyGraph]) -> None:
             with self._lock:
                 entry = self._entries.get(key)
                 if entry is not None and entry[0] is _ref:
@@ -83,7 +84,7 @@ CACHE = CcsCache()
 
 
 def cached_ccs(
-    graph: Graph, objective: Objective, options: SolverOptions | None
+    graph: AnyGraph, objective: Objective, options: SolverOptions | None
 ) -> tuple[Front, bool]:
     """The graph's CCS for the objective's goals, horizon and γ, and whether it was cached."""
     front = CACHE.get(graph, objective)

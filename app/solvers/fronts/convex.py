@@ -29,9 +29,11 @@ from numba import njit
 from scipy.spatial import HalfspaceIntersection, QhullError
 
 from app.graph import FloatArray, Graph, IntArray
+from app.graph_stochastic import AnyGraph
 from app.solvers.common import Objective, SolverLimitError, SolverOptions
 from app.solvers.exact import exact_many
 from app.solvers.fronts.pareto import REL_TOL, BoolArray, Front, FrontPoint
+from app.solvers.stochastic import exact_stochastic_many
 
 CONVEX_GUARANTEE = (
     "exact over the stored graph: the convex coverage set (every vector of per-term returns "
@@ -192,7 +194,7 @@ def warm_up() -> None:
 
 
 def convex_front(
-    graph: Graph, objective: Objective, options: SolverOptions | None, *, max_points: int,
+    graph: AnyGraph, objective: Objective, options: SolverOptions | None, *, max_points: int,
     max_calls: int,
 ) -> Front:
     """The CCS (``objective.weights`` are not used). Raises
@@ -212,9 +214,13 @@ def convex_front(
                 "(QSTORE_MAX_FRONT_WORK) before the convex coverage set is complete",
                 limit="max_front_work")
         rounds += 1
-        solutions = exact_many(graph, pending, objective, options)
+        solutions = (exact_many(graph, pending, objective, options) if isinstance(graph, Graph)
+                     else exact_stochastic_many(graph, pending, objective, options))
         calls += len(pending)
-        answers = np.array([sol.term_returns for sol in solutions], dtype=np.float64)
+        # a stochastic model's oracle answers a policy: its expected returns
+        answers = np.array([sol.term_returns if sol.policy is None
+                            else sol.policy.expected_returns for sol in solutions],
+                           dtype=np.float64)
         values = np.concatenate([values[: len(found)], np.empty_like(answers)])
         admitted, _ = _admit(pending, answers, values, len(found), REL_TOL)
         found.extend((answers[c], pending[c], solutions[c].edges) for c in admitted.tolist())

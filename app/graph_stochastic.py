@@ -1,0 +1,279 @@
+"""The graph a compose runs on when the env is stochastic: the estimated model P̂ over the
+``(s, a)`` every term recorded.
+
+A stochastic model's edges are ``(src, action, dst)`` with their own count n(s, a, s') and each
+term's reward r_i(s, a, s'). The build keeps:
+
+- the ``(s, a)`` every term recorded **with the same successors**. The transition counts are
+  the env's, shared by every task, so they are pooled across the terms' models (each model
+  once, however many of its components the terms compose): ``P̂(s' | s, a) = n(s, a, s') /
+  n(s, a)``. Where one term saw a successor another did not, the other term has no reward for
+  that outcome, so no composed reward exists for it and the expectation cannot be formed:
+  such an ``(s, a)`` is left out for every term and counted in ``stats.conflicts`` (as a
+  deterministic graph counts ``(s, a)`` whose ``dst`` differs between terms);
+- the states the start reaches over **every** successor of every kept ``(s, a)``.
+
+A successor may be a non-goal state where no ``(s, a)`` was kept (an *open* state: nothing is
+known past it). It stays in the graph with no choices, and the solvers value it as unknown
+(``−∞``) whenever steps remain, so no policy they return enters one before its last step: a
+missing successor is never read as a dead end worth 0.
+
+Everything is in the graph's local ids: ``indptr`` gives each state's *choices* (its kept
+``(s, a)``, by action), ``outptr`` each choice's *outcomes* (by successor), CSR twice.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+from numpy.typing import NDArray
+
+from app import graph_kernels as gk
+from app import graph_stochastic_kernels as sk
+from app.graph import (
+    FloatArray,
+    Graph,
+    GraphStats,
+    IntArray,
+    LocalIds,
+    ModelEdges,
+    TermMeta,
+    build_graph,
+    flat_keys,
+    local_states,
+)
+
+
+class RewardsNeededError(ValueError):
+    """A stochastic model stores no reward on some edges: the Bellman residual that recovers a
+    deterministic model's rewards from q needs one successor per ``(s, a)``."""
+
+    def __init__(self, meta: TermMeta, missing: int) -> None:
+        who = f"model {meta.model_id}" if meta.model_id is not None else "a term's model"
+        super().__init__(
+            f"{who} is of a stochastic env and stores no reward on {missing} edges: a reward "
+            "cannot be recovered from q when an action has several successors (Q(s, a) mixes "
+            "their rewards), so store the reward of every (s, a, s')")
+        self.model_id = meta.model_id
+
+
+@dataclass(frozen=True)
+class StochasticGraph(LocalIds):
+    """m terms' common ``(s, a)`` reachable from ``start``: choices CSR by local state,
+    outcomes CSR by choice."""
+
+    n_actions: int
+    states: IntArray
+    """local id -> env state id."""
+    start: int
+    indptr: IntArray
+    """``[n + 1]``: the choices of local state ``s`` are ``indptr[s]:indptr[s+1]``, by action."""
+    action: IntArray
+    """``[C]``: each choice's action."""
+    outptr: IntArray
+    """``[C + 1]``: the outcomes of choice ``c`` are ``outptr[c]:outptr[c+1]``, by successor."""
+    dst: IntArray
+    """``[O]``: each outcome's local successor."""
+    count: IntArray
+    """``[O]``: n(s, a, s'), pooled over the terms' models."""
+    prob: FloatArray
+    """``[O]``: P̂(s' | s, a) = n(s, a, s') / n(s, a)."""
+    reward: FloatArray
+    """``[m, O]``: each term's reward of each outcome."""
+    q: FloatArray
+    """``[m, C]``: each term's stored q of each choice (the visit-weighted mean of the q on its
+    outcome rows, which a worker records as the one Q(s, a); NaN where any is missing)."""
+    visits: IntArray
+    """``[C]``: n(s, a), pooled."""
+    topo: IntArray | None
+    """When no cycle: local ids in reverse topological order (every successor first)."""
+    max_depth: int | None
+    """When no cycle: the most steps any trajectory from the start can take."""
+    stats: GraphStats = field(compare=False)
+    meta: tuple[TermMeta, ...] = ()
+
+    @property
+    def n_choices(self) -> int:
+        return int(self.action.shape[0])
+
+    @property
+    def n_edges(self) -> int:
+        """The outcomes ``(s, a, s')``: what a stochastic model stores an edge a row of."""
+        return int(self.dst.shape[0])
+
+    @property
+    def n_terms(self) -> int:
+        return int(self.reward.shape[0])
+
+    @property
+    def is_dag(self) -> bool:
+        return self.topo is not None
+
+    def missing_q(self) -> tuple[int, ...]:
+        """Per term, how many choices have no stored q."""
+        return tuple(int(n) for n in np.isnan(self.q).sum(axis=1))
+
+    def choice_of(self, outcomes: IntArray) -> IntArray:
+        """The choice of each outcome index."""
+        c: IntArray = np.searchsorted(self.outptr, outcomes, side="right") - 1
+        return c
+
+    def src_of(self, choices: IntArray) -> IntArray:
+        """The local state of each choice index."""
+        s: IntArray = np.searchsorted(self.indptr, choices, side="right") - 1
+        return s
+
+    def composed_reward(self, weights: Sequence[float] | FloatArray) -> FloatArray:
+        """``r_c = Σ w_i r_i`` on every outcome."""
+        w = np.asarray(weights, dtype=np.float64)
+        if w.shape != (self.n_terms,):
+            raise ValueError(f"expected {self.n_terms} weights, got {w.shape}")
+        return w @ self.reward
+
+    def restrict(self, keep: NDArray[np.bool_]) -> StochasticGraph:
+        """The same states with only the kept choices (and their outcomes). A DAG stays one,
+        its order valid and ``max_depth`` an upper bound."""
+        n_out = np.diff(self.outptr)
+        out_keep = np.repeat(keep, n_out)
+        src = self.src_of(np.flatnonzero(keep))
+        indptr = np.searchsorted(src, np.arange(self.n_states + 1)).astype(np.int64)
+        outptr = np.zeros(int(keep.sum()) + 1, dtype=np.int64)
+        np.cumsum(n_out[keep], out=outptr[1:])
+        return replace(self, indptr=indptr, action=self.action[keep], outptr=outptr,
+                       dst=self.dst[out_keep], count=self.count[out_keep],
+                       prob=self.prob[out_keep], reward=self.reward[:, out_keep],
+                       q=self.q[:, keep], visits=self.visits[keep])
+
+
+AnyGraph = Graph | StochasticGraph
+"""What a compose runs on: a deterministic model's graph or a stochastic model's."""
+
+
+def _pooled(terms: Sequence[ModelEdges]) -> list[bool]:
+    """Per term: does it bring its model's counts? A model that several terms compose (two of
+    its components, or itself twice) shares its arrays among them and is counted once."""
+    seen: set[int] = set()
+    out = []
+    for t in terms:
+        out.append(id(t.visits) not in seen)
+        seen.add(id(t.visits))
+    return out
+
+
+def build_stochastic_graph(
+    terms: Sequence[ModelEdges], n_actions: int, start: int
+) -> StochasticGraph:
+    """The terms' common ``(s, a)`` with the same successors, their pooled counts and
+    per-term rewards, restricted to what ``start`` reaches over every successor.
+
+    Linear in the rows when each term comes sorted by ``(src, action, dst)``: an m-way merge of
+    the ``(s, a)`` groups, then one pass each for local ids, reachability and (without a cycle)
+    the heights, compiled and without the GIL. Raises :class:`RewardsNeededError` when a term
+    stores no reward on some row."""
+    if not terms:
+        raise ValueError("a graph needs at least one term")
+    if any(t.reward.ndim != 1 for t in terms):
+        raise ValueError("a vector-reward model is one term per component: "
+                         "pass ModelEdges.component(name)")
+    for t in terms:
+        missing = int(np.isnan(t.reward).sum())
+        if missing:
+            raise RewardsNeededError(t.meta, missing)
+    src, action, dst, offsets, orders = flat_keys(terms, stochastic=True)
+    starts, lengths, n_union, mismatched = sk.merge_outcomes(src, action, dst, offsets)
+    n_union, mismatched, n_common = int(n_union), int(mismatched), len(lengths)
+    rows = sk.outcome_rows(starts, lengths)  # [m, O], within each (sorted) term
+    outptr = np.zeros(n_common + 1, dtype=np.int64)
+    np.cumsum(lengths, out=outptr[1:])
+    first = rows[0] + offsets[0]
+    states, lsrc, ldst, lstart = local_states(src[first], dst[first], int(start))
+    choice_action = action[first[outptr[:-1]]].astype(np.int64)
+    del src, action, dst
+    # rows in each term's own order, for its value columns
+    own = [r if order is None else order[r] for r, order in zip(rows, orders, strict=True)]
+    state_out = gk.csr_indptr(lsrc, len(states))  # lsrc ascends: outcomes are sorted by src
+    reach = gk.reachable(state_out, ldst, lstart)
+    keep_choice = reach[lsrc[outptr[:-1]]]  # a choice is kept whole, with its state
+    kept, lsrc, ldst, lstart_kept, _ = gk.compact(lsrc, ldst, lstart, reach)
+    lstart = int(lstart_kept)
+    states = states[reach]
+    n = len(states)
+    n_kept = int(keep_choice.sum())
+    kept_outptr = np.zeros(n_kept + 1, dtype=np.int64)
+    np.cumsum(lengths[keep_choice], out=kept_outptr[1:])
+    choice_src = lsrc[kept_outptr[:-1]]
+    indptr = gk.csr_indptr(choice_src, n)
+    pooled = _pooled(terms)
+    m = len(terms)
+    count = np.zeros(len(kept), dtype=np.int64)
+    reward = np.empty((m, len(kept)))
+    q_rows = np.empty((m, len(kept)))
+    weight = np.empty((m, len(kept)))
+    for i, t in enumerate(terms):
+        r = own[i][kept]
+        v = np.asarray(t.visits)[r].astype(np.int64)
+        if pooled[i]:
+            count += v
+        reward[i], q_rows[i], weight[i] = t.reward[r], t.q[r], v
+    visits = np.add.reduceat(count, kept_outptr[:-1]) if n_kept else np.zeros(0, np.int64)
+    if n_kept and int(visits.min()) < 1:
+        raise ValueError("a stochastic model's visits are counts n(s, a, s') ≥ 1")
+    prob = count / np.repeat(visits, lengths[keep_choice])
+    q = np.empty((m, n_kept))
+    if n_kept:
+        for i in range(m):
+            total = np.add.reduceat(weight[i], kept_outptr[:-1])
+            q[i] = np.add.reduceat(weight[i] * q_rows[i], kept_outptr[:-1]) / np.where(
+                total > 0, total, 1.0)
+    height = gk.heights(gk.csr_indptr(lsrc, n), ldst)
+    topo: IntArray | None = None
+    max_depth = None
+    if n and height[0] >= 0:  # no cycle (``heights`` is [-1] when there is one)
+        topo = np.argsort(height, kind="stable").astype(np.int64)
+        max_depth = int(height[lstart])
+    return StochasticGraph(
+        n_actions=n_actions, states=states, start=lstart, indptr=indptr,
+        action=choice_action[keep_choice], outptr=kept_outptr, dst=ldst, count=count,
+        prob=prob, reward=reward, q=q, visits=visits.astype(np.int64), topo=topo,
+        max_depth=max_depth,
+        stats=GraphStats(
+            edges_per_term=tuple(len(t) for t in terms),
+            left_out=n_union - n_common - mismatched,
+            conflicts=mismatched,
+            unreachable=n_common - n_kept,
+            recovered=(False,) * m,
+            max_residual=(None,) * m,
+        ),
+        meta=tuple(
+            t.meta if t.meta.gamma is not None else replace(t.meta, gamma=t.gamma) for t in terms
+        ),
+    )
+
+
+def build_any_graph(
+    terms: Sequence[ModelEdges], n_actions: int, start: int, goals: IntArray
+) -> AnyGraph:
+    """:func:`build_stochastic_graph` when the terms' env is stochastic, else
+    :func:`app.graph.build_graph` (every term of a compose is of one env)."""
+    kinds = {t.stochastic for t in terms}
+    if len(kinds) > 1:
+        raise ValueError("a compose's terms are of one env: all stochastic or none")
+    if kinds == {True}:
+        return build_stochastic_graph(terms, n_actions, start)
+    return build_graph(terms, n_actions, start, goals)
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) the stochastic build's kernels for both key dtypes,
+    on two terms (one sorted, one not), a DAG and a cycle."""
+    one = np.ones(3, dtype=np.int64)
+    for base in (0, 2**40):
+        for dst in (np.array([1, 2, 2]), np.array([0, 1, 0])):
+            src = base + np.array([0, 0, 1])
+            act = np.zeros(3, dtype=np.int64)
+            terms = [ModelEdges(src[list(o)], act, base + dst[list(o)], np.zeros(3),
+                                np.zeros(3), one, 1.0, stochastic=True)
+                     for o in ([0, 1, 2], [2, 1, 0])]
+            build_stochastic_graph(terms, 1, base)

@@ -1,0 +1,385 @@
+"""``exact`` on a stochastic model: finite-horizon dynamic programming on the estimated P̂.
+
+The objective on a stochastic model is the expected ``Σ_t γ^t r_c(s_t, a_t, s_{t+1})`` of an
+episode from the start that ends on entering a goal (goals are absorbing) or after ``horizon``
+steps, under ``P̂(s' | s, a) = n(s, a, s') / n(s, a)`` (:mod:`app.graph_stochastic`). Reaching a
+goal is not required: under slip no policy may be sure to; the answer reports the probability
+that it does.
+
+Backward induction on ``V_k``, the best expected return with ``k`` steps left:
+``V_0 = 0``; at a goal ``V_k = 0``; else ``V_k(s) = max_a Σ_s' P̂(s'|s,a)·(r_c + γ·V_{k−1}(s'))``
+over the state's kept ``(s, a)``. A non-goal state with no kept ``(s, a)`` (nothing recorded
+past it) is worth ``−∞`` while steps remain, and so is every ``(s, a)`` with such a successor:
+the policies compared are exactly those whose every step, while steps remain, is one every term
+recorded, and their values are exact for P̂. The induction stops at the first ``k`` with
+``V_k = V_{k−1}`` (every later step's greedy action is then that of step ``k``); on a DAG whose
+longest trajectory from the start is shorter than the horizon, one backward pass in
+topological order is exact and the policy does not depend on the steps left.
+
+The policy is then followed forward from the start, exactly (state distributions step by
+step): per-term expected returns, the probability of reaching a goal, the ``(s, a)`` it takes
+(``min_visits``) and the ``(state, steps left)`` it reaches, which are the policy's rows
+(:class:`~app.solvers.common.Policy`). One rollout, sampled with the request's seed, is the
+answer's path. The loops are compiled with numba and release the GIL.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from numba import njit
+from numpy.typing import NDArray
+
+from app.graph import FloatArray, IntArray
+from app.graph_stochastic import StochasticGraph
+from app.solvers.common import (
+    NoPathError,
+    Objective,
+    Policy,
+    Solution,
+    SolverLimitError,
+    SolverOptions,
+    composed_rewards,
+    score_steps,
+)
+from app.solvers.exact import MAX_VALUE_TABLE
+
+BoolArray = NDArray[np.bool_]
+
+MAX_POLICY_ROWS = 1_000_000
+"""The most rows a policy answer may have."""
+
+GUARANTEE = (
+    "optimal for the estimated model P̂ = n(s, a, s')/n(s, a), pooled over the terms' models: "
+    "no policy whose every step (while steps remain) is an (s, a) every term recorded has a "
+    "higher expected composed return over at most {h} steps from the start; its least-visited "
+    "(s, a) was recorded {v} times"
+)
+
+
+@njit(nogil=True, cache=True)
+def choice_value(c: int, outptr: IntArray, dst: IntArray, prob: FloatArray, rc: FloatArray,
+                 gamma: float, v: FloatArray) -> float:
+    """``Σ_s' P̂(s'|c)·(r_c + γ·V(s'))``; ``−∞`` if a successor is (``−∞`` never multiplied:
+    with γ = 0 it would be NaN)."""
+    acc = 0.0
+    for o in range(outptr[c], outptr[c + 1]):
+        vd = v[dst[o]]
+        if vd == -np.inf:
+            return -np.inf
+        acc += prob[o] * (rc[o] + gamma * vd)
+    return acc
+
+
+@njit(nogil=True, cache=True)
+def _greedy(s: int, indptr: IntArray, outptr: IntArray, dst: IntArray, prob: FloatArray,
+            rc: FloatArray, gamma: float, v: FloatArray) -> tuple[int, float]:
+    """The best choice at ``s`` and its value; ties to the lowest action."""
+    best_c, best_q = -1, -np.inf
+    for c in range(indptr[s], indptr[s + 1]):
+        q = choice_value(c, outptr, dst, prob, rc, gamma, v)
+        if q > best_q:
+            best_c, best_q = c, q
+    return best_c, best_q
+
+
+@njit(nogil=True, cache=True)
+def grow_rows(table: IntArray, need: int, cap: int) -> IntArray:
+    """``table`` with room for ``need`` rows (doubling, at most ``cap``), new rows ``-1``."""
+    if need <= table.shape[0]:
+        return table
+    out = np.full((min(max(2 * table.shape[0], need), cap), table.shape[1]), -1, dtype=np.int64)
+    out[: table.shape[0]] = table
+    return out
+
+
+@njit(nogil=True, cache=True)
+def _optimal(
+    indptr: IntArray, outptr: IntArray, dst: IntArray, prob: FloatArray, rc: FloatArray,
+    goal: BoolArray, gamma: float, horizon: int, start: int, topo: IntArray, max_rows: int,
+) -> tuple[int, IntArray, float, int]:
+    """``(status, table, V_H(start), passes)``: ``table[k − 1, s]`` is the choice with ``k``
+    steps left (``k ≥ len(table)``: the last row), ``-1`` where none is finite. ``topo`` of
+    every state: the one DAG pass; empty: backward induction. Status 2: more than
+    ``max_rows`` rows would be needed."""
+    n = len(indptr) - 1
+    if n > 0 and len(topo) == n:
+        v = np.full(n, -np.inf)
+        table = np.full((1, n), -1, dtype=np.int64)
+        for s in topo:
+            if goal[s]:
+                v[s] = 0.0
+            else:
+                table[0, s], v[s] = _greedy(s, indptr, outptr, dst, prob, rc, gamma, v)
+        return 0, table, v[start], 1
+    prev = np.zeros(n)  # V_0: the episode is over, worth 0 wherever it is
+    cur = np.empty(n)
+    table = np.full((min(horizon, 64, max_rows), n), -1, dtype=np.int64)
+    rows = 0
+    for k in range(1, horizon + 1):
+        if k > max_rows:
+            return 2, table[:0], -np.inf, k - 1
+        table = grow_rows(table, k, min(horizon, max_rows))
+        changed = False
+        for s in range(n):
+            if goal[s]:
+                c, v_s = -1, 0.0
+            else:
+                c, v_s = _greedy(s, indptr, outptr, dst, prob, rc, gamma, prev)
+            table[k - 1, s] = c
+            cur[s] = v_s
+            changed |= v_s != prev[s]
+        prev, cur = cur, prev
+        rows = k
+        if not changed:
+            break
+    return 0, table[:rows], prev[start] if n else 0.0, rows
+
+
+@njit(nogil=True, cache=True)
+def forward(
+    indptr: IntArray, outptr: IntArray, dst: IntArray, prob: FloatArray, reward: FloatArray,
+    rc: FloatArray, goal: BoolArray, gamma: float, horizon: int, start: int, table: IntArray,
+) -> tuple[int, float, FloatArray, float, BoolArray, BoolArray]:
+    """Follow ``table`` from the start under P̂, one state distribution a step: ``(status,
+    composed expected return, per-term expected returns, goal probability, choices used,
+    reached)`` with ``reached[min(k, T) − 1, s]`` where ``s`` is reached with ``k`` steps left.
+    Status 1: the policy reaches, with steps left, a non-goal state where it has no action (its
+    value is unknown)."""
+    n = len(indptr) - 1
+    m = reward.shape[0]
+    rows = table.shape[0]
+    d = np.zeros(n)
+    nd = np.zeros(n)
+    queued = np.zeros(n, dtype=np.bool_)
+    frontier = np.empty(n, dtype=np.int64)
+    nxt = np.empty(n, dtype=np.int64)
+    used = np.zeros(len(outptr) - 1, dtype=np.bool_)
+    reached = np.zeros((max(rows, 1), n), dtype=np.bool_)
+    rets = np.zeros(m)
+    ret_c = 0.0
+    goal_p = 0.0
+    d[start] = 1.0
+    frontier[0] = start
+    size = 1
+    disc = 1.0
+    for t in range(horizon):
+        if size == 0:
+            break
+        row = min(horizon - t, rows) - 1
+        nsize = 0
+        for j in range(size):
+            s = frontier[j]
+            p = d[s]
+            d[s] = 0.0
+            if goal[s]:
+                goal_p += p
+                continue
+            c = table[row, s]
+            if c < 0:
+                return 1, 0.0, rets, 0.0, used, reached
+            used[c] = True
+            reached[row, s] = True
+            for o in range(outptr[c], outptr[c + 1]):
+                q = p * prob[o]
+                x = dst[o]
+                ret_c += disc * q * rc[o]
+                for i in range(m):
+                    rets[i] += disc * q * reward[i, o]
+                nd[x] += q
+                if not queued[x]:
+                    queued[x] = True
+                    nxt[nsize] = x
+                    nsize += 1
+        for j in range(nsize):
+            queued[nxt[j]] = False
+        d, nd = nd, d
+        frontier, nxt = nxt, frontier
+        size = nsize
+        disc *= gamma
+    for j in range(size):
+        if goal[frontier[j]]:
+            goal_p += d[frontier[j]]
+    return 0, ret_c, rets, goal_p, used, reached
+
+
+@njit(nogil=True, cache=True)
+def rollout(indptr: IntArray, outptr: IntArray, dst: IntArray, prob: FloatArray,
+            goal: BoolArray, start: int, horizon: int, table: IntArray, seed: int) -> IntArray:
+    """One episode of ``table`` sampled under P̂ (numba's generator, seeded here: the same
+    seed gives the same rollout in any thread): its outcome indices."""
+    np.random.seed(seed)
+    rows = table.shape[0]
+    path = np.empty(min(horizon, 1024), dtype=np.int64)
+    n = 0
+    s = start
+    for t in range(horizon):
+        if goal[s] or rows == 0:
+            break
+        c = table[min(horizon - t, rows) - 1, s]
+        if c < 0:
+            break
+        u = np.random.random()
+        o = outptr[c + 1] - 1  # the last outcome takes what rounding leaves of the total
+        acc = 0.0
+        for x in range(outptr[c], outptr[c + 1] - 1):
+            acc += prob[x]
+            if u < acc:
+                o = x
+                break
+        if n == len(path):
+            grown = np.empty(min(2 * n, horizon), dtype=np.int64)
+            grown[:n] = path
+            path = grown
+        path[n] = o
+        n += 1
+        s = dst[o]
+    return path[:n]
+
+
+def one_pass(graph: StochasticGraph, horizon: int) -> bool:
+    """One backward pass is exact: a DAG whose longest trajectory from the start is shorter
+    than the horizon (every state is then reached with more steps left than it can use)."""
+    return graph.topo is not None and graph.max_depth is not None and graph.max_depth < horizon
+
+
+def max_rows(graph: StochasticGraph) -> int:
+    """The most steps-left rows a policy table of the graph may have."""
+    return max(1, MAX_VALUE_TABLE // max(1, graph.n_states))
+
+
+def table_limit(graph: StochasticGraph, horizon: int, rows: int) -> SolverLimitError:
+    return SolverLimitError(
+        f"the policy table needs more than {rows} rows of steps left × {graph.n_states} states "
+        f"(over {MAX_VALUE_TABLE} entries) before its values stop changing, within horizon "
+        f"{horizon}; lower the horizon", limit="horizon")
+
+
+def policy_rows(graph: StochasticGraph, table: IntArray, reached: BoolArray
+                ) -> tuple[IntArray, IntArray, IntArray]:
+    """``(env states, steps left (-1: any), actions)`` of the reached ``(state, steps left)``:
+    one row a state for the action at the most steps left it is reached with, plus one for
+    each steps left it is reached with where the action differs."""
+    rows = table.shape[0]
+    empty = np.zeros(0, dtype=np.int64)
+    if rows == 0 or not reached.any():
+        return empty, empty, empty
+    hit = np.flatnonzero(reached.any(axis=0))
+    last = rows - 1 - np.argmax(reached[::-1, hit], axis=0)
+    default = table[last, hit]
+    differs = reached[: rows - 1, hit] & (table[: rows - 1, hit] != default)
+    k_idx, s_idx = np.nonzero(differs)
+    total = len(hit) + len(k_idx)
+    if total > MAX_POLICY_ROWS:
+        raise SolverLimitError(
+            f"the policy has {total} rows (state, steps left), more than {MAX_POLICY_ROWS}; "
+            "lower the horizon", limit="policy_rows")
+    local = np.concatenate([hit, hit[s_idx]])
+    steps = np.concatenate([np.full(len(hit), -1, dtype=np.int64), k_idx + 1])
+    choice = np.concatenate([default, table[k_idx, hit[s_idx]]])
+    env = graph.states[local]
+    order = np.lexsort((steps, env))
+    return env[order], steps[order], graph.action[choice[order]]
+
+
+def answer(
+    graph: StochasticGraph, objective: Objective, options: SolverOptions | None,
+    table: IntArray, rc: FloatArray, goal: BoolArray, *, solver: str, guarantee: str,
+    stats: dict[str, float | int | str | bool | None], t0: float,
+) -> Solution:
+    """The policy ``table`` as an answer: its exact expectations under P̂, its rows and one
+    sampled rollout. Raises :class:`NoPathError` when the policy's value is unknown."""
+    h, gamma = int(objective.horizon), float(objective.gamma)
+    status, ret_c, rets, goal_p, used, reached = forward(
+        graph.indptr, graph.outptr, graph.dst, graph.prob, graph.reward, rc, goal, gamma, h,
+        graph.start, table)
+    if status:
+        raise NoPathError(f"{solver}: its policy enters, with steps left, a state where no "
+                          "(s, a) every term recorded leaves: its value is unknown")
+    states, steps_left, actions = policy_rows(graph, table, reached)
+    min_visits = int(graph.visits[used].min()) if used.any() else None
+    seed = (options.seed if options is not None else 0) % 2**32
+    path = rollout(graph.indptr, graph.outptr, graph.dst, graph.prob, goal, graph.start, h,
+                   table, seed)
+    w = np.asarray(objective.weights, dtype=np.float64).reshape(1, graph.n_terms)
+    step_rewards, ret, per_term = score_steps(path, np.array([0, len(path)], dtype=np.int64),
+                                              graph.reward, w, gamma)
+    visited = np.concatenate([[graph.start], graph.dst[path]]).astype(np.int64)
+    policy = Policy(states=states, steps_left=steps_left, actions=actions,
+                    expected_return=float(ret_c), expected_returns=tuple(rets.tolist()),
+                    min_visits=min_visits, goal_probability=float(goal_p))
+    return Solution(
+        edges=path, states=graph.states[visited],
+        actions=graph.action[graph.choice_of(path)], step_rewards=step_rewards,
+        ret=float(ret[0]), term_returns=tuple(per_term[0].tolist()),
+        reached_goal=bool(goal[visited[-1]]), solver=solver,
+        guarantee=guarantee.format(h=h, v="no" if min_visits is None else min_visits),
+        stats={**stats, "goal_probability": float(goal_p), "policy_rows": len(states),
+               "solve_ms": (time.perf_counter() - t0) * 1000.0},
+        policy=policy,
+    )
+
+
+def exact_stochastic(graph: StochasticGraph, objective: Objective,
+                     options: SolverOptions | None = None) -> Solution:
+    """The optimal policy for P̂; raises :class:`NoPathError` if every policy's value is
+    unknown (each enters, with steps left, a state nothing was recorded past)."""
+    t0 = time.perf_counter()
+    rc = composed_rewards(graph, objective)
+    goal = objective.goal_mask(graph)
+    h, gamma = int(objective.horizon), float(objective.gamma)
+    dag = one_pass(graph, h)
+    topo = graph.topo if dag and graph.topo is not None else np.zeros(0, dtype=np.int64)
+    cap = max_rows(graph)
+    status, table, value, passes = _optimal(graph.indptr, graph.outptr, graph.dst, graph.prob,
+                                            rc, goal, gamma, h, graph.start, topo, cap)
+    if status == 2:
+        raise table_limit(graph, h, cap)
+    if value == -np.inf:
+        raise NoPathError(
+            f"no policy from the start stays, for {h} steps or until a goal, on the "
+            f"{graph.n_choices} (s, a) every term recorded with the same successors: each "
+            "enters a state nothing was recorded past while steps remain")
+    return answer(graph, objective, options, table, rc, goal, solver="exact",
+                  guarantee=GUARANTEE,
+                  stats={"method": "dag" if dag else "backward-induction",
+                         "iterations": int(passes), "steps_left_rows": len(table)},
+                  t0=t0)
+
+
+def exact_stochastic_many(graph: StochasticGraph, weights: FloatArray, objective: Objective,
+                          options: SolverOptions | None = None) -> list[Solution]:
+    """:func:`exact_stochastic` for every row of ``weights``."""
+    out = []
+    w = np.atleast_2d(np.asarray(weights, dtype=np.float64))
+    for j, row in enumerate(w):
+        if options is not None and j:
+            options.check_deadline("exact", f"after {j} of {len(w)} weight vectors")
+        out.append(exact_stochastic(
+            graph, Objective(tuple(row.tolist()), objective.goals, objective.horizon,
+                             objective.gamma), options))
+    return out
+
+
+def work(graph: StochasticGraph, objective: Objective, terms: int) -> int:
+    """Outcomes × steps × (the DP, the forward pass and ``terms`` value columns)."""
+    h = int(objective.horizon)
+    steps = min(h, graph.max_depth + 1) if one_pass(graph, h) and graph.max_depth is not None \
+        else h
+    return max(graph.n_edges, 1) * max(steps, 1) * (terms + 2)
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) the kernels, on a DAG and on a cycle."""
+    indptr = np.array([0, 1, 1], dtype=np.int64)
+    outptr = np.array([0, 2], dtype=np.int64)
+    dst = np.array([0, 1], dtype=np.int64)
+    prob = np.array([0.5, 0.5])
+    reward = np.array([[1.0, 2.0]])
+    rc = reward[0]
+    goal = np.array([False, True])
+    for topo in (np.zeros(0, dtype=np.int64), np.array([1, 0], dtype=np.int64)):
+        _, table, _, _ = _optimal(indptr, outptr, dst, prob, rc, goal, 0.9, 3, 0, topo, 100)
+        forward(indptr, outptr, dst, prob, reward, rc, goal, 0.9, 3, 0, table)
+        rollout(indptr, outptr, dst, prob, goal, 0, 3, table, 0)
