@@ -153,12 +153,14 @@ AnyGraph = Graph | StochasticGraph
 
 def _pooled(terms: Sequence[ModelEdges]) -> list[bool]:
     """Per term: does it bring its model's counts? A model that several terms compose (two of
-    its components, or itself twice) shares its arrays among them and is counted once."""
-    seen: set[int] = set()
+    its components, or itself twice) is counted once: known by its id, else by its arrays
+    (which its terms share)."""
+    seen: set[tuple[str, int]] = set()
     out = []
     for t in terms:
-        out.append(id(t.visits) not in seen)
-        seen.add(id(t.visits))
+        key = ("id", t.meta.model_id) if t.meta.model_id is not None else ("arrays", id(t.visits))
+        out.append(key not in seen)
+        seen.add(key)
     return out
 
 

@@ -152,6 +152,34 @@ class CcsStats(TypedDict):
     solve_ms: float
 
 
+@with_config(_STRICT)
+class StochasticStats(TypedDict):
+    """Every solver's stats on a stochastic model (:mod:`app.solvers.stochastic`)."""
+
+    method: str
+    """``dag``, ``backward-induction``, ``policy-evaluation`` (transfer) or ``gpi``."""
+    goal_probability: float
+    """The policy's probability under P̂ of entering a goal within the horizon."""
+    policy_rows: int
+    solve_ms: float
+    iterations: NotRequired[int]
+    steps_left_rows: NotRequired[int]
+    """exact: the steps-left rows of its policy table (the last serves every steps left
+    beyond)."""
+    sources: NotRequired[int]
+    sources_known: NotRequired[int]
+    """transfer, gpi: the source policies whose value under P̂ is known."""
+    source_term: NotRequired[int]
+    source_model: NotRequired[int | None]
+    source_task: NotRequired[str | None]
+    candidates: NotRequired[int]
+    k: NotRequired[int]
+    edges_kept: NotRequired[int]
+    """greedy-k: the (s, a) kept."""
+    edges_total: NotRequired[int]
+    kept_pct: NotRequired[float]
+
+
 @dataclass(frozen=True)
 class SolverSpec:
     """A solver and what the service must know of it."""
@@ -222,9 +250,11 @@ class SolverSpec:
                                 options))
         return out
 
-    def check_stats(self, stats: dict[str, object]) -> None:
-        """Raise a :class:`pydantic.ValidationError` unless ``stats`` is of :attr:`stats`."""
-        TypeAdapter(self.stats).validate_python(stats, strict=True)
+    def check_stats(self, stats: dict[str, object], stochastic: bool = False) -> None:
+        """Raise a :class:`pydantic.ValidationError` unless ``stats`` is of :attr:`stats`
+        (``stochastic``: of :class:`StochasticStats`)."""
+        TypeAdapter(StochasticStats if stochastic else self.stats).validate_python(
+            stats, strict=True)
 
 
 ONE_SUCCESSOR = "its derivation assumes one successor per action"

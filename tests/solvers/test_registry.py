@@ -79,3 +79,32 @@ def test_a_stat_off_the_declared_type_is_caught() -> None:
         spec.check_stats({"method": "dag", "iterations": "1", "solve_ms": 0.1})
     with pytest.raises(ValidationError):
         spec.check_stats({"method": "dag", "solve_ms": 0.1})
+
+
+@pytest.mark.parametrize("name", sorted(REGISTRY))
+def test_on_a_stochastic_model_a_solver_answers_a_policy_or_refuses_saying_why(
+        name: str) -> None:
+    from app.graph_stochastic import build_stochastic_graph
+    from tests.stochastic_mdps import random_problem as random_stochastic
+
+    spec = REGISTRY[name]
+    answered = 0
+    for seed in range(40):
+        problem = random_stochastic(np.random.default_rng(seed), n_states=6, terms=2)
+        graph = build_stochastic_graph(problem.model_edges(), 3, problem.start)
+        objective = Objective((1.0, -0.5), np.array(sorted(problem.goals)), 20, 0.9)
+        try:
+            solution = spec.run(graph, objective, SolverOptions(k=2))
+        except NoPathError:
+            continue
+        except SolverLimitError as exc:
+            assert not spec.supports_stochastic and exc.limit == "stochastic"
+            assert spec.deterministic_only in str(exc)
+            return
+        assert spec.supports_stochastic and solution.policy is not None
+        spec.check_stats(solution.stats, stochastic=True)
+        assert solution.solver == name
+        answered += 1
+    assert answered > 10
+    assert spec.supports_stochastic == (
+        name in {"exact", "gpi", "transfer", "greedy-k"})
