@@ -41,7 +41,7 @@ def as_model(graph: StochasticGraph) -> tuple[dict, dict, dict]:
             for o in range(graph.outptr[c], graph.outptr[c + 1]):
                 d = int(graph.states[graph.dst[o]])
                 p[key][d] = float(graph.prob[o])
-                r[key + (d,)] = tuple(graph.reward[:, o].tolist())
+                r[(*key, d)] = tuple(graph.reward[:, o].tolist())
     return p, n, r
 
 
@@ -64,7 +64,7 @@ def test_build_keeps_the_common_successor_sets_pooled_and_reachable(seed: int) -
         assert all(abs(p[key][d] - succ[d]) <= 1e-15 for d in succ)
         assert n[key] == n_all[key]
         for d in succ:
-            assert r[key + (d,)] == tuple(t[key + (d,)] for t in problem.rewards)
+            assert r[(*key, d)] == tuple(t[(*key, d)] for t in problem.rewards)
     assert set(graph.states.tolist()) == keep
     assert int(graph.states[graph.start]) == problem.start
     union = set().union(*problem.counts)
