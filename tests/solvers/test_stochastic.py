@@ -8,6 +8,9 @@ import numpy as np
 import pytest
 
 from app.graph_stochastic import build_stochastic_graph
+from app.rl import expected
+from app.rl.grid import make_grid, slippery
+from app.rl.mdp import StochasticMDP
 from app.solvers.common import NoPathError, Objective, Policy, SolverOptions
 from app.solvers.stochastic import exact_stochastic, exact_stochastic_many
 from app.solvers.stochastic_sources import (
@@ -262,3 +265,60 @@ def test_transfer_gpi_greedy_k_equal_plain_policy_evaluation(seed: int, gamma: f
             except NoPathError:
                 continue
             assert one.policy is not None and one.policy.expected_return <= best + 1e-9
+
+
+def recorded(mdp: StochasticMDP, tasks: list[str], rng: np.random.Generator | None,
+             episodes: int) -> Problem:
+    """Each task a model of ``mdp`` with counts n(s, a, s'): ``episodes`` draws of each
+    (s, a) under P (a successor never drawn is not recorded), or, without ``rng``, P scaled
+    to integer counts exactly."""
+    counts: list[dict] = []
+    rewards: list[dict] = []
+    for task in tasks:
+        c, r = {}, {}
+        for s in range(mdp.n_states):
+            for a in range(mdp.n_actions):
+                out = mdp.outcomes(s, a)
+                if out.stop == out.start:
+                    continue
+                p = mdp.prob[out]
+                n = (rng.multinomial(episodes, p / p.sum()) if rng is not None
+                     else np.rint(p * episodes).astype(np.int64))
+                seen = {int(d): int(k) for d, k in zip(mdp.dst[out], n, strict=True) if k}
+                c[s, a] = seen
+                for o in range(out.start, out.stop):
+                    r[s, a, int(mdp.dst[o])] = float(mdp.rewards[task][o])
+        counts.append(c)
+        rewards.append(r)
+    return Problem(mdp.n_actions, tuple(range(mdp.n_states)), tuple(counts), tuple(rewards),
+                   mdp.start, tuple(int(g) for g in mdp.goals))
+
+
+@pytest.mark.parametrize("gamma", [1.0, 0.9])
+@pytest.mark.parametrize("horizon", [6, 40])
+def test_slippery_grid_from_sampled_counts_equals_plain_value_iteration(
+        gamma: float, horizon: int) -> None:
+    mdp = slippery(make_grid(4, moves=4), 0.2)
+    for episodes in (3, 30):
+        problem = recorded(mdp, ["path", "gold"], np.random.default_rng(episodes), episodes)
+        check(problem, [1.0, 0.5], gamma, horizon)
+
+
+@pytest.mark.parametrize("gamma", [1.0, 0.9])
+def test_counts_proportional_to_p_give_the_true_optimum(gamma: float) -> None:
+    mdp = slippery(make_grid(4, moves=4), 0.2)
+    problem = recorded(mdp, ["path", "gold"], None, 10)  # P̂ = P: 0.8 / 0.1 / 0.1 → 8 / 1 / 1
+    graph = build_stochastic_graph(problem.model_edges(), mdp.n_actions, mdp.start)
+    objective = Objective((1.0, 0.5), mdp.goals, 30, gamma)
+    sol = exact_stochastic(graph, objective)
+    assert sol.policy is not None
+    reward = mdp.rewards["path"] + 0.5 * mdp.rewards["gold"]
+    plan = expected.optimal(mdp, reward, horizon=30, gamma=gamma)
+    best = float(plan.values[30, mdp.start])
+    assert abs(sol.policy.expected_return - best) <= 1e-9 * max(1.0, abs(best))
+    rows = [{"state": s, "steps_left": None if k < 0 else k, "action": a}
+            for s, k, a in zip(sol.policy.states.tolist(), sol.policy.steps_left.tolist(),
+                               sol.policy.actions.tolist(), strict=True)]
+    table = expected.policy_table(rows, mdp.n_states, 30)
+    assert abs(expected.policy_value(mdp, reward, table, 30, gamma) - best) <= 1e-9 * max(
+        1.0, abs(best))
