@@ -2,8 +2,9 @@
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
-# CI adds the optional extras (`make test EXTRAS=dev,postgres,deep,embed,gym,fronts`): PyTorch is
-# large, so a laptop's `make test` skips the DQN and MiniLM tests unless it asks for them.
+# CI adds the optional extras (`make test EXTRAS=dev,postgres,deep,embed,gym,fronts,pql`):
+# PyTorch is large, so a laptop's `make test` skips the DQN and MiniLM tests unless it asks for
+# them. The extra pql also installs morl-baselines itself, without its requirements.
 EXTRAS ?= dev,postgres
 comma := ,
 STAMP := $(VENV)/.installed-$(shell cksum pyproject.toml | cut -d' ' -f1)-$(subst $(comma),-,$(EXTRAS))
@@ -14,6 +15,7 @@ $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet -e ".[$(EXTRAS)]"
+	$(if $(filter pql,$(subst $(comma), ,$(EXTRAS))),$(BIN)/pip install --quiet --no-deps "morl-baselines==1.3.0")
 	rm -f $(VENV)/.installed-*
 	touch $@
 

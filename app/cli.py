@@ -382,7 +382,7 @@ BENCHES = ("all", "compose", "graph", "ingest", "latency", "vector", "front", "s
 def _bench(args: argparse.Namespace) -> None:
     from app.experiments.bench import run_bench
 
-    run_bench(args.which, out_dir=args.out, quick=args.quick)
+    run_bench(args.which, out_dir=args.out, quick=args.quick, pql=args.pql)
 
 
 def _grid_args(p: argparse.ArgumentParser) -> None:
@@ -605,6 +605,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="bench/results",
                    help="where the JSON results go (default bench/results)")
     p.add_argument("--quick", action="store_true", help="small sizes, for a smoke run")
+    p.add_argument("--pql", action="store_true",
+                   help="front: also against morl-baselines' Pareto Q-Learning on Deep Sea "
+                        "Treasure (the extra 'pql' and morl-baselines installed --no-deps)")
     p.set_defaults(func=_bench)
     return parser
 

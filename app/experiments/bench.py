@@ -267,9 +267,19 @@ one but ``scale`` (hours at its full sizes) and ``partitions``, which run only w
 ``import`` needs the extra ``gym`` (``all`` skips it without)."""
 
 
-def run_bench(which: str, out_dir: str = "bench/results", quick: bool = False) -> None:
+def run_bench(which: str, out_dir: str = "bench/results", quick: bool = False,
+              pql: bool = False) -> None:
+    """``pql``: with ``front``, also against morl-baselines' Pareto Q-Learning."""
     from app.experiments import bench_front, bench_latency, bench_postgres, bench_vector
 
+    if pql:
+        from app.experiments.bench_pql import missing_pql
+
+        if which not in ("front", "all"):
+            raise SystemExit("--pql goes with qstore bench front")
+        problem = missing_pql()
+        if problem is not None:
+            raise SystemExit(f"{problem}: qstore bench front --pql needs it")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     results: dict[str, list[dict[str, Any]]] = {}
@@ -337,6 +347,12 @@ def run_bench(which: str, out_dir: str = "bench/results", quick: bool = False) -
               flush=True)
         results["front_batch"] = [bench_front.bench_batch(vectors=200 if quick else 1000,
                                                           repeats=3 if quick else 7)]
+        if pql:
+            from app.experiments.bench_pql import bench_pql
+
+            print("Pareto Q-Learning (morl-baselines) vs the exact fronts of what it recorded "
+                  "...", flush=True)
+            results["front_pql"] = [bench_pql(budget=50_000 if quick else 200_000)]
     for name, rows in results.items():
         (out / f"{name}.json").write_text(json.dumps(rows, indent=2) + "\n")
         print(f"\n## {name}\n\n{_table(rows)}")
