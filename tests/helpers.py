@@ -83,7 +83,7 @@ def stored_edges(database_url: str, model_id: int) -> list[tuple[Any, ...]]:
     return query(
         database_url,
         "SELECT src, action, dst, q, reward, visits FROM edges WHERE model_id = ?"
-        " ORDER BY src, action", (model_id,),
+        " ORDER BY src, action, dst", (model_id,),
     )
 
 

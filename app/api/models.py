@@ -133,6 +133,10 @@ def _upload(
                           "holds one q per (s, a), and a vector-reward model stores none; post "
                           f"its edges with \"reward\": [r1, …, rk] to /models/{model_id}/edges",
                           model=model_id)
+        if env.dynamics == "stochastic":
+            raise Invalid(f"env {env.name!r} is stochastic: a Q-table holds one next_state per "
+                          "(s, a) and no counts; post the edges with their counts n(s, a, s') "
+                          f"to /models/{model_id}/edges", model=model_id)
     # checked and parsed with no connection held: a table costs CPU, not a pooled connection
     check_dense_size(int(env.n_states), int(env.n_actions), settings.max_qtable_entries)
     mdp = simulator(env)
@@ -264,18 +268,18 @@ def list_edges(
     limit: Annotated[int, Query(ge=1)] = 1000,
     cursor: Annotated[str | None, Query(max_length=200)] = None,
 ) -> EdgePage:
-    """A model's edges in ``(src, action)`` order, filtered by ``src`` and/or ``dst``; a page
-    at a time."""
+    """A model's edges in ``(src, action, dst)`` order, filtered by ``src`` and/or ``dst``; a
+    page at a time."""
     _page_limit(limit, settings)
     _require_model(session, model_id)
-    after = None if cursor is None else cursors.decode(cursor, "e", 2)
+    after = None if cursor is None else cursors.decode(cursor, "e", 3)
     rows = edge_repo.page_edges(session, model_id, src=src, dst=dst,
-                              after=None if after is None else (after[0], after[1]),
-                              limit=limit + 1)
+                                after=None if after is None else (after[0], after[1], after[2]),
+                                limit=limit + 1)
     more = len(rows) > limit
     items = [EdgeOut(src=s, action=a, dst=d, q=q, reward=r, visits=v)
              for s, a, d, q, r, v in rows[:limit]]
     last = items[-1] if more else None
     return EdgePage(model=model_id, items=items,
-                    next_cursor=None if last is None else cursors.encode("e", [last.src,
-                                                                              last.action]))
+                    next_cursor=None if last is None else cursors.encode(
+                        "e", [last.src, last.action, last.dst]))

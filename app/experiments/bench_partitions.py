@@ -34,8 +34,8 @@ PARTITIONS = 8
 PARTITIONED_EDGES = [
     "DROP TABLE edges",
     "CREATE TABLE edges (model_id INTEGER NOT NULL, src BIGINT NOT NULL, action INTEGER NOT NULL,"
-    " dst BIGINT NOT NULL, q DOUBLE PRECISION NOT NULL, reward DOUBLE PRECISION,"
-    " visits BIGINT NOT NULL, PRIMARY KEY (model_id, src, action),"
+    " dst BIGINT NOT NULL, q DOUBLE PRECISION, reward DOUBLE PRECISION, rewards BYTEA,"
+    " visits BIGINT NOT NULL, PRIMARY KEY (model_id, src, action, dst),"
     " FOREIGN KEY (model_id) REFERENCES models (id) ON DELETE CASCADE)"
     " PARTITION BY HASH (model_id)",
     *(f"CREATE TABLE edges_p{i} PARTITION OF edges"

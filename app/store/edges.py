@@ -23,15 +23,14 @@ EDGE_COLUMNS = ("src", "action", "dst", "q", "reward", "visits")
 
 
 ON_CONFLICT = (
-    " ON CONFLICT (model_id, src, action) DO UPDATE"
+    " ON CONFLICT (model_id, src, action, dst) DO UPDATE"
     " SET q = excluded.q, reward = excluded.reward, rewards = excluded.rewards,"
     " visits = excluded.visits"
-    # A stored edge's dst never changes (the MDP is deterministic): a contradicting row
-    # becomes a no-op, which the caller sees as a short rowcount.
-    " WHERE edges.dst = excluded.dst"
 )
-"""How a written edge meets a stored one: every write of edges (the staged merge, the row
-upsert, the benchmarks' baselines) ends with it."""
+"""How a written edge meets a stored one of the same ``(src, action, dst)``: every write of
+edges (the staged merge, the row upsert, the benchmarks' baselines) ends with it. What a
+deterministic env's contradiction or a stochastic env's lower count refuses, the staged merge
+adds to it (:func:`app.store.staging.merge_staged`)."""
 
 
 def upsert_statement(p: str) -> str:
@@ -44,9 +43,10 @@ def upsert_statement(p: str) -> str:
 def upsert_edges(session: Session, rows: Sequence[tuple[Any, ...]]) -> int:
     """Insert or update edges ``(model_id, src, action, dst, q, reward, visits)``.
 
-    Returns how many rows were written: fewer than given means some row contradicted a
-    stored ``dst``. Runs on the driver's cursor: per-row parameter objects would cost more
-    than the database's own work.
+    Returns how many rows were written. It checks nothing: a second ``dst`` of a stored
+    ``(src, action)`` is a second successor (the staged write refuses it on a deterministic
+    env). Runs on the driver's cursor: per-row parameter objects would cost more than the
+    database's own work.
     """
     if not rows:
         return 0
@@ -73,14 +73,14 @@ _NULL_AS_INF = {"sqlite": "IFNULL({}, 1e999)", "postgresql": "COALESCE({}, 'Infi
 """A NULL q or reward comes back as +inf (a stored one is always finite) so that rows stay
 numeric and convert to numpy without a Python loop; it becomes NaN on arrival."""
 
-_WHOLE_MODEL = _EDGE_SELECT + " WHERE e.model_id = {p} ORDER BY e.src, e.action"
+_WHOLE_MODEL = _EDGE_SELECT + " WHERE e.model_id = {p} ORDER BY e.src, e.action, e.dst"
 _REACHABLE = (
     "WITH RECURSIVE reach(state) AS ("
     " SELECT CAST({p} AS BIGINT)"
     " UNION"
     " SELECT e.dst FROM edges e JOIN reach r ON e.src = r.state WHERE e.model_id = {p}"
     ") " + _EDGE_SELECT + " JOIN reach r ON e.src = r.state"
-    " WHERE e.model_id = {p} ORDER BY e.src, e.action"
+    " WHERE e.model_id = {p} ORDER BY e.src, e.action, e.dst"
 )
 _FETCH_ROWS = 65_536
 _INT_COLUMNS = [0, 1, 2, 4]
@@ -98,10 +98,12 @@ def _nan_where_inf(values: np.ndarray[Any, np.dtype[np.float64]]) -> FloatArray:
 
 def load_edges(
     session: Session, model_id: int, gamma: float, start: int | None = None,
-    meta: TermMeta | None = None, components: Sequence[str] = (),
+    meta: TermMeta | None = None, components: Sequence[str] = (), stochastic: bool = False,
 ) -> ModelEdges:
-    """One model's edges; with ``start``, only those it reaches, by one recursive query.
-    ``components``: a vector-reward model's reward names (its rewards load as ``[k, E]``).
+    """One model's edges sorted by ``(src, action, dst)``; with ``start``, only those it
+    reaches, by one recursive query (over every successor). ``components``: a vector-reward
+    model's reward names (its rewards load as ``[k, E]``); ``stochastic``: its env's dynamics
+    (:attr:`ModelEdges.stochastic`).
 
     Rows are read through the driver's own cursor into numpy a chunk at a time: building a
     Row object per edge would cost more than the database's own work. A vector model's
@@ -147,6 +149,7 @@ def load_edges(
         src=as_int[0], action=as_int[1], dst=as_int[2],
         q=_nan_where_inf(table[0]), reward=reward, visits=as_int[3], gamma=gamma,
         meta=meta or TermMeta(model_id=model_id, gamma=gamma), components=tuple(components),
+        stochastic=stochastic,
     )
 
 
@@ -161,14 +164,15 @@ def _reward(scalar: float | None, packed: bytes | None) -> Reward:
 
 def page_edges(
     session: Session, model_id: int, *, src: int | None = None, dst: int | None = None,
-    after: tuple[int, int] | None = None, limit: int = 1000,
+    after: tuple[int, int, int] | None = None, limit: int = 1000,
 ) -> list[EdgeRow]:
-    """A model's edges ``(src, action, dst, q, reward, visits)`` in ``(src, action)`` order,
-    past ``after``, at most ``limit``."""
+    """A model's edges ``(src, action, dst, q, reward, visits)`` in ``(src, action, dst)``
+    order (the key's: a stochastic env's ``(src, action)`` has a row per successor), past
+    ``after``, at most ``limit``."""
     stmt = (
         select(Edge.src, Edge.action, Edge.dst, Edge.q, Edge.reward, Edge.rewards, Edge.visits)
         .where(Edge.model_id == model_id)
-        .order_by(Edge.src, Edge.action)
+        .order_by(Edge.src, Edge.action, Edge.dst)
         .limit(limit)
     )
     if src is not None:
@@ -176,7 +180,7 @@ def page_edges(
     if dst is not None:
         stmt = stmt.where(Edge.dst == dst)
     if after is not None:
-        stmt = stmt.where(tuple_(Edge.src, Edge.action) > tuple_(*after))
+        stmt = stmt.where(tuple_(Edge.src, Edge.action, Edge.dst) > tuple_(*after))
     return [(s, a, d, q, _reward(r, packed), v)
             for s, a, d, q, r, packed, v in session.execute(stmt).all()]
 

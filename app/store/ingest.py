@@ -61,6 +61,14 @@ class Bounds:
     components: tuple[str, ...] = ()
     """A vector model's reward names (its lines carry ``"reward": [r1, …, rk]``); empty: one
     scalar reward."""
+    stochastic: bool = False
+    """The env is stochastic: each line's ``visits`` is the count n(s, a, s'), at least 1."""
+
+    @property
+    def min_visits(self) -> int:
+        # a stochastic edge's count is what its probability is estimated from: an edge seen 0
+        # times was never seen
+        return 1 if self.stochastic else 0
 
     def describe(self) -> str:
         names = ", ".join(map(repr, self.components))
@@ -133,10 +141,15 @@ def _check_line(obj: object, line: int, bounds: Bounds) -> None:
         if q is None and reward is None:
             raise BadLine(line, "missing field 'q': an edge carries q, reward or both, and "
                                 "this one has neither", "q")
+    if bounds.stochastic and "visits" not in obj:
+        raise BadLine(line, "missing field 'visits': on a stochastic env each edge carries its "
+                            "count n(s, a, s'), an integer ≥ 1", "visits")
     visits = obj.get("visits", 0)
-    if not _is_int(visits) or not 0 <= visits <= MAX_INT64:
-        raise BadLine(line, f"visits must be an integer in 0..{MAX_INT64}, got {visits!r}",
-                      "visits")
+    if not _is_int(visits) or not bounds.min_visits <= visits <= MAX_INT64:
+        what = ("the count n(s, a, s') of a stochastic env's edge (counts, not probabilities) "
+                "must be" if bounds.stochastic else "visits must be")
+        raise BadLine(line, f"{what} an integer in {bounds.min_visits}..{MAX_INT64}, got "
+                            f"{visits!r}", "visits")
 
 
 _INT_TYPES = frozenset({int})
@@ -230,7 +243,7 @@ def parse_lines(
                 and min(src) >= 0 and max(src) < bounds.n_states
                 and min(dst) >= 0 and max(dst) < bounds.n_states
                 and min(action) >= 0 and max(action) < bounds.n_actions
-                and min(visits) >= 0 and max(visits) <= MAX_INT64
+                and min(visits) >= bounds.min_visits and max(visits) <= MAX_INT64
                 and _one_object_a_line(joined, lines)
             )
             values = _columns_ok(objs, bounds) if ok else None
@@ -318,6 +331,11 @@ def _as_bad_line(exc: Contradiction) -> BadLine:
         return BadLine(found.line, f"dst {found.dst} contradicts line {found.earlier_line} "
                                    f"(src {found.src}, action {found.action}) -> "
                                    f"{found.earlier_dst}: the env is deterministic", "dst")
+    if isinstance(found, staging.CountDecrease):
+        return BadLine(found.line, f"visits {found.visits} is lower than the stored count "
+                                   f"{found.stored_visits} of (src {found.src}, action "
+                                   f"{found.action}) -> {found.dst}: counts n(s, a, s') are "
+                                   "absolute and never decrease; send the total", "visits")
     return BadLine(found.line, f"dst {found.dst} contradicts the stored edge (src {found.src}, "
                                f"action {found.action}) -> {found.stored_dst}: the env is "
                                "deterministic", "dst")
@@ -330,7 +348,8 @@ def ingest(engine: Engine, model_id: int, body: IO[bytes], batch_lines: int) -> 
         write = StagedWrite(conn, model_id)
         try:
             model, env = write.open()
-            bounds = Bounds(int(env.n_states), int(env.n_actions), tuple(model.components or ()))
+            bounds = Bounds(int(env.n_states), int(env.n_actions), tuple(model.components or ()),
+                            write.stochastic)
             for lines, numbers in _batches(body, batch_lines):
                 write.stage(parse_lines(lines, numbers, bounds), vector=bool(bounds.components))
             if write.staged:  # nothing sent, nothing changed: the revision (and caches) stand

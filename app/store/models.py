@@ -78,6 +78,8 @@ class ModelRef:
     seed: int | None
     components: tuple[str, ...] | None
     """A vector-reward model's reward names; ``None``: one scalar reward."""
+    stochastic: bool
+    """Its env's dynamics are stochastic (several successors per ``(s, a)``)."""
 
     @classmethod
     def from_row(cls, row: Sequence[Any]) -> ModelRef:
@@ -87,6 +89,7 @@ class ModelRef:
         if isinstance(names, str):
             names = json.loads(names)
         values["components"] = None if names is None else tuple(names)
+        values["stochastic"] = values["stochastic"] == "stochastic"
         return cls(**values)
 
     @property
@@ -97,6 +100,8 @@ class ModelRef:
 
 
 _MODEL_REF_COLUMNS = tuple(f.name for f in fields(ModelRef))
+_MODEL_REF_SELECT = tuple("e.dynamics" if c == "stochastic" else f"m.{c}"
+                          for c in _MODEL_REF_COLUMNS)
 
 
 def get_model_refs(session: Session, model_ids: Sequence[int]) -> dict[int, ModelRef]:
@@ -106,8 +111,8 @@ def get_model_refs(session: Session, model_ids: Sequence[int]) -> dict[int, Mode
     if not ids:
         return {}
     p = placeholder(session)
-    sql = (f"SELECT {', '.join(_MODEL_REF_COLUMNS)} FROM models"
-           f" WHERE id IN ({', '.join([p] * len(ids))})")
+    sql = (f"SELECT {', '.join(_MODEL_REF_SELECT)} FROM models m JOIN envs e ON e.id = m.env_id"
+           f" WHERE m.id IN ({', '.join([p] * len(ids))})")
     cursor = session.connection().connection.cursor()
     try:
         cursor.execute(sql, ids)

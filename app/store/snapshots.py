@@ -3,7 +3,7 @@ memory speed by every compose (and every API process: the block lives in the dat
 
 The block holds one column after another — ``src``, ``action``, ``dst``, ``q``, ``reward``
 (a vector-reward model's k components: k columns, a ``[k, E]`` block), ``visits`` — sorted by
-``(src, action)`` as the edge table's key orders them, each in the smallest integer dtype that
+``(src, action, dst)`` as the edge table's key orders them, each in the smallest integer dtype that
 holds its values exactly (floats stay float64; a missing q or reward is NaN), at 8-byte
 aligned offsets that the ``layout`` records. It is stored in chunks of
 :data:`CHUNK_BYTES` (PostgreSQL's bytea and SQLite's blobs stop at 1 GB), each with its CRC-32.
@@ -48,7 +48,7 @@ def _smallest_int(values: np.ndarray[Any, Any]) -> np.dtype[Any]:
 
 
 def encode(edges: ModelEdges) -> tuple[list[dict[str, Any]], np.ndarray[Any, np.dtype[np.uint8]]]:
-    """The block of a model's edges (sorted by ``(src, action)``) and its layout."""
+    """The block of a model's edges (sorted by ``(src, action, dst)``) and its layout."""
     layout = []
     offset = 0
     parts = []
@@ -68,7 +68,8 @@ def encode(edges: ModelEdges) -> tuple[list[dict[str, Any]], np.ndarray[Any, np.
 
 
 def decode(layout: list[dict[str, Any]], block: np.ndarray[Any, np.dtype[np.uint8]],
-           gamma: float, meta: TermMeta, components: tuple[str, ...] = ()) -> ModelEdges | None:
+           gamma: float, meta: TermMeta, components: tuple[str, ...] = (),
+           stochastic: bool = False) -> ModelEdges | None:
     """The edges a block holds (views into it, no copy); ``None`` if the layout does not fit
     the block or the model (a ``[k, E]`` reward for its k ``components``, else one column)."""
     columns: dict[str, np.ndarray[Any, Any]] = {}
@@ -90,7 +91,7 @@ def decode(layout: list[dict[str, Any]], block: np.ndarray[Any, np.dtype[np.uint
         return None
     return ModelEdges(src=columns["src"], action=columns["action"], dst=columns["dst"],
                       q=columns["q"], reward=columns["reward"], visits=columns["visits"],
-                      gamma=gamma, meta=meta, components=components)
+                      gamma=gamma, meta=meta, components=components, stochastic=stochastic)
 
 
 def driver_cursor(conn: Connection) -> Any:
@@ -134,7 +135,8 @@ def read(session: Session, model: model_repo.ModelRef) -> ModelEdges | None:
             return None
     finally:
         cursor.close()
-    return decode(header.layout, block, model.gamma, model.meta, model.components or ())
+    return decode(header.layout, block, model.gamma, model.meta, model.components or (),
+                  model.stochastic)
 
 
 def write(conn: Connection, model_id: int, revision: int, edges: ModelEdges) -> None:
@@ -165,7 +167,8 @@ def store(engine: Engine, model_id: int) -> bool:
         ref = model_repo.get_model_refs(session, [model_id]).get(model_id)
         if ref is None or ref.status != "ready":
             return False
-        edges = edge_repo.load_edges(session, model_id, ref.gamma, components=ref.components or ())
+        edges = edge_repo.load_edges(session, model_id, ref.gamma, components=ref.components or (),
+                                     stochastic=ref.stochastic)
     return _store(engine, model_id, ref.revision, edges)
 
 
@@ -196,7 +199,7 @@ def load(session: Session, model: model_repo.ModelRef) -> tuple[ModelEdges, bool
     if edges is not None:
         return edges, True
     edges = edge_repo.load_edges(session, model.id, model.gamma, None, model.meta,
-                                 model.components or ())
+                                 model.components or (), model.stochastic)
     bind = session.get_bind()
     _store(bind if isinstance(bind, Engine) else bind.engine, model.id, model.revision, edges)
     return edges, False

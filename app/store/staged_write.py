@@ -21,11 +21,15 @@ from app.store import staging
 from app.store.db import IMMEDIATE
 from app.store.tables import Edge, Env, Model
 
+Refusal = staging.SelfContradiction | staging.StoredContradiction | staging.CountDecrease
+
 
 class Contradiction(Exception):
-    """A staged ``dst`` differs from another staged line's or from the stored edge's."""
+    """A staged row the env's dynamics refuse: on a deterministic env a ``dst`` that differs
+    from another staged line's or from the stored edge's, on a stochastic env a count lower
+    than the stored one."""
 
-    def __init__(self, found: staging.SelfContradiction | staging.StoredContradiction) -> None:
+    def __init__(self, found: Refusal) -> None:
         super().__init__(found)
         self.found = found
 
@@ -37,6 +41,8 @@ class StagedWrite:
         self.conn = conn
         self.model_id = model_id
         self.staged = 0
+        self.stochastic = False
+        """The model's env is stochastic (set by :meth:`open`)."""
 
     def _require_training(self, lock: bool = False) -> tuple[Model, Env]:
         with Session(bind=self.conn) as session:
@@ -48,6 +54,7 @@ class StagedWrite:
         with self.conn.begin():
             found = self._require_training()
             staging.open_staging(self.conn)
+        self.stochastic = found[1].dynamics == "stochastic"
         return found
 
     def stage(self, rows: Sequence[tuple[Any, ...]], vector: bool = False) -> None:
@@ -57,11 +64,12 @@ class StagedWrite:
             self.staged += len(rows)
 
     def check(self) -> staging.Staged:
-        """What is staged; :class:`Contradiction` if two lines give one key two ``dst``."""
+        """What is staged; :class:`Contradiction` if two lines give one ``(src, action)`` two
+        ``dst`` on a deterministic env (on a stochastic one they are two outcomes)."""
         with self.conn.begin():
             staged = staging.staged_summary(self.conn)
-            clash = staging.staged_self_contradiction(self.conn) if staged.self_contradiction \
-                else None
+            clash = staging.staged_self_contradiction(self.conn) \
+                if staged.self_contradiction and not self.stochastic else None
         if clash is not None:
             raise Contradiction(clash)
         return staged
@@ -70,7 +78,8 @@ class StagedWrite:
               seal: bool = False) -> int:
         """Merge what is staged into the model's edges (instead of them, with ``replace``)
         and bump its revision, or seal it; returns the keys written. :class:`Contradiction`
-        (nothing written) if a staged ``dst`` contradicts a stored edge."""
+        (nothing written) if a staged row contradicts a stored edge's ``dst`` (deterministic)
+        or lowers its count (stochastic)."""
         staged = staged or self.check()
         self.conn.execution_options(**{IMMEDIATE: True})
         with self.conn.begin(), Session(bind=self.conn) as session:
@@ -79,10 +88,12 @@ class StagedWrite:
             model, _ = model_repo.require_training(session, self.model_id, lock=True)
             if replace:
                 self.conn.execute(delete(Edge).where(Edge.model_id == self.model_id))
-            written = staging.merge_staged(self.conn, self.model_id, staged.repeated) \
-                if staged.keys else 0
+            written = staging.merge_staged(self.conn, self.model_id, staged.repeated,
+                                           self.stochastic) if staged.keys else 0
             if written != staged.keys:
-                stored = staging.staged_contradiction(self.conn, self.model_id)
+                find = staging.staged_count_decrease if self.stochastic \
+                    else staging.staged_contradiction
+                stored: Refusal | None = find(self.conn, self.model_id)
                 if stored is None:  # pragma: no cover - the model's row lock rules it out
                     raise RuntimeError(f"merged {written} of {staged.keys} staged edges")
                 raise Contradiction(stored)

@@ -95,8 +95,9 @@ def stage_edges(conn: Connection, rows: Sequence[tuple[Any, ...]], vector: bool 
 
 @dataclass(frozen=True)
 class Staged:
-    """What the staging table holds: its distinct ``(src, action)`` keys, whether a key was
-    staged more than once, and whether a key was given two different ``dst``."""
+    """What the staging table holds: its distinct ``(src, action, dst)`` keys, whether a key
+    was staged more than once, and whether an ``(src, action)`` was given two different
+    ``dst`` (a contradiction on a deterministic env, two outcomes on a stochastic one)."""
 
     keys: int
     repeated: bool
@@ -105,12 +106,13 @@ class Staged:
 
 def staged_summary(conn: Connection) -> Staged:
     """One pass over the staging table (the common case needs no other)."""
-    row = conn.exec_driver_sql(
-        "SELECT COUNT(*), COALESCE(MAX(n), 0), COALESCE(SUM(CASE WHEN lo <> hi THEN 1 END), 0)"
-        f" FROM (SELECT COUNT(*) AS n, MIN(dst) AS lo, MAX(dst) AS hi FROM {_STAGING}"
+    rows, keys, most = conn.exec_driver_sql(
+        "SELECT COALESCE(SUM(n), 0), COALESCE(SUM(n_dst), 0), COALESCE(MAX(n_dst), 0)"
+        f" FROM (SELECT COUNT(*) AS n, COUNT(DISTINCT dst) AS n_dst FROM {_STAGING}"
         " GROUP BY src, action) AS k"
     ).one()
-    return Staged(keys=int(row[0]), repeated=int(row[1]) > 1, self_contradiction=int(row[2]) > 0)
+    return Staged(keys=int(keys), repeated=int(rows) > int(keys),
+                  self_contradiction=int(most) > 1)
 
 
 @dataclass(frozen=True)
@@ -134,6 +136,19 @@ class StoredContradiction:
     action: int
     dst: int
     stored_dst: int
+
+
+@dataclass(frozen=True)
+class CountDecrease:
+    """A staged line's count n(s, a, s') is lower than the model's stored one (counts are
+    absolute: a re-upload sends the total)."""
+
+    line: int
+    src: int
+    action: int
+    dst: int
+    visits: int
+    stored_visits: int
 
 
 def staged_self_contradiction(conn: Connection) -> SelfContradiction | None:
@@ -169,24 +184,50 @@ def staged_contradiction(conn: Connection, model_id: int) -> StoredContradiction
     return None if row is None else StoredContradiction(*(int(v) for v in row))
 
 
-def merge_staged(conn: Connection, model_id: int, repeated: bool | None = None) -> int:
-    """Upsert the staged rows into the model's edges; of a key staged twice the last line
-    wins (values are absolute). Returns how many keys were written.
+def staged_count_decrease(conn: Connection, model_id: int) -> CountDecrease | None:
+    """The first staged line whose count is lower than the model's stored edge's, or
+    ``None``."""
+    p = placeholder(conn)
+    row = conn.exec_driver_sql(
+        f"SELECT s.line, s.src, s.action, s.dst, s.visits, e.visits FROM {_STAGING} s"
+        f" JOIN edges e ON e.model_id = {p} AND e.src = s.src AND e.action = s.action"
+        " AND e.dst = s.dst WHERE s.visits < e.visits ORDER BY s.line LIMIT 1",
+        (model_id,),
+    ).first()
+    return None if row is None else CountDecrease(*(int(v) for v in row))
 
-    A staged row whose ``dst`` contradicts the stored edge is not written (the conflict
-    arbiter's own probe finds it, at no extra cost), so fewer keys written than staged
-    means a contradiction: the caller finds it with :func:`staged_contradiction` and rolls
-    back. ``repeated`` is :attr:`Staged.repeated` when the caller knows it already.
+
+def merge_staged(conn: Connection, model_id: int, repeated: bool | None = None,
+                 stochastic: bool = False) -> int:
+    """Upsert the staged rows into the model's edges; of a key ``(src, action, dst)`` staged
+    twice the last line wins (values are absolute). Returns how many keys were written.
+
+    What the env's dynamics refuse is not written, so fewer keys written than staged means a
+    refusal, which the caller names and rolls back: on a deterministic env a row whose
+    ``dst`` contradicts the stored edge of its ``(src, action)`` (:func:`staged_contradiction`
+    finds it), on a stochastic env a row that would lower a stored count
+    (:func:`staged_count_decrease`). Both are tested by the statement's own probes.
+    ``repeated`` is :attr:`Staged.repeated` when the caller knows it already.
     """
     p = placeholder(conn)
     if repeated is None:
         repeated = conn.exec_driver_sql(
-            f"SELECT 1 FROM {_STAGING} GROUP BY src, action HAVING COUNT(*) > 1 LIMIT 1"
+            f"SELECT 1 FROM {_STAGING} GROUP BY src, action, dst HAVING COUNT(*) > 1 LIMIT 1"
         ).first() is not None
     last_only = (
-        f" AND line IN (SELECT MAX(line) FROM {_STAGING} GROUP BY src, action)"
+        f" AND line IN (SELECT MAX(line) FROM {_STAGING} GROUP BY src, action, dst)"
         if repeated else ""
     )
+    # a deterministic env's (src, action) keeps its one stored dst; a stochastic env's counts
+    # only grow
+    params: tuple[int, ...] = (model_id,)
+    if stochastic:
+        keep, on_conflict = "", ON_CONFLICT + " WHERE excluded.visits >= edges.visits"
+    else:
+        keep = (f" AND NOT EXISTS (SELECT 1 FROM edges e WHERE e.model_id = {p}"
+                " AND e.src = s.src AND e.action = s.action AND e.dst <> s.dst)")
+        on_conflict = ON_CONFLICT
+        params = (model_id, model_id)
     # `WHERE TRUE` keeps SQLite's parser from reading ON CONFLICT as a join constraint. With
     # one row per key (PostgreSQL refuses to update a row twice in one statement; lines are
     # unique, so MAX(line) picks one row of each key), in key order: the index is written in
@@ -194,8 +235,9 @@ def merge_staged(conn: Connection, model_id: int, repeated: bool | None = None) 
     # orders (the caller holds the model's row lock as well).
     result = conn.exec_driver_sql(
         "INSERT INTO edges (model_id, src, action, dst, q, reward, rewards, visits)"
-        f" SELECT {p}, src, action, dst, q, reward, rewards, visits FROM {_STAGING}"
-        f" WHERE TRUE{last_only} ORDER BY src, action" + ON_CONFLICT,
-        (model_id,),
+        f" SELECT {p}, s.src, s.action, s.dst, s.q, s.reward, s.rewards, s.visits"
+        f" FROM {_STAGING} s WHERE TRUE{last_only}{keep} ORDER BY s.src, s.action, s.dst"
+        + on_conflict,
+        params,
     )
     return int(result.rowcount)

@@ -97,7 +97,7 @@ def load_terms(
         if edges is None:
             edges = (snapshots.load(session, m)[0] if start == env.start
                      else edge_repo.load_edges(session, m.id, m.gamma, start, m.meta,
-                                               m.components or ()))
+                                               m.components or (), m.stochastic))
             loaded[m.id] = edges
         terms.append(edges if name is None else edges.component(name))
     return terms

@@ -86,7 +86,9 @@ class Edge(Base):
     )
     src: Mapped[int] = mapped_column(BigInteger, primary_key=True)
     action: Mapped[int] = mapped_column(Integer, primary_key=True)
-    dst: Mapped[int] = mapped_column(BigInteger)
+    dst: Mapped[int] = mapped_column(BigInteger, primary_key=True)
+    """Part of the key: a stochastic env's ``(src, action)`` has a row per successor seen (a
+    deterministic env's one, which ingest keeps unique)."""
     q: Mapped[float | None] = mapped_column(Float)
     """``None``: not stored (a model recorded without learning, or a vector model)."""
     reward: Mapped[float | None] = mapped_column(Float)

@@ -167,6 +167,8 @@ def test_0004_adds_snapshots_that_a_sealed_model_of_before_gets_and_loses_with_i
                 == "0004"
             assert con.execute(text("SELECT count(*) FROM edges")).scalar_one() == 2
             assert con.execute(text("SELECT count(*) FROM snapshots")).scalar_one() == 0
+        engine.dispose()
+        command.upgrade(alembic_config(url), "head")  # the code that writes it reads today's
         assert snapshots.store(engine, model_id)
         with engine.begin() as con:
             assert con.execute(text("SELECT revision, n_edges FROM snapshots")).one() == (4, 2)
@@ -237,5 +239,78 @@ def test_0006_carries_every_env_over_as_deterministic(databases):
         assert "dynamics" not in {c["name"] for c in inspect(engine).get_columns("envs")}
         with engine.connect() as con:
             assert con.execute(text("SELECT count(*) FROM envs")).scalar_one() == 4
+    finally:
+        engine.dispose()
+
+
+EDGE_ROWS = "SELECT model_id, src, action, dst, q, reward, rewards, visits FROM edges"
+
+
+def test_0007_keys_edges_by_their_dst_and_carries_every_row_over(databases):
+    url = databases.new("migrate7")
+    command.upgrade(alembic_config(url), "0006")
+    engine = make_engine(url)
+    packed = struct.pack("<2d", 1.0, -2.0)
+    try:
+        with engine.begin() as con:
+            con.execute(text("INSERT INTO envs (name, n_states, n_actions, start, goals, horizon)"
+                             " VALUES ('e', 4, 2, 0, '[3]', 5)"))
+            env_id = con.execute(text("SELECT id FROM envs")).scalar_one()
+            for version, components in ((1, None), (2, '["a", "b"]')):
+                con.execute(text(
+                    "INSERT INTO models (env_id, task, algorithm, gamma, version, status,"
+                    " revision, components) VALUES (:e, 't', 'external', 0.5, :v, 'ready', 1,"
+                    " :c)"), {"e": env_id, "v": version, "c": components})
+            scalar, vector = con.execute(text("SELECT id FROM models ORDER BY id")).scalars()
+            con.execute(text(
+                "INSERT INTO edges (model_id, src, action, dst, q, reward, visits) VALUES"
+                " (:m, 0, 0, 1, 1.5, 0.25, 2), (:m, 0, 1, 2, -3.0, NULL, 0),"
+                " (:m, 1, 0, 3, NULL, 1.0, 7)"), {"m": scalar})
+            con.execute(text("INSERT INTO edges (model_id, src, action, dst, rewards, visits)"
+                             " VALUES (:m, 0, 0, 2, :r, 4), (:m, 2, 1, 3, :r, 1)"),
+                        {"m": vector, "r": packed})
+            before = [tuple(r) for r in con.execute(text(
+                EDGE_ROWS + " ORDER BY model_id, src, action")).all()]
+        engine.dispose()
+        command.upgrade(alembic_config(url), "0007")
+        with engine.begin() as con:
+            assert con.execute(text("SELECT version_num FROM alembic_version")).scalar_one() \
+                == "0007"
+            assert [tuple(r) for r in con.execute(text(
+                EDGE_ROWS + " ORDER BY model_id, src, action")).all()] == before
+            # a second successor of one (s, a) fits now; the same (s, a, s') twice does not
+            con.execute(text("INSERT INTO edges (model_id, src, action, dst, q, reward, visits)"
+                             " VALUES (:m, 0, 0, 2, 1.5, 0.5, 3)"), {"m": scalar})
+            with pytest.raises(IntegrityError), con.begin_nested():
+                con.execute(text("INSERT INTO edges (model_id, src, action, dst, q, visits)"
+                                 " VALUES (:m, 0, 0, 1, 1.0, 1)"), {"m": scalar})
+            with pytest.raises(IntegrityError), con.begin_nested():  # the foreign key stands
+                con.execute(text("INSERT INTO edges (model_id, src, action, dst, q, visits)"
+                                 " VALUES (999, 0, 0, 1, 1.0, 1)"))
+        insp = inspect(engine)
+        assert insp.get_pk_constraint("edges")["constrained_columns"] == [
+            "model_id", "src", "action", "dst"]
+        assert {i["name"]: i["column_names"] for i in insp.get_indexes("edges")} == {
+            "ix_edges_src_dst_model": ["src", "dst", "model_id"],
+            "ix_edges_model_dst": ["model_id", "dst"]}
+        columns = {c["name"]: c for c in insp.get_columns("edges")}
+        assert columns["q"]["nullable"] and not columns["visits"]["nullable"]
+        if engine.dialect.name == "sqlite":
+            with engine.connect() as con:
+                sql = con.execute(text("SELECT sql FROM sqlite_master WHERE name = 'edges'")
+                                  ).scalar_one()
+            assert "WITHOUT ROWID" in sql.upper() and "ON DELETE CASCADE" in sql.upper()
+        with engine.begin() as con:
+            con.execute(text("DELETE FROM models WHERE id = :m"), {"m": vector})  # cascades
+            assert con.execute(text("SELECT count(*) FROM edges")).scalar_one() == 4
+        engine.dispose()
+        # down again: the (s, a) with two successors has no form in the old key and goes
+        command.downgrade(alembic_config(url), "0006")
+        with engine.begin() as con:
+            assert [tuple(r) for r in con.execute(text(
+                EDGE_ROWS + " ORDER BY model_id, src, action")).all()] == [
+                r for r in before if r[0] == scalar and (r[1], r[2]) != (0, 0)]
+        assert inspect(engine).get_pk_constraint("edges")["constrained_columns"] == [
+            "model_id", "src", "action"]
     finally:
         engine.dispose()

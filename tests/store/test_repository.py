@@ -37,7 +37,7 @@ def rows_of(model_id, edges):
 def stored(session, model_id):
     return session.execute(
         text("SELECT src, action, dst, q, reward, visits FROM edges WHERE model_id = :m"
-             " ORDER BY src, action"), {"m": model_id},
+             " ORDER BY src, action, dst"), {"m": model_id},
     ).all()
 
 
@@ -47,7 +47,8 @@ def test_migrations_build_the_design_schema(engine):
             "alembic_version"} <= set(insp.get_table_names())
     assert insp.get_pk_constraint("snapshot_chunks")["constrained_columns"] == ["model_id",
                                                                                "chunk"]
-    assert insp.get_pk_constraint("edges")["constrained_columns"] == ["model_id", "src", "action"]
+    assert insp.get_pk_constraint("edges")["constrained_columns"] == [
+        "model_id", "src", "action", "dst"]
     indexes = {i["name"]: i["column_names"] for i in insp.get_indexes("edges")}
     assert indexes["ix_edges_src_dst_model"] == ["src", "dst", "model_id"]
     assert indexes["ix_edges_model_dst"] == ["model_id", "dst"]
@@ -98,13 +99,17 @@ def test_upsert_counts_every_written_row(session, model):
     assert edge_repo.upsert_edges(session, []) == 0
 
 
-def test_upsert_of_a_contradicting_dst_is_a_no_op(session, model):
+def test_the_row_upsert_keys_edges_by_their_dst(session, model):
+    """The row upsert writes what it is given, keyed by ``(src, action, dst)``: another dst of
+    a stored ``(src, action)`` is another successor (the staged write is what refuses it on a
+    deterministic env, tests/store/test_staging.py)."""
     edge_repo.upsert_edges(
         session, rows_of(model.id, [(0, 0, 1, 1.0, 0.5, 1), (1, 0, 2, 2.0, 0.0, 1)]))
     batch = [(0, 0, 7, 9.0, 9.0, 9), (1, 0, 2, 2.5, 1.0, 2), (2, 0, 3, 1.0, 1.0, 1)]
-    assert edge_repo.upsert_edges(session, rows_of(model.id, batch)) == 2  # short by one
+    assert edge_repo.upsert_edges(session, rows_of(model.id, batch)) == 3
     assert stored(session, model.id) == [
-        (0, 0, 1, 1.0, 0.5, 1),  # untouched: not even its q
+        (0, 0, 1, 1.0, 0.5, 1),
+        (0, 0, 7, 9.0, 9.0, 9),
         (1, 0, 2, 2.5, 1.0, 2),
         (2, 0, 3, 1.0, 1.0, 1),
     ]
@@ -138,12 +143,6 @@ def test_staging_finds_contradictions_with_their_lines(session, model):
     staging.stage_edges(conn, [(2, 3, 1, 4, 1.0, None, 1), (6, 3, 1, 9, 1.0, None, 1)])
     found = staging.staged_contradiction(conn, model.id)
     assert found == staging.StoredContradiction(6, 3, 1, 9, 4)
-
-
-def test_contradiction_within_one_batch(session, model):
-    batch = [(4, 1, 5, 1.0, 1.0, 1), (4, 1, 6, 2.0, 2.0, 2)]
-    assert edge_repo.upsert_edges(session, rows_of(model.id, batch)) == 1
-    assert stored(session, model.id) == [(4, 1, 5, 1.0, 1.0, 1)]
 
 
 def test_edges_are_per_model(session, env, model):

@@ -47,7 +47,7 @@ def model_id(engine, request) -> int:
 def stored(conn: Connection, model_id: int) -> list[tuple]:
     return [tuple(r) for r in conn.execute(
         text("SELECT src, action, dst, q, reward, visits FROM edges WHERE model_id = :m"
-             " ORDER BY src, action"), {"m": model_id})]
+             " ORDER BY src, action, dst"), {"m": model_id})]
 
 
 def staged_count(conn: Connection) -> int:
@@ -116,12 +116,36 @@ def test_summary_sees_a_self_contradiction(engine):
     with engine.connect() as conn:
         stage(conn, [(1, 0, 0, 1, 1.0, None, 1), (2, 0, 0, 2, 1.0, None, 1)])
         with conn.begin():
-            assert staging.staged_summary(conn) == staging.Staged(1, True, True)
+            # two keys (src, action, dst), none repeated, one (src, action) given two dst
+            assert staging.staged_summary(conn) == staging.Staged(2, False, True)
             found = staging.staged_self_contradiction(conn)
             assert found == staging.SelfContradiction(2, 0, 0, 2, 1, 1)
         stage(conn, [])
         with conn.begin():
             assert staging.staged_summary(conn) == staging.Staged(0, False, False)
+
+
+def test_a_stochastic_merge_keeps_every_successor_and_refuses_a_lower_count(engine, model_id):
+    """On a stochastic env two dst of one (src, action) are two outcomes, each updated by its
+    own key; a count lower than the stored one is not written, and is named."""
+    with engine.connect() as conn:
+        with conn.begin():
+            edge_repo.upsert_edges(Session(bind=conn), [(model_id, 1, 0, 2, 1.0, 1.0, 4)])
+        stage(conn, [(1, 1, 0, 3, 1.0, None, 1), (2, 1, 0, 2, 2.0, 2.0, 5),
+                     (3, 1, 0, 3, 1.5, 0.5, 2)])
+        with conn.begin():
+            staged = staging.staged_summary(conn)
+            assert staged == staging.Staged(2, True, True)
+            assert staging.merge_staged(conn, model_id, staged.repeated, stochastic=True) == 2
+        assert stored(conn, model_id) == [(1, 0, 2, 2.0, 2.0, 5), (1, 0, 3, 1.5, 0.5, 2)]
+        conn.rollback()
+        stage(conn, [(1, 1, 0, 2, 2.0, 2.0, 6), (2, 1, 0, 3, 1.5, 0.5, 1)])
+        with conn.begin():
+            assert staging.merge_staged(conn, model_id, stochastic=True) == 1  # short by one
+            assert staging.staged_count_decrease(conn, model_id) == staging.CountDecrease(
+                2, 1, 0, 3, 1, 2)
+            conn.rollback()
+        assert stored(conn, model_id) == [(1, 0, 2, 2.0, 2.0, 5), (1, 0, 3, 1.5, 0.5, 2)]
 
 
 def test_staging_is_private_to_its_connection(engine):
