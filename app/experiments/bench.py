@@ -348,11 +348,13 @@ def run_bench(which: str, out_dir: str = "bench/results", quick: bool = False,
         results["front_batch"] = [bench_front.bench_batch(vectors=200 if quick else 1000,
                                                           repeats=3 if quick else 7)]
         if pql:
-            from app.experiments.bench_pql import bench_pql
+            from app.experiments.bench_pql import ENVS, bench_pql
 
             print("Pareto Q-Learning (morl-baselines) vs the exact fronts of what it recorded "
                   "...", flush=True)
-            results["front_pql"] = [bench_pql(budget=50_000 if quick else 200_000)]
+            results["front_pql"] = [bench_pql(env_id, kwargs, ref,
+                                              budget=50_000 if quick else 200_000)
+                                    for env_id, kwargs, ref in ENVS]
     for name, rows in results.items():
         (out / f"{name}.json").write_text(json.dumps(rows, indent=2) + "\n")
         print(f"\n## {name}\n\n{_table(rows)}")

@@ -1,4 +1,5 @@
-"""``qstore bench front --pql``: qstore's exact fronts against morl-baselines' Pareto Q-Learning.
+"""``qstore bench front --pql``: qstore's exact fronts against morl-baselines' Pareto Q-Learning,
+on Deep Sea Treasure (concave) and fruit tree at depth 7.
 
 PQL (Van Moffaert & Nowé 2014, morl-baselines' tabular implementation, the benchmark anchor of
 issue 9) trains in the env inside qstore's recording wrapper (:class:`app.recording.RecordEdges`),
@@ -7,7 +8,9 @@ trains chunk by chunk until the hypervolume of the policies it tracks (its own
 ``track_policy``, each vector of its front followed in a fresh env) reaches that of the env's
 published ``pareto_front(γ)``, or its budget ends. Then ``POST /front`` computes the exact Pareto
 front and CCS over the edges that training recorded. Both hypervolumes are pymoo's, from one
-reference point; times are wall clock: PQL's training (recording included), qstore's request.
+reference point; times are wall clock: PQL's training (recording included), qstore's request
+(the first, which loads the graph and computes, and the median of 3 more; a warm ``convex``
+answers from the cached CCS).
 
 Needs the extra ``pql`` and ``pip install --no-deps morl-baselines`` (see pyproject.toml).
 """
@@ -16,12 +19,14 @@ from __future__ import annotations
 
 import tempfile
 import time
+from functools import partial
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from app.client import Client
+from app.experiments.bench import median_time
 from app.graph import FloatArray
 from app.server_process import running_server
 from app.solvers.fronts.metrics import hypervolume
@@ -46,11 +51,23 @@ def _hv(points: Any, ref: FloatArray) -> float:
     return 0.0 if value is None else value
 
 
-def bench_pql(env_id: str = "deep-sea-treasure-concave-v0", gamma: float = 1.0,
-              ref_point: tuple[float, ...] = (0.0, -25.0), chunk: int = 5_000,
-              budget: int = 200_000, seed: int = 1) -> dict[str, Any]:
+REACHED = 1e-6
+"""PQL's hypervolume is the published front's within this (relative): fruit tree pays float32
+rewards, so the returns it tracks differ from the published ones in the 8th digit."""
+
+ENVS: tuple[tuple[str, dict[str, Any], tuple[float, ...]], ...] = (
+    ("deep-sea-treasure-concave-v0", {}, (0.0, -25.0)),
+    ("fruit-tree-v0", {"depth": 7}, (0.0,) * 6),
+)
+"""What ``--pql`` runs: env id, kwargs, hypervolume reference point (morl-baselines' own)."""
+
+
+def bench_pql(env_id: str = "deep-sea-treasure-concave-v0", kwargs: dict[str, Any] | None = None,
+              ref_point: tuple[float, ...] = (0.0, -25.0), gamma: float = 1.0,
+              chunk: int = 5_000, budget: int = 200_000, seed: int = 1) -> dict[str, Any]:
     """One PQL run against qstore's fronts over the edges it recorded (PQL's own DST
     settings: ε from 1 to 0.2 over 50 000 steps, the hypervolume action score)."""
+    kwargs = dict(kwargs or {})
     from morl_baselines.multi_policy.pareto_q_learning.pql import PQL
 
     from app.envs.importer import make_env
@@ -58,23 +75,23 @@ def bench_pql(env_id: str = "deep-sea-treasure-concave-v0", gamma: float = 1.0,
     from app.schemas import ModelCreate
 
     ref = np.asarray(ref_point, dtype=np.float64)
-    published = np.asarray(make_env(env_id, {}, mo=True).unwrapped.pareto_front(gamma=gamma),
-                           dtype=np.float64)
+    published = np.asarray(
+        make_env(env_id, kwargs, mo=True).unwrapped.pareto_front(gamma=gamma), dtype=np.float64)
     true_hv = _hv(published, ref)
     with tempfile.TemporaryDirectory() as tmp, \
             running_server(f"sqlite:///{Path(tmp) / 'pql.db'}") as base, Client(base) as client:
         env = client.request("POST", "/envs", json={
-            "name": "pql", "kind": "mo-gymnasium", "params": {"id": env_id}})
+            "name": "pql", "kind": "mo-gymnasium", "params": {"id": env_id, "kwargs": kwargs}})
         model = client.create_model("pql", ModelCreate(
             task="pql", algorithm="external", gamma=gamma, seed=seed,
             components=env["reward_names"]))
         recorder = RecordEdges(gym_env_of(env), client, int(model["id"]))
-        eval_env = make_env(env_id, {}, mo=True)
+        eval_env = make_env(env_id, kwargs, mo=True)
         agent = PQL(recorder, ref, gamma=gamma, initial_epsilon=1.0,
                     epsilon_decay_steps=50_000, final_epsilon=0.2, seed=seed, log=False)
         train_s, steps, pql_hv = 0.0, 0, 0.0
         tracked: list[FloatArray] = []
-        while steps < budget and pql_hv < true_hv * (1 - 1e-9):
+        while steps < budget and pql_hv < true_hv * (1 - REACHED):
             steps = min(steps + chunk, budget)
             t0 = time.perf_counter()
             agent.train(total_timesteps=steps, eval_env=eval_env, ref_point=ref,
@@ -85,24 +102,27 @@ def bench_pql(env_id: str = "deep-sea-treasure-concave-v0", gamma: float = 1.0,
         recorder.close()  # the last edges sent, the model sealed
         fronts: dict[str, dict[str, Any]] = {}
         for kind in ("pareto", "convex"):
+            body = {"env": "pql", "kind": kind, "gamma": gamma, "ref_point": list(ref_point),
+                    "terms": [{"model": model["id"], "component": c}
+                              for c in env["reward_names"]]}
             t0 = time.perf_counter()
-            answer = client.front({"env": "pql", "kind": kind, "gamma": gamma,
-                                   "ref_point": list(ref_point),
-                                   "terms": [{"model": model["id"], "component": c}
-                                             for c in env["reward_names"]]})
-            fronts[kind] = {**answer, "wall_ms": (time.perf_counter() - t0) * 1000.0}
+            answer = client.front(body)  # the first: the graph loaded, the CCS computed
+            cold_ms = (time.perf_counter() - t0) * 1000.0
+            fronts[kind] = {**answer, "cold_ms": cold_ms,
+                            "warm_ms": median_time(partial(client.front, body), 3) * 1000.0}
     pareto, convex = fronts["pareto"], fronts["convex"]
     found = np.asarray([p["returns"] for p in pareto["points"]], dtype=np.float64)
     return {
-        "env": env_id, "gamma": gamma, "ref_point": list(ref_point),
+        "env": env_id + "".join(f" {k}={v}" for k, v in kwargs.items()), "gamma": gamma,
+        "ref_point": list(ref_point),
         "published_points": len(published), "published_hv": true_hv,
         "pql_steps": steps, "pql_train_s": train_s, "pql_points": len(tracked),
-        "pql_hv": pql_hv, "pql_reached": pql_hv >= true_hv * (1 - 1e-9),
+        "pql_hv": pql_hv, "pql_reached": pql_hv >= true_hv * (1 - REACHED),
         "recorded_edges": pareto["stats"]["edges"],
         "qstore_pareto_points": len(found), "qstore_pareto_hv": pareto["metrics"]["hypervolume"],
-        "qstore_pareto_ms": pareto["wall_ms"],
-        "qstore_pareto_solve_ms": pareto["stats"]["solve_ms"],
-        "qstore_ccs_points": len(convex["points"]), "qstore_ccs_ms": convex["wall_ms"],
+        "qstore_pareto_cold_ms": pareto["cold_ms"], "qstore_pareto_ms": pareto["warm_ms"],
+        "qstore_ccs_points": len(convex["points"]), "qstore_ccs_cold_ms": convex["cold_ms"],
+        "qstore_ccs_ms": convex["warm_ms"],
         "qstore_equals_published": _same(found, published),
     }
 
