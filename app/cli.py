@@ -375,7 +375,7 @@ def _reproduce(args: argparse.Namespace) -> None:
 
 
 BENCHES = ("all", "compose", "graph", "ingest", "latency", "vector", "front", "scale",
-           "partitions", "import")
+           "partitions", "import", "stochastic")
 """What ``qstore bench`` runs (kept here so ``--help`` needs no heavy import)."""
 
 

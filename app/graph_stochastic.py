@@ -26,6 +26,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import NDArray
@@ -131,6 +132,14 @@ class StochasticGraph(LocalIds):
         if w.shape != (self.n_terms,):
             raise ValueError(f"expected {self.n_terms} weights, got {w.shape}")
         return w @ self.reward
+
+    @cached_property
+    def expected_reward(self) -> FloatArray:
+        """``[m, C]``: each term's expected reward of each choice, ``Σ_s' P̂ · r_i``."""
+        if self.n_choices == 0:
+            return np.zeros((self.n_terms, 0))
+        out: FloatArray = np.add.reduceat(self.reward * self.prob, self.outptr[:-1], axis=1)
+        return out
 
     def restrict(self, keep: NDArray[np.bool_]) -> StochasticGraph:
         """The same states with only the kept choices (and their outcomes). A DAG stays one,

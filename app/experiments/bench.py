@@ -258,7 +258,7 @@ def _table(rows: list[dict[str, Any]]) -> str:
 
 
 BENCHES = ("all", "compose", "graph", "ingest", "latency", "vector", "front", "scale",
-           "partitions", "import")
+           "partitions", "import", "stochastic")
 """The same names as ``app.cli.BENCHES`` (a test keeps them equal)."""
 """What ``run_bench`` runs; ``graph`` and ``ingest`` include PostgreSQL when it is reachable
 (``QSTORE_BENCH_POSTGRES_URL``), ``latency`` and ``scale`` run on both databases, ``vector`` on
@@ -355,6 +355,12 @@ def run_bench(which: str, out_dir: str = "bench/results", quick: bool = False,
             results["front_pql"] = [bench_pql(env_id, kwargs, ref,
                                               budget=50_000 if quick else 200_000)
                                     for env_id, kwargs, ref in ENVS]
+    if which in ("all", "stochastic"):
+        from app.experiments.bench_stochastic import bench_stochastic
+
+        print("stochastic vs deterministic compose on the same states ...", flush=True)
+        results["stochastic"] = bench_stochastic(5_000 if quick else 20_000,
+                                                 repeats=3 if quick else 7)
     for name, rows in results.items():
         (out / f"{name}.json").write_text(json.dumps(rows, indent=2) + "\n")
         print(f"\n## {name}\n\n{_table(rows)}")

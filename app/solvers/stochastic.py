@@ -16,11 +16,12 @@ recorded, and their values are exact for P̂. The induction stops at the first `
 longest trajectory from the start is shorter than the horizon, one backward pass in
 topological order is exact and the policy does not depend on the steps left.
 
-The policy is then followed forward from the start, exactly (state distributions step by
-step): per-term expected returns, the probability of reaching a goal, the ``(s, a)`` it takes
-(``min_visits``) and the ``(state, steps left)`` it reaches, which are the policy's rows
-(:class:`~app.solvers.common.Policy`). One rollout, sampled with the request's seed, is the
-answer's path. The loops are compiled with numba and release the GIL.
+The policy is then followed forward from the start, exactly (the state distribution step by
+step): its per-term expected returns, the probability of reaching a goal, the ``(s, a)`` it
+takes (``min_visits``) and the ``(state, steps left)`` it reaches, which are the policy's rows
+(:class:`~app.solvers.common.Policy`). One rollout,
+sampled with the request's seed, is the answer's path. The loops are compiled with numba and
+release the GIL.
 """
 
 from __future__ import annotations
@@ -138,39 +139,39 @@ def _optimal(
 
 
 @njit(nogil=True, cache=True)
-def forward(
-    indptr: IntArray, outptr: IntArray, dst: IntArray, prob: FloatArray, reward: FloatArray,
-    rc: FloatArray, goal: BoolArray, gamma: float, horizon: int, start: int, table: IntArray,
+def follow(
+    indptr: IntArray, outptr: IntArray, dst: IntArray, prob: FloatArray, mean: FloatArray,
+    weights: FloatArray, goal: BoolArray, gamma: float, horizon: int, start: int,
+    table: IntArray,
 ) -> tuple[int, float, FloatArray, float, BoolArray, BoolArray]:
-    """Follow ``table`` from the start under P̂, one state distribution a step: ``(status,
-    composed expected return, per-term expected returns, goal probability, choices used,
-    reached)`` with ``reached[min(k, T) − 1, s]`` where ``s`` is reached with ``k`` steps left.
-    Status 1: the policy reaches, with steps left, a non-goal state where it has no action (its
-    value is unknown)."""
+    """Follow ``table`` from the start under P̂, the state distribution step by step:
+    ``(status, composed expected return, per-term expected returns, goal probability, choices
+    used, reached)`` with ``reached[min(k, T) − 1, s]`` where ``s`` (not a goal) is reached
+    with ``k`` steps left; ``mean[i, c]`` is term i's expected reward of choice ``c``. Status
+    1: the policy reaches, with steps left, a non-goal state where it has no action (its value
+    is unknown). The states are scanned in order each step (the support is a mask, not a
+    queue), so the distribution's writes land in one small array."""
     n = len(indptr) - 1
-    m = reward.shape[0]
+    m = mean.shape[0]
     rows = table.shape[0]
-    d = np.zeros(n)
-    nd = np.zeros(n)
-    queued = np.zeros(n, dtype=np.bool_)
-    frontier = np.empty(n, dtype=np.int64)
-    nxt = np.empty(n, dtype=np.int64)
     used = np.zeros(len(outptr) - 1, dtype=np.bool_)
     reached = np.zeros((max(rows, 1), n), dtype=np.bool_)
+    d = np.zeros(n)
+    nd = np.zeros(n)
+    cur = np.zeros(n, dtype=np.bool_)
+    nxt = np.zeros(n, dtype=np.bool_)
     rets = np.zeros(m)
-    ret_c = 0.0
     goal_p = 0.0
     d[start] = 1.0
-    frontier[0] = start
-    size = 1
+    cur[start] = True
     disc = 1.0
     for t in range(horizon):
-        if size == 0:
-            break
         row = min(horizon - t, rows) - 1
-        nsize = 0
-        for j in range(size):
-            s = frontier[j]
+        moved = False
+        for s in range(n):
+            if not cur[s]:
+                continue
+            cur[s] = False
             p = d[s]
             d[s] = 0.0
             if goal[s]:
@@ -178,29 +179,27 @@ def forward(
                 continue
             c = table[row, s]
             if c < 0:
-                return 1, 0.0, rets, 0.0, used, reached
+                return 1, -np.inf, rets, 0.0, used, reached
             used[c] = True
             reached[row, s] = True
+            for i in range(m):
+                rets[i] += disc * p * mean[i, c]
             for o in range(outptr[c], outptr[c + 1]):
-                q = p * prob[o]
                 x = dst[o]
-                ret_c += disc * q * rc[o]
-                for i in range(m):
-                    rets[i] += disc * q * reward[i, o]
-                nd[x] += q
-                if not queued[x]:
-                    queued[x] = True
-                    nxt[nsize] = x
-                    nsize += 1
-        for j in range(nsize):
-            queued[nxt[j]] = False
+                nd[x] += p * prob[o]
+                nxt[x] = True
+            moved = True
         d, nd = nd, d
-        frontier, nxt = nxt, frontier
-        size = nsize
+        cur, nxt = nxt, cur
         disc *= gamma
-    for j in range(size):
-        if goal[frontier[j]]:
-            goal_p += d[frontier[j]]
+        if not moved:
+            break
+    for s in range(n):
+        if cur[s] and goal[s]:
+            goal_p += d[s]
+    ret_c = 0.0
+    for i in range(m):
+        ret_c += weights[i] * rets[i]
     return 0, ret_c, rets, goal_p, used, reached
 
 
@@ -291,9 +290,10 @@ def answer(
     """The policy ``table`` as an answer: its exact expectations under P̂, its rows and one
     sampled rollout. Raises :class:`NoPathError` when the policy's value is unknown."""
     h, gamma = int(objective.horizon), float(objective.gamma)
-    status, ret_c, rets, goal_p, used, reached = forward(
-        graph.indptr, graph.outptr, graph.dst, graph.prob, graph.reward, rc, goal, gamma, h,
-        graph.start, table)
+    w = np.asarray(objective.weights, dtype=np.float64)
+    status, ret_c, rets, goal_p, used, reached = follow(
+        graph.indptr, graph.outptr, graph.dst, graph.prob, graph.expected_reward, w, goal,
+        gamma, h, graph.start, table)
     if status:
         raise NoPathError(f"{solver}: its policy enters, with steps left, a state where no "
                           "(s, a) every term recorded leaves: its value is unknown")
@@ -302,9 +302,8 @@ def answer(
     seed = (options.seed if options is not None else 0) % 2**32
     path = rollout(graph.indptr, graph.outptr, graph.dst, graph.prob, goal, graph.start, h,
                    table, seed)
-    w = np.asarray(objective.weights, dtype=np.float64).reshape(1, graph.n_terms)
     step_rewards, ret, per_term = score_steps(path, np.array([0, len(path)], dtype=np.int64),
-                                              graph.reward, w, gamma)
+                                              graph.reward, w.reshape(1, graph.n_terms), gamma)
     visited = np.concatenate([[graph.start], graph.dst[path]]).astype(np.int64)
     policy = Policy(states=states, steps_left=steps_left, actions=actions,
                     expected_return=float(ret_c), expected_returns=tuple(rets.tolist()),
@@ -376,10 +375,10 @@ def warm_up() -> None:
     outptr = np.array([0, 2], dtype=np.int64)
     dst = np.array([0, 1], dtype=np.int64)
     prob = np.array([0.5, 0.5])
-    reward = np.array([[1.0, 2.0]])
-    rc = reward[0]
+    rc = np.array([1.0, 2.0])
     goal = np.array([False, True])
     for topo in (np.zeros(0, dtype=np.int64), np.array([1, 0], dtype=np.int64)):
-        _, table, _, _ = _optimal(indptr, outptr, dst, prob, rc, goal, 0.9, 3, 0, topo, 100)
-        forward(indptr, outptr, dst, prob, reward, rc, goal, 0.9, 3, 0, table)
+        table = _optimal(indptr, outptr, dst, prob, rc, goal, 0.9, 3, 0, topo, 100)[1]
+        follow(indptr, outptr, dst, prob, np.array([[1.5]]), np.ones(1), goal, 0.9, 3, 0,
+               table)
         rollout(indptr, outptr, dst, prob, goal, 0, 3, table, 0)

@@ -30,7 +30,7 @@ from app.solvers.stochastic import (
     answer,
     choice_value,
     exact_stochastic,
-    forward,
+    follow,
     grow_rows,
     max_rows,
     one_pass,
@@ -146,13 +146,10 @@ def _source_returns(graph: StochasticGraph, objective: Objective, rc: FloatArray
                     goal: BoolArray, sources: IntArray) -> list[float]:
     """Each source policy's expected composed return (``−∞``: unknown)."""
     h, gamma = int(objective.horizon), float(objective.gamma)
-    out = []
-    for i in range(len(sources)):
-        status, ret, *_ = forward(graph.indptr, graph.outptr, graph.dst, graph.prob,
-                                  graph.reward, rc, goal, gamma, h, graph.start,
-                                  sources[i : i + 1])
-        out.append(-np.inf if status else float(ret))
-    return out
+    w = np.asarray(objective.weights, dtype=np.float64)
+    return [float(follow(graph.indptr, graph.outptr, graph.dst, graph.prob, graph.expected_reward,
+                         w, goal, gamma, h, graph.start, sources[i : i + 1])[1])
+            for i in range(len(sources))]
 
 
 def _best(returns: list[float]) -> int:
