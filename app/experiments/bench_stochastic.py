@@ -30,36 +30,40 @@ from app.solvers.stochastic import warm_up as warm_up_stochastic
 N_ACTIONS = 4
 
 
-def _terms(n: int, b: int, rng: np.random.Generator) -> tuple[list[ModelEdges],
-                                                             list[ModelEdges], np.ndarray]:
+def _terms(n: int, b: int, seed: int = 0) -> tuple[list[ModelEdges], list[ModelEdges],
+                                                    np.ndarray]:
     """The deterministic and the stochastic model's terms (two each) on the same ``(s, a)``,
-    and the goals."""
+    and the goals. The deterministic model is the same for every ``b`` (drawn first, from
+    ``seed``); the stochastic one adds ``b − 1`` successors to each ``(s, a)``, the recorded
+    one keeping its reward."""
+    rng = np.random.default_rng(seed)
     goals = np.sort(rng.choice(np.arange(1, n), size=max(1, n // 100), replace=False))
     is_goal = np.zeros(n, dtype=bool)
     is_goal[goals] = True
     src = np.repeat(np.flatnonzero(~is_goal), N_ACTIONS).astype(np.int64)
     action = np.tile(np.arange(N_ACTIONS, dtype=np.int64), len(src) // N_ACTIONS)
     first = rng.integers(0, n, size=len(src))
-    det, sto = [], []
+    det_reward = rng.uniform(-1.0, 1.0, size=(2, len(src)))
+    extra = np.random.default_rng(seed + b)
     # b distinct successors per (s, a), the deterministic one first: offsets from it
-    offsets = np.stack([np.zeros(len(src), dtype=np.int64)]
-                       + [rng.integers(1, n, size=len(src)) for _ in range(b - 1)], axis=1)
+    offsets = np.zeros((len(src), b), dtype=np.int64)
+    offsets[:, 1:] = extra.integers(1, n, size=(len(src), b - 1))
     for _ in range(b):  # re-draw repeated offsets until each row's are distinct
-        sorted_off = np.sort(offsets, axis=1)
-        dup = (np.diff(sorted_off, axis=1) == 0).any(axis=1)
+        dup = (np.diff(np.sort(offsets, axis=1), axis=1) == 0).any(axis=1)
         if not dup.any():
             break
-        offsets[dup, 1:] = rng.integers(1, n, size=(int(dup.sum()), b - 1))
+        offsets[dup, 1:] = extra.integers(1, n, size=(int(dup.sum()), b - 1))
     succ = (first[:, None] + offsets) % n
     order = np.argsort(succ, axis=1)
     succ = np.take_along_axis(succ, order, axis=1)
-    counts = rng.integers(1, 50, size=succ.shape)
+    counts = extra.integers(1, 50, size=succ.shape)
+    det, sto = [], []
     for i in range(2):
-        reward = rng.uniform(-1.0, 1.0, size=succ.shape)
+        reward = extra.uniform(-1.0, 1.0, size=succ.shape)
+        reward[order == 0] = det_reward[i]  # the recorded successor keeps its reward
         meta = TermMeta(model_id=i + 1)
         det.append(ModelEdges(src, action, first.astype(np.int64), np.full(len(src), np.nan),
-                              reward[np.arange(len(src)), np.argmax(order == 0, axis=1)],
-                              counts[:, 0].astype(np.int64), 0.95, meta))
+                              det_reward[i], np.ones(len(src), dtype=np.int64), 0.95, meta))
         sto.append(ModelEdges(np.repeat(src, b), np.repeat(action, b),
                               succ.reshape(-1).astype(np.int64), np.full(succ.size, np.nan),
                               reward.reshape(-1), counts.reshape(-1).astype(np.int64), 0.95,
@@ -95,7 +99,7 @@ def bench_stochastic(n: int = 20_000, successors: tuple[int, ...] = (1, 2, 4, 8)
     warm_up_stochastic_graph()
     rows = []
     for b in successors:
-        det, sto, goals = _terms(n, b, np.random.default_rng(b))
+        det, sto, goals = _terms(n, b)
         objective = Objective((1.0, 0.5), goals, horizon, 0.95)
 
         det_ms, sto_ms = _interleaved_ms(partial(_deterministic, det, goals, objective),

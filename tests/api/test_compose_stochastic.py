@@ -1,0 +1,170 @@
+"""``POST /compose`` and ``POST /front`` on a stochastic env over HTTP: a policy on the
+estimated model, equal to plain value iteration on the counts posted; refusals as 422s."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from tests.helpers import assert_problem, ndjson, post_edges
+from tests.stochastic_mdps import Problem, random_problem, reference
+
+
+def register(client, name: str, problem: Problem, horizon: int) -> None:
+    response = client.http.post("/envs", json={
+        "name": name, "n_states": max(problem.states) + 1, "n_actions": problem.n_actions,
+        "start": problem.start, "goals": sorted(problem.goals), "horizon": horizon,
+        "dynamics": "stochastic"})
+    assert response.status_code == 201, response.text
+
+
+def post_terms(client, env: str, problem: Problem) -> list[int]:
+    ids = []
+    for i, (counts, rewards) in enumerate(zip(problem.counts, problem.rewards, strict=True)):
+        response = client.http.post(f"/envs/{env}/models", json={
+            "task": f"t{i}", "algorithm": "external", "gamma": 0.9})
+        assert response.status_code == 201, response.text
+        model = response.json()["id"]
+        q = problem.q[i] if problem.q else {}
+        body = ndjson({"src": s, "action": a, "dst": d, "reward": rewards[s, a, d],
+                       "visits": n, **({"q": q[s, a]} if (s, a) in q else {})}
+                      for (s, a), succ in sorted(counts.items()) for d, n in succ.items())
+        assert post_edges(client.http, model, body).status_code == 200
+        client.seal(model)
+        ids.append(model)
+    return ids
+
+
+def a_problem() -> tuple[Problem, list[float]]:
+    """A random model where the optimal policy has a known value and varies by steps left."""
+    for seed in range(200):
+        problem = random_problem(np.random.default_rng(seed), n_states=7, n_actions=3, terms=2)
+        weights = [1.0, -0.5]
+        ref = reference(problem, weights, 0.9, 8)
+        if ref.value > -math.inf and len({s for s, _ in ref.reached}) > 2:
+            return problem, weights
+    raise AssertionError("no suitable problem")
+
+
+@pytest.fixture
+def stochastic(client, new_name):
+    problem, weights = a_problem()
+    env = new_name("slip")
+    register(client, env, problem, horizon=8)
+    return env, problem, weights, post_terms(client, env, problem)
+
+
+def terms(ids, weights):
+    return [{"model": m, "weight": w} for m, w in zip(ids, weights, strict=True)]
+
+
+def test_exact_answers_the_optimal_policy_of_the_posted_counts(client, stochastic) -> None:
+    env, problem, weights, ids = stochastic
+    for gamma in (1.0, 0.9):
+        ref = reference(problem, weights, gamma, 8)
+        response = client.http.post("/compose", json={
+            "env": env, "terms": terms(ids, weights), "gamma": gamma, "seed": 4})
+        assert response.status_code == 200, response.text
+        body = response.json()
+        assert abs(body["expected_return"] - ref.value) <= 1e-9 * max(1.0, abs(ref.value))
+        for got, want in zip(body["expected_returns"], ref.term_values, strict=True):
+            assert abs(got - want) <= 1e-9 * max(1.0, abs(want))
+        assert abs(body["goal_probability"] - ref.goal_probability) <= 1e-9
+        rows = body["policy"]
+        for s, k in ref.reached:
+            own = [r for r in rows if r["state"] == s and r["steps_left"] == k]
+            default = [r for r in rows if r["state"] == s and r["steps_left"] is None]
+            assert (own or default)[0]["action"] == ref.policy[s, k]
+        assert body["min_visits"] >= 1 and "optimal for the estimated model" in body["guarantee"]
+        assert f"recorded {body['min_visits']} times" in body["guarantee"]
+        stats = body["stats"]
+        assert stats["stochastic"] is True and stats["state_actions"] >= len(rows) - len(
+            [r for r in rows if r["steps_left"] is not None])
+        path = body["path"]
+        assert path and path[0]["state"] == problem.start and len(path) <= 8
+        # the path is one rollout, scored as such; the same seed gives it again
+        assert body["return"] == pytest.approx(
+            sum(gamma ** t * step["reward"] for t, step in enumerate(path)))
+        again = client.http.post("/compose", json={
+            "env": env, "terms": terms(ids, weights), "gamma": gamma, "seed": 4}).json()
+        assert again["path"] == path
+
+
+def test_gpi_transfer_greedy_k_answer_policies(client, stochastic) -> None:
+    env, problem, weights, ids = stochastic
+    best = reference(problem, weights, 1.0, 8).value
+    for solver in ("gpi", "transfer", "greedy-k"):
+        response = client.http.post("/compose", json={
+            "env": env, "terms": terms(ids, weights), "solver": solver, "k": 3})
+        if response.status_code == 422:  # no source policy with a known value on this draw
+            assert_problem(response, 422)
+            assert response.json()["reason"] == "no-path"
+            continue
+        assert response.status_code == 200, response.text
+        body = response.json()
+        assert body["policy"] and body["expected_return"] <= best + 1e-9
+        if solver == "greedy-k":  # k = |A|: exact
+            assert abs(body["expected_return"] - best) <= 1e-9 * max(1.0, abs(best))
+
+
+@pytest.mark.parametrize("solver", ["ex-zero-discount", "ex-nonzero-discount", "dqn-greedy",
+                                    "scratch", "ccs"])
+def test_solvers_that_assume_one_successor_refuse_saying_why(client, stochastic,
+                                                             solver) -> None:
+    env, _, weights, ids = stochastic
+    response = client.http.post("/compose", json={
+        "env": env, "terms": terms(ids, weights), "solver": solver})
+    if solver == "scratch" and response.status_code == 200:
+        return  # stoch-envs' scratch on a stochastic env, once it lands
+    assert_problem(response, 422)
+    body = response.json()
+    assert body["limit"] == "stochastic" and "stochastic model" in body["detail"]
+    assert "'exact'" in body["detail"]
+
+
+def test_a_batch_answers_each_vector_as_alone(client, stochastic) -> None:
+    env, _, _, ids = stochastic
+    vectors = [[1.0, 0.0], [0.5, -0.5], [-1.0, 2.0]]
+    response = client.http.post("/compose", json={
+        "env": env, "terms": [{"model": m} for m in ids], "weights": vectors, "seed": 2})
+    assert response.status_code == 200, response.text
+    for row, result in zip(vectors, response.json()["results"], strict=True):
+        one = client.http.post("/compose", json={
+            "env": env, "terms": terms(ids, row), "seed": 2}).json()
+        assert result["expected_return"] == one["expected_return"]
+        assert result["policy"] == one["policy"] and result["path"] == one["path"]
+
+
+def test_fronts_convex_over_expected_returns_and_pareto_refused(client, stochastic) -> None:
+    env, problem, _, ids = stochastic
+    response = client.http.post("/front", json={
+        "env": env, "terms": [{"model": m} for m in ids], "kind": "convex"})
+    assert response.status_code == 200, response.text
+    points = response.json()["points"]
+    assert points
+    for point in points:  # each CCS point is the optimum of its weight
+        w = point["weight"]
+        ref = reference(problem, w, 1.0, 8)
+        assert abs(sum(a * b for a, b in zip(w, point["returns"], strict=True)) - ref.value) \
+            <= 1e-9 * max(1.0, abs(ref.value))
+    response = client.http.post("/front", json={
+        "env": env, "terms": [{"model": m} for m in ids], "kind": "pareto"})
+    assert_problem(response, 422)
+    assert response.json()["limit"] == "stochastic"
+
+
+def test_a_stochastic_model_without_rewards_is_refused(client, new_name) -> None:
+    problem = Problem(1, (0, 1, 2), ({(0, 0): {1: 2, 2: 1}},), ({},), 0, (2,))
+    env = new_name("slipq")
+    register(client, env, problem, horizon=4)
+    model = client.http.post(f"/envs/{env}/models", json={
+        "task": "t", "algorithm": "external", "gamma": 0.9}).json()["id"]
+    body = ndjson([{"src": 0, "action": 0, "dst": 1, "q": 1.0, "visits": 2},
+                   {"src": 0, "action": 0, "dst": 2, "q": 1.0, "visits": 1}])
+    assert post_edges(client.http, model, body).status_code == 200
+    client.seal(model)
+    response = client.http.post("/compose", json={"env": env, "terms": [{"model": model}]})
+    assert_problem(response, 422)
+    assert response.json()["model"] == model and "stores no reward" in response.json()["detail"]
