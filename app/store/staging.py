@@ -176,9 +176,11 @@ def staged_contradiction(conn: Connection, model_id: int) -> StoredContradiction
     ``None``."""
     p = placeholder(conn)
     row = conn.exec_driver_sql(
-        f"SELECT s.line, s.src, s.action, s.dst, e.dst FROM {_STAGING} s"
-        f" JOIN edges e ON e.model_id = {p} AND e.src = s.src AND e.action = s.action"
-        " WHERE e.dst <> s.dst ORDER BY s.line LIMIT 1",
+        # CROSS JOIN: SQLite then keeps the staged rows outside, each probing the key; its
+        # planner would otherwise scan the staging table once per stored edge of the model
+        f"SELECT s.line, s.src, s.action, s.dst, e.dst FROM {_STAGING} s CROSS JOIN edges e"
+        f" WHERE e.model_id = {p} AND e.src = s.src AND e.action = s.action"
+        " AND e.dst <> s.dst ORDER BY s.line LIMIT 1",
         (model_id,),
     ).first()
     return None if row is None else StoredContradiction(*(int(v) for v in row))
@@ -190,8 +192,8 @@ def staged_count_decrease(conn: Connection, model_id: int) -> CountDecrease | No
     p = placeholder(conn)
     row = conn.exec_driver_sql(
         f"SELECT s.line, s.src, s.action, s.dst, s.visits, e.visits FROM {_STAGING} s"
-        f" JOIN edges e ON e.model_id = {p} AND e.src = s.src AND e.action = s.action"
-        " AND e.dst = s.dst WHERE s.visits < e.visits ORDER BY s.line LIMIT 1",
+        f" CROSS JOIN edges e WHERE e.model_id = {p} AND e.src = s.src AND e.action = s.action"
+        " AND e.dst = s.dst AND s.visits < e.visits ORDER BY s.line LIMIT 1",
         (model_id,),
     ).first()
     return None if row is None else CountDecrease(*(int(v) for v in row))
@@ -218,14 +220,15 @@ def merge_staged(conn: Connection, model_id: int, repeated: bool | None = None,
         f" AND line IN (SELECT MAX(line) FROM {_STAGING} GROUP BY src, action, dst)"
         if repeated else ""
     )
-    # a deterministic env's (src, action) keeps its one stored dst; a stochastic env's counts
-    # only grow
+    # A deterministic env's (src, action) keeps its one stored dst: a probe of the key's
+    # prefix per staged row (a scalar subquery, which no planner turns into a join reading all
+    # of the model's edges on every merge). A stochastic env's counts only grow.
     params: tuple[int, ...] = (model_id,)
     if stochastic:
         keep, on_conflict = "", ON_CONFLICT + " WHERE excluded.visits >= edges.visits"
     else:
-        keep = (f" AND NOT EXISTS (SELECT 1 FROM edges e WHERE e.model_id = {p}"
-                " AND e.src = s.src AND e.action = s.action AND e.dst <> s.dst)")
+        keep = (f" AND (SELECT e.dst FROM edges e WHERE e.model_id = {p}"
+                " AND e.src = s.src AND e.action = s.action AND e.dst <> s.dst LIMIT 1) IS NULL")
         on_conflict = ON_CONFLICT
         params = (model_id, model_id)
     # `WHERE TRUE` keeps SQLite's parser from reading ON CONFLICT as a join constraint. With

@@ -6,11 +6,10 @@ from __future__ import annotations
 
 import io
 import json
-from collections.abc import Iterator
 
 import numpy as np
 import pytest
-from sqlalchemy import Engine
+from sqlalchemy import Engine, event
 from sqlalchemy.orm import Session
 
 from app.graph import ModelEdges
@@ -18,8 +17,7 @@ from app.graph_stochastic import StochasticGraph
 from app.store import edges as edge_repo
 from app.store import envs as env_repo
 from app.store import models as model_repo
-from app.store import snapshots
-from app.store.db import make_engine, upgrade
+from app.store import snapshots, staging
 from app.store.ingest import BadLine, ingest
 from app.store.subgraph import load_graph, load_terms
 from app.store.tables import Env
@@ -31,15 +29,6 @@ EDGES = [(0, 0, 3, 0.5, 1), (0, 0, 1, 1.0, 6), (0, 0, 2, -1.0, 3), (0, 1, 1, 0.0
          (1, 0, 7, 9.0, 4), (2, 1, 4, 2.0, 1), (2, 1, 7, 3.0, 2), (3, 0, 5, 1.0, 1),
          (4, 0, 7, 0.0, 1), (5, 1, 7, 0.0, 3), (6, 0, 7, 5.0, 1)]
 SORTED = sorted(EDGES)
-
-
-@pytest.fixture(scope="module")
-def engine(databases) -> Iterator[Engine]:
-    url = databases.new("stoch")
-    upgrade(url)
-    engine = make_engine(url)
-    yield engine
-    engine.dispose()
 
 
 def body(edges, vector: bool = False) -> io.BytesIO:
@@ -182,3 +171,48 @@ def test_a_deterministic_model_loads_as_before(engine):
         graph = load_graph(session, env, [ref], 0)
     assert not term.stochastic and triples(term) == [e[:3] for e in one_each]
     assert graph.n_edges == 4
+
+
+def test_the_key_and_indexes_serve_every_query_of_the_edges(engine):
+    """On SQLite (whose plans do not depend on statistics): loading, walking, paging, the
+    merge's probe and the refusals' finders each search the key or an index; none scans the
+    edges or sorts what the key orders already."""
+    if engine.dialect.name != "sqlite":
+        pytest.skip("SQLite's plans; PostgreSQL's are cost-based")
+    _env, model_id = new_model(engine, "plans")
+    ingest(engine, model_id, body(EDGES), batch_lines=100)
+    seen: list[tuple[str, tuple]] = []
+
+    def keep(conn, cursor, sql, params, context, executemany):
+        if sql.lstrip().upper().startswith(("SELECT", "INSERT INTO EDGES")):
+            seen.append((sql, params))
+
+    null = {"q": "IFNULL(e.q, 1e999)", "reward": "IFNULL(e.reward, 1e999)"}
+    with engine.connect() as conn:
+        staging.open_staging(conn)
+        staging.stage_edges(conn, [(1, 0, 0, 1, 1.0, 1.0, 7), (2, 2, 1, 4, 1.0, 1.0, 1)])
+        event.listen(conn, "before_cursor_execute", keep)
+        staging.merge_staged(conn, model_id, False)
+        staging.staged_contradiction(conn, model_id)
+        staging.staged_count_decrease(conn, model_id)
+        with Session(bind=conn) as session:
+            edge_repo.page_edges(session, model_id, after=(0, 0, 1), limit=2)
+            edge_repo.page_edges(session, model_id, dst=7, limit=2)
+        event.remove(conn, "before_cursor_execute", keep)
+        seen += [(edge_repo._WHOLE_MODEL.format(p="?", **null), (model_id,)),
+                 (edge_repo._REACHABLE.format(p="?", **null), (0, model_id, model_id))]
+        plans = {sql: [r[-1] for r in conn.exec_driver_sql("EXPLAIN QUERY PLAN " + sql,
+                                                            params).all()]
+                 for sql, params in seen}
+        conn.rollback()
+    assert len(plans) == 7
+    for sql, plan in plans.items():
+        on_edges = [step for step in plan if " e " in f" {step} " or "edges" in step]
+        assert on_edges and all("PRIMARY KEY" in step or "ix_edges_model_dst" in step
+                                for step in on_edges), (sql, plan)
+        assert not any(step.startswith("SCAN e") or step.startswith("SCAN edges")
+                       for step in plan), (sql, plan)
+        if "qstore_staging" in sql:  # each staged row probes the key, not the other way
+            assert plan[0] == "SCAN s" and all("src=?" in step for step in on_edges), (sql, plan)
+        else:  # loads and pages come in the key's order
+            assert not any("TEMP B-TREE" in step for step in plan), (sql, plan)
