@@ -237,13 +237,14 @@ class EdgeOut(BaseModel):
     """A vector-reward model's k rewards, in its components' order; ``None``: not stored (a
     bare Q-table), the exact composer recovers it."""
     visits: int
+    """On a stochastic env the count n(s, a, s′) of this successor."""
 
 
 class EdgePage(BaseModel):
-    """One page of ``GET /models/{id}/edges``, in ``(src, action)`` order."""
+    """One page of ``GET /models/{id}/edges``, in ``(src, action, dst)`` order."""
 
     model_config = _examples({"model": 1, "items": [EDGE_EXAMPLE],
-                              "next_cursor": "eyJlIjpbMCwxXX0"})
+                              "next_cursor": "eyJlIjpbMCwxLDhdfQ"})
 
     model: int
     items: list[EdgeOut]

@@ -106,7 +106,9 @@ async def post_edges(
     model_id: ModelId, request: Request, engine: EngineDep, cache: CacheDep,
     settings: SettingsDep,
 ) -> IngestResult:
-    """Stream edges in, one JSON object a line; all or nothing, idempotent."""
+    """Stream edges in, one JSON object a line; all or nothing, idempotent. On a stochastic
+    env each successor of an ``(s, a)`` is its own line, its ``visits`` the count
+    n(s, a, s′) (an integer ≥ 1 that never decreases; counts, not probabilities)."""
     media = _media(request)
     if media != NDJSON:
         raise UnsupportedMediaType(f"send edges as {NDJSON}, one edge a line; got {media!r}")
