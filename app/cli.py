@@ -594,9 +594,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="reproduce-out",
                    help="where the CSV files, plots and summary.md go (default reproduce-out)")
     p.add_argument("--quick", action="store_true", help="a small slice, in a few minutes")
-    p.add_argument("--parts", default="grid,query,dqn",
+    p.add_argument("--parts", default="grid,query,dqn,stochastic",
                    help="comma-separated: grid (RQ1–RQ4), query (RQ1–RQ3), dqn (Figs. 7, 11; "
-                        "needs the extra 'deep', skipped without it)")
+                        "needs the extra 'deep', skipped without it), stochastic (regret on "
+                        "the true P against episodes recorded: FrozenLake on ice, a slip grid)")
     p.set_defaults(func=_reproduce)
 
     p = sub.add_parser("bench", help="benchmarks (results as JSON and a table)")

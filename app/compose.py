@@ -20,7 +20,7 @@ from app.envs.registry import BuiltEnv
 from app.errors import Conflict, Invalid, NotFound
 from app.graph import FloatArray, MissingQError
 from app.graph_stochastic import AnyGraph, RewardsNeededError, StochasticGraph
-from app.rl.mdp import TabularMDP
+from app.rl.mdp import EnvModel, TabularMDP
 from app.schemas import (
     BatchComposeResponse,
     BatchStats,
@@ -77,8 +77,15 @@ def built_env(env: Env) -> BuiltEnv | None:
 def simulator(env: Env) -> TabularMDP | None:
     """The env's full model when its kind is registered and deterministic (see
     :func:`built_env`)."""
+    model = env_model(env)
+    return model if isinstance(model, TabularMDP) else None
+
+
+def env_model(env: Env) -> EnvModel | None:
+    """The env's full model, deterministic or stochastic, when its kind is registered (see
+    :func:`built_env`): what ``scratch`` trains in."""
     built = built_env(env)
-    return None if built is None or built.stochastic else replace(built.mdp, name=env.name)
+    return None if built is None else replace(built.model, name=env.name)
 
 
 Scalar = float | int | str | bool | None
@@ -310,7 +317,7 @@ def build_objective(
     objective = objective_of(resolved, term_weights(request), request.gamma)
     options = SolverOptions(
         k=request.k,
-        env=simulator(resolved.env) if REGISTRY[request.solver].needs_env else None,
+        env=env_model(resolved.env) if REGISTRY[request.solver].needs_env else None,
         deadline=time.monotonic() + settings.solver_timeout,
         max_front_points=settings.max_front_points,
         max_oracle_calls=settings.max_oracle_calls,

@@ -7,7 +7,11 @@ known kind (``gymnasium``, ``mo-gymnasium``, ``grid``…), else the observation 
 (:mod:`app.envs.codec`: Discrete → the int, MultiDiscrete, tuples and small integer arrays →
 mixed-radix ids) —, ``reward`` the env's reward — a number, or for a model with k components
 the env's vector of k (an MO-Gymnasium env's) — and ``visits`` how often the agent took ``a``
-in ``s``. The edges that changed are sent every ``batch_edges`` changes and on
+in ``s`` and landed in ``s'``. On an env registered as deterministic a second successor of one
+``(s, a)`` is an error (:class:`NondeterministicEnv`); on a stochastic one (``dynamics:
+"stochastic"``) every successor observed is its own edge with its absolute count n(s, a, s'),
+and its reward must be one number (or vector) per ``(s, a, s')`` — qstore's model —, else
+:class:`InconsistentReward`. The edges that changed are sent every ``batch_edges`` changes and on
 :meth:`RecordEdges.flush`; :meth:`RecordEdges.close` sends the rest and seals the model.
 Values are absolute (latest reward, total visits), so the client's retries of a failed batch
 are harmless. Edges carry no ``q``: the agent's values are its own business, and ``exact``
@@ -32,7 +36,12 @@ Reward = float | tuple[float, ...]
 
 
 class NondeterministicEnv(ValueError):
-    """A state-action pair led to two different next states: qstore's envs are deterministic."""
+    """A state-action pair led to two different next states in an env registered as
+    deterministic."""
+
+
+class InconsistentReward(ValueError):
+    """One transition ``(s, a, s')`` of a stochastic env earned two different rewards."""
 
 
 def _reward(value: Any) -> Reward:
@@ -74,15 +83,20 @@ class RecordEdges(gymnasium.Wrapper[Any, Any, Any, Any]):
         self.model = int(model)
         info = client.get_model(self.model)
         self.components: list[str] | None = info.get("components")
-        self.codec = codec or registered_codec(client.get_env(info["env"])) \
+        registered = client.get_env(info["env"])
+        self.codec = codec or registered_codec(registered) \
             or codec_for_space(env.observation_space)
+        self.stochastic = registered.get("dynamics") == "stochastic"
+        """The model's env is stochastic: an ``(s, a)`` may have several successors."""
         self.batch_edges = max(int(batch_edges), 1)
         self.seal_on_close = seal
         self.n_actions, self.action_start = _discrete(env.action_space)
         """The first action (``Discrete(n, start)``): qstore's action ids start at 0."""
-        self.edges: dict[tuple[int, int], tuple[int, Reward, int]] = {}
-        """``(s, a) → (s', latest reward, visits)``: everything recorded so far."""
-        self._dirty: set[tuple[int, int]] = set()
+        self.edges: dict[tuple[int, int, int], tuple[Reward, int]] = {}
+        """``(s, a, s') → (reward, visits n(s, a, s'))``: everything recorded so far."""
+        self._successor: dict[tuple[int, int], int] = {}
+        """A deterministic env's one ``s'`` of each ``(s, a)`` seen."""
+        self._dirty: set[tuple[int, int, int]] = set()
         self._state: int | None = None
         self.sent = 0
         """Edge lines the server accepted (an edge sent twice counts twice)."""
@@ -112,13 +126,21 @@ class RecordEdges(gymnasium.Wrapper[Any, Any, Any, Any]):
 
     def record(self, s: int, a: int, s2: int, reward: Any) -> None:
         """One transition; sends a batch once ``batch_edges`` edges changed."""
-        key = (s, a)
+        value = self._checked(_reward(reward))
+        if not self.stochastic:
+            before = self._successor.setdefault((s, a), s2)
+            if before != s2:
+                raise NondeterministicEnv(
+                    f"state {s} ({self.codec.decode_json(s)}), action {a} led to {before} and "
+                    f"then to {s2}: the env is not deterministic; register it with dynamics "
+                    "\"stochastic\" to record every successor with its count")
+        key = (s, a, s2)
         old = self.edges.get(key)
-        if old is not None and old[0] != s2:
-            raise NondeterministicEnv(
-                f"state {s} ({self.codec.decode_json(s)}), action {a} led to {old[0]} and then "
-                f"to {s2}: the env is not deterministic, which qstore's models need")
-        self.edges[key] = (s2, self._checked(_reward(reward)), (old[2] if old else 0) + 1)
+        if old is not None and self.stochastic and old[0] != value:
+            raise InconsistentReward(
+                f"state {s} ({self.codec.decode_json(s)}), action {a}, next state {s2} earned "
+                f"{old[0]!r} and then {value!r}: qstore's rewards are functions of (s, a, s')")
+        self.edges[key] = (value, (old[1] if old else 0) + 1)
         self._dirty.add(key)
         self.steps += 1
         if len(self._dirty) >= self.batch_edges:
@@ -146,10 +168,10 @@ class RecordEdges(gymnasium.Wrapper[Any, Any, Any, Any]):
             self._dirty.difference_update(part)
         return len(keys)
 
-    def _ndjson(self, keys: list[tuple[int, int]]) -> bytes:
+    def _ndjson(self, keys: list[tuple[int, int, int]]) -> bytes:
         lines = []
-        for s, a in keys:
-            dst, reward, visits = self.edges[(s, a)]
+        for s, a, dst in keys:
+            reward, visits = self.edges[(s, a, dst)]
             r = repr(reward) if isinstance(reward, float) else f"[{','.join(map(repr, reward))}]"
             lines.append(f'{{"src":{s},"action":{a},"dst":{dst},"reward":{r},"visits":{visits}}}\n')
         return "".join(lines).encode()

@@ -10,7 +10,14 @@ import pytest
 gymnasium = pytest.importorskip("gymnasium", reason="the extra 'gym' is not installed")
 
 from app.client import Client  # noqa: E402
-from app.recording import NondeterministicEnv, RecordConfig, RecordEdges, run_policy  # noqa: E402
+from app.recording import (  # noqa: E402
+    InconsistentReward,
+    NondeterministicEnv,
+    RecordConfig,
+    RecordEdges,
+    record,
+    run_policy,
+)
 from app.schemas import EnvCreate, ModelCreate  # noqa: E402
 
 HOLES = (5, 7, 11, 12)
@@ -29,8 +36,9 @@ def lake(client: Client, new_name) -> str:
     return name
 
 
-def stored(client: Client, model: int) -> dict[tuple[int, int], tuple[int, float, int]]:
-    return {(e["src"], e["action"]): (e["dst"], e["reward"], e["visits"])
+def stored(client: Client, model: int) -> dict[tuple[int, int, int], tuple[float, int]]:
+    """``(s, a, s') → (reward, visits)``, as :attr:`RecordEdges.edges` keeps them."""
+    return {(e["src"], e["action"], e["dst"]): (e["reward"], e["visits"])
             for e in client.iter_edges(model)}
 
 
@@ -63,9 +71,9 @@ def test_a_cleanrl_style_q_learning_loop_is_recorded_and_composed(client, lake):
     env.close()
     assert client.get_model(model)["status"] == "ready"
     edges = stored(client, model)
-    assert edges == {k: (d, r, v) for k, (d, r, v) in env.edges.items()}
-    assert {k: v for k, (_, _, v) in edges.items()} == dict(seen)
-    assert sum(v for _, _, v in edges.values()) == env.steps
+    assert edges == env.edges
+    assert {(s, a): v for (s, a, _), (_, v) in edges.items()} == dict(seen)
+    assert sum(v for _, v in edges.values()) == env.steps
     result = client.compose({"env": lake, "terms": [{"model": model}]})
     assert result["return"] == 1.0 and result["reached_goal"]
     assert len(result["path"]) == 6 and result["path"][-1]["next_state"] == 15
@@ -91,7 +99,78 @@ def test_a_slippery_lake_is_refused_before_anything_wrong_is_sent(client, lake):
     env = RecordEdges(frozen_lake(slippery=True), client, model, batch_edges=1)
     with pytest.raises(NondeterministicEnv, match="not deterministic"):
         run_policy(env, RecordConfig(episodes=200, seed=0), progress=False)
-    assert all(dst == env.edges[k][0] for k, (dst, _, _) in stored(client, model).items())
+    sent = stored(client, model)
+    assert sent.keys() <= env.edges.keys()
+    assert len({(s, a) for s, a, _ in sent}) == len(sent)  # one successor each
+
+
+@pytest.fixture
+def icy_lake(client: Client, new_name) -> str:
+    """FrozenLake 4×4 on ice (Gymnasium's default), imported by id: a stochastic env."""
+    name = new_name("ice")
+    r = client.http.post("/envs", json={"name": name, "kind": "gymnasium",
+                                        "params": {"id": "FrozenLake-v1"}})
+    assert r.status_code == 201 and r.json()["dynamics"] == "stochastic", r.text
+    return name
+
+
+class Counting(gymnasium.Wrapper):
+    """Counts the transitions it passes on, below the recorder: the ground truth."""
+
+    def __init__(self, env):
+        super().__init__(env)
+        self.counts: Counter[tuple[int, int, int]] = Counter()
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        self.obs = int(obs)
+        return obs, info
+
+    def step(self, action):
+        obs, r, terminated, truncated, info = self.env.step(action)
+        self.counts[self.obs, int(action), int(obs)] += 1
+        self.obs = int(obs)
+        return obs, r, terminated, truncated, info
+
+
+def test_a_stochastic_env_records_every_successor_with_its_count(client, icy_lake):
+    model = model_of(client, icy_lake)
+    counting = Counting(frozen_lake(slippery=True))
+    env = RecordEdges(counting, client, model, batch_edges=13, seal=False)
+    assert env.stochastic
+    run_policy(env, RecordConfig(episodes=300, seed=4), progress=False)
+    env.flush()
+    before = stored(client, model)
+    assert before == env.edges
+    assert {k: v for k, (_, v) in before.items()} == dict(counting.counts)
+    successors = Counter((s, a) for s, a, _ in before)
+    assert max(successors.values()) == 3  # slipping: three ways to go
+    assert all(r == (1.0 if d == 15 else 0.0) for (_, _, d), (r, _) in before.items())
+    env._dirty.update(env.edges)  # a batch whose answer was lost, sent again: no change
+    env.flush()
+    assert stored(client, model) == before
+    run_policy(env, RecordConfig(episodes=50, seed=5), progress=False)  # counts only grow
+    env.close()
+    after = stored(client, model)
+    assert all(after[k][1] >= v for k, (_, v) in before.items())
+    assert sum(v for _, v in after.values()) == env.steps
+
+
+def test_a_stochastic_transition_with_two_rewards_is_refused(client, icy_lake):
+    env = RecordEdges(frozen_lake(slippery=True), client, model_of(client, icy_lake))
+    env.record(0, 1, 4, 0.0)
+    env.record(0, 1, 1, 0.0)  # another successor: fine
+    with pytest.raises(InconsistentReward, match="functions of"):
+        env.record(0, 1, 4, 0.5)
+
+
+def test_qstore_record_on_a_stochastic_env(client, icy_lake):
+    model, result = record(client, icy_lake, RecordConfig(episodes=200, seed=1),
+                           progress=False)
+    assert model["status"] == "ready"
+    edges = stored(client, int(model["id"]))
+    assert sum(v for _, v in edges.values()) == result.steps
+    assert len(edges) > len({(s, a) for s, a, _ in edges})
 
 
 def test_vector_rewards_go_to_a_model_with_components(client, new_name):
@@ -109,7 +188,7 @@ def test_vector_rewards_go_to_a_model_with_components(client, new_name):
     env.close()
     assert result.edges == len(env.edges) and len(result.returns[0]) == 2
     edges = stored(client, model)
-    assert all(r[1] == -1.0 and r[0] in (0.0, 1.0) for _, r, _ in edges.values())
+    assert all(r[1] == -1.0 and r[0] in (0.0, 1.0) for r, _ in edges.values())
     shortest = client.compose({"env": name, "terms": [
         {"model": model, "component": "goal", "weight": 10},
         {"model": model, "component": "step", "weight": 1}]})

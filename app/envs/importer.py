@@ -77,12 +77,21 @@ class Family:
     action_names: tuple[str, ...] | None = None
     codec: Callable[[Any], Codec] | None = None
     """A codec tighter than the declared observation space (the env's real bounds)."""
+    end_flag: bool = False
+    """Its observation does not say whether the episode ended: qstore sees it with
+    ``terminated`` appended (:class:`app.envs.end_flag.EndFlag`)."""
 
 
 def _four_room_codec(env: Any) -> Codec:
     # The declared Box bounds every element by the maze's height; a collected flag is 0 or 1.
     n_shapes = len(env.shape_ids)
     high = (env.height - 1, env.width - 1, *(1,) * n_shapes)
+    return ArrayCodec("Box", (0,) * len(high), high, (len(high),), "int32")
+
+
+def _resource_gathering_codec(env: Any) -> Codec:
+    # row, column, gold, gem, and the end flag: 5 × 5 × 2 × 2 × 2 ids
+    high = (env.size - 1, env.size - 1, 1, 1, 1)
     return ArrayCodec("Box", (0,) * len(high), high, (len(high),), "int32")
 
 
@@ -95,7 +104,8 @@ FAMILIES: Mapping[str, Family] = {
     "FourRoom": Family(("state",), ("shape-1", "shape-2", "shape-3"),
                        ("left", "up", "right", "down"), _four_room_codec),
     "ResourceGathering": Family(("current_pos", "has_gem", "has_gold"),
-                                ("enemy", "gold", "gem"), ("up", "down", "left", "right")),
+                                ("enemy", "gold", "gem"), ("up", "down", "left", "right"),
+                                _resource_gathering_codec, end_flag=True),
 }
 """Env classes (``type(env.unwrapped).__name__``) enumerated through ``step``."""
 
@@ -134,10 +144,16 @@ def make_env(env_id: str, kwargs: Mapping[str, Any], mo: bool) -> Any:
         raise EnvBuildError(f"no env {env_id!r} in {where} registry{hint}",
                             field="params.id", close_matches=close)
     try:
-        return gymnasium.make(env_id, **dict(kwargs))
+        env = gymnasium.make(env_id, **dict(kwargs))
     except Exception as exc:  # the env's constructor: any error is the caller's settings
         raise EnvBuildError(f"gymnasium.make({env_id!r}, **{dict(kwargs)!r}) failed: "
                             f"{type(exc).__name__}: {exc}", field="params.kwargs") from exc
+    family = FAMILIES.get(type(env.unwrapped).__name__)
+    if family is not None and family.end_flag:
+        from app.envs.end_flag import EndFlag
+
+        return EndFlag(env)
+    return env
 
 
 def env_codec(env: Any) -> Codec:
@@ -272,6 +288,7 @@ class _Stepper:
     def __init__(self, env: Any, family: Family) -> None:
         self.env = env
         self.attrs = family.attrs
+        self.end_flag = family.end_flag
         seeding = _seeding()
         self.streams = [seeding.np_random(k)[0] for k in range(RESTEPS + 1)]
 
@@ -288,6 +305,10 @@ class _Stepper:
         self.restore(state)
         self.env.np_random = self.streams[stream]
         obs, reward, terminated, _truncated, _info = self.env.step(action)
+        if self.end_flag:
+            from app.envs.end_flag import flagged
+
+            obs = flagged(obs, terminated)
         return obs, np.atleast_1d(np.asarray(reward, dtype=np.float64)).ravel(), bool(terminated)
 
 
@@ -295,6 +316,20 @@ def _seeding() -> Any:
     from gymnasium.utils import seeding
 
     return seeding
+
+
+def _recordable(env: Any, family: Family, codec: Codec, n_actions: int, start: int
+                ) -> dict[str, Any]:
+    """What ``POST /envs`` needs beside the kind and params to register an env of an
+    end-flag family for recording: its shape, start, goals (every id whose end flag is set:
+    entering one ended the episode) and horizon."""
+    goals = [i for i in range(codec.size)
+             if isinstance(obs := codec.decode_json(i), list) and obs[-1] == 1]
+    limit = env.spec.max_episode_steps if env.spec is not None else None
+    return {"n_states": codec.size, "n_actions": n_actions, "start": start, "goals": goals,
+            "horizon": int(limit) if limit else codec.size, "dynamics": "stochastic",
+            "reward_names": list(family.reward_names or ()),
+            "action_names": list(family.action_names or ())}
 
 
 def _by_stepping(env: Any, family: Family, codec: Codec, n_actions: int, action_start: int,
@@ -327,10 +362,14 @@ def _by_stepping(env: Any, family: Family, codec: Codec, n_actions: int, action_
                 obs2, reward2, done2 = stepper.step(state, a + action_start, k)
                 steps += 1
                 if (_key(obs2), reward2.tobytes(), done2) != seen:
+                    extra = {} if not family.end_flag else {
+                        "register": _recordable(env, family, codec, n_actions, start)}
                     raise StochasticEnv(
                         f"{env_id}: stepping action {a} from the observation "
-                        f"{codec.decode_json(s)} twice gave different results: {STOCHASTIC}",
-                        field="params.id", observation=codec.decode_json(s), action=a)
+                        f"{codec.decode_json(s)} twice gave different results: {STOCHASTIC}"
+                        + (" (the problem's 'register' member is that env)" if extra else ""),
+                        field="params.id", observation=codec.decode_json(s), action=a,
+                        **extra)
             try:
                 s2 = ids.get(seen[0])
                 if s2 is None:

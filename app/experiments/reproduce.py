@@ -308,7 +308,7 @@ def _mean_by(
 
 def line_plot(path: Path, rows: list[Row], x: str, y: str, group: str, title: str,
               ylabel: str, keep: Callable[[Row], bool] = lambda r: True,
-              logy: bool = False) -> None:
+              logy: bool = False, logx: bool = False) -> None:
     fig, ax = plt.subplots(figsize=(6.4, 4.2), dpi=110)
     for g, (xs, ys) in sorted(_mean_by(rows, x, y, group, keep).items(), key=lambda t: str(t[0])):
         ax.plot(xs, ys, marker="o", label=str(g))
@@ -317,6 +317,8 @@ def line_plot(path: Path, rows: list[Row], x: str, y: str, group: str, title: st
     ax.set_title(title, fontsize=10)
     if logy:
         ax.set_yscale("log")
+    if logx:
+        ax.set_xscale("log")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
@@ -324,10 +326,12 @@ def line_plot(path: Path, rows: list[Row], x: str, y: str, group: str, title: st
     plt.close(fig)
 
 
-PARTS = ("grid", "query", "dqn")
+PARTS = ("grid", "query", "dqn", "stochastic")
 """What ``qstore reproduce`` runs: Grid World (RQ1–RQ4, this module), Query Refinement
-(RQ1–RQ3, :mod:`app.experiments.reproduce_query`) and DQN (Figs. 7, 11,
-:mod:`app.experiments.reproduce_dqn`, only with the extra ``deep``)."""
+(RQ1–RQ3, :mod:`app.experiments.reproduce_query`), DQN (Figs. 7, 11,
+:mod:`app.experiments.reproduce_dqn`, only with the extra ``deep``) and stochastic envs
+(regret on the true ``P``, :mod:`app.experiments.reproduce_stochastic`; FrozenLake needs the
+extra ``gym``)."""
 DQN_SKIPPED = ("DQN experiments skipped: stable-baselines3 is not installed "
                "(pip install -e \".[deep]\")")
 
@@ -352,6 +356,10 @@ def run_reproduce(out_dir: str, quick: bool = False, parts: Sequence[str] = PART
         else:
             print(DQN_SKIPPED)
             summary += f"\n# Deep RL\n\n{DQN_SKIPPED}.\n"
+    if "stochastic" in parts:
+        from app.experiments.reproduce_stochastic import run_stochastic
+
+        summary += run_stochastic(out, quick)
     (out / "summary.md").write_text(summary)
     print(summary)
     return out

@@ -10,6 +10,11 @@ absorbing: nothing more is earned), reaches a state with no available action, or
 ``horizon``. So ``V_0 = 0``; ``V_k(s) = 0`` at a goal or a dead end; else
 ``V_k(s) = max_a Q_k(s, a)`` with ``Q_k(s, a) = Σ_s' P(s' | s, a) (r(s, a, s') + γ V_{k−1}(s'))``.
 
+On an *empirical* model (counts recorded in an env) a non-goal state with no recorded action is
+not a dead end but an open state: nothing is known past it. ``open_value=-inf`` values it as
+``exact`` does on a stochastic model — ``−∞`` while steps remain, whatever γ — so no policy
+enters one before its last step.
+
 A policy acts by steps left: ``actions[k − 1, s]`` is its action at ``s`` with ``k`` steps left
 (a stationary policy is one row, the same for every ``k``); ``-1`` is a state it says nothing
 about (one a policy composed on recorded data never saw), where it acts uniformly at random
@@ -30,8 +35,11 @@ from app.rl.mdp import FloatArray, IntArray, StochasticMDP
 def backup(mdp: StochasticMDP, reward: FloatArray, values: FloatArray, gamma: float
            ) -> FloatArray:
     """``[n_states, n_actions]``: ``Σ_s' P(s' | s, a) (r(s, a, s') + γ V(s'))``, ``-inf``
-    where the action is unavailable."""
-    flat = np.bincount(mdp.outcome_sa, weights=mdp.prob * (reward + gamma * values[mdp.dst]),
+    where the action is unavailable (and where an outcome's ``V(s')`` is, whatever γ)."""
+    after = values[mdp.dst]
+    future = np.where(np.isneginf(after), -np.inf, gamma * np.where(np.isneginf(after), 0.0,
+                                                                     after))
+    flat = np.bincount(mdp.outcome_sa, weights=mdp.prob * (reward + future),
                        minlength=len(mdp.sa_ptr) - 1)
     return np.where(mdp.valid, flat.reshape(mdp.n_states, mdp.n_actions), -np.inf)
 
@@ -53,25 +61,31 @@ class Plan:
         return float(self.values[-1, self.start])
 
 
-def _stops(mdp: StochasticMDP) -> np.ndarray[Any, np.dtype[np.bool_]]:
-    """Where an episode ends: goals, and dead ends (no available action)."""
-    stop = np.asarray(~mdp.valid.any(axis=1), dtype=bool)
-    stop[mdp.goals] = True
-    return stop
+Bools = np.ndarray[Any, np.dtype[np.bool_]]
+
+
+def _ends(mdp: StochasticMDP) -> tuple[Bools, Bools]:
+    """Goals, and the other states with no available action (dead or open ends)."""
+    goal = np.zeros(mdp.n_states, dtype=bool)
+    goal[mdp.goals] = True
+    return goal, np.asarray(~mdp.valid.any(axis=1), dtype=bool) & ~goal
 
 
 def optimal(mdp: StochasticMDP, reward: FloatArray, horizon: int | None = None,
-            gamma: float = 1.0, start: int | None = None) -> Plan:
-    """Backward induction on the model's own ``P``: the best policy's expected return."""
+            gamma: float = 1.0, start: int | None = None, open_value: float = 0.0) -> Plan:
+    """Backward induction on the model's own ``P``: the best policy's expected return
+    (``open_value``: module docstring)."""
     h = mdp.horizon if horizon is None else int(horizon)
-    stop = _stops(mdp)
+    goal, end = _ends(mdp)
+    stop = goal | end
     values = np.zeros((h + 1, mdp.n_states))
     actions = np.full((h, mdp.n_states), -1, dtype=np.int64)
     for k in range(1, h + 1):
         q = backup(mdp, reward, values[k - 1], gamma)
         best = np.argmax(q, axis=1)
-        values[k] = np.where(stop, 0.0, q[np.arange(mdp.n_states), best])
-        actions[k - 1] = np.where(stop, -1, best)
+        values[k] = np.where(goal, 0.0, np.where(end, open_value,
+                                                 q[np.arange(mdp.n_states), best]))
+        actions[k - 1] = np.where(stop | np.isneginf(values[k]), -1, best)
     return Plan(values, actions, mdp.start if start is None else int(start))
 
 
@@ -85,7 +99,8 @@ def evaluate(mdp: StochasticMDP, reward: FloatArray, actions: IntArray,
     if table.shape[1] != mdp.n_states or table.shape[0] not in (1, h):
         raise ValueError(f"a policy of shape {table.shape} for {mdp.n_states} states and "
                          f"horizon {h}: one row, or one per step left")
-    stop = _stops(mdp)
+    goal, end = _ends(mdp)
+    stop = goal | end
     valid = mdp.valid
     uniform = np.where(valid, 1.0, 0.0) / np.maximum(valid.sum(axis=1, keepdims=True), 1)
     values = np.zeros(mdp.n_states)
@@ -116,12 +131,14 @@ def policy_value(mdp: StochasticMDP, reward: FloatArray, actions: IntArray,
 def policy_table(entries: Iterable[Mapping[str, Any]], n_states: int, horizon: int
                  ) -> IntArray:
     """``[horizon, n_states]`` actions from a compose answer's ``policy`` (``{state,
-    steps_left, action}``; ``steps_left`` ``None``: every step left), ``-1`` elsewhere."""
+    steps_left, action}``; ``steps_left`` ``None`` or ``-1``: any steps left, unless the state
+    has a row for that ``k``), ``-1`` elsewhere."""
     table = np.full((horizon, n_states), -1, dtype=np.int64)
-    for entry in entries:
-        s, a, k = int(entry["state"]), int(entry["action"]), entry.get("steps_left")
-        if k is None:
+    rows = [(int(e["state"]), -1 if e.get("steps_left") is None else int(e["steps_left"]),
+             int(e["action"])) for e in entries]
+    for s, k, a in sorted(rows, key=lambda row: row[1] != -1):  # "any" first, then each k
+        if k == -1:
             table[:, s] = a
-        elif 1 <= int(k) <= horizon:
-            table[int(k) - 1, s] = a
+        elif 1 <= k <= horizon:
+            table[k - 1, s] = a
     return table

@@ -30,9 +30,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from app.graph import FloatArray, Graph, IntArray, _gather
+from app.graph_stochastic import StochasticGraph
 from app.rl.agents import ALGORITHMS, Algorithm, TabularConfig, train_tabular
 from app.rl.evaluate import greedy_rollout
-from app.rl.mdp import TabularMDP
+from app.rl.mdp import EnvModel, TabularMDP
 from app.solvers.common import (
     Objective,
     Solution,
@@ -284,7 +285,7 @@ def gpi(graph: Graph, objective: Objective, options: SolverOptions | None = None
 # --- training from scratch --------------------------------------------------------------------
 
 
-def training_config(graph: Graph) -> TabularConfig:
+def training_config(graph: Graph | StochasticGraph) -> TabularConfig:
     """The sources' hyperparameters: per field, the first term that has it (in term order),
     else :class:`TabularConfig`'s default. The algorithm is the first term's that is tabular
     (``q-learning`` or ``sarsa``), else Q-learning."""
@@ -338,10 +339,10 @@ def _edge_ids(graph: Graph, local_src: IntArray, actions: IntArray) -> IntArray:
     return np.where(found, pos, -1).astype(np.int64)
 
 
-def _env_simulator(graph: Graph, env: TabularMDP | None) -> TabularMDP | None:
-    """``env`` if it can stand for the graph: same actions, the graph's states, every term's
-    reward (its component's, else its task's) among the env's rewards."""
-    if env is None or env.n_actions != graph.n_actions:
+def _env_simulator(graph: Graph, env: EnvModel | None) -> TabularMDP | None:
+    """``env`` if it can stand for the graph: deterministic, same actions, the graph's states,
+    every term's reward (its component's, else its task's) among the env's rewards."""
+    if not isinstance(env, TabularMDP) or env.n_actions != graph.n_actions:
         return None
     if graph.n_states and int(graph.states.max()) >= env.n_states:
         return None

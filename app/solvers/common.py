@@ -12,7 +12,7 @@ from numpy.typing import NDArray
 
 from app.graph import FloatArray, Graph, IntArray, LocalIds
 from app.graph_stochastic import AnyGraph
-from app.rl.mdp import TabularMDP
+from app.rl.mdp import EnvModel
 
 
 class NoPathError(ValueError):
@@ -69,8 +69,9 @@ class SolverOptions:
     """Greedy-k: actions kept per term at each state (default 1)."""
     max_candidates: int = 100_000
     """Enumerating solvers: the most paths they may enumerate before refusing."""
-    env: TabularMDP | None = None
-    """The env's full model when it is built in (training from scratch needs a simulator)."""
+    env: EnvModel | None = None
+    """The env's full model when it is built in (training from scratch needs a simulator): a
+    stochastic env's is a :class:`~app.rl.mdp.StochasticMDP`."""
     max_front_points: int = 10_000
     """Front solvers (and ``ccs``): the most points a front may have before refusing."""
     max_oracle_calls: int = 100_000

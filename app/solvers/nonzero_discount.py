@@ -362,7 +362,8 @@ def ex_nonzero_discount(
     options = options or SolverOptions()
     goal = objective.goal_mask(graph)
     rc = composed_rewards(graph, objective)
-    analysis = analyse(graph, objective, options.env, rc=rc, goal=goal)
+    env = options.env if isinstance(options.env, TabularMDP) else None
+    analysis = analyse(graph, objective, env, rc=rc, goal=goal)
     h = int(objective.horizon)
     if analysis.survivors == 0:
         raise NoPathError(

@@ -31,6 +31,7 @@ from app.solvers.nonzero_discount import warm_up as warm_up_nonzero
 from app.solvers.stochastic import exact_stochastic
 from app.solvers.stochastic import warm_up as warm_up_stochastic
 from app.solvers.stochastic import work as stochastic_work
+from app.solvers.stochastic_scratch import scratch_stochastic
 from app.solvers.stochastic_sources import (
     gpi_stochastic,
     greedy_k_stochastic,
@@ -178,6 +179,14 @@ class StochasticStats(TypedDict):
     """greedy-k: the (s, a) kept."""
     edges_total: NotRequired[int]
     kept_pct: NotRequired[float]
+    simulator: NotRequired[str]
+    """scratch: ``env`` (the env's own P) or ``stored-graph`` (P̂)."""
+    algorithm: NotRequired[str]
+    alpha: NotRequired[float]
+    train_gamma: NotRequired[float]
+    episodes: NotRequired[int]
+    seed: NotRequired[int | None]
+    train_ms: NotRequired[float]
 
 
 @dataclass(frozen=True)
@@ -286,9 +295,7 @@ REGISTRY: dict[str, SolverSpec] = {spec.name: spec for spec in (
     # trains in the built-in env (else on the stored graph); reproduce runs it itself as the
     # ground truth
     SolverSpec("scratch", scratch, reads_q=False, needs_env=True, stats=ScratchStats,
-               work=training,
-               deterministic_only="it trains on a deterministic simulator (the env's "
-                                  "next-state table, or the stored graph as one)"),
+               work=training, stochastic=scratch_stochastic),
     # exact's answer from the graph's convex coverage set (OLS over exact), cached per graph;
     # its warm-up compiles the fronts' kernels (Pareto and OLS), which POST /front uses
     SolverSpec("ccs", ccs, reads_q=False, needs_env=False, stats=CcsStats,

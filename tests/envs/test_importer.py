@@ -250,8 +250,17 @@ def test_a_slippery_frozen_lake_is_its_p_table(kwargs):
 
 
 def test_envs_that_are_random_when_stepped_are_refused():
-    with pytest.raises(StochasticEnv, match="never their probabilities"):
+    with pytest.raises(StochasticEnv, match="never their probabilities") as refused:
         import_env("resource-gathering-v0", mo=True)  # an enemy attacks one time in ten
+    # with its end flag (dying on an enemy's cell is not surviving there), what to register
+    register = refused.value.extra["register"]
+    assert (register["n_states"], register["start"], register["dynamics"]) == (
+        200, 176, "stochastic")
+    assert register["goals"] == list(range(1, 200, 2))  # every id with the flag set
+    assert register["reward_names"] == ["enemy", "gold", "gem"] and register["horizon"] == 100
+    env = registry.get_kind("mo-gymnasium")
+    codec = env.codec(env.parse({"id": "resource-gathering-v0"}))
+    assert codec.decode_json(176) == [4, 2, 0, 0, 0]  # home, nothing carried, not ended
 
 
 def test_unsupported_envs_are_named():

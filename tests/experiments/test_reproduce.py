@@ -39,6 +39,9 @@ CSVS = {
     "query_rq2_weights_fig9_fig10.csv": QUALITY | {"env", "states", "weights", "epsilon_decay"},
     "query_rq3_pruning_fig14.csv": {"env", "states", "gamma", "seed", "rewards", "pruned_pct",
                                     "epsilon_decay"},
+    "stochastic_regret.csv": {"env", "seed", "episodes", "env_steps", "optimum", "edges",
+                              "solver", "value", "regret", "seconds", "speedup", "min_visits",
+                              "error"},
 }
 DQN_CSVS = {
     "dqn_recall_fig7_fig11.csv": {"app", "env", "size", "states", "seed", "weights", "edges",
@@ -109,6 +112,19 @@ def test_query_runs_both_decays_and_both_graphs(run) -> None:
     for r in rows:
         if r["solver"] == "exact" and r["reached_goal"] == "True":
             assert float(r["return"]) <= float(r["optimum"]) + 1e-9
+
+
+def test_stochastic_regret_drops_with_more_episodes(run) -> None:
+    out, _, _ = run
+    rows = read(out / "stochastic_regret.csv")
+    lake = {(r["solver"], int(r["episodes"])): float(r["regret"]) for r in rows
+            if r["env"] == "frozenlake-4x4"}
+    assert {s for s, _ in lake} == {"exact", "gpi", "transfer", "scratch"}
+    few, many = sorted({n for _, n in lake})
+    assert lake["exact", many] < 0.5 * lake["exact", few]  # regret on the env's true P
+    assert all(float(r["regret"]) >= -1e-9 for r in rows if r["error"] == "")
+    for png in ("stochastic_regret_frozenlake-4x4.png", "stochastic_speedup_grid-6-slip0.1.png"):
+        assert (out / png).read_bytes().startswith(PNG_MAGIC)
 
 
 def test_every_png_is_a_png(run) -> None:

@@ -159,9 +159,12 @@ def test_evaluate_refuses_an_action_the_model_lacks_and_reads_compose_policies()
     with pytest.raises(ValueError, match="action 0 at state 2"):
         evaluate(m, reward, np.array([0, 0, 0, 0, 0, 0, 0, 0, -1]))
     table = policy_table([{"state": 0, "steps_left": None, "action": 1},
-                          {"state": 1, "steps_left": 2, "action": 1}], m.n_states, 3)
+                          {"state": 1, "steps_left": 2, "action": 1},
+                          {"state": 3, "steps_left": 1, "action": 0},
+                          {"state": 3, "steps_left": -1, "action": 1}], m.n_states, 3)
     assert table[:, 0].tolist() == [1, 1, 1] and table[:, 1].tolist() == [-1, 1, -1]
-    assert table[:, 2:].max() == -1
+    assert table[:, 3].tolist() == [0, 1, 1]  # its k = 1 row wins over its "any" row
+    assert table[:, 2].max() == table[:, 4:].max() == -1
 
 
 def test_the_gym_env_over_a_stochastic_model():
@@ -187,3 +190,36 @@ def test_the_gym_env_over_a_stochastic_model():
     assert len({tuple(episode(seed)) for seed in range(20)}) > 1  # and really random
     with pytest.raises(ValueError, match="does not match"):
         TabularEnv(m, np.zeros((m.n_states, m.n_actions)))
+
+
+def test_an_open_state_of_an_empirical_model_is_avoided_while_steps_remain():
+    # 0 --a0, +5--> 1 (not a goal, nothing recorded past it);  0 --a1, +1--> 2 (goal)
+    m = StochasticMDP.from_outcomes(
+        name="open", kind="test", n_states=3, action_names=("a0", "a1"), src=np.array([0, 0]),
+        action=np.array([0, 1]), dst=np.array([1, 2]), prob=np.ones(2),
+        rewards={"r": np.array([5.0, 1.0])}, start=0, goals=np.array([2]), horizon=2)
+    assert optimal(m, m.rewards["r"]).value == 5.0  # a dead end of a true model: worth 0
+    for gamma in (1.0, 0.5, 0.0):
+        plan = optimal(m, m.rewards["r"], gamma=gamma, open_value=-np.inf)
+        assert (plan.value, plan.actions[1, 0]) == (1.0, 1)
+        assert plan.actions[0, 0] == 0  # the last step may enter it: nothing follows
+
+
+def test_q_learning_in_a_stochastic_model_approaches_its_optimum():
+    from app.rl.agents import TabularConfig, train_tabular
+
+    m = build("gymnasium", {"id": "FrozenLake-v1"}).outcomes
+    reward = m.rewards["reward"]
+    config = TabularConfig(episodes=6000, epsilon_decay=0.999, seed=3)  # γ 0.99, α 0.1
+    q = train_tabular(m, reward, config)
+    greedy = np.where(m.valid, q, -np.inf).argmax(axis=1)
+    best = optimal(m, reward).value
+    learned = policy_value(m, reward, greedy)
+    untrained = policy_value(m, reward, np.zeros(m.n_states, dtype=np.int64))
+    assert untrained < 0.1 < best - 0.1 < learned <= best + 1e-12
+    # a budget of steps stops training wherever it falls; the same seed trains the same Q
+    short = train_tabular(m, reward, config, max_steps=500)
+    assert np.array_equal(short, train_tabular(m, reward, config, max_steps=500))
+    assert not np.array_equal(short, q)
+    with pytest.raises(ValueError, match="per outcome"):
+        train_tabular(m, np.zeros((m.n_states, m.n_actions)), config)

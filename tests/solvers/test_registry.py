@@ -107,4 +107,4 @@ def test_on_a_stochastic_model_a_solver_answers_a_policy_or_refuses_saying_why(
         answered += 1
     assert answered > 10
     assert spec.supports_stochastic == (
-        name in {"exact", "gpi", "transfer", "greedy-k"})
+        name in {"exact", "gpi", "transfer", "greedy-k", "scratch"})
