@@ -39,6 +39,7 @@ from app.envs.registry import build
 from app.experiments.reproduce import Row, line_plot, write_csv
 from app.graph import ModelEdges, TermMeta
 from app.graph_stochastic import build_stochastic_graph
+from app.graph_stochastic import warm_up as warm_up_graph
 from app.rl.agents import TabularConfig, train_tabular
 from app.rl.expected import optimal, policy_table, policy_value
 from app.rl.mdp import IntArray, StochasticMDP
@@ -157,7 +158,8 @@ def run_stochastic(out: Path, quick: bool = False) -> str:
         print(f"stochastic: {', '.join(skipped)} skipped: gymnasium is not installed "
               "(pip install -e \".[gym]\")")
         envs = [e for e in envs if e.label not in skipped]
-    warm_up()  # compiled before any compose is timed
+    warm_up()  # compiled (or loaded from numba's cache) before any compose is timed
+    warm_up_graph()
     rows: list[Row] = []
     total = len(envs) * len(scale.episodes) * len(scale.seeds)
     with tqdm(total=total, desc="stochastic", unit="run") as bar:
@@ -186,7 +188,8 @@ def run_stochastic(out: Path, quick: bool = False) -> str:
 
 def summarize(rows: Sequence[Row], envs: Sequence[StochasticEnv]) -> str:
     out = ["", "# Stochastic envs (issue 12): regret on the true P against episodes recorded",
-           "", "Mean over seeds; `scratch` had the sources' env steps (the `steps` row).", ""]
+           "", "Mean regret over seeds; `scratch` had the sources' env steps (the `steps` row); "
+           "speed-up: scratch's training + inference over exact's graph build + solve.", ""]
     for env in envs:
         mine = [r for r in rows if r["env"] == env.label]
         counts = sorted({r["episodes"] for r in mine})
@@ -207,9 +210,10 @@ def summarize(rows: Sequence[Row], envs: Sequence[StochasticEnv]) -> str:
                 cells.append((f"{statistics.fmean(vals):.4f}" if vals else "–")
                              + (f" ({failed} failed)" if failed else ""))
             out.append(f"| {solver} | " + " | ".join(cells) + " |")
-        ups = [r["speedup"] for r in mine if r["solver"] == "exact" and r["speedup"]]
-        if ups:
-            out += ["", f"exact's speed-up over scratch (training + inference / graph build + "
-                    f"solve): {min(ups):.3g}× – {max(ups):.3g}×"]
-        out.append("")
+        ups = []
+        for n in counts:
+            vals = [r["speedup"] for r in mine
+                    if r["solver"] == "exact" and r["episodes"] == n and r["speedup"]]
+            ups.append(f"{statistics.median(vals):,.0f}×" if vals else "–")
+        out += ["| exact's speed-up (median) | " + " | ".join(ups) + " |", ""]
     return "\n".join(out) + "\n"
