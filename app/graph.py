@@ -292,8 +292,10 @@ def build_graph(
     """Join the terms' edges on ``(src, action)``, keep what the start reaches, order it.
 
     Linear in the edges when each term comes sorted by ``(src, action)``: an m-way merge, then
-    one pass each for the local ids, reachability and the topological levels (compiled, without
-    the GIL). A term that is not sorted is sorted first.
+    one pass for the local ids, one depth-first pass from the start for reachability and the
+    topological levels together, one that moves the kept edges into level order, and one gather
+    per value column (compiled or numpy, without the GIL). A term that is not sorted is sorted
+    first.
 
     Each term has one reward: a vector-reward model enters as one term per component it
     composes (:meth:`ModelEdges.component`). Raises :class:`MissingQError` when rewards must
@@ -323,33 +325,34 @@ def build_graph(
     n_union, conflicts, n_common = int(n_union), int(conflicts), rows.shape[1]
     first = rows[0]
     states, lsrc, ldst, lstart = local_states(src[first], dst[first], int(start))
-    del src, dst  # done with: freed before the outputs are allocated
-    reach = gk.reachable(gk.csr_indptr(lsrc, len(states)), ldst, lstart)
-    kept, lsrc, ldst, lstart_kept, _ = gk.compact(lsrc, ldst, lstart, reach)
-    lstart, n_kept = int(lstart_kept), len(kept)
-    states = states[reach]
-    n = len(states)
-    indptr = gk.csr_indptr(lsrc, n)
-    height = gk.heights(indptr, ldst)
+    del src, dst, first  # done with: freed before the outputs are allocated
+    indptr = gk.csr_indptr(lsrc, len(states))
+    del lsrc
+    # one pass from the start: what it reaches and, without a cycle, each state's level
+    height, acyclic = gk.reached_heights(indptr, ldst, lstart)
     levels: IntArray | None = None
     max_depth = None
-    edge = kept
-    if height[0] >= 0:  # no cycle (``heights`` is [-1] when there is one)
-        perm, levels, inverse, ldst, edge, indptr = gk.level_order(indptr, height, ldst, kept)
-        del kept
+    if acyclic:
         max_depth = int(height[lstart])
-        lstart = int(inverse[lstart])
-        states = states[perm]
-    m, n_edges = len(terms), len(edge)
-    reward, q, visits = np.empty((m, n_edges)), np.empty((m, n_edges)), np.empty(
-        (m, n_edges), dtype=np.int64)
-    # numpy's gathers release the GIL as the kernels do
+        perm, inverse, levels = gk.renumber(height)
+    else:  # reached states in the order they have: by env id
+        perm, inverse, _ = gk.renumber(gk.reachable(indptr, ldst, lstart).astype(np.int64) - 1)
+    del height
+    indptr, ldst, graph_action, edge_rows = gk.gather_edges(indptr, ldst, perm, inverse, rows,
+                                                            action)
+    del rows, action
+    lstart, states = int(inverse[lstart]), states[perm]
+    del perm, inverse
+    m, n_edges = len(terms), len(ldst)
+    reward, q = np.empty((m, n_edges)), np.empty((m, n_edges))
+    visits = np.empty((m, n_edges), dtype=np.int64)
+    # numpy's gathers release the GIL as the kernels do; ``take`` gathers into the row itself
     for i, (t, sort_order) in enumerate(zip(terms, orders, strict=True)):
-        r = rows[i][edge]  # term i's row of every graph edge, in the term's own order
-        if sort_order is not None:
-            r = sort_order[r]
-        reward[i], q[i], visits[i] = rewards[i][r], t.q[r], t.visits[r]
-    graph_action = action[first[edge]].astype(np.int64)
+        r = edge_rows[i] if sort_order is None else sort_order[edge_rows[i]]
+        _take(rewards[i], r, reward[i])
+        _take(t.q, r, q[i])
+        _take(t.visits, r, visits[i])
+    del edge_rows
     return Graph(
         n_actions=n_actions,
         states=states,
@@ -366,7 +369,7 @@ def build_graph(
             edges_per_term=tuple(len(t) for t in terms),
             left_out=n_union - n_common - conflicts,
             conflicts=conflicts,
-            unreachable=n_common - n_kept,
+            unreachable=n_common - n_edges,
             recovered=tuple(recovered),
             max_residual=tuple(residuals),
         ),
@@ -374,6 +377,14 @@ def build_graph(
             t.meta if t.meta.gamma is not None else replace(t.meta, gamma=t.gamma) for t in terms
         ),
     )
+
+
+def _take(column: NDArray[Any], rows: AnyInt, out: NDArray[Any]) -> None:
+    """``out[:] = column[rows]``, without a temporary where the dtypes agree."""
+    if column.dtype == out.dtype:
+        np.take(column, rows, out=out)
+    else:
+        out[:] = column[rows]
 
 
 def warm_up() -> None:

@@ -209,41 +209,97 @@ def heights(indptr: IntArray, ldst: IntArray) -> IntArray:
 
 
 @njit(nogil=True, cache=True)
-def level_order(  # type: ignore[no-untyped-def]
-    indptr: IntArray, height: IntArray, ldst: IntArray, edge: IntArray
+def reached_heights(indptr: IntArray, ldst: IntArray, start: int) -> tuple[IntArray, bool]:
+    """Reachability and topological levels in one pass: an iterative depth-first pass from
+    ``start`` giving each reached state its height (its longest path to a state without
+    out-edges), ``-1`` for a state ``start`` does not reach. Returns ``(height, True)``, or
+    ``(empty, False)`` as soon as a cycle makes heights undefined."""
+    n = len(indptr) - 1
+    height = np.full(n, -1, dtype=np.int64)
+    on_stack = np.zeros(n, dtype=np.bool_)
+    stack = np.empty(n, dtype=np.int64)
+    nexte = np.empty(n, dtype=np.int64)
+    top = 0
+    stack[0] = start
+    nexte[0] = indptr[start]
+    on_stack[start] = True
+    while top >= 0:
+        s = stack[top]
+        e = nexte[top]
+        if e < indptr[s + 1]:
+            nexte[top] = e + 1
+            d = ldst[e]
+            if on_stack[d]:
+                return np.empty(0, dtype=np.int64), False
+            if height[d] < 0:
+                top += 1
+                stack[top] = d
+                nexte[top] = indptr[d]
+                on_stack[d] = True
+            continue
+        h = 0
+        for f in range(indptr[s], indptr[s + 1]):
+            if height[ldst[f]] + 1 > h:
+                h = height[ldst[f]] + 1
+        height[s] = h
+        on_stack[s] = False
+        top -= 1
+    return height, True
+
+
+@njit(nogil=True, cache=True)
+def renumber(key: IntArray) -> tuple[IntArray, IntArray, IntArray]:
+    """The states with ``key ≥ 0`` by ascending key, ascending ids within a key (a stable
+    counting sort); the others dropped. Returns ``(perm, inverse, bounds)``: ``perm[new] =
+    old``, ``inverse[old] = new`` (``-1`` if dropped), states of key k at
+    ``bounds[k]:bounds[k+1]``."""
+    n = len(key)
+    n_keys = 0
+    for s in range(n):
+        if key[s] + 1 > n_keys:
+            n_keys = key[s] + 1
+    bounds = np.zeros(n_keys + 1, dtype=np.int64)
+    for s in range(n):
+        if key[s] >= 0:
+            bounds[key[s] + 1] += 1
+    for k in range(n_keys):
+        bounds[k + 1] += bounds[k]
+    fill = bounds[:-1].copy()
+    perm = np.empty(bounds[n_keys], dtype=np.int64)
+    inverse = np.full(n, -1, dtype=np.int64)
+    for s in range(n):
+        k = key[s]
+        if k >= 0:
+            perm[fill[k]] = s
+            inverse[s] = fill[k]
+            fill[k] += 1
+    return perm, inverse, bounds
+
+
+@njit(nogil=True, cache=True)
+def gather_edges(  # type: ignore[no-untyped-def]
+    indptr: IntArray, ldst: IntArray, perm: IntArray, inverse: IntArray, rows: IntArray,
+    action: AnyInt,
 ):
-    """States by level, ascending ids within a level (a stable counting sort), and the edges
-    moved with their sources. Returns ``(perm, levels, inverse, ldst, edge, indptr)`` in the
-    new numbering: ``perm[new] = old``, ``levels`` the offsets of each level, ``ldst`` the
-    edges' new destinations, ``edge`` what each edge was in ``edge``."""
-    n = len(height)
-    n_levels = 0
-    for s in range(n):
-        if height[s] + 1 > n_levels:
-            n_levels = height[s] + 1
-    levels = np.zeros(n_levels + 1, dtype=np.int64)
-    for s in range(n):
-        levels[height[s] + 1] += 1
-    for k in range(n_levels):
-        levels[k + 1] += levels[k]
-    fill = levels[:-1].copy()
-    perm = np.empty(n, dtype=np.int64)
-    inverse = np.empty(n, dtype=np.int64)
-    for s in range(n):
-        h = height[s]
-        perm[fill[h]] = s
-        inverse[s] = fill[h]
-        fill[h] += 1
+    """The edges of the states ``perm`` keeps, in its order: ``(indptr, dst, action, rows)``
+    in the new numbering, ``rows[i, j]`` term i's row of edge j (``rows`` and ``action`` are
+    the merge's, indexed by the edges of ``indptr``; ``action`` is term 0's column)."""
+    n, m = len(perm), rows.shape[0]
     new_indptr = np.zeros(n + 1, dtype=np.int64)
     for t in range(n):
         s = perm[t]
         new_indptr[t + 1] = new_indptr[t] + indptr[s + 1] - indptr[s]
-    new_ldst = np.empty(indptr[n], dtype=np.int64)
-    new_edge = np.empty(indptr[n], dtype=np.int64)
+    n_edges = new_indptr[n]
+    new_dst = np.empty(n_edges, dtype=np.int64)
+    new_action = np.empty(n_edges, dtype=np.int64)
+    new_rows = np.empty((m, n_edges), dtype=rows.dtype)
+    j = 0
     for t in range(n):
         s = perm[t]
-        base = new_indptr[t] - indptr[s]
         for e in range(indptr[s], indptr[s + 1]):
-            new_ldst[base + e] = inverse[ldst[e]]
-            new_edge[base + e] = edge[e]
-    return perm, levels, inverse, new_ldst, new_edge, new_indptr
+            new_dst[j] = inverse[ldst[e]]
+            new_action[j] = action[rows[0, e]]
+            for i in range(m):
+                new_rows[i, j] = rows[i, e]
+            j += 1
+    return new_indptr, new_dst, new_action, new_rows
