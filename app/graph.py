@@ -59,8 +59,9 @@ class MissingQError(ValueError):
 @dataclass(frozen=True)
 class ModelEdges:
     """One model's stored edges, in env state ids. ``reward`` is NaN where none was stored;
-    ``q`` is NaN where none was stored. The integer columns may come in any integer dtype (a
-    snapshot keeps the smallest).
+    ``q`` is NaN where none was stored. The columns may come in any dtype that holds their
+    values (a snapshot keeps the smallest exact one: q and reward too, in small integers or
+    float32 when they fit).
 
     A vector-reward model's ``reward`` is ``[k, E]``, one row per name in ``components``;
     :meth:`component` gives the one-reward view of a term that composes one of them.
@@ -321,8 +322,13 @@ def build_graph(
         residuals.append(residual)
         rewards.append(reward)
     src, action, dst, offsets, orders = flat_keys(terms)
-    rows, n_union, conflicts = gk.merge_join(src, action, dst, offsets)
-    n_union, conflicts, n_common = int(n_union), int(conflicts), rows.shape[1]
+    shortest = min(len(t) for t in terms)
+    # int32 rows where every term's rows fit: the build's largest temporary, halved
+    rows = np.empty((len(terms), shortest), dtype=np.int32 if max(len(t) for t in terms)
+                    <= INT32.max else np.int64)
+    n_common, n_union, conflicts = (int(v) for v in gk.merge_join(src, action, dst, offsets,
+                                                                    rows))
+    rows = rows[:, :n_common]
     first = rows[0]
     states, lsrc, ldst, lstart = local_states(src[first], dst[first], int(start))
     del src, dst, first  # done with: freed before the outputs are allocated
@@ -341,19 +347,25 @@ def build_graph(
     indptr, ldst, graph_action, edge_rows = gk.gather_edges(indptr, ldst, perm, inverse, rows,
                                                             action)
     del rows, action
+    # what ``Graph.local`` would sort ``states`` for, in one pass: the reached states'
+    # env ids ascending (the local ids before the reordering ascend with them), their new ids
+    reached = np.flatnonzero(inverse >= 0)
+    by_state = (states[reached], inverse[reached])
     lstart, states = int(inverse[lstart]), states[perm]
-    del perm, inverse
+    del perm, inverse, reached
     m, n_edges = len(terms), len(ldst)
     reward, q = np.empty((m, n_edges)), np.empty((m, n_edges))
-    visits = np.empty((m, n_edges), dtype=np.int64)
-    # numpy's gathers release the GIL as the kernels do; ``take`` gathers into the row itself
+    # each row of ``edge_rows`` becomes its term's visits once its other columns are read
+    visits = edge_rows
+    # numpy's gathers release the GIL as the kernels do
     for i, (t, sort_order) in enumerate(zip(terms, orders, strict=True)):
-        r = edge_rows[i] if sort_order is None else sort_order[edge_rows[i]]
+        r = edge_rows[i]  # term i's row of every graph edge
+        if sort_order is not None:
+            r[:] = sort_order[r]  # in the term's own order
         _take(rewards[i], r, reward[i])
         _take(t.q, r, q[i])
-        _take(t.visits, r, visits[i])
-    del edge_rows
-    return Graph(
+        r[:] = np.asarray(t.visits)[r]  # a temporary of the stored dtype (a snapshot's: small)
+    graph = Graph(
         n_actions=n_actions,
         states=states,
         start=lstart,
@@ -377,12 +389,15 @@ def build_graph(
             t.meta if t.meta.gamma is not None else replace(t.meta, gamma=t.gamma) for t in terms
         ),
     )
+    graph.__dict__["_by_state"] = by_state  # the cached property, computed without a sort
+    return graph
 
 
 def _take(column: NDArray[Any], rows: AnyInt, out: NDArray[Any]) -> None:
-    """``out[:] = column[rows]``, without a temporary where the dtypes agree."""
+    """``out[:] = column[rows]``, without a temporary where the dtypes agree (``clip``: the
+    rows are in range, and ``raise`` would buffer the whole output)."""
     if column.dtype == out.dtype:
-        np.take(column, rows, out=out)
+        np.take(column, rows, out=out, mode="clip")
     else:
         out[:] = column[rows]
 

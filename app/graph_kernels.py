@@ -26,22 +26,20 @@ def sorted_unique_keys(src: AnyInt, action: AnyInt) -> bool:
 
 
 @njit(nogil=True, cache=True)
-def merge_join(src: IntArray, action: IntArray, dst: IntArray, offsets: IntArray):  # type: ignore[no-untyped-def]
+def merge_join(src: AnyInt, action: AnyInt, dst: AnyInt, offsets: IntArray,
+               rows: AnyInt) -> tuple[int, int, int]:
     """An m-way merge of the terms' sorted keys; term i's edges are ``offsets[i]:offsets[i+1]``
     of the flat arrays.
 
-    Returns ``(rows, n_union, conflicts)``: ``rows[i, j]`` is term i's row (within the term) of
-    the j-th key every term recorded with the same ``dst``, keys ascending; ``n_union`` counts
-    the distinct keys any term recorded, ``conflicts`` those every term recorded with
+    Fills ``rows`` (``[m, ≥ the shortest term]``, of an integer dtype that holds every row):
+    ``rows[i, j]`` is term i's row (within the term) of the j-th key every term recorded with
+    the same ``dst``, keys ascending. Returns ``(n_common, n_union, conflicts)``: how many
+    such keys, the distinct keys any term recorded, and those every term recorded with
     differing ``dst``.
     """
     m = len(offsets) - 1
     pos = offsets[:-1].copy()
     end = offsets[1:]
-    shortest = end[0] - pos[0]
-    for i in range(1, m):
-        shortest = min(shortest, end[i] - pos[i])
-    rows = np.empty((m, shortest), dtype=np.int64)
     n_common = 0
     n_union = 0
     conflicts = 0
@@ -72,7 +70,7 @@ def merge_join(src: IntArray, action: IntArray, dst: IntArray, offsets: IntArray
                 n_common += 1
             else:
                 conflicts += 1
-    return rows[:, :n_common], n_union, conflicts
+    return n_common, n_union, conflicts
 
 
 @njit(nogil=True, cache=True)
@@ -282,8 +280,9 @@ def gather_edges(  # type: ignore[no-untyped-def]
     action: AnyInt,
 ):
     """The edges of the states ``perm`` keeps, in its order: ``(indptr, dst, action, rows)``
-    in the new numbering, ``rows[i, j]`` term i's row of edge j (``rows`` and ``action`` are
-    the merge's, indexed by the edges of ``indptr``; ``action`` is term 0's column)."""
+    in the new numbering, ``rows[i, j]`` term i's row of edge j, int64 whatever ``rows`` is
+    (``rows`` and ``action`` are the merge's, indexed by the edges of ``indptr``; ``action``
+    is term 0's column)."""
     n, m = len(perm), rows.shape[0]
     new_indptr = np.zeros(n + 1, dtype=np.int64)
     for t in range(n):
@@ -292,7 +291,7 @@ def gather_edges(  # type: ignore[no-untyped-def]
     n_edges = new_indptr[n]
     new_dst = np.empty(n_edges, dtype=np.int64)
     new_action = np.empty(n_edges, dtype=np.int64)
-    new_rows = np.empty((m, n_edges), dtype=rows.dtype)
+    new_rows = np.empty((m, n_edges), dtype=np.int64)
     j = 0
     for t in range(n):
         s = perm[t]

@@ -266,12 +266,15 @@ def _cold(engine: Engine, env: Any, refs: list[model_repo.ModelRef]) -> dict[str
         t0 = time.perf_counter()
         terms = load_terms(session, env, refs, env.start)
         t1 = time.perf_counter()
+    numpy_pass_s = _numpy_pass(terms)
+    t_build = time.perf_counter()
     graph = build_graph(terms, env.n_actions, env.start, goals)
+    del terms  # as a compose drops them (``load_graph``): the solve runs on the graph alone
     t2 = time.perf_counter()
     solution = exact(graph, Objective((1.0, 1.0), goals, env.horizon))
     t3 = time.perf_counter()
-    return {"load_s": t1 - t0, "build_s": t2 - t1, "solve_s": t3 - t2, "return": solution.ret,
-            "graph_edges": graph.n_edges, "numpy_pass_s": _numpy_pass(terms)}
+    return {"load_s": t1 - t0, "build_s": t2 - t_build, "solve_s": t3 - t2, "return": solution.ret,
+            "graph_edges": graph.n_edges, "numpy_pass_s": numpy_pass_s}
 
 
 def compose_run(url: str, env_name: str, ids: list[int], concurrent: bool) -> dict[str, Any]:

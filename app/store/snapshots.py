@@ -3,10 +3,12 @@ memory speed by every compose (and every API process: the block lives in the dat
 
 The block holds one column after another — ``src``, ``action``, ``dst``, ``q``, ``reward``
 (a vector-reward model's k components: k columns, a ``[k, E]`` block), ``visits`` — sorted by
-``(src, action, dst)`` as the edge table's key orders them, each in the smallest integer dtype that
-holds its values exactly (floats stay float64; a missing q or reward is NaN), at 8-byte
-aligned offsets that the ``layout`` records. It is stored in chunks of
-:data:`CHUNK_BYTES` (PostgreSQL's bytea and SQLite's blobs stop at 1 GB), each with its CRC-32.
+``(src, action, dst)`` as the edge table's key orders them, each in the smallest dtype that
+gives its values back bit for bit (ids and counts in the smallest integer; q and reward, NaN
+where none was stored, in small integers when every value is one, else float32 when it is
+exact, else float64), at 8-byte aligned offsets that the ``layout`` records. It is stored
+in chunks of :data:`CHUNK_BYTES` (PostgreSQL's bytea and SQLite's blobs stop at 1 GB), each
+with its CRC-32.
 
 A snapshot is valid for one revision of its model. A reader gets ``None`` — and the caller
 rebuilds it from the edge table — when there is none, when its revision is not the model's,
@@ -47,6 +49,26 @@ def _smallest_int(values: np.ndarray[Any, Any]) -> np.dtype[Any]:
     raise AssertionError("unreachable: the store's columns are 64-bit")
 
 
+def _smallest_real(values: np.ndarray[Any, Any]) -> np.dtype[Any]:
+    """Of int8, int16, int32, float32 and float64, the first that holds every value bit for
+    bit (a NaN as a NaN, −0.0 with its sign): a reward of −1, 0 or 10 costs a byte, not 8."""
+    v = np.asarray(values, dtype=np.float64)
+    if not v.size:
+        return np.dtype(np.int8)
+    whole = not np.isnan(v).any() and bool(np.array_equal(v, np.trunc(v)))
+    if whole and not np.signbit(v[v == 0]).any():
+        lo, hi = float(v.min()), float(v.max())
+        for dtype in _INT_DTYPES[:3]:
+            info = np.iinfo(dtype)
+            if info.min <= lo and hi <= info.max:
+                return np.dtype(dtype)
+    with np.errstate(over="ignore"):
+        narrow = v.astype(np.float32)
+    if np.array_equal(narrow.astype(np.float64), v, equal_nan=True):
+        return np.dtype(np.float32)
+    return np.dtype(np.float64)
+
+
 def encode(edges: ModelEdges) -> tuple[list[dict[str, Any]], np.ndarray[Any, np.dtype[np.uint8]]]:
     """The block of a model's edges (sorted by ``(src, action, dst)``) and its layout."""
     layout = []
@@ -54,7 +76,7 @@ def encode(edges: ModelEdges) -> tuple[list[dict[str, Any]], np.ndarray[Any, np.
     parts = []
     for name in COLUMNS:
         column = np.asarray(getattr(edges, name))
-        dtype = _smallest_int(column) if name in INT_COLUMNS else np.dtype(np.float64)
+        dtype = _smallest_int(column) if name in INT_COLUMNS else _smallest_real(column)
         data = np.ascontiguousarray(column, dtype=dtype)
         # a reward of k components is k columns one after the other: rows of a [k, E] block
         layout.append({"name": name, "dtype": dtype.str, "offset": offset,

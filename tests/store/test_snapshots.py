@@ -4,19 +4,21 @@ the smallest dtypes, chunks, and a snapshot that is stale or damaged is rebuilt,
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import pytest
 from sqlalchemy import Engine, text
 from sqlalchemy.orm import Session
 
-from app.graph import ModelEdges
+from app.graph import ModelEdges, build_graph
 from app.store import edges as edge_repo
 from app.store import envs as env_repo
 from app.store import models as model_repo
 from app.store import snapshots
 from app.store.subgraph import GraphCache, load_graph
 from app.store.tables import Env
+from tests.test_graph_build import assert_same_graph
 
 BIG = 2**40 + 3
 EDGES = [  # (src, action, dst, q, reward, visits), in key order
@@ -166,3 +168,48 @@ def test_a_graph_past_the_cache_bound_is_not_kept_and_evicts_nothing(engine) -> 
     small = GraphCache(max_edges=3)
     small.put((0, ((1, 1),)), graph)
     assert len(small) == 0
+
+
+def test_q_and_rewards_narrow_only_where_every_value_comes_back() -> None:
+    def dtype_of(values: list[float]) -> np.dtype[Any]:
+        n = len(values)
+        edges = ModelEdges(np.arange(n), np.zeros(n, dtype=np.int64), np.arange(n) + 1,
+                           np.array(values), np.array(values), np.ones(n, dtype=np.int64), 1.0)
+        layout, block = snapshots.encode(edges)
+        decoded = snapshots.decode(layout, block, 1.0, edges.meta)
+        assert decoded is not None
+        same_edges(decoded, edges)
+        assert np.array_equal(np.signbit(decoded.q), np.signbit(edges.q))
+        return np.dtype(next(c["dtype"] for c in layout if c["name"] == "q"))
+
+    assert dtype_of([-1.0, 0.0, 10.0]) == np.int8
+    assert dtype_of([-1.0, 300.0]) == np.int16
+    assert dtype_of([2.0**31]) == np.float32  # past int32, a power of two
+    assert dtype_of([-0.0, 1.0]) == np.float32  # an integer would lose the sign
+    assert dtype_of([np.nan, 1.0]) == np.float32
+    assert dtype_of([0.5, -0.25, 2.0**100]) == np.float32
+    assert dtype_of([0.1]) == np.float64
+    assert dtype_of([1e-310]) == np.float64
+    assert dtype_of([2.0**60 + 2.0**8]) == np.float64  # whole, but not a float32
+
+
+def test_a_graph_of_narrow_snapshots_is_the_graph_of_their_edges() -> None:
+    rng = np.random.default_rng(3)
+    n, k = 400, 3
+    src = np.sort(rng.integers(0, 120, n))
+    action = rng.integers(0, k, n)
+    keep = np.unique(src * k + action, return_index=True)[1]
+    terms = []
+    for seed in (1, 2):
+        r = np.random.default_rng(seed)
+        m = len(keep)
+        terms.append(ModelEdges(src[keep], action[keep], src[keep] + 1 + action[keep],
+                                r.integers(-5, 6, m) / 4, r.integers(-5, 6, m) * 1.0,
+                                r.integers(1, 9, m), 1.0))
+    decoded = [snapshots.decode(*snapshots.encode(t), 1.0, t.meta) for t in terms]
+    assert all(d is not None for d in decoded)
+    narrow = [d for d in decoded if d is not None]
+    assert {(d.q.dtype, d.reward.dtype) for d in narrow} == {(np.dtype(np.float32),
+                                                              np.dtype(np.int8))}
+    goals = np.array([121])
+    assert_same_graph(build_graph(narrow, k, 0, goals), build_graph(terms, k, 0, goals))
