@@ -284,17 +284,22 @@ def gather_edges(  # type: ignore[no-untyped-def]
     (``rows`` and ``action`` are the merge's, indexed by the edges of ``indptr``; ``action``
     is term 0's column)."""
     n, m = len(perm), rows.shape[0]
+    # in the old order, writing each edge where it goes: reading in order and writing
+    # scattered costs less than the other way round
     new_indptr = np.zeros(n + 1, dtype=np.int64)
+    for s in range(len(inverse)):
+        if inverse[s] >= 0:
+            new_indptr[inverse[s] + 1] = indptr[s + 1] - indptr[s]
     for t in range(n):
-        s = perm[t]
-        new_indptr[t + 1] = new_indptr[t] + indptr[s + 1] - indptr[s]
+        new_indptr[t + 1] += new_indptr[t]
     n_edges = new_indptr[n]
     new_dst = np.empty(n_edges, dtype=np.int64)
     new_action = np.empty(n_edges, dtype=np.int64)
     new_rows = np.empty((m, n_edges), dtype=np.int64)
-    j = 0
-    for t in range(n):
-        s = perm[t]
+    for s in range(len(inverse)):
+        if inverse[s] < 0:
+            continue
+        j = new_indptr[inverse[s]]
         for e in range(indptr[s], indptr[s + 1]):
             new_dst[j] = inverse[ldst[e]]
             new_action[j] = action[rows[0, e]]
