@@ -69,6 +69,25 @@ def path_rows(path: Sequence[Mapping[str, Any]], max_steps: int
     return headers, rows
 
 
+def policy_rows(policy: Sequence[Mapping[str, Any]], max_rows: int
+                ) -> tuple[list[str], list[list[object]]]:
+    """A stochastic answer's policy as a table, its first ``max_rows`` rows (0: all)."""
+    observed = any(r.get("observation") not in (None, r["state"]) for r in policy)
+    headers = ["state", "steps left", "action", *(["observation"] if observed else [])]
+    shown = policy if max_rows <= 0 else policy[:max_rows]
+    rows: list[list[object]] = []
+    for r in shown:
+        row: list[object] = [r["state"], "-" if r["steps_left"] is None else r["steps_left"],
+                             r.get("action_name") or str(r["action"])]
+        if observed:
+            row.append("" if r.get("observation") is None else _observation(r))
+        rows.append(row)
+    if len(shown) < len(policy):
+        rows.append(["…", "", f"{len(policy) - len(shown)} more rows",
+                     *([""] if observed else [])])
+    return headers, rows
+
+
 def grid_picture(env: Mapping[str, Any] | None, path: Sequence[Mapping[str, Any]]) -> str | None:
     """The grid with the path drawn, for a Grid World env; ``None`` for any other env."""
     if not env or env.get("kind") != "grid" or not path:
@@ -87,21 +106,42 @@ def compose_summary(result: Mapping[str, Any], env: Mapping[str, Any] | None = N
     guarantee, the path by action names (and observations), the grid for a grid env, and
     what the solver ran on. ``env`` is ``GET /envs/{name}``'s answer."""
     path = result["path"]
-    lines = [
-        f"{result['env']}: {result['solver']} from state {result['start']}, "
-        f"γ = {number(result['gamma'])}, horizon {result['horizon']}",
-        f"return {number(result['return'])}   reached goal: "
-        f"{'yes' if result['reached_goal'] else 'no'}   ({len(path)} steps)",
-        f"guarantee: {result['guarantee']}",
-        "",
-        table(["term", "weight", "return"],
-              [[_term_label(t), number(t["weight"]), number(t["return"])]
-               for t in result["term_returns"]]),
-    ]
+    policy = result.get("policy")
+    head = f"{result['env']}: {result['solver']} from state {result['start']}, " \
+        f"γ = {number(result['gamma'])}, horizon {result['horizon']}"
+    if policy is None:
+        lines = [
+            head,
+            f"return {number(result['return'])}   reached goal: "
+            f"{'yes' if result['reached_goal'] else 'no'}   ({len(path)} steps)",
+            f"guarantee: {result['guarantee']}",
+            "",
+            table(["term", "weight", "return"],
+                  [[_term_label(t), number(t["weight"]), number(t["return"])]
+                   for t in result["term_returns"]]),
+        ]
+    else:
+        lines = [
+            head,
+            f"expected return {number(result['expected_return'])}   goal within the horizon: "
+            f"{100 * result['goal_probability']:.3g} %   least-visited (s, a) used: "
+            f"{result['min_visits']} visits",
+            f"guarantee: {result['guarantee']}",
+            "",
+            table(["term", "weight", "expected", "rollout"],
+                  [[_term_label(t), number(t["weight"]), number(e), number(t["return"])]
+                   for t, e in zip(result["term_returns"], result["expected_returns"],
+                                   strict=True)]),
+        ]
     source = result.get("source")
     if source:
         lines.append(f"policy followed: model {source['model']} ({source['task']}), "
                      f"term {source['term'] + 1}")
+    if policy is not None:
+        lines += ["", f"policy: {len(policy)} rows (steps left '-': any not listed)",
+                  table(*policy_rows(policy, max_steps)),
+                  "", f"one rollout of it: return {number(result['return'])}, reached goal: "
+                      f"{'yes' if result['reached_goal'] else 'no'} ({len(path)} steps)"]
     if path:
         lines += ["", table(*path_rows(path, max_steps))]
     picture = grid_picture(env, path)

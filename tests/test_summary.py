@@ -96,3 +96,26 @@ def test_summary_names_components_and_the_transfer_source():
     assert "policy followed: model 7 (explore), term 1" in text
     assert "cached graph" in text and "\nS" not in text
 
+
+
+def test_a_stochastic_answer_prints_its_expectations_policy_and_rollout(client, new_name):
+    """Over a live server: a stochastic env's compose, summarised."""
+    from tests.api.test_compose_stochastic import a_problem, post_terms, register
+
+    problem, weights = a_problem()
+    env = new_name("slipsum")
+    register(client, env, problem, horizon=8)
+    ids = post_terms(client, env, problem)
+    result = client.http.post("/compose", json={
+        "env": env, "terms": [{"model": m, "weight": w} for m, w in zip(ids, weights,
+                                                                          strict=True)]}).json()
+    text = compose_summary(result, max_steps=3)
+    lines = text.splitlines()
+    assert lines[1].startswith(f"expected return {result['expected_return']:.6g}")
+    assert f"{result['min_visits']} visits" in lines[1]
+    assert f"policy: {len(result['policy'])} rows" in text
+    assert "one rollout of it: return" in text
+    header = next(line for line in lines if line.startswith("term"))
+    assert header.split()[:4] == ["term", "weight", "expected", "rollout"]
+    if len(result["policy"]) > 3:
+        assert f"{len(result['policy']) - 3} more rows" in text

@@ -37,6 +37,7 @@ from app.solvers.stochastic_sources import (
     greedy_k_stochastic,
     transfer_stochastic,
 )
+from app.solvers.stochastic_sources import warm_up as warm_up_stochastic_sources
 from app.solvers.work import dynamic_programming, enumeration, training
 from app.solvers.zero_discount import ex_zero_discount
 
@@ -325,6 +326,7 @@ def warm_up() -> None:
         if spec.warm_up is not None:
             spec.warm_up()
     warm_up_stochastic()
+    warm_up_stochastic_sources()
 
 
 def dqn_note(graph: AnyGraph, solver: str) -> str:

@@ -246,3 +246,16 @@ def greedy_k_stochastic(graph: StochasticGraph, objective: Objective,
                else 100.0, "solve_ms": (time.perf_counter() - t0) * 1000.0},
         policy=inner.policy,
     )
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) the GPI kernel, on a DAG and on a cycle."""
+    indptr = np.array([0, 1, 1], dtype=np.int64)
+    outptr = np.array([0, 2], dtype=np.int64)
+    dst = np.array([0, 1], dtype=np.int64)
+    prob = np.array([0.5, 0.5])
+    rc = np.array([1.0, 2.0])
+    goal = np.array([False, True])
+    sources = np.array([[0, -1]], dtype=np.int64)
+    for topo in (np.zeros(0, dtype=np.int64), np.array([1, 0], dtype=np.int64)):
+        _gpi_table(indptr, outptr, dst, prob, rc, goal, 0.9, 3, topo, sources, 100)
