@@ -43,6 +43,7 @@ from app.solvers import (
     SolverOptions,
     dqn_note,
 )
+from app.solvers.common import Policy
 from app.store import aliases as alias_repo
 from app.store import envs as env_repo
 from app.store import models as model_repo
@@ -484,23 +485,27 @@ def _path(env: Env, solution: Solution) -> list[PathStep]:
     return [PathStep(**step) for step in _steps(env, solution)]
 
 
+def policy_rows(env: Env, policy: Policy) -> list[dict[str, Any]]:
+    """A policy's rows as :class:`~app.schemas.PolicyStep` fields (observations by the env's
+    codec)."""
+    names = env.action_names
+    codec = env_codec(env)
+    return [
+        {"state": s, "steps_left": None if k < 0 else k, "action": a,
+         "action_name": names[a] if names else None,
+         "observation": None if codec is None else codec.decode_json(s)}
+        for s, k, a in zip(policy.states.tolist(), policy.steps_left.tolist(),
+                           policy.actions.tolist(), strict=True)
+    ]
+
+
 def policy_fields(env: Env, solution: Solution) -> dict[str, Any]:
     """A stochastic answer's policy fields of :class:`~app.schemas.ComposeResponse` (and of a
     batch's results), as plain data; ``{}`` for a path."""
     policy = solution.policy
     if policy is None:
         return {}
-    names = env.action_names
-    codec = env_codec(env)
-    states = policy.states.tolist()
-    rows = [
-        {"state": s, "steps_left": None if k < 0 else k, "action": a,
-         "action_name": names[a] if names else None,
-         "observation": None if codec is None else codec.decode_json(s)}
-        for s, k, a in zip(states, policy.steps_left.tolist(), policy.actions.tolist(),
-                           strict=True)
-    ]
-    return {"policy": rows, "expected_return": policy.expected_return,
+    return {"policy": policy_rows(env, policy), "expected_return": policy.expected_return,
             "expected_returns": list(policy.expected_returns),
             "min_visits": policy.min_visits, "goal_probability": policy.goal_probability}
 

@@ -16,6 +16,7 @@ from app.compose import (
     get_graph,
     graph_report,
     objective_of,
+    policy_rows,
     refusals,
     resolve_terms,
     term_models,
@@ -31,11 +32,13 @@ from app.schemas import (
     FrontResponse,
     FrontStats,
     FrontStep,
+    PolicyStep,
 )
 from app.solvers import SolverLimitError, SolverOptions
 from app.solvers.fronts.ccs import cached_ccs
 from app.solvers.fronts.metrics import front_metrics
 from app.solvers.fronts.pareto import Front, FrontPoint, pareto_front
+from app.solvers.fronts.stochastic_pareto import stochastic_pareto_front
 from app.store.subgraph import GraphCache
 
 MAX_OBJECTIVES = 8
@@ -73,12 +76,8 @@ def _compute(resolved: Resolved, loaded: LoadedGraph, request: FrontRequest, set
     graph = loaded.graph
     if request.kind == "pareto":
         if isinstance(graph, StochasticGraph):
-            raise SolverLimitError(
-                "kind 'pareto' is not computed on a stochastic model: the expected return "
-                "vectors of its deterministic policies are not the non-dominated sums of its "
-                "successors' (a policy picks one action per state and steps left for every "
-                "branch at once), and enumerating the policies is exponential in the states; "
-                "kind 'convex' (OLS over the exact expected returns) is", limit="stochastic")
+            front = stochastic_pareto_front(graph, objective, None, max_points=max_points)
+            return front, dict(front.stats)
         front = pareto_front(graph, objective, max_points=max_points,
                              max_vectors=settings.max_front_work)
         return front, dict(front.stats)
@@ -106,9 +105,11 @@ def _point(resolved: Resolved, loaded: LoadedGraph, point: FrontPoint) -> FrontP
         for s, a, d, r in zip(src, graph.action[edge].tolist(),
                               graph.states[graph.dst[e]].tolist(), rewards, strict=True)
     ]
+    policy = None if point.policy is None else [
+        PolicyStep.model_construct(**row) for row in policy_rows(resolved.env, point.policy)]
     return FrontPointOut.model_construct(
         returns=list(point.returns), path=steps,
-        weight=None if point.weight is None else list(point.weight))
+        weight=None if point.weight is None else list(point.weight), policy=policy)
 
 
 def front(

@@ -694,6 +694,9 @@ class FrontPointOut(BaseModel):
     path: list[FrontStep]
     weight: list[float] | None = None
     """``convex``: a weight vector at which this point is optimal (a corner weight of OLS)."""
+    policy: list[PolicyStep] | None = None
+    """A stochastic model: the policy whose expected returns ``returns`` are (``path`` is one
+    rollout of it)."""
 
 
 class FrontMetricsOut(BaseModel):

@@ -3,13 +3,14 @@ estimated model, equal to plain value iteration on the counts posted; refusals a
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
 import pytest
 
 from tests.helpers import assert_problem, ndjson, post_edges
-from tests.stochastic_mdps import Problem, random_problem, reference
+from tests.stochastic_mdps import Problem, evaluate, kept_model, random_problem, reference
 
 
 def register(client, name: str, problem: Problem, horizon: int) -> None:
@@ -137,7 +138,7 @@ def test_a_batch_answers_each_vector_as_alone(client, stochastic) -> None:
         assert result["policy"] == one["policy"] and result["path"] == one["path"]
 
 
-def test_fronts_convex_over_expected_returns_and_pareto_refused(client, stochastic) -> None:
+def test_fronts_convex_and_pareto_over_expected_returns(client, stochastic) -> None:
     env, problem, _, ids = stochastic
     response = client.http.post("/front", json={
         "env": env, "terms": [{"model": m} for m in ids], "kind": "convex"})
@@ -149,10 +150,45 @@ def test_fronts_convex_over_expected_returns_and_pareto_refused(client, stochast
         ref = reference(problem, w, 1.0, 8)
         assert abs(sum(a * b for a, b in zip(w, point["returns"], strict=True)) - ref.value) \
             <= 1e-9 * max(1.0, abs(ref.value))
+        assert point["policy"] and point["path"][0]["state"] == problem.start
     response = client.http.post("/front", json={
         "env": env, "terms": [{"model": m} for m in ids], "kind": "pareto"})
-    assert_problem(response, 422)
-    assert response.json()["limit"] == "stochastic"
+    assert response.status_code == 200, response.text
+    front = response.json()
+    want = pareto_reference(problem, 1.0, 8)
+    got = sorted(tuple(p["returns"]) for p in front["points"])
+    assert len(got) == len(want)
+    for g, w in zip(got, want, strict=True):
+        assert all(abs(a - b) <= 1e-9 * max(1.0, abs(b)) for a, b in zip(g, w, strict=True))
+    assert all(p["policy"] for p in front["points"])
+    assert "deterministic stationary policies" in front["guarantee"]
+
+
+def pareto_reference(problem: Problem, gamma: float, horizon: int) -> list[tuple[float, ...]]:
+    """Every deterministic stationary policy evaluated plainly, the non-dominated vectors."""
+    p, _ = kept_model(problem)
+    m = len(problem.counts)
+    states = [s for s in problem.states if s not in problem.goals
+              and any((s, a) in p for a in range(problem.n_actions))]
+    options = [[a for a in range(problem.n_actions) if (s, a) in p] for s in states]
+    vectors = set()
+    for pick in itertools.product(*options):
+        policy = {(s, k): a for s, a in zip(states, pick, strict=True)
+                  for k in range(1, horizon + 1)}
+        v = tuple(evaluate(problem, policy, [float(i == j) for j in range(m)], gamma, horizon,
+                           p) for i in range(m))
+        if all(x > -math.inf for x in v):
+            vectors.add(v)
+    def dominated(v, w):
+        return all(b >= a - 1e-9 * max(1.0, abs(a)) for a, b in zip(v, w, strict=True)) and \
+            any(b > a + 1e-9 * max(1.0, abs(a)) for a, b in zip(v, w, strict=True))
+    front = [v for v in vectors if not any(dominated(v, w) for w in vectors)]
+    unique: list[tuple[float, ...]] = []
+    for v in sorted(front):
+        if not unique or any(abs(a - b) > 1e-9 * max(1.0, abs(b))
+                             for a, b in zip(v, unique[-1], strict=True)):
+            unique.append(v)
+    return unique
 
 
 def test_a_stochastic_model_without_rewards_is_refused(client, new_name) -> None:

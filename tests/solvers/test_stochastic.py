@@ -322,3 +322,15 @@ def test_counts_proportional_to_p_give_the_true_optimum(gamma: float) -> None:
     table = expected.policy_table(rows, mdp.n_states, 30)
     assert abs(expected.policy_value(mdp, reward, table, 30, gamma) - best) <= 1e-9 * max(
         1.0, abs(best))
+
+
+def test_stochastic_pareto_refuses_past_its_policy_cap() -> None:
+    from app.solvers.common import SolverLimitError
+    from app.solvers.fronts.stochastic_pareto import stochastic_pareto_front
+
+    problem = random_problem(np.random.default_rng(3), n_states=7, n_actions=3, terms=2)
+    graph = build_stochastic_graph(problem.model_edges(), 3, problem.start)
+    objective = Objective((1.0, 1.0), np.array(sorted(problem.goals)), 8, 1.0)
+    with pytest.raises(SolverLimitError, match="deterministic stationary") as exc:
+        stochastic_pareto_front(graph, objective, None, max_points=100, max_policies=1)
+    assert exc.value.limit == "stochastic_policies"

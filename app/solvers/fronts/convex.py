@@ -30,7 +30,7 @@ from scipy.spatial import HalfspaceIntersection, QhullError
 
 from app.graph import FloatArray, Graph, IntArray
 from app.graph_stochastic import AnyGraph
-from app.solvers.common import Objective, SolverLimitError, SolverOptions
+from app.solvers.common import Objective, Policy, SolverLimitError, SolverOptions
 from app.solvers.exact import exact_many
 from app.solvers.fronts.pareto import REL_TOL, BoolArray, Front, FrontPoint
 from app.solvers.stochastic import exact_stochastic_many
@@ -45,6 +45,15 @@ CONVEX_GUARANTEE = (
 
 SAME_WEIGHT = 1e-9
 """Two corner weights within this on every coordinate are one corner."""
+
+
+STOCHASTIC_CONVEX_GUARANTEE = (
+    "exact for the estimated model P̂: the convex coverage set (every vector of per-term "
+    "expected returns that is the best Σ w_i·E[return_i] for some weights w ≥ 0, Σ w = 1) of "
+    "the policies over at most {h} steps from the start whose every step, while steps remain, "
+    "is an (s, a) every term recorded; each point with its policy, one rollout of it and a "
+    "weight at which it is optimal"
+)
 
 
 def _tol(x: FloatArray) -> FloatArray:
@@ -203,6 +212,7 @@ def convex_front(
     t0 = time.perf_counter()
     m = graph.n_terms
     found: list[tuple[FloatArray, FloatArray, IntArray]] = []  # (returns, weight, edges)
+    policies: list[Policy | None] = []  # a stochastic model's point is a policy's
     values = np.empty((0, m))  # found's returns, with room for a round's admissions
     checked = np.empty((0, m))
     pending = corners = np.eye(m)
@@ -224,6 +234,7 @@ def convex_front(
         values = np.concatenate([values[: len(found)], np.empty_like(answers)])
         admitted, _ = _admit(pending, answers, values, len(found), REL_TOL)
         found.extend((answers[c], pending[c], solutions[c].edges) for c in admitted.tolist())
+        policies.extend(solutions[c].policy for c in admitted.tolist())
         checked = np.vstack([checked, pending])
         if not len(admitted):
             break
@@ -237,12 +248,13 @@ def convex_front(
             f"{max_points}", limit="max_points")
     points = tuple(
         FrontPoint(returns=tuple(found[i][0].tolist()), edges=found[i][2],
-                   weight=tuple(found[i][1].tolist()))
+                   weight=tuple(found[i][1].tolist()), policy=policies[i])
         for i in kept
     )
     return Front(
         points=points, kind="convex",
-        guarantee=CONVEX_GUARANTEE.format(h=int(objective.horizon)),
+        guarantee=(CONVEX_GUARANTEE if isinstance(graph, Graph)
+                   else STOCHASTIC_CONVEX_GUARANTEE).format(h=int(objective.horizon)),
         stats={"method": "ols", "oracle_calls": calls, "rounds": rounds,
                "found": len(found), "solve_ms": (time.perf_counter() - t0) * 1000.0},
     )

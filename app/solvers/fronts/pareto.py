@@ -33,7 +33,7 @@ from numba import njit
 from numpy.typing import NDArray
 
 from app.graph import FloatArray, Graph, IntArray
-from app.solvers.common import NoPathError, Objective, SolverLimitError
+from app.solvers.common import NoPathError, Objective, Policy, SolverLimitError
 
 BoolArray = NDArray[np.bool_]
 
@@ -234,6 +234,9 @@ class FrontPoint:
     """Edge indices into the graph, from the start."""
     weight: tuple[float, ...] | None = None
     """A weight vector at which it is optimal (convex fronts)."""
+    policy: Policy | None = None
+    """A stochastic model's point: the policy whose expected returns these are (``edges``:
+    one rollout of it, outcome indices)."""
 
 
 @dataclass(frozen=True)
