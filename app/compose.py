@@ -17,9 +17,10 @@ from app.config import Settings
 from app.envs import registry
 from app.envs.codec import Codec
 from app.envs.registry import BuiltEnv
+from app.envs.true_model import true_edges
 from app.errors import Conflict, Invalid, NotFound
 from app.graph import FloatArray, MissingQError
-from app.graph_stochastic import AnyGraph, RewardsNeededError, StochasticGraph
+from app.graph_stochastic import AnyGraph, RewardsNeededError, StochasticGraph, build_any_graph
 from app.rl.mdp import EnvModel, TabularMDP
 from app.schemas import (
     BatchComposeResponse,
@@ -295,16 +296,52 @@ def term_models(request: TermsRequest, resolved: Resolved) -> list[TermModel]:
             for m, t in zip(resolved.models, request.terms, strict=True)]
 
 
-def get_graph(session: Session, cache: GraphCache, resolved: Resolved) -> LoadedGraph:
-    """The terms' common graph from the start, from the cache or loaded into it."""
+TRUE_MODEL_REVISION = -1
+"""The cache key's revision of a term composed on the env's own model, which never changes."""
+TRUE_MODEL_NOTE = ("; composed on the env's own model (dynamics: true): its transitions are the "
+                   "env's P, each (s, a)'s probabilities as exact integer counts, and its "
+                   "rewards the env's")
+
+
+def true_graph(resolved: Resolved) -> AnyGraph:
+    """The terms composed on the env's own model (``dynamics: "true"``): its transitions
+    (:func:`app.envs.true_model.true_edges`) and, for each term, the env's reward that its
+    component (else its model's task) names."""
+    env = resolved.env
+    built = built_env(env)
+    if built is None:
+        raise Invalid(f"env {env.name!r} has no model this server builds (it was registered "
+                      "by hand, or its kind's params do not build it): compose it on its "
+                      "recorded edges", field="dynamics")
+    names = [c if c is not None else m.task
+             for m, c in zip(resolved.models, resolved.components, strict=True)]
+    for i, name in enumerate(names):
+        if name not in built.reward_names:
+            raise Invalid(f"term {i}: env {env.name!r} has no reward {name!r} (it has "
+                          f"{', '.join(map(repr, built.reward_names))}): name one as the "
+                          "term's component, or use a model of that task",
+                          field=f"terms.{i}", term=i)
+    edges = [replace(e, meta=replace(m.meta, component=c)) for e, m, c in zip(
+        true_edges(built, names), resolved.models, resolved.components, strict=True)]
+    return build_any_graph(edges, int(env.n_actions), resolved.start,
+                           np.asarray(sorted(env.goals), dtype=np.int64))
+
+
+def get_graph(session: Session, cache: GraphCache, resolved: Resolved,
+              dynamics: str = "recorded") -> LoadedGraph:
+    """The terms' common graph from the start, from the cache or loaded into it (or built
+    from the env's own model: :func:`true_graph`)."""
+    true = dynamics == "true"
     key = cache_key(resolved.models, resolved.start, resolved.components)
+    if true:
+        key = (key[0], tuple((m, TRUE_MODEL_REVISION, c) for m, _, c in key[1]))
     graph = cache.get(key)
     t_load = time.perf_counter()
     if graph is not None:
         return LoadedGraph(graph, cache_hit=True, load_ms=(time.perf_counter() - t_load) * 1e3)
     try:
-        graph = load_graph(session, resolved.env, resolved.models, resolved.start,
-                           resolved.components)
+        graph = true_graph(resolved) if true else load_graph(
+            session, resolved.env, resolved.models, resolved.start, resolved.components)
     except (MissingQError, RewardsNeededError) as exc:
         raise Invalid(str(exc), model=exc.model_id) from exc
     cache.put(key, graph)
@@ -647,14 +684,18 @@ def compose(
     t0 = time.perf_counter()
     resolved = resolve_terms(session, cache, request, settings)
     weights = batch_weights(request, settings)
-    loaded = get_graph(session, cache, resolved)
+    loaded = get_graph(session, cache, resolved, request.dynamics)
     objective, options = build_objective(request, resolved, settings)
     _check_work(request.solver, loaded.graph, objective, options, settings,
                 1 if weights is None else len(weights))
     if weights is not None:
         t_solve = time.perf_counter()
         solutions = solve_batch(request, loaded.graph, weights, objective, options)
+        if request.dynamics == "true":
+            solutions = [replace(s, guarantee=s.guarantee + TRUE_MODEL_NOTE) for s in solutions]
         return shape_batch_response(request, resolved, loaded, weights, solutions, t0,
                                     (time.perf_counter() - t_solve) * 1000.0)
     solution = solve(request, loaded.graph, objective, options)
+    if request.dynamics == "true":
+        solution = replace(solution, guarantee=solution.guarantee + TRUE_MODEL_NOTE)
     return shape_response(request, resolved, loaded, solution, t0)

@@ -425,6 +425,11 @@ class ComposeRequest(BaseModel):
     seed: Annotated[int, Field(ge=-MAX_INT64 - 1, le=MAX_INT64)] = 0
     """A stochastic model: the seed of the rollout sampled as the answer's ``path`` (the
     policy and its expected returns do not depend on it)."""
+    dynamics: Literal["recorded", "true"] = "recorded"
+    """``recorded``: over the terms' stored edges (P̂ on a stochastic env). ``true``: over the
+    env's own model, for an env whose kind the server builds (FrozenLake's ``P``, a grid with
+    ``slip``): each term composes the env's reward its component (else its model's task)
+    names, and its model's edges are not read."""
 
 
 Observation = int | float | list[Any]

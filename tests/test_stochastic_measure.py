@@ -142,3 +142,54 @@ def test_resource_gathering_is_recorded_with_its_enemies_odds(server):
         # both resources by the way round the enemies, at no risk: 2 within the horizon
         assert both["expected_return"] == pytest.approx(2.0, abs=1e-9)
         assert both["expected_returns"][:2] == pytest.approx([1.0, 1.0], abs=1e-9)
+
+
+def sealed_model(client: Client, env: str, task: str, line: str) -> int:
+    """A model of ``task`` with one edge, sealed: what a term names."""
+    from app.schemas import ModelCreate
+
+    model = int(client.create_model(env, ModelCreate(task=task, algorithm="external",
+                                                     gamma=1.0))["id"])
+    client.post_edges(model, line.encode())
+    client.seal(model)
+    return model
+
+
+def test_composed_on_the_true_dynamics_it_is_the_true_optimum(server):
+    """``"dynamics": "true"``: the env's own P and rewards, whatever its models recorded."""
+    true = build("gymnasium", params("4x4")).outcomes
+    reward = true.rewards["reward"]
+    with Client(server.base_url) as client:
+        model = record(client, server.base_url, "ice-true", "4x4", 20)  # it knows little
+        terms = [{"model": model, "component": "reward", "weight": 1.0}]
+        recorded = client.compose({"env": "ice-true", "terms": terms})
+        answer = client.compose({"env": "ice-true", "terms": terms, "dynamics": "true"})
+        best = optimal(true, reward).value
+        assert answer["expected_return"] == pytest.approx(best, abs=1e-9)
+        assert recorded["expected_return"] != pytest.approx(best, abs=1e-3)
+        assert "the env's own model" in answer["guarantee"]
+        table = policy_table(answer["policy"], true.n_states, true.horizon)
+        assert policy_value(true, reward, table) == pytest.approx(best, abs=1e-9)
+        # a grid with slip, two tasks by their models' names
+        r = client.http.post("/envs", json={"name": "slip-true", "kind": "grid",
+                                            "params": {"size": 4, "slip": 0.2}})
+        assert r.status_code == 201, r.text
+        line = '{"src":0,"action":0,"dst":1,"reward":1.0,"visits":1}\n'
+        path, gold = (sealed_model(client, "slip-true", t, line) for t in ("path", "gold"))
+        grid = build("grid", {"size": 4, "slip": 0.2}).outcomes
+        both = client.compose({"env": "slip-true", "dynamics": "true", "terms": [
+            {"model": path, "weight": 1.0}, {"model": gold, "weight": 2.0}]})
+        want = optimal(grid, grid.composed_reward({"path": 1.0, "gold": 2.0})).value
+        assert both["expected_return"] == pytest.approx(want, abs=1e-9)
+        # refused: a task the env has no reward for; an env registered by hand
+        odd = sealed_model(client, "slip-true", "nope", line)
+        bad = client.http.post("/compose", json={"env": "slip-true", "dynamics": "true",
+                                                 "terms": [{"model": odd, "weight": 1.0}]})
+        assert bad.status_code == 422 and bad.json()["field"] == "terms.0", bad.text
+        client.http.post("/envs", json={"name": "hand", "n_states": 2, "n_actions": 1,
+                                        "goals": [1], "dynamics": "stochastic"})
+        mine = sealed_model(client, "hand", "r", '{"src":0,"action":0,"dst":1,"reward":1.0,'
+                                                 '"visits":2}\n')
+        bad = client.http.post("/compose", json={"env": "hand", "dynamics": "true",
+                                                 "terms": [{"model": mine, "weight": 1.0}]})
+        assert bad.status_code == 422 and bad.json()["field"] == "dynamics", bad.text

@@ -26,6 +26,8 @@ MAX_DENOMINATOR = 1_000_000
 
 def integer_counts(mdp: StochasticMDP, max_denominator: int = MAX_DENOMINATOR) -> IntArray:
     """``[n_out]``: counts ``n(s, a, s')`` with ``n / n(s, a)`` equal to each probability."""
+    if mdp.max_successors <= 1:  # a deterministic model: one outcome of probability 1 each
+        return np.ones(mdp.n_outcomes, dtype=np.int64)
     counts = np.zeros(mdp.n_outcomes, dtype=np.int64)
     ptr = mdp.sa_ptr.tolist()
     for i in range(len(ptr) - 1):
