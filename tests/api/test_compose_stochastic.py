@@ -204,3 +204,53 @@ def test_a_stochastic_model_without_rewards_is_refused(client, new_name) -> None
     response = client.http.post("/compose", json={"env": env, "terms": [{"model": model}]})
     assert_problem(response, 422)
     assert response.json()["model"] == model and "stores no reward" in response.json()["detail"]
+
+
+def test_compose_on_the_envs_true_dynamics(client, new_name) -> None:
+    from app.rl import expected
+    from app.rl.grid import make_grid, slippery
+
+    env = new_name("slipgrid")
+    response = client.http.post("/envs", json={
+        "name": env, "kind": "grid", "params": {"size": 4, "moves": 4, "slip": 0.2}})
+    assert response.status_code == 201, response.text
+    assert response.json()["dynamics"] == "stochastic"
+    ids = []
+    for task in ("path", "gold"):  # the terms name the env's rewards; nothing is recorded
+        model = client.http.post(f"/envs/{env}/models", json={
+            "task": task, "algorithm": "external", "gamma": 1.0}).json()["id"]
+        client.seal(model)
+        ids.append(model)
+    mdp = slippery(make_grid(4, moves=4), 0.2)
+    reward = mdp.rewards["path"] + 0.5 * mdp.rewards["gold"]
+    for gamma in (1.0, 0.9):
+        best = float(expected.optimal(mdp, reward, horizon=30, gamma=gamma).values[30,
+                                                                                   mdp.start])
+        response = client.http.post("/compose", json={
+            "env": env, "terms": terms(ids, [1.0, 0.5]), "dynamics": "true", "horizon": 30,
+            "gamma": gamma})
+        assert response.status_code == 200, response.text
+        body = response.json()
+        assert abs(body["expected_return"] - best) <= 1e-9 * max(1.0, abs(best))
+        table = expected.policy_table(body["policy"], mdp.n_states, 30)
+        assert abs(expected.policy_value(mdp, reward, table, 30, gamma) - best) <= 1e-9 * max(
+            1.0, abs(best))
+    # recorded: the models stored nothing, so there is nothing to compose on
+    response = client.http.post("/compose", json={"env": env, "terms": terms(ids, [1.0, 0.5])})
+    assert_problem(response, 422)
+    bad = client.http.post(f"/envs/{env}/models", json={
+        "task": "treasure", "algorithm": "external", "gamma": 1.0}).json()["id"]
+    client.seal(bad)
+    response = client.http.post("/compose", json={
+        "env": env, "terms": terms([bad], [1.0]), "dynamics": "true"})
+    assert_problem(response, 422)
+    assert response.json()["field"] == "terms.0" and "no reward 'treasure'" in response.json()[
+        "detail"]
+
+
+def test_true_dynamics_need_an_env_the_server_builds(client, stochastic) -> None:
+    env, _, weights, ids = stochastic
+    response = client.http.post("/compose", json={
+        "env": env, "terms": terms(ids, weights), "dynamics": "true"})
+    assert_problem(response, 422)
+    assert response.json()["field"] == "dynamics"
