@@ -382,7 +382,8 @@ BENCHES = ("all", "compose", "graph", "ingest", "latency", "vector", "front", "s
 def _bench(args: argparse.Namespace) -> None:
     from app.experiments.bench import run_bench
 
-    run_bench(args.which, out_dir=args.out, quick=args.quick, pql=args.pql)
+    run_bench(args.which, out_dir=args.out, quick=args.quick, pql=args.pql,
+              scale={"sizes": args.sizes, "shapes": args.shapes, "databases": args.databases})
 
 
 def _grid_args(p: argparse.ArgumentParser) -> None:
@@ -609,6 +610,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--pql", action="store_true",
                    help="front: also against morl-baselines' Pareto Q-Learning on Deep Sea "
                         "Treasure (the extra 'pql' and morl-baselines installed --no-deps)")
+    p.add_argument("--sizes", metavar="N,N,…",
+                   help="scale: edges a term (default 10000,100000,1000000,10000000)")
+    p.add_argument("--shapes", metavar="dag,cycles", help="scale: which graphs (default both)")
+    p.add_argument("--databases", metavar="sqlite,postgresql",
+                   help="scale: which databases (default both, PostgreSQL if reachable)")
     p.set_defaults(func=_bench)
     return parser
 

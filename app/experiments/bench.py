@@ -268,8 +268,12 @@ one but ``scale`` (hours at its full sizes) and ``partitions``, which run only w
 
 
 def run_bench(which: str, out_dir: str = "bench/results", quick: bool = False,
-              pql: bool = False) -> None:
-    """``pql``: with ``front``, also against morl-baselines' Pareto Q-Learning."""
+              pql: bool = False, scale: dict[str, str | None] | None = None) -> None:
+    """``pql``: with ``front``, also against morl-baselines' Pareto Q-Learning. ``scale``:
+    ``scale``'s ``sizes``, ``shapes`` and ``databases``, each a comma-separated list or
+    ``None`` for its default."""
+    if which != "scale" and scale and any(scale.values()):
+        raise SystemExit("--sizes, --shapes and --databases go with qstore bench scale")
     from app.experiments import bench_front, bench_latency, bench_postgres, bench_vector
 
     if pql:
@@ -309,7 +313,7 @@ def run_bench(which: str, out_dir: str = "bench/results", quick: bool = False,
     if which == "scale":
         from app.experiments.bench_scale import run_bench_scale
 
-        run_bench_scale(quick, out_dir)
+        run_bench_scale(quick, out_dir, **(scale or {}))
         return
     if which == "partitions":
         from app.experiments.bench_partitions import bench_partitions

@@ -480,18 +480,49 @@ def report(rows: list[dict[str, Any]], out: Path) -> None:
     print(f"\nresults in {out}/ (scale.json, scale.png)")
 
 
-def run_bench_scale(quick: bool, out_dir: str) -> list[dict[str, Any]]:
+def _choices(given: str | None, allowed: tuple[str, ...], what: str) -> tuple[str, ...] | None:
+    if given is None:
+        return None
+    picked = tuple(x.strip() for x in given.split(",") if x.strip())
+    bad = [x for x in picked if x not in allowed]
+    if bad or not picked:
+        raise SystemExit(f"--{what}: expected some of {', '.join(allowed)}, got {given!r}")
+    return picked
+
+
+def _sizes(given: str | None) -> tuple[int, ...] | None:
+    if given is None:
+        return None
+    try:
+        sizes = tuple(int(x) for x in given.split(",") if x.strip())
+    except ValueError:
+        sizes = ()
+    if not sizes or min(sizes) < 4:
+        raise SystemExit(f"--sizes: expected edge counts of at least 4, got {given!r}")
+    return sizes
+
+
+def run_bench_scale(quick: bool, out_dir: str, sizes: str | None = None,
+                    shapes: str | None = None, databases: str | None = None
+                    ) -> list[dict[str, Any]]:
+    """``sizes``, ``shapes``, ``databases``: comma-separated choices (``None``: every one;
+    PostgreSQL only if reachable)."""
     from app.experiments.bench_postgres import unreachable
 
+    picked_sizes = _sizes(sizes)
+    picked_shapes = _choices(shapes, SHAPES, "shapes") or SHAPES
+    kinds = list(_choices(databases, ("sqlite", "postgresql"), "databases")
+                 or ("sqlite", "postgresql"))
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    kinds = ["sqlite"]
-    problem = unreachable()
-    if problem is None:
-        kinds.append("postgresql")
-    else:
+    problem = unreachable() if "postgresql" in kinds else None
+    if problem is not None:
+        if databases is not None:
+            raise SystemExit(f"{problem}: --databases names postgresql")
         print(f"{problem}: the PostgreSQL half is skipped", flush=True)
-    rows = run_scale(quick, kinds, log=out / "scale.jsonl")
+        kinds.remove("postgresql")
+    rows = run_scale(quick, kinds, sizes=picked_sizes, shapes=picked_shapes,
+                     log=out / "scale.jsonl")
     report(rows, out)
     return rows
 

@@ -34,7 +34,9 @@ from app.store.tables import Model, Snapshot
 
 log = logging.getLogger(__name__)
 
-CHUNK_BYTES = 32 * 2**20
+CHUNK_BYTES = 2**20
+"""Small enough that fetching one chunk, which the drivers do holding the GIL (SQLite reads a
+blob's pages when it is fetched, not in the step), leaves other threads a turn every few ms."""
 INT_COLUMNS = ("src", "action", "dst", "visits")
 COLUMNS = ("src", "action", "dst", "q", "reward", "visits")
 _INT_DTYPES = (np.int8, np.int16, np.int32, np.int64)

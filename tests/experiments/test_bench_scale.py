@@ -5,6 +5,7 @@ give in memory."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from app.experiments import bench_scale
 from app.graph import ModelEdges, build_graph
@@ -36,3 +37,10 @@ def test_bench_scale_quick(databases, tmp_path) -> None:
     bench_scale.plot(rows, tmp_path / "scale.png")
     assert (tmp_path / "scale.png").stat().st_size > 10_000
     assert "| db | shape |" in bench_scale.table(rows)
+
+
+@pytest.mark.parametrize("choice", [{"sizes": "10000,x"}, {"sizes": "2"}, {"shapes": "dag,tree"},
+                                    {"databases": "mysql"}])
+def test_bench_scale_refuses_a_choice_it_has_not(choice: dict[str, str], tmp_path) -> None:
+    with pytest.raises(SystemExit, match=r"^--"):
+        bench_scale.run_bench_scale(False, str(tmp_path), **choice)
