@@ -293,10 +293,10 @@ def build_graph(
     """Join the terms' edges on ``(src, action)``, keep what the start reaches, order it.
 
     Linear in the edges when each term comes sorted by ``(src, action)``: an m-way merge, then
-    one pass for the local ids, one depth-first pass from the start for reachability and the
-    topological levels together, one that moves the kept edges into level order, and one gather
-    per value column (compiled or numpy, without the GIL). A term that is not sorted is sorted
-    first.
+    one pass for the local ids, reachability and the topological levels together (two
+    sequential sweeps when every reached edge goes to a higher id, else one depth-first pass
+    from the start), one that moves the kept edges into level order, and one gather per value
+    column (compiled or numpy, without the GIL). A term that is not sorted is sorted first.
 
     Each term has one reward: a vector-reward model enters as one term per component it
     composes (:meth:`ModelEdges.component`). Raises :class:`MissingQError` when rewards must
@@ -334,8 +334,11 @@ def build_graph(
     del src, dst, first  # done with: freed before the outputs are allocated
     indptr = gk.csr_indptr(lsrc, len(states))
     del lsrc
-    # one pass from the start: what it reaches and, without a cycle, each state's level
-    height, acyclic = gk.reached_heights(indptr, ldst, lstart)
+    # what the start reaches and, without a cycle, each state's level: two sweeps when the
+    # edges go up, else one depth-first pass
+    height, acyclic = gk.forward_heights(indptr, ldst, lstart)
+    if not acyclic:
+        height, acyclic = gk.reached_heights(indptr, ldst, lstart)
     levels: IntArray | None = None
     max_depth = None
     if acyclic:

@@ -207,6 +207,32 @@ def heights(indptr: IntArray, ldst: IntArray) -> IntArray:
 
 
 @njit(nogil=True, cache=True)
+def forward_heights(indptr: IntArray, ldst: IntArray, start: int) -> tuple[IntArray, bool]:
+    """:func:`reached_heights` in two sequential sweeps when every edge ``start`` reaches goes
+    to a higher id (ascending ids are then a topological order: a grid moving right and down,
+    states numbered by time): reached states forward, heights backward. ``(empty, False)``
+    as soon as a reached edge goes down (or to itself): the depth-first pass decides then."""
+    n = len(indptr) - 1
+    reach = np.zeros(n, dtype=np.bool_)
+    reach[start] = True
+    for s in range(start, n):
+        if reach[s]:
+            for e in range(indptr[s], indptr[s + 1]):
+                if ldst[e] <= s:
+                    return np.empty(0, dtype=np.int64), False
+                reach[ldst[e]] = True
+    height = np.full(n, -1, dtype=np.int64)
+    for s in range(n - 1, start - 1, -1):
+        if reach[s]:
+            h = 0
+            for e in range(indptr[s], indptr[s + 1]):
+                if height[ldst[e]] + 1 > h:
+                    h = height[ldst[e]] + 1
+            height[s] = h
+    return height, True
+
+
+@njit(nogil=True, cache=True)
 def reached_heights(indptr: IntArray, ldst: IntArray, start: int) -> tuple[IntArray, bool]:
     """Reachability and topological levels in one pass: an iterative depth-first pass from
     ``start`` giving each reached state its height (its longest path to a state without

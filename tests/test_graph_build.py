@@ -12,6 +12,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from app import graph_kernels as gk
 from app.graph import Graph, ModelEdges, build_graph
 from tests.randgraphs import Problem, problems
 from tests.reference_graph import reference_build_graph
@@ -115,3 +116,26 @@ def test_a_term_with_a_key_twice_is_refused() -> None:
     twice = ModelEdges(one, one, np.array([1, 1]), np.zeros(2), np.zeros(2), one, 0.9)
     with pytest.raises(ValueError, match="twice"):
         build_graph([twice], 1, 0, np.array([1]))
+
+
+def test_the_sweeps_find_the_levels_the_depth_first_pass_finds() -> None:
+    """Where every reached edge goes up, two sweeps give the depth-first pass's heights (and
+    unreached states stay −1); one edge down, and they leave it to the depth-first pass."""
+    rng = np.random.default_rng(11)
+    for _ in range(200):
+        n = int(rng.integers(2, 40))
+        src = np.sort(rng.integers(0, n - 1, int(rng.integers(1, 3 * n))))
+        dst = np.minimum(src + 1 + rng.integers(0, 6, len(src)), n - 1)
+        indptr = gk.csr_indptr(src, n)
+        start = int(rng.integers(0, n))
+        height, ok = gk.forward_heights(indptr, dst, start)
+        assert ok
+        want, acyclic = gk.reached_heights(indptr, dst, start)
+        assert acyclic and np.array_equal(height, want)
+    def sweeps(src: list[int], dst: list[int], n: int) -> tuple[list[int], bool]:
+        height, ok = gk.forward_heights(gk.csr_indptr(np.array(src), n), np.array(dst), 0)
+        return height.tolist(), ok
+
+    assert sweeps([0, 1], [1, 0], 2) == ([], False)  # a reached edge down: a cycle here
+    assert sweeps([0, 1], [1, 1], 2) == ([], False)  # to itself
+    assert sweeps([0, 1], [2, 0], 3) == ([1, -1, 0], True)  # down, but not reached
