@@ -4,13 +4,15 @@
 A stochastic model's edges are ``(src, action, dst)`` with their own count n(s, a, s') and each
 term's reward r_i(s, a, s'). The build keeps:
 
-- the ``(s, a)`` every term recorded **with the same successors**. The transition counts are
+- the ``(s, a)`` every term recorded, whatever successors each saw. The transition counts are
   the env's, shared by every task, so they are pooled across the terms' models (each model
-  once, however many of its components the terms compose): ``P̂(s' | s, a) = n(s, a, s') /
-  n(s, a)``. Where one term saw a successor another did not, the other term has no reward for
-  that outcome, so no composed reward exists for it and the expectation cannot be formed:
-  such an ``(s, a)`` is left out for every term and counted in ``stats.conflicts`` (as a
-  deterministic graph counts ``(s, a)`` whose ``dst`` differs between terms);
+  once, however many of its components the terms compose) over the union of their
+  successors: ``P̂(s' | s, a) = n(s, a, s') / n(s, a)``. Each term's reward is its own
+  empirical mean over the outcomes it observed, ``R̂_i(s, a) = Σ_s' n_i(s, a, s') r_i(s, a,
+  s') / n_i(s, a)``, put on every outcome row of the ``(s, a)``: the estimated model is
+  ``(P̂, R̂)``, whose expectation ``Σ_s' P̂ · reward = R̂_i`` is defined even where one term
+  saw a successor another did not (so ``stats.conflicts`` is 0). Where the terms' counts
+  agree (components of one model, or one model twice) this is exactly ``Σ_s' P̂ r_i``;
 - the states the start reaches over **every** successor of every kept ``(s, a)``.
 
 A successor may be a non-goal state where no ``(s, a)`` was kept (an *open* state: nothing is
@@ -82,10 +84,12 @@ class StochasticGraph(LocalIds):
     prob: FloatArray
     """``[O]``: P̂(s' | s, a) = n(s, a, s') / n(s, a)."""
     reward: FloatArray
-    """``[m, O]``: each term's reward of each outcome."""
+    """``[m, O]``: each term's mean reward R̂_i(s, a) of each outcome's choice (the same on
+    every outcome of a choice)."""
     q: FloatArray
-    """``[m, C]``: each term's stored q of each choice (the visit-weighted mean of the q on its
-    outcome rows, which a worker records as the one Q(s, a); NaN where any is missing)."""
+    """``[m, C]``: each term's stored q of each choice (the visit-weighted mean of the q on the
+    outcome rows it recorded, which a worker records as the one Q(s, a); NaN where any is
+    missing)."""
     visits: IntArray
     """``[C]``: n(s, a), pooled."""
     topo: IntArray | None
@@ -176,8 +180,8 @@ def _pooled(terms: Sequence[ModelEdges]) -> list[bool]:
 def build_stochastic_graph(
     terms: Sequence[ModelEdges], n_actions: int, start: int
 ) -> StochasticGraph:
-    """The terms' common ``(s, a)`` with the same successors, their pooled counts and
-    per-term rewards, restricted to what ``start`` reaches over every successor.
+    """The terms' common ``(s, a)`` over the union of their successors, their pooled counts and
+    per-term mean rewards, restricted to what ``start`` reaches over every successor.
 
     Linear in the rows when each term comes sorted by ``(src, action, dst)``: an m-way merge of
     the ``(s, a)`` groups, then one pass each for local ids, reachability and (without a cycle)
@@ -193,17 +197,16 @@ def build_stochastic_graph(
         if missing:
             raise RewardsNeededError(t.meta, missing)
     src, action, dst, offsets, orders = flat_keys(terms, stochastic=True)
-    starts, lengths, n_union, mismatched = sk.merge_outcomes(src, action, dst, offsets)
-    n_union, mismatched, n_common = int(n_union), int(mismatched), len(lengths)
-    rows = sk.outcome_rows(starts, lengths)  # [m, O], within each (sorted) term
+    rows, first, lengths, n_union = sk.merge_outcomes(src, action, dst, offsets)
+    n_union, n_common = int(n_union), len(lengths)
     outptr = np.zeros(n_common + 1, dtype=np.int64)
     np.cumsum(lengths, out=outptr[1:])
-    first = rows[0] + offsets[0]
     states, lsrc, ldst, lstart = local_states(src[first], dst[first], int(start))
     choice_action = action[first[outptr[:-1]]].astype(np.int64)
     del src, action, dst
-    # rows in each term's own order, for its value columns
-    own = [r if order is None else order[r] for r, order in zip(rows, orders, strict=True)]
+    # rows in each term's own order, for its value columns; -1 where it saw no such outcome
+    own = [r if order is None else np.where(r >= 0, order[r], -1)
+           for r, order in zip(rows, orders, strict=True)]
     state_out = gk.csr_indptr(lsrc, len(states))  # lsrc ascends: outcomes are sorted by src
     reach = gk.reachable(state_out, ldst, lstart)
     keep_choice = reach[lsrc[outptr[:-1]]]  # a choice is kept whole, with its state
@@ -218,26 +221,30 @@ def build_stochastic_graph(
     indptr = gk.csr_indptr(choice_src, n)
     pooled = _pooled(terms)
     m = len(terms)
+    n_out = lengths[keep_choice]
     count = np.zeros(len(kept), dtype=np.int64)
     reward = np.empty((m, len(kept)))
-    q_rows = np.empty((m, len(kept)))
-    weight = np.empty((m, len(kept)))
+    q = np.empty((m, n_kept))
     for i, t in enumerate(terms):
         r = own[i][kept]
-        v = np.asarray(t.visits)[r].astype(np.int64)
+        seen = r >= 0
+        r = np.where(seen, r, 0)
+        # a successor this term did not see weighs 0 in its own means
+        v = np.where(seen, np.asarray(t.visits)[r], 0).astype(np.int64)
         if pooled[i]:
             count += v
-        reward[i], q_rows[i], weight[i] = t.reward[r], t.q[r], v
+        if not n_kept:
+            continue
+        total = np.add.reduceat(v, kept_outptr[:-1]).astype(np.float64)
+        if total.min() < 1:
+            raise ValueError("a stochastic model's visits are counts n(s, a, s') ≥ 1")
+        # R̂_i(s, a): the term's own mean reward over the outcomes it saw, on every outcome
+        # row of the choice, so that Σ_s' P̂ · reward = R̂_i under the pooled P̂
+        reward[i] = np.repeat(np.add.reduceat(v * np.where(seen, t.reward[r], 0.0),
+                                              kept_outptr[:-1]) / total, n_out)
+        q[i] = np.add.reduceat(v * np.where(seen, t.q[r], 0.0), kept_outptr[:-1]) / total
     visits = np.add.reduceat(count, kept_outptr[:-1]) if n_kept else np.zeros(0, np.int64)
-    if n_kept and int(visits.min()) < 1:
-        raise ValueError("a stochastic model's visits are counts n(s, a, s') ≥ 1")
-    prob = count / np.repeat(visits, lengths[keep_choice])
-    q = np.empty((m, n_kept))
-    if n_kept:
-        for i in range(m):
-            total = np.add.reduceat(weight[i], kept_outptr[:-1])
-            q[i] = np.add.reduceat(weight[i] * q_rows[i], kept_outptr[:-1]) / np.where(
-                total > 0, total, 1.0)
+    prob = count / np.repeat(visits, n_out)
     height = gk.heights(gk.csr_indptr(lsrc, n), ldst)
     topo: IntArray | None = None
     max_depth = None
@@ -251,8 +258,8 @@ def build_stochastic_graph(
         max_depth=max_depth,
         stats=GraphStats(
             edges_per_term=tuple(len(t) for t in terms),
-            left_out=n_union - n_common - mismatched,
-            conflicts=mismatched,
+            left_out=n_union - n_common,
+            conflicts=0,
             unreachable=n_common - n_kept,
             recovered=(False,) * m,
             max_residual=(None,) * m,

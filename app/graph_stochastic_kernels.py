@@ -35,25 +35,25 @@ def merge_outcomes(src: AnyInt, action: AnyInt, dst: AnyInt, offsets: AnyInt):  
     """An m-way merge of the terms' ``(src, action)`` groups; term i's rows are
     ``offsets[i]:offsets[i+1]`` of the flat arrays, sorted by ``(src, action, dst)``.
 
-    Returns ``(starts, lengths, n_union, mismatched)``: ``starts[i, j]`` is term i's first row
-    (within the term) of the j-th ``(src, action)`` every term recorded with the same successor
-    set, ``lengths[j]`` its number of successors, keys ascending; ``n_union`` counts the
-    distinct ``(src, action)`` any term recorded, ``mismatched`` those every term recorded but
-    with differing successor sets.
+    Returns ``(rows, flat, lengths, n_union)`` over the ``(src, action)`` every term recorded
+    (keys ascending), each with the union of the terms' successors (ascending): ``lengths[j]``
+    is the j-th one's number of successors, ``rows[i, o]`` term i's row (within the term) of
+    outcome ``o`` or -1 where term i did not see that successor, ``flat[o]`` the flat index of
+    a row holding outcome ``o`` (for its keys); ``n_union`` counts the distinct
+    ``(src, action)`` any term recorded.
     """
     m = len(offsets) - 1
     pos = offsets[:-1].copy()
     end = offsets[1:]
-    shortest = end[0] - pos[0]
-    for i in range(1, m):
-        shortest = min(shortest, end[i] - pos[i])
-    starts = np.empty((m, shortest), dtype=np.int64)
-    lengths = np.empty(shortest, dtype=np.int64)
-    gstart = np.empty(m, dtype=np.int64)
-    glen = np.empty(m, dtype=np.int64)
+    total = end[-1] - offsets[0]
+    rows = np.full((m, total), -1, dtype=np.int64)
+    flat = np.empty(total, dtype=np.int64)
+    lengths = np.empty(total, dtype=np.int64)
+    gpos = np.empty(m, dtype=np.int64)
+    gend = np.empty(m, dtype=np.int64)
     n_common = 0
+    n_out = 0
     n_union = 0
-    mismatched = 0
     while True:
         best = -1  # the term whose head holds the least key
         for i in range(m):
@@ -71,44 +71,26 @@ def merge_outcomes(src: AnyInt, action: AnyInt, dst: AnyInt, offsets: AnyInt):  
             q = p
             while q < end[i] and src[q] == bs and action[q] == ba:
                 q += 1
-            gstart[i], glen[i] = p, q - p
+            gpos[i], gend[i] = p, q
             present += q > p
             pos[i] = q
         if present < m:
             continue
-        same = True
-        for i in range(1, m):
-            if glen[i] != glen[0]:
-                same = False
-                break
-            for k in range(glen[0]):
-                if dst[gstart[i] + k] != dst[gstart[0] + k]:
-                    same = False
-                    break
-            if not same:
-                break
-        if not same:
-            mismatched += 1
-            continue
-        for i in range(m):
-            starts[i, n_common] = gstart[i] - offsets[i]
-        lengths[n_common] = glen[0]
-        n_common += 1
-    return starts[:, :n_common], lengths[:n_common], n_union, mismatched
-
-
-@njit(nogil=True, cache=True)
-def outcome_rows(starts: AnyInt, lengths: AnyInt) -> NDArray[np.int64]:
-    """``[m, O]``: each term's row (within the term) of every outcome, choice after choice."""
-    m, c = starts.shape
-    total = 0
-    for j in range(c):
-        total += lengths[j]
-    rows = np.empty((m, total), dtype=np.int64)
-    o = 0
-    for j in range(c):
-        for k in range(lengths[j]):
+        first = n_out
+        while True:  # an m-way merge of the group's successors
+            low = -1
             for i in range(m):
-                rows[i, o] = starts[i, j] + k
-            o += 1
-    return rows
+                if gpos[i] < gend[i] and (low < 0 or dst[gpos[i]] < dst[gpos[low]]):
+                    low = i
+            if low < 0:
+                break
+            d = dst[gpos[low]]
+            flat[n_out] = gpos[low]
+            for i in range(m):
+                if gpos[i] < gend[i] and dst[gpos[i]] == d:
+                    rows[i, n_out] = gpos[i] - offsets[i]
+                    gpos[i] += 1
+            n_out += 1
+        lengths[n_common] = n_out - first
+        n_common += 1
+    return rows[:, :n_out], flat[:n_out], lengths[:n_common], n_union

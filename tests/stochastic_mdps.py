@@ -4,7 +4,8 @@ A problem is an env ``(s, a) -> {s': p}`` over a few states (cycles and self-loo
 and m terms, each a model that recorded, for some ``(s, a)``, counts n_i(s, a, s') over some
 of the successors (a term may miss a successor another saw) with its own reward per outcome.
 State ids are arbitrary labels. :func:`reference` solves it with none of qstore's code: the
-build's rules (common ``(s, a)`` with equal successor sets, counts pooled over the models) and
+estimated model (the ``(s, a)`` every term recorded, P̂ pooled over the models on the union of
+their successors, each term's reward its own mean R̂_i(s, a) over the outcomes it saw) and
 finite-horizon value iteration written out with dicts.
 """
 
@@ -102,15 +103,13 @@ class Reference:
 
 def kept_model(problem: Problem, pooled: list[bool] | None = None
                ) -> tuple[dict[SA, dict[int, float]], dict[SA, int]]:
-    """P̂ and n(s, a) of the ``(s, a)`` every term recorded with the same successors."""
+    """P̂ and n(s, a) of the ``(s, a)`` every term recorded, over the union of successors."""
     pooled = pooled or [True] * len(problem.counts)
     keys = set(problem.counts[0])
     for c in problem.counts[1:]:
         keys &= set(c)
     p, n = {}, {}
     for key in keys:
-        if len({tuple(sorted(c[key])) for c in problem.counts}) != 1:
-            continue
         total: dict[int, int] = {}
         for c, use in zip(problem.counts, pooled, strict=True):
             if use:
@@ -121,14 +120,29 @@ def kept_model(problem: Problem, pooled: list[bool] | None = None
     return p, n
 
 
+def mean_rewards(problem: Problem) -> tuple[dict[tuple[int, int, int], float], ...]:
+    """Per term, ``(s, a, s') -> R̂_i(s, a) = Σ n_i r_i / n_i`` on every successor of every
+    kept ``(s, a)`` (so ``Σ_s' P̂ · R̂_i = R̂_i``)."""
+    p, _ = kept_model(problem)
+    out = []
+    for c, r in zip(problem.counts, problem.rewards, strict=True):
+        mine = {}
+        for (s, a), succ in p.items():
+            mean = sum(k * r[s, a, d] for d, k in c[s, a].items()) / sum(c[s, a].values())
+            mine.update({(s, a, d): mean for d in succ})
+        out.append(mine)
+    return tuple(out)
+
+
 def reference(problem: Problem, weights: list[float], gamma: float, horizon: int,
               pooled: list[bool] | None = None) -> Reference:
     p, visits = kept_model(problem, pooled)
     goals = set(problem.goals)
     states = list(problem.states)
+    rewards = mean_rewards(problem)
 
     def r_c(s: int, a: int, d: int) -> float:
-        return sum(w * r[s, a, d] for w, r in zip(weights, problem.rewards, strict=True))
+        return sum(w * r[s, a, d] for w, r in zip(weights, rewards, strict=True))
 
     def q_value(s: int, a: int, v: dict[int, float]) -> float:
         if any(v[d] == -math.inf for d in p[s, a]):
@@ -170,7 +184,7 @@ def reference(problem: Problem, weights: list[float], gamma: float, horizon: int
             a = policy[s, k]
             reached.add((s, k))
             for d, pd in p[s, a].items():
-                for i, r in enumerate(problem.rewards):
+                for i, r in enumerate(rewards):
                     term_values[i] += gamma ** t * pr * pd * r[s, a, d]
                 nd[d] = nd.get(d, 0.0) + pr * pd
         dist = nd
@@ -182,9 +196,10 @@ def evaluate(problem: Problem, policy: dict[tuple[int, int], int], weights: list
              gamma: float, horizon: int, p: dict[SA, dict[int, float]]) -> float:
     """V_H(start) of ``policy`` (``(s, k) -> a``, missing: no action), ``−∞`` if unknown."""
     goals = set(problem.goals)
+    rewards = mean_rewards(problem)
 
     def r_c(s: int, a: int, d: int) -> float:
-        return sum(w * r[s, a, d] for w, r in zip(weights, problem.rewards, strict=True))
+        return sum(w * r[s, a, d] for w, r in zip(weights, rewards, strict=True))
 
     v = {s: 0.0 for s in problem.states}
     for k in range(1, horizon + 1):

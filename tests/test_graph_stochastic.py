@@ -14,7 +14,7 @@ from app.graph_stochastic import (
     build_any_graph,
     build_stochastic_graph,
 )
-from tests.stochastic_mdps import Problem, kept_model, random_problem
+from tests.stochastic_mdps import Problem, kept_model, mean_rewards, random_problem
 
 
 def reachable(problem: Problem, p: dict) -> set[int]:
@@ -46,7 +46,7 @@ def as_model(graph: StochasticGraph) -> tuple[dict, dict, dict]:
 
 
 @pytest.mark.parametrize("seed", range(60))
-def test_build_keeps_the_common_successor_sets_pooled_and_reachable(seed: int) -> None:
+def test_build_keeps_the_common_choices_pooled_with_mean_rewards_and_reachable(seed: int) -> None:
     rng = np.random.default_rng(seed)
     problem = random_problem(rng, n_states=int(rng.integers(2, 9)),
                              n_actions=int(rng.integers(1, 4)), terms=int(rng.integers(1, 4)),
@@ -55,6 +55,7 @@ def test_build_keeps_the_common_successor_sets_pooled_and_reachable(seed: int) -
     graph = build_stochastic_graph(problem.model_edges(shuffle), problem.n_actions,
                                    problem.start)
     p_all, n_all = kept_model(problem)
+    means = mean_rewards(problem)
     keep = reachable(problem, p_all)
     want_p = {k: v for k, v in p_all.items() if k[0] in keep}
     p, n, r = as_model(graph)
@@ -64,13 +65,14 @@ def test_build_keeps_the_common_successor_sets_pooled_and_reachable(seed: int) -
         assert all(abs(p[key][d] - succ[d]) <= 1e-15 for d in succ)
         assert n[key] == n_all[key]
         for d in succ:
-            assert r[(*key, d)] == tuple(t[(*key, d)] for t in problem.rewards)
+            assert r[(*key, d)] == pytest.approx(tuple(t[(*key, d)] for t in means),
+                                                 rel=1e-12, abs=1e-15)
     assert set(graph.states.tolist()) == keep
     assert int(graph.states[graph.start]) == problem.start
     union = set().union(*problem.counts)
     common = set(problem.counts[0]).intersection(*problem.counts[1:])
     stats = graph.stats
-    assert stats.conflicts == len(common) - len(p_all)
+    assert stats.conflicts == 0  # every common (s, a) is kept, whatever its successors
     assert stats.left_out == len(union) - len(common)
     assert stats.unreachable == len(p_all) - len(want_p)
     assert stats.edges_per_term == tuple(sum(len(v) for v in c.values())
@@ -94,7 +96,7 @@ def test_a_model_composed_twice_is_counted_once() -> None:
                      components=("a", "b"))
     graph = build_stochastic_graph([vector.component("a"), vector.component("b")], 1, 0)
     assert graph.visits.tolist() == [4] and graph.prob.tolist() == [0.75, 0.25]
-    assert graph.reward.tolist() == [[1.0, 2.0], [-1.0, -2.0]]
+    assert graph.reward.tolist() == [[1.25, 1.25], [-1.25, -1.25]]  # (3·1 + 1·2) / 4
     other = replace(edges, visits=edges.visits.copy())  # another model: its counts pooled
     two = build_stochastic_graph([edges, other], 1, 0)
     assert two.visits.tolist() == [8] and two.prob.tolist() == [0.75, 0.25]
@@ -136,3 +138,16 @@ def test_large_ids_and_dispatch() -> None:
     one = ModelEdges(np.array([0]), np.array([0]), np.array([1]), np.array([0.0]),
                      np.array([1.0]), np.array([1]), 1.0)
     assert isinstance(build_any_graph([one], 1, 0, np.array([1])), Graph)
+
+
+def test_terms_with_different_successors_pool_the_union_and_keep_their_mean_rewards() -> None:
+    counts = ({(0, 0): {1: 3, 2: 1}}, {(0, 0): {1: 2, 3: 2}})
+    rewards = ({(0, 0, 1): 1.0, (0, 0, 2): 5.0}, {(0, 0, 1): -1.0, (0, 0, 3): 3.0})
+    problem = Problem(1, (0, 1, 2, 3), counts, rewards, 0, (1, 2, 3))
+    graph = build_stochastic_graph(problem.model_edges(), 1, 0)
+    assert graph.states.tolist() == [0, 1, 2, 3] and graph.visits.tolist() == [8]
+    assert graph.prob.tolist() == [5 / 8, 1 / 8, 2 / 8]
+    # each term's own mean over what it saw: (3·1 + 1·5) / 4 and (2·(−1) + 2·3) / 4
+    assert graph.reward.tolist() == [[2.0] * 3, [1.0] * 3]
+    assert graph.expected_reward.tolist() == [[2.0], [1.0]]
+    assert graph.stats.conflicts == 0 and graph.stats.left_out == 0

@@ -254,3 +254,35 @@ def test_true_dynamics_need_an_env_the_server_builds(client, stochastic) -> None
         "env": env, "terms": terms(ids, weights), "dynamics": "true"})
     assert_problem(response, 422)
     assert response.json()["field"] == "dynamics"
+
+
+def separately_recorded() -> Problem:
+    """Two tasks' models of one slip, recorded apart: at (0, 0) the first saw the slip to 2,
+    the second never did. The estimated model pools the counts, P̂(·|0, 0) = {1: 5/6, 2: 1/6},
+    and gives each task its own mean reward there: 0.75 for the first, 2.0 for the second."""
+    counts = ({(0, 0): {1: 3, 2: 1}, (0, 1): {3: 5}, (1, 0): {3: 2}, (2, 0): {3: 2}},
+              {(0, 0): {1: 2}, (0, 1): {3: 4}, (1, 0): {3: 1}, (2, 0): {3: 3}})
+    rewards = ({(0, 0, 1): 1.0, (0, 0, 2): 0.0, (0, 1, 3): 0.5, (1, 0, 3): 1.0, (2, 0, 3): 0.0},
+               {(0, 0, 1): 2.0, (0, 1, 3): 0.5, (1, 0, 3): 0.0, (2, 0, 3): 1.0})
+    return Problem(2, (0, 1, 2, 3), counts, rewards, 0, (3,))
+
+
+def test_terms_that_saw_different_successors_compose_on_the_estimated_model(
+        client, new_name) -> None:
+    problem = separately_recorded()
+    assert set(problem.counts[0][0, 0]) != set(problem.counts[1][0, 0])
+    env = new_name("slip")
+    register(client, env, problem, horizon=3)
+    ids = post_terms(client, env, problem)
+    response = client.http.post("/compose", json={
+        "env": env, "terms": terms(ids, [1.0, 1.0]), "gamma": 1.0, "seed": 1})
+    assert response.status_code == 200, response.text
+    body = response.json()
+    ref = reference(problem, [1.0, 1.0], 1.0, 3)
+    # by hand: Q(0, 0) = 0.75 + 2.0 + (5/6 · (1 + 0) + 1/6 · (0 + 1)) = 3.75 > Q(0, 1) = 1.0
+    assert ref.value == pytest.approx(3.75) and ref.policy[0, 3] == 0
+    assert body["expected_return"] == pytest.approx(ref.value, rel=1e-12)
+    assert body["expected_returns"] == pytest.approx([0.75 + 5 / 6, 2.0 + 1 / 6], rel=1e-12)
+    assert body["expected_returns"] == pytest.approx(ref.term_values, rel=1e-12)
+    assert body["stats"]["conflicts"] == 0 and body["min_visits"] == 3  # n(1, 0) = 2 + 1
+    assert [r["action"] for r in body["policy"] if r["state"] == 0] == [0]

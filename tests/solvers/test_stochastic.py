@@ -23,6 +23,7 @@ from tests.stochastic_mdps import (
     Reference,
     evaluate,
     kept_model,
+    mean_rewards,
     random_problem,
     reference,
 )
@@ -183,9 +184,10 @@ def gpi_policy(problem: Problem, p: dict, sources: list[dict], weights: list[flo
                gamma: float, horizon: int) -> dict:
     """argmax_a max_i Q_k^{π_i}(s, a), with each source's values by plain evaluation."""
     goals = set(problem.goals)
+    rewards = mean_rewards(problem)
 
     def r_c(s: int, a: int, d: int) -> float:
-        return sum(w * r[s, a, d] for w, r in zip(weights, problem.rewards, strict=True))
+        return sum(w * r[s, a, d] for w, r in zip(weights, rewards, strict=True))
 
     values = [{s: 0.0 for s in problem.states} for _ in sources]
     out = {}
