@@ -17,9 +17,10 @@ scratch's (training + inference) time over the compose's (graph build + solve), 
 
 Envs: FrozenLake 4×4 and 8×8 on ice (one reward, ``reward``: the probability of reaching the
 goal within the horizon, at γ = 1) and the 6×6 grid with slip 0.1 composing ``path + gold``
-from two sources. A compose runs over the ``(s, a)`` both sources recorded *with the same
-successors* (the build's rule: a successor one source never saw has no reward of its), and
-refuses (``NoPathError``, a failed row) when every policy may slip into a state outside them.
+from two sources. A compose runs over the ``(s, a)`` both sources recorded (the build's rule:
+P̂ pooled on the union of their successors, each source's reward its own mean per ``(s, a)``),
+and refuses (``NoPathError``, a failed row) when every policy may slip into a state outside
+them.
 """
 
 from __future__ import annotations

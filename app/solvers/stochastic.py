@@ -2,7 +2,9 @@
 
 The objective on a stochastic model is the expected ``Σ_t γ^t r_c(s_t, a_t, s_{t+1})`` of an
 episode from the start that ends on entering a goal (goals are absorbing) or after ``horizon``
-steps, under ``P̂(s' | s, a) = n(s, a, s') / n(s, a)`` (:mod:`app.graph_stochastic`). Reaching a
+steps, under ``P̂(s' | s, a) = n(s, a, s') / n(s, a)`` with each term's reward its mean
+``R̂_i(s, a)`` on every outcome (:mod:`app.graph_stochastic`), so that ``Σ_s' P̂·r_c =
+Σ_i w_i R̂_i(s, a)``: the estimated model ``(P̂, R̂)``. Reaching a
 goal is not required: under slip no policy may be sure to; the answer reports the probability
 that it does.
 
@@ -11,7 +13,7 @@ Backward induction on ``V_k``, the best expected return with ``k`` steps left:
 over the state's kept ``(s, a)``. A non-goal state with no kept ``(s, a)`` (nothing recorded
 past it) is worth ``−∞`` while steps remain, and so is every ``(s, a)`` with such a successor:
 the policies compared are exactly those whose every step, while steps remain, is one every term
-recorded, and their values are exact for P̂. The induction stops at the first ``k`` with
+recorded, and their values are exact for (P̂, R̂). The induction stops at the first ``k`` with
 ``V_k = V_{k−1}`` (every later step's greedy action is then that of step ``k``); on a DAG whose
 longest trajectory from the start is shorter than the horizon, one backward pass in
 topological order is exact and the policy does not depend on the steps left.
@@ -52,7 +54,8 @@ MAX_POLICY_ROWS = 1_000_000
 """The most rows a policy answer may have."""
 
 GUARANTEE = (
-    "optimal for the estimated model P̂ = n(s, a, s')/n(s, a), pooled over the terms' models: "
+    "optimal for the estimated model P̂ = n(s, a, s')/n(s, a), pooled over the terms' models, "
+    "with each term's reward its mean over the outcomes it recorded per (s, a): "
     "no policy whose every step (while steps remain) is an (s, a) every term recorded has a "
     "higher expected composed return over at most {h} steps from the start; its least-visited "
     "(s, a) was recorded {v} times"
@@ -338,7 +341,7 @@ def exact_stochastic(graph: StochasticGraph, objective: Objective,
     if value == -np.inf:
         raise NoPathError(
             f"no policy from the start stays, for {h} steps or until a goal, on the "
-            f"{graph.n_choices} (s, a) every term recorded with the same successors: each "
+            f"{graph.n_choices} (s, a) every term recorded: each "
             "enters a state nothing was recorded past while steps remain")
     return answer(graph, objective, options, table, rc, goal, solver="exact",
                   guarantee=GUARANTEE,
