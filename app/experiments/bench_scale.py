@@ -277,6 +277,34 @@ def _cold(engine: Engine, env: Any, refs: list[model_repo.ModelRef]) -> dict[str
             "graph_edges": graph.n_edges, "numpy_pass_s": numpy_pass_s}
 
 
+def _process_cold(url: str, env: Any, refs: list[model_repo.ModelRef], ready: Any,
+                  done: Any) -> None:
+    engine = make_engine(url)  # a forked child opens its own connections
+    ready.wait()
+    t0 = time.perf_counter()
+    _cold(engine, env, refs)
+    done.put((t0, time.perf_counter()))
+    engine.dispose()
+
+
+def _two_processes(url: str, env: Any, refs: list[model_repo.ModelRef]) -> float:
+    """Seconds from the start of the first to the end of the last of two cold composes in
+    two forked processes started together: the same two composes without a GIL to share, the
+    control for the two threads (if threads take longer, the GIL is what they wait for)."""
+    import multiprocessing
+
+    ctx = multiprocessing.get_context("fork")
+    ready, done = ctx.Barrier(2), ctx.Queue()
+    procs = [ctx.Process(target=_process_cold, args=(url, env, refs, ready, done))
+             for _ in range(2)]
+    for proc in procs:
+        proc.start()
+    spans: list[tuple[float, float]] = [done.get(timeout=3600) for _ in procs]
+    for proc in procs:
+        proc.join()
+    return max(end for _, end in spans) - min(start for start, _ in spans)
+
+
 def compose_run(url: str, env_name: str, ids: list[int], concurrent: bool) -> dict[str, Any]:
     """A cold compose in a fresh process, its peak RSS, a warm one, the raw ceilings."""
     warm_up_graph()
@@ -320,6 +348,7 @@ def compose_run(url: str, env_name: str, ids: list[int], concurrent: bool) -> di
         for t in threads:
             t.join()
         out["concurrent_vs_sequential"] = (time.perf_counter() - t0) / sequential
+        out["processes_vs_sequential"] = _two_processes(url, env, refs) / sequential
     engine.dispose()
     return out
 
@@ -401,7 +430,8 @@ SUMMARY = (("database", "db"), ("shape", "shape"), ("edges_per_term", "edges a t
            ("cold_s", "cold s"), ("warm_s", "warm s"), ("snapshot_bytes_s", "snapshot bytes s"),
            ("numpy_pass_s", "numpy pass s"), ("peak_rss_mb", "peak RSS MB"),
            ("bytes_per_edge_term", "B / edge-term"),
-           ("concurrent_vs_sequential", "2 at once / 1 after the other"))
+           ("concurrent_vs_sequential", "2 at once / 1 after the other"),
+           ("processes_vs_sequential", "2 processes at once / 1 after the other"))
 
 
 def table(rows: list[dict[str, Any]]) -> str:

@@ -34,6 +34,7 @@ def test_bench_scale_quick(databases, tmp_path) -> None:
             assert r[key] > 0, key
         assert r["peak_rss_mb"] >= r["baseline_rss_mb"] > 0
         assert 0 < r["concurrent_vs_sequential"] < 10
+        assert 0 < r["processes_vs_sequential"] < 10
     bench_scale.plot(rows, tmp_path / "scale.png")
     assert (tmp_path / "scale.png").stat().st_size > 10_000
     assert "| db | shape |" in bench_scale.table(rows)
