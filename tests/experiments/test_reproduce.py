@@ -6,6 +6,7 @@ otherwise. The run must stay within its budget (3 minutes)."""
 from __future__ import annotations
 
 import csv
+import importlib.util
 import os
 import subprocess
 import sys
@@ -119,6 +120,9 @@ def test_stochastic_regret_drops_with_more_episodes(run) -> None:
     rows = read(out / "stochastic_regret.csv")
     lake = {(r["solver"], int(r["episodes"])): float(r["regret"]) for r in rows
             if r["env"] == "frozenlake-4x4"}
+    if importlib.util.find_spec("gymnasium") is None:
+        assert not lake and any(r["env"] == "grid-6-slip0.1" for r in rows)
+        pytest.skip("FrozenLake needs the extra 'gym': only the slip grid ran")
     assert {s for s, _ in lake} == {"exact", "gpi", "transfer", "scratch"}
     few, many = sorted({n for _, n in lake})
     assert lake["exact", many] < 0.5 * lake["exact", few]  # regret on the env's true P

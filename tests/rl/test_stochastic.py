@@ -206,6 +206,7 @@ def test_an_open_state_of_an_empirical_model_is_avoided_while_steps_remain():
 
 
 def test_q_learning_in_a_stochastic_model_approaches_its_optimum():
+    pytest.importorskip("gymnasium")
     from app.rl.agents import TabularConfig, train_tabular
 
     m = build("gymnasium", {"id": "FrozenLake-v1"}).outcomes
