@@ -26,8 +26,10 @@ lint: $(STAMP)
 	$(BIN)/ruff check app tests migrations
 	$(BIN)/mypy app
 
+# two workers: most tests wait on a live server or a database, so two halve the wall time on
+# a 2-core machine (404 s → 197 s); test-all stays serial for the timing-sensitive slow suite
 test: lint
-	$(BIN)/pytest -q
+	$(BIN)/pytest -q -n 2
 
 # the reliability suite too (kill -9, concurrent workers, scale-out, Schemathesis): what CI runs
 test-all: lint
