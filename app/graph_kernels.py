@@ -167,6 +167,40 @@ def compact(
 
 
 @njit(nogil=True, cache=True)
+def _depth_first_heights(indptr: IntArray, ldst: IntArray, root: int, height: IntArray,
+                         on_stack: NDArray[np.bool_], stack: IntArray, nexte: IntArray) -> bool:
+    """Give every state ``root`` reaches (and no earlier pass did) its height — its longest
+    path to a state without out-edges — by an iterative depth-first pass; ``False`` as soon as
+    a cycle makes heights undefined."""
+    top = 0
+    stack[0] = root
+    nexte[0] = indptr[root]
+    on_stack[root] = True
+    while top >= 0:
+        s = stack[top]
+        e = nexte[top]
+        if e < indptr[s + 1]:
+            nexte[top] = e + 1
+            d = ldst[e]
+            if on_stack[d]:
+                return False
+            if height[d] < 0:
+                top += 1
+                stack[top] = d
+                nexte[top] = indptr[d]
+                on_stack[d] = True
+            continue
+        h = 0
+        for f in range(indptr[s], indptr[s + 1]):
+            if height[ldst[f]] + 1 > h:
+                h = height[ldst[f]] + 1
+        height[s] = h
+        on_stack[s] = False
+        top -= 1
+    return True
+
+
+@njit(nogil=True, cache=True)
 def heights(indptr: IntArray, ldst: IntArray) -> IntArray:
     """Each state's longest path to a state without out-edges (its topological level), by one
     iterative depth-first pass; ``[-1]`` when a cycle makes it undefined."""
@@ -176,33 +210,9 @@ def heights(indptr: IntArray, ldst: IntArray) -> IntArray:
     stack = np.empty(n, dtype=np.int64)
     nexte = np.empty(n, dtype=np.int64)
     for root in range(n):
-        if height[root] >= 0:
-            continue
-        top = 0
-        stack[0] = root
-        nexte[0] = indptr[root]
-        on_stack[root] = True
-        while top >= 0:
-            s = stack[top]
-            e = nexte[top]
-            if e < indptr[s + 1]:
-                nexte[top] = e + 1
-                d = ldst[e]
-                if on_stack[d]:
-                    return np.full(1, -1, dtype=np.int64)
-                if height[d] < 0:
-                    top += 1
-                    stack[top] = d
-                    nexte[top] = indptr[d]
-                    on_stack[d] = True
-                continue
-            h = 0
-            for f in range(indptr[s], indptr[s + 1]):
-                if height[ldst[f]] + 1 > h:
-                    h = height[ldst[f]] + 1
-            height[s] = h
-            on_stack[s] = False
-            top -= 1
+        if height[root] < 0 and not _depth_first_heights(indptr, ldst, root, height, on_stack,
+                                                         stack, nexte):
+            return np.full(1, -1, dtype=np.int64)
     return height
 
 
@@ -243,31 +253,8 @@ def reached_heights(indptr: IntArray, ldst: IntArray, start: int) -> tuple[IntAr
     on_stack = np.zeros(n, dtype=np.bool_)
     stack = np.empty(n, dtype=np.int64)
     nexte = np.empty(n, dtype=np.int64)
-    top = 0
-    stack[0] = start
-    nexte[0] = indptr[start]
-    on_stack[start] = True
-    while top >= 0:
-        s = stack[top]
-        e = nexte[top]
-        if e < indptr[s + 1]:
-            nexte[top] = e + 1
-            d = ldst[e]
-            if on_stack[d]:
-                return np.empty(0, dtype=np.int64), False
-            if height[d] < 0:
-                top += 1
-                stack[top] = d
-                nexte[top] = indptr[d]
-                on_stack[d] = True
-            continue
-        h = 0
-        for f in range(indptr[s], indptr[s + 1]):
-            if height[ldst[f]] + 1 > h:
-                h = height[ldst[f]] + 1
-        height[s] = h
-        on_stack[s] = False
-        top -= 1
+    if not _depth_first_heights(indptr, ldst, start, height, on_stack, stack, nexte):
+        return np.empty(0, dtype=np.int64), False
     return height, True
 
 
