@@ -26,6 +26,19 @@ def sorted_unique_keys(src: AnyInt, action: AnyInt) -> bool:
 
 
 @njit(nogil=True, cache=True)
+def least_head(src: AnyInt, action: AnyInt, pos: AnyInt, end: AnyInt) -> int:
+    """The term whose next row (``pos``, before ``end``) holds the least ``(src, action)`` in an
+    m-way merge of sorted terms; ``-1`` when every term is used up."""
+    best = -1
+    for i in range(len(pos)):
+        p = pos[i]
+        if p < end[i] and (best < 0 or src[p] < src[pos[best]] or (
+                src[p] == src[pos[best]] and action[p] < action[pos[best]])):
+            best = i
+    return best
+
+
+@njit(nogil=True, cache=True)
 def merge_join(src: AnyInt, action: AnyInt, dst: AnyInt, offsets: IntArray,
                rows: AnyInt) -> tuple[int, int, int]:
     """An m-way merge of the terms' sorted keys; term i's edges are ``offsets[i]:offsets[i+1]``
@@ -44,12 +57,7 @@ def merge_join(src: AnyInt, action: AnyInt, dst: AnyInt, offsets: IntArray,
     n_union = 0
     conflicts = 0
     while True:
-        best = -1  # the term whose head holds the least key
-        for i in range(m):
-            p = pos[i]
-            if p < end[i] and (best < 0 or src[p] < src[pos[best]] or (
-                    src[p] == src[pos[best]] and action[p] < action[pos[best]])):
-                best = i
+        best = least_head(src, action, pos, end)
         if best < 0:
             break
         bs, ba = src[pos[best]], action[pos[best]]

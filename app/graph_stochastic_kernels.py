@@ -12,6 +12,8 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
+from app.graph_kernels import least_head
+
 AnyInt = NDArray[np.integer]
 
 
@@ -55,12 +57,7 @@ def merge_outcomes(src: AnyInt, action: AnyInt, dst: AnyInt, offsets: AnyInt):  
     n_out = 0
     n_union = 0
     while True:
-        best = -1  # the term whose head holds the least key
-        for i in range(m):
-            p = pos[i]
-            if p < end[i] and (best < 0 or src[p] < src[pos[best]] or (
-                    src[p] == src[pos[best]] and action[p] < action[pos[best]])):
-                best = i
+        best = least_head(src, action, pos, end)
         if best < 0:
             break
         bs, ba = src[pos[best]], action[pos[best]]
