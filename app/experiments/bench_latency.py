@@ -5,6 +5,10 @@ Each client is a thread with its own HTTP connection sending composes back to ba
 latency is each request's wall time as the client sees it. ``warm`` runs hit the server's
 graph cache (the steady state: the models are sealed, so their graph never changes); ``cold``
 runs disable the cache, so that every compose loads its subgraph from the database.
+
+``health_during_heavy_compose`` is the other side of latency: ``GET /health`` probed every
+10 ms while one compose runs whose work estimate is just under ``QSTORE_MAX_SOLVE_WORK``
+(the largest the service accepts), against the same probe with nothing else running.
 """
 
 from __future__ import annotations
@@ -25,6 +29,9 @@ from app.server_process import running_server
 from app.worker import env_create
 
 CLIENTS = (1, 8, 32)
+HEAVY_EDGES = 100_000
+"""Edges a term of the four-move grid (cycles) the cap-sized compose runs on."""
+PROBE_EVERY_S = 0.01
 
 
 def percentiles(latencies: list[float]) -> dict[str, float]:
@@ -88,10 +95,109 @@ def store_grid(client: Client, size: int) -> dict[str, Any]:
     return {"env": mdp.name, "terms": terms}
 
 
+def store_heavy(client: Client, edges: int) -> dict[str, Any]:
+    """A four-move grid of ``edges`` edges a term with its two sealed models, and the compose
+    body of the longest horizon ``exact`` accepts on it: backward induction's work (horizon ×
+    edges) within ``QSTORE_MAX_SOLVE_WORK``, its value table ((horizon + 1) × states) within
+    ``MAX_VALUE_TABLE``."""
+    from app.config import Settings
+    from app.experiments.bench_scale import grid, term
+    from app.schemas import EnvCreate, ModelCreate
+    from app.solvers.exact import MAX_VALUE_TABLE
+
+    g = grid("cycles", edges)
+    horizon = max(1, min(Settings().max_solve_work // len(g["src"]),
+                         MAX_VALUE_TABLE // g["n_states"] - 1))
+    name = f"heavy-{g['W']}"
+    client.ensure_env(EnvCreate(name=name, n_states=g["n_states"], n_actions=g["n_actions"],
+                                start=0, goals=[g["n_states"] - 1], horizon=horizon))
+    terms = []
+    for seed, task in enumerate(("a", "b"), start=1):
+        model = client.create_model(name, ModelCreate(task=task, algorithm="external",
+                                                      gamma=1.0))
+        for part in term(g, seed).chunks(20_000):
+            client.post_edges(model["id"], part.to_ndjson())
+        client.seal(model["id"])
+        terms.append({"model": model["id"], "weight": 1.0})
+    return {"env": name, "terms": terms, "solver": "exact", "horizon": horizon}
+
+
+def probe_health(base_url: str, until: Callable[[], bool]) -> list[float]:
+    """``GET /health`` latencies, one request every ``PROBE_EVERY_S`` on its own connection,
+    until ``until()`` is true."""
+    latencies = []
+    with Client(base_url, retries=0) as c:
+        c.health()  # the connection is open before the first measured request
+        while not until():
+            t0 = time.perf_counter()
+            c.health()
+            latencies.append(time.perf_counter() - t0)
+            time.sleep(max(0.0, PROBE_EVERY_S - (time.perf_counter() - t0)))
+    return latencies
+
+
+def health_during_heavy_compose(base_url: str, body: dict[str, Any]) -> dict[str, Any]:
+    """``GET /health`` alone and during the compose ``body`` (``store_heavy``'s), in the same
+    run.
+
+    The compose is sent once first, so that the measured one finds its graph cached and spends
+    its time in the solve (backward induction on a graph with cycles), the part that holds a
+    core longest."""
+    with Client(base_url, retries=0) as client:
+        client.compose(body)
+        t_idle = time.perf_counter() + 2.0
+        idle = probe_health(base_url, lambda: time.perf_counter() > t_idle)
+        done = threading.Event()
+        during: list[float] = []
+        prober = threading.Thread(
+            target=lambda: during.extend(probe_health(base_url, done.is_set)))
+        prober.start()
+        time.sleep(0.2)  # the prober is up before the compose starts
+        t0 = time.perf_counter()
+        answer = client.compose(body)
+        compose_s = time.perf_counter() - t0
+        done.set()
+        prober.join()
+    ms_idle, ms_during = np.asarray(idle) * 1000, np.asarray(during) * 1000
+    return {"edges": answer["stats"]["edges"], "horizon": body["horizon"],
+            "work": answer["stats"]["edges"] * body["horizon"], "compose_s": compose_s,
+            "probes_idle": len(idle), "probes_during": len(during),
+            "health_p50_ms_idle": float(np.percentile(ms_idle, 50)),
+            "health_p99_ms_idle": float(np.percentile(ms_idle, 99)),
+            "health_p50_ms_during": float(np.percentile(ms_during, 50)),
+            "health_p99_ms_during": float(np.percentile(ms_during, 99)),
+            "health_max_ms_during": float(ms_during.max())}
+
+
 @contextmanager
 def sqlite_database() -> Iterator[str]:
     with tempfile.TemporaryDirectory() as tmp:
         yield f"sqlite:///{Path(tmp) / 'latency.db'}"
+
+
+def both_databases() -> dict[str, Callable[[], AbstractContextManager[str]]]:
+    """SQLite, and PostgreSQL when it is reachable (else said)."""
+    from app.experiments import bench_postgres
+
+    databases: dict[str, Callable[[], AbstractContextManager[str]]] = {"sqlite": sqlite_database}
+    if bench_postgres.unreachable() is None:
+        databases["postgresql"] = bench_postgres.scratch_database
+    else:
+        print(f"  latency: {bench_postgres.unreachable()}: PostgreSQL skipped", flush=True)
+    return databases
+
+
+def bench_health(edges: int = HEAVY_EDGES) -> list[dict[str, Any]]:
+    """Rows ``{db, …}`` of ``health_during_heavy_compose`` on each database."""
+    rows = []
+    for db, make in both_databases().items():
+        with make() as url, running_server(url) as base, Client(base) as client:
+            row = {"db": db, **health_during_heavy_compose(base, store_heavy(client, edges))}
+            print(f"  {db}: /health p99 {row['health_p99_ms_during']:.1f} ms during a "
+                  f"{row['compose_s']:.1f} s compose ({row['health_p99_ms_idle']:.1f} ms idle)",
+                  flush=True)
+            rows.append(row)
+    return rows
 
 
 def bench_latency(sizes: tuple[int, ...] = (8, 317), clients: tuple[int, ...] = CLIENTS,
@@ -101,17 +207,9 @@ def bench_latency(sizes: tuple[int, ...] = (8, 317), clients: tuple[int, ...] = 
     """Rows ``{db, W, states, edges, cache, clients, requests, p50_ms, p99_ms, composes_per_s}``.
 
     ``requests`` is the number of composes per grid size, spread over the clients."""
-    from app.experiments import bench_postgres
-
     requests = requests or {8: 3000, 317: 600}
-    if databases is None:
-        databases = {"sqlite": sqlite_database}
-        if bench_postgres.unreachable() is None:
-            databases["postgresql"] = bench_postgres.scratch_database
-        else:
-            print(f"  latency: {bench_postgres.unreachable()}: PostgreSQL skipped", flush=True)
     rows = []
-    for db, make in databases.items():
+    for db, make in (databases or both_databases()).items():
         for cache in ("warm", "cold"):
             env = None if cache == "warm" else {"QSTORE_CACHE_MAX_EDGES": "0"}
             with make() as url, running_server(url, env=env) as base, Client(base) as client:
