@@ -10,7 +10,15 @@ import pytest
 
 from app.envs import registry
 from app.server_process import running_server
-from tests.helpers import assert_problem, ndjson, post_edges, stored_counts, unique_name
+from tests.api.store_helpers import npy, put_table
+from tests.helpers import (
+    assert_problem,
+    ndjson,
+    post_edges,
+    stored_counts,
+    stored_edges,
+    unique_name,
+)
 
 gymnasium = pytest.importorskip("gymnasium")
 mo_gymnasium = pytest.importorskip("mo_gymnasium")
@@ -82,6 +90,30 @@ def test_a_gymnasium_env_with_kwargs(client):
     assert (env["n_states"], env["n_actions"], env["horizon"]) == (16, 4, 30)  # given: kept
     assert env["reward_names"] == ["reward"] and env["goals"] == [5, 7, 11, 12, 15]
     assert env["params"]["kwargs"] == {"is_slippery": False}
+
+
+def test_an_npy_q_table_on_an_imported_env_takes_its_transitions(client, server):
+    """The table carries only Q; the server reads ``next_state`` from the env it imported,
+    which here is checked against gymnasium's own ``P`` (terminal states have no edges)."""
+    name = unique_name("lake")
+    r = client.http.post("/envs", json={
+        "name": name, "kind": "gymnasium",
+        "params": {"id": "FrozenLake-v1", "kwargs": {"is_slippery": False}}})
+    assert r.status_code == 201, r.text
+    model = client.http.post(f"/envs/{name}/models", json={
+        "task": "reward", "algorithm": "q-learning", "gamma": 0.9}).json()["id"]
+    p = gymnasium.make("FrozenLake-v1", is_slippery=False).unwrapped.P
+    terminal = set(r.json()["goals"])
+    q = np.arange(16 * 4, dtype=np.float64).reshape(16, 4) / 7
+    q[sorted(terminal)] = np.nan  # never read: a terminal state has no actions
+    response = put_table(client.http, model, npy(q), "application/x-npy")
+    assert response.status_code == 200, response.text
+    expected = [(s, a, p[s][a][0][1], q[s, a]) for s in range(16) if s not in terminal
+                for a in range(4)]
+    assert all(len(p[s][a]) == 1 for s in range(16) for a in range(4))
+    stored = stored_edges(server.database_url, model)
+    assert [(s, a, d) for s, a, d, *_ in stored] == [e[:3] for e in expected]
+    assert [e[3] for e in stored] == pytest.approx([e[3] for e in expected])
 
 
 @pytest.mark.parametrize(("kind", "params", "n_states", "goals"), [
