@@ -171,32 +171,35 @@ def staged_self_contradiction(conn: Connection) -> SelfContradiction | None:
                              int(first_dst))
 
 
-def staged_contradiction(conn: Connection, model_id: int) -> StoredContradiction | None:
-    """The first staged line whose ``dst`` contradicts the model's stored edge, or
-    ``None``."""
+def _first_staged_against_stored(conn: Connection, model_id: int, columns: str,
+                                 condition: str) -> tuple[int, ...] | None:
+    """``(line, src, action, dst, *columns)`` of the first staged line that, joined to the
+    model's stored edge ``e`` of its ``(src, action)``, meets ``condition``, or ``None``."""
     p = placeholder(conn)
     row = conn.exec_driver_sql(
         # CROSS JOIN: SQLite then keeps the staged rows outside, each probing the key; its
         # planner would otherwise scan the staging table once per stored edge of the model
-        f"SELECT s.line, s.src, s.action, s.dst, e.dst FROM {_STAGING} s CROSS JOIN edges e"
-        f" WHERE e.model_id = {p} AND e.src = s.src AND e.action = s.action"
-        " AND e.dst <> s.dst ORDER BY s.line LIMIT 1",
+        f"SELECT s.line, s.src, s.action, s.dst, {columns} FROM {_STAGING} s CROSS JOIN edges e"
+        f" WHERE e.model_id = {p} AND e.src = s.src AND e.action = s.action AND {condition}"
+        " ORDER BY s.line LIMIT 1",
         (model_id,),
     ).first()
-    return None if row is None else StoredContradiction(*(int(v) for v in row))
+    return None if row is None else tuple(int(v) for v in row)
+
+
+def staged_contradiction(conn: Connection, model_id: int) -> StoredContradiction | None:
+    """The first staged line whose ``dst`` contradicts the model's stored edge, or
+    ``None``."""
+    row = _first_staged_against_stored(conn, model_id, "e.dst", "e.dst <> s.dst")
+    return None if row is None else StoredContradiction(*row)
 
 
 def staged_count_decrease(conn: Connection, model_id: int) -> CountDecrease | None:
     """The first staged line whose count is lower than the model's stored edge's, or
     ``None``."""
-    p = placeholder(conn)
-    row = conn.exec_driver_sql(
-        f"SELECT s.line, s.src, s.action, s.dst, s.visits, e.visits FROM {_STAGING} s"
-        f" CROSS JOIN edges e WHERE e.model_id = {p} AND e.src = s.src AND e.action = s.action"
-        " AND e.dst = s.dst AND s.visits < e.visits ORDER BY s.line LIMIT 1",
-        (model_id,),
-    ).first()
-    return None if row is None else CountDecrease(*(int(v) for v in row))
+    row = _first_staged_against_stored(conn, model_id, "s.visits, e.visits",
+                                       "e.dst = s.dst AND s.visits < e.visits")
+    return None if row is None else CountDecrease(*row)
 
 
 def merge_staged(conn: Connection, model_id: int, repeated: bool | None = None,
