@@ -42,6 +42,7 @@ from app.solvers.common import (
     composed_rewards,
     score_path,
 )
+from app.solvers.greedy_k import greedy_choices
 
 BoolArray = NDArray[np.bool_]
 NEVER = np.iinfo(np.int64).max
@@ -77,18 +78,7 @@ SCRATCH_GUARANTEE = (
 def greedy_policies(graph: Graph) -> IntArray:
     """``[m, n_states]``: the edge each term's greedy policy takes at each local state (the
     highest stored Q of that term, ties to the lowest action), ``-1`` where none leaves."""
-    n, e = graph.n_states, graph.n_edges
-    policies = np.full((graph.n_terms, n), -1, dtype=np.int64)
-    if e == 0:
-        return policies
-    edge = np.arange(e, dtype=np.int64)
-    src = graph.src_of(edge)
-    has = graph.indptr[1:] > graph.indptr[:-1]
-    for i in range(graph.n_terms):
-        order = np.lexsort((edge, -graph.q[i], src))
-        # sorted by state first, so each state's best edge sits where its CSR slice starts
-        policies[i, has] = order[graph.indptr[:-1][has]]
-    return policies
+    return greedy_choices(graph.indptr, graph.q)
 
 
 def _rollout(graph: Graph, policy: IntArray, goal: BoolArray, horizon: int) -> list[int]:

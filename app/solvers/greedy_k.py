@@ -70,6 +70,24 @@ def top_k_choices(indptr: IntArray, q: FloatArray, k: int) -> BoolArray:
     return keep
 
 
+def greedy_choices(indptr: IntArray, q: FloatArray) -> IntArray:
+    """``[m, n_states]``: each term's greedy choice at each state of a CSR by state (``q`` is
+    ``[m, choices]``), the highest Q of that term, ties to the lowest index; ``-1`` where the
+    state has none."""
+    n, c = len(indptr) - 1, q.shape[1]
+    policies = np.full((q.shape[0], n), -1, dtype=np.int64)
+    if c == 0:
+        return policies
+    choice = np.arange(c, dtype=np.int64)
+    src = np.searchsorted(indptr, choice, side="right") - 1
+    has = indptr[1:] > indptr[:-1]
+    for i in range(q.shape[0]):
+        order = np.lexsort((choice, -q[i], src))
+        # sorted by state first, so each state's best choice sits where its CSR slice starts
+        policies[i, has] = order[indptr[:-1][has]]
+    return policies
+
+
 def restrict(graph: Graph, keep: BoolArray) -> Graph:
     """The same states (same local ids, same levels) with only the kept edges.
 

@@ -372,15 +372,21 @@ def work(graph: StochasticGraph, objective: Objective, terms: int) -> int:
     return max(graph.n_edges, 1) * max(steps, 1) * (terms + 2)
 
 
+def warm_up_model() -> tuple[IntArray, IntArray, IntArray, FloatArray, FloatArray, BoolArray,
+                             tuple[IntArray, IntArray]]:
+    """What the stochastic kernels' warm-ups compile on: ``indptr, outptr, dst, prob, rc,
+    goal`` of a two-state model (state 0's one choice leads back to 0 or on to the goal 1),
+    and two ``topo`` orders for it, none (a cycle's path) and one (a DAG's)."""
+    return (np.array([0, 1, 1], dtype=np.int64), np.array([0, 2], dtype=np.int64),
+            np.array([0, 1], dtype=np.int64), np.array([0.5, 0.5]), np.array([1.0, 2.0]),
+            np.array([False, True]),
+            (np.zeros(0, dtype=np.int64), np.array([1, 0], dtype=np.int64)))
+
+
 def warm_up() -> None:
     """Compile (or load from numba's cache) the kernels, on a DAG and on a cycle."""
-    indptr = np.array([0, 1, 1], dtype=np.int64)
-    outptr = np.array([0, 2], dtype=np.int64)
-    dst = np.array([0, 1], dtype=np.int64)
-    prob = np.array([0.5, 0.5])
-    rc = np.array([1.0, 2.0])
-    goal = np.array([False, True])
-    for topo in (np.zeros(0, dtype=np.int64), np.array([1, 0], dtype=np.int64)):
+    indptr, outptr, dst, prob, rc, goal, topos = warm_up_model()
+    for topo in topos:
         table = _optimal(indptr, outptr, dst, prob, rc, goal, 0.9, 3, 0, topo, 100)[1]
         follow(indptr, outptr, dst, prob, np.array([[1.5]]), np.ones(1), goal, 0.9, 3, 0,
                table)

@@ -25,7 +25,7 @@ from numpy.typing import NDArray
 from app.graph import FloatArray, IntArray
 from app.graph_stochastic import StochasticGraph
 from app.solvers.common import NoPathError, Objective, Solution, SolverOptions, composed_rewards
-from app.solvers.greedy_k import top_k_choices
+from app.solvers.greedy_k import greedy_choices, top_k_choices
 from app.solvers.stochastic import (
     answer,
     choice_value,
@@ -35,6 +35,7 @@ from app.solvers.stochastic import (
     max_rows,
     one_pass,
     table_limit,
+    warm_up_model,
 )
 
 BoolArray = NDArray[np.bool_]
@@ -60,17 +61,7 @@ GREEDY_K_GUARANTEE = (
 def source_policies(graph: StochasticGraph) -> IntArray:
     """``[m, n_states]``: each term's greedy choice at each local state, ``-1`` where the
     state has none."""
-    n, c = graph.n_states, graph.n_choices
-    policies = np.full((graph.n_terms, n), -1, dtype=np.int64)
-    if c == 0:
-        return policies
-    choice = np.arange(c, dtype=np.int64)
-    src = graph.src_of(choice)
-    has = graph.indptr[1:] > graph.indptr[:-1]
-    for i in range(graph.n_terms):
-        order = np.lexsort((choice, -graph.q[i], src))
-        policies[i, has] = order[graph.indptr[:-1][has]]
-    return policies
+    return greedy_choices(graph.indptr, graph.q)
 
 
 @njit(nogil=True, cache=True)
@@ -250,12 +241,7 @@ def greedy_k_stochastic(graph: StochasticGraph, objective: Objective,
 
 def warm_up() -> None:
     """Compile (or load from numba's cache) the GPI kernel, on a DAG and on a cycle."""
-    indptr = np.array([0, 1, 1], dtype=np.int64)
-    outptr = np.array([0, 2], dtype=np.int64)
-    dst = np.array([0, 1], dtype=np.int64)
-    prob = np.array([0.5, 0.5])
-    rc = np.array([1.0, 2.0])
-    goal = np.array([False, True])
+    indptr, outptr, dst, prob, rc, goal, topos = warm_up_model()
     sources = np.array([[0, -1]], dtype=np.int64)
-    for topo in (np.zeros(0, dtype=np.int64), np.array([1, 0], dtype=np.int64)):
+    for topo in topos:
         _gpi_table(indptr, outptr, dst, prob, rc, goal, 0.9, 3, topo, sources, 100)
