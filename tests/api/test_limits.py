@@ -226,3 +226,26 @@ def test_solvers_past_the_time_budget_are_422(databases):
         response = client.http.post("/compose", json={
             "env": env, "terms": [{"model": a}, {"model": b}]})
         assert response.status_code == 200, response.text
+
+
+# -- the graph cache's bound ------------------------------------------------------------------
+
+
+def test_a_graph_past_the_cache_bound_still_composes_without_being_kept(databases):
+    with server_with(databases, cache_max_edges=3) as server, \
+            Client(server.base_url, retries=0) as client:
+        env, a, b = make_dag(client.http)  # four edges: past the bound of three
+        body = {"env": env, "terms": [{"model": a}, {"model": b}]}
+        first, second = client.compose(body), client.compose(body)
+        assert first["return"] == second["return"] == 4.0
+        assert first["path"] == second["path"]
+        assert not first["stats"]["cache_hit"] and not second["stats"]["cache_hit"]
+        # the control: a graph within the bound is kept, and hit the second time
+        small = unique_name("small")
+        register(client.http, small, 2, 1, [1], horizon=5)
+        model = new_model(client.http, small, "a")["id"]
+        client.http.post(f"/models/{model}/edges", headers={"Content-Type": NDJSON},
+                         content=ndjson([{"src": 0, "action": 0, "dst": 1, "reward": 2.0}]))
+        assert client.http.post(f"/models/{model}/seal").status_code == 200
+        kept = {"env": small, "terms": [{"model": model}]}
+        assert [client.compose(kept)["stats"]["cache_hit"] for _ in range(2)] == [False, True]
