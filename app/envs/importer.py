@@ -422,11 +422,37 @@ class ImportStats:
     """Env steps taken (``P``: none)."""
 
 
+def _layout_cells(value: Any) -> int:
+    """The cells a layout given in kwargs spells out: its scalars, a string's characters."""
+    if isinstance(value, str):
+        return len(value)
+    if isinstance(value, Mapping):
+        return sum(_layout_cells(v) for v in value.values())
+    if isinstance(value, list | tuple):
+        return sum(_layout_cells(v) for v in value)
+    return 1
+
+
+def _check_layout_size(kwargs: Mapping[str, Any], max_states: int) -> None:
+    """Refuse, before the env's constructor runs, a layout larger than the state cap: the
+    constructor of a FrozenLake ``desc`` or a deep-sea-treasure ``dst_map`` builds its
+    tables (a ``P`` entry per cell and action: seconds and gigabytes at 10⁷ cells) before
+    any state can be counted. The cap bounds the cells, walls included."""
+    cells = _layout_cells(kwargs)
+    if cells > max_states:
+        raise TooManyStates(
+            f"params.kwargs spell out a layout of {cells} cells, more than this server's limit "
+            f"of {max_states} (QSTORE_MAX_ENV_STATES), which bounds the layout an env is built "
+            "from as well as its states", limit="max_env_states", field="params.kwargs")
+
+
 def import_env(env_id: str, kwargs: Mapping[str, Any] | None = None, seed: int = 0,
                mo: bool = False, max_states: int | None = None,
                kind: str | None = None) -> tuple[BuiltEnv, ImportStats]:
     """The model and codec of a registered Gymnasium (``mo``: MO-Gymnasium) env."""
     kwargs = dict(kwargs or {})
+    if max_states is not None:
+        _check_layout_size(kwargs, max_states)
     env = make_env(env_id, kwargs, mo)
     try:
         return _import(env, env_id, kwargs, seed, max_states,

@@ -199,3 +199,18 @@ def test_grid_params_bigger_than_the_env_are_not_built(server, http):
     assert response.json()["stats"]["solver_stats"]["simulator"] == "stored-graph"
     assert memory.growth < MAX_GROWTH, memory.growth / MB
     assert took < 30, took
+
+
+def test_a_gymnasium_layout_past_the_state_cap_is_refused_before_it_is_built(server, http):
+    """A FrozenLake ``desc`` of 1.1·10⁶ cells is a 4 MB body; its constructor would build a
+    ``P`` entry per cell and action (gigabytes) before the importer could count a state."""
+    pytest.importorskip("gymnasium")
+    rows = ["S" + "F" * 999] + ["F" * 1000] * 1098 + ["F" * 999 + "G"]
+    body = {"name": "huge-lake", "kind": "gymnasium",
+            "params": {"id": "FrozenLake-v1", "kwargs": {"desc": rows}}}
+    with peak(server) as memory:
+        response = http.post("/envs", json=body)
+    problem = assert_problem(response, 422, limit="max_env_states", field="params.kwargs")
+    assert "1100000 cells" in problem["detail"]
+    assert memory.growth < MAX_GROWTH, memory.growth / MB
+    assert http.get("/envs/huge-lake").status_code == 404
