@@ -353,7 +353,7 @@ def _demo(args: argparse.Namespace) -> None:
         try:
             run_query_demo(
                 out_dir=args.out, episodes=args.episodes, seed=args.seed,
-                epsilon_decay=args.epsilon_decay, **_query_kwargs(args),  # type: ignore[arg-type]
+                epsilon_decay=args.epsilon_decay, **_query_kwargs(args),
             )
         except ValueError as exc:
             raise SystemExit(f"qstore demo: {exc}") from exc

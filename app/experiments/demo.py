@@ -24,10 +24,10 @@ from app.client import Client
 from app.envs.registry import build
 from app.experiments.render import grid_png, grid_text
 from app.rl.agents import TabularConfig
-from app.rl.corpus import Corpus, Review
+from app.rl.corpus import Review
 from app.rl.evaluate import ScratchResult, train_from_scratch, true_optimum
 from app.rl.mdp import TabularMDP
-from app.rl.query import GOAL_BONUS, ActionSet, QueryEnv, build_query
+from app.rl.query import GOAL_BONUS, QueryEnv, build_query
 from app.server_process import running_server
 from app.solvers.common import Solution
 from app.worker import train_and_stream
@@ -207,19 +207,12 @@ def run_query_demo(
     episodes: int = 1000,
     seed: int = 0,
     epsilon_decay: float | None = None,
-    features: Sequence[str] | None = None,
-    corpus: Corpus | str | Path | None = None,
-    target: int | str | None = None,
-    actions: ActionSet = "add-change",
-    wrap: bool = True,
-    goal_threshold: float | None = None,
-    coverage_threshold: float | None = None,
-    embeddings: str | None = None,
+    **query: Any,
 ) -> None:
-    """``closeness + coverage`` on Query Refinement (the paper's Example 1)."""
+    """``closeness + coverage`` on Query Refinement (the paper's Example 1), on the env that
+    :func:`~app.rl.query.build_query` builds of ``query``."""
     t0 = time.perf_counter()
-    env = build_query(features, corpus, target, actions, wrap, goal_threshold,
-                      coverage_threshold, embeddings)
+    env = build_query(**query)
     built = time.perf_counter() - t0
     mdp, params = env.mdp, env.mdp.params
     decay = QUERY_EPSILON_DECAY if epsilon_decay is None else epsilon_decay

@@ -285,7 +285,7 @@ def build_query(
     horizon: int | None = None,
     cache_dir: str | Path | None = None,
 ) -> QueryEnv:
-    """Build the env (see the module docstring); ``make_query`` returns just its model.
+    """Build the env (see the module docstring); its ``mdp`` is the full model.
 
     ``corpus``: a :class:`Corpus`, a path to a JSON-lines file (gzip or plain), or ``None`` for
     the shipped one. ``embeddings``: ``tfidf`` or ``minilm`` (default ``QSTORE_EMBEDDINGS``,
@@ -418,27 +418,6 @@ def build_query(
         params=params,
     )
     return QueryEnv(mdp, docs, feats, target_index, chosen, similarity, covered)
-
-
-def make_query(
-    features: Sequence[str] | None = None,
-    corpus: Corpus | str | Path | None = None,
-    target: int | str | None = None,
-    actions: ActionSet = "add-change",
-    wrap: bool = True,
-    goal_threshold: float | None = None,
-    coverage_threshold: float | None = None,
-    embeddings: str | None = None,
-    start: Start = "first",
-    goal_bonus: float = GOAL_BONUS,
-    horizon: int | None = None,
-    cache_dir: str | Path | None = None,
-) -> TabularMDP:
-    """The Query Refinement env's full model (``kind="query"``); see :func:`build_query`."""
-    return build_query(
-        features, corpus, target, actions, wrap, goal_threshold, coverage_threshold,
-        embeddings, start, goal_bonus, horizon, cache_dir,
-    ).mdp
 
 
 def query_from_params(params: Mapping[str, Any], cache_dir: str | Path | None = None) -> QueryEnv:

@@ -39,7 +39,7 @@ from app.rl.evaluate import true_optimum
 from app.rl.grid import make_grid
 from app.rl.gym_env import TabularEnv
 from app.rl.mdp import TabularMDP
-from app.rl.query import make_query
+from app.rl.query import build_query
 from tests.helpers import stored_edges, unique_name
 
 QSTORE = Path(sys.executable).with_name("qstore")
@@ -82,7 +82,7 @@ def test_one_hot_observations_are_the_state_ids(grid4):
 
 def test_query_embedding_observations(tmp_path, monkeypatch):
     monkeypatch.setenv(CACHE_DIR_ENV, str(tmp_path))
-    mdp = make_query(cache_dir=tmp_path)
+    mdp = build_query(cache_dir=tmp_path).mdp
     feats = state_embedding(mdp)
     assert feats.shape[0] == mdp.n_states and 1 <= feats.shape[1] <= 2 * len(
         mdp.params["features"])

@@ -33,7 +33,6 @@ from app.rl.query import (
     MAX_FEATURES,
     build_query,
     features_for,
-    make_query,
     query_from_params,
 )
 from app.rl.recorder import EdgeRecorder
@@ -74,13 +73,13 @@ def test_states_are_keyword_subsets(env, cache):
     assert mdp.horizon == 14 and set(mdp.tasks) == {"closeness", "coverage"}
     assert env.review(0) is None and env.similarity[0] == 0.0 and env.coverage(0) == 0
     for n in (8, 11):
-        big = make_query(features=features_for(n), actions="per-keyword", cache_dir=cache)
+        big = build_query(features=features_for(n), actions="per-keyword", cache_dir=cache).mdp
         assert (big.n_states, big.n_actions) == (2**n, n) and big.name == f"query-{n}-pk"
     assert features_for(11)[7:] == ("Battery", "Zoom", "Autofocus", "Video")
     with pytest.raises(ValueError, match=r"1\.\.11"):
-        make_query(features=[f"kw{i}" for i in range(MAX_FEATURES + 1)], cache_dir=cache)
+        build_query(features=[f"kw{i}" for i in range(MAX_FEATURES + 1)], cache_dir=cache)
     with pytest.raises(ValueError, match="distinct"):
-        make_query(features=["Camera", "camera"], cache_dir=cache)
+        build_query(features=["Camera", "camera"], cache_dir=cache)
 
 
 def next_keyword(state: int, n: int, wrap: bool) -> int | None:
@@ -118,13 +117,13 @@ def test_examples_of_the_rules(env, cache):
     assert nxt[CAMERA | AFFORDABLE, ADD] == CAMERA | WIDE | AFFORDABLE
     assert nxt[CAMERA | AFFORDABLE, CHANGE] == CAMERA | WIDE
     assert nxt[FULL7].tolist() == [-1, -1]
-    fwd = make_query(wrap=False, cache_dir=cache).next_state
+    fwd = build_query(wrap=False, cache_dir=cache).mdp.next_state
     assert fwd[AFFORDABLE].tolist() == [-1, -1] and fwd[ISO].tolist() == [ISO | LIGHT, LIGHT]
 
 
 def test_per_keyword_and_add_only(cache):
-    pk = make_query(actions="per-keyword", cache_dir=cache)
-    add = make_query(actions="add-only", cache_dir=cache)
+    pk = build_query(actions="per-keyword", cache_dir=cache).mdp
+    add = build_query(actions="add-only", cache_dir=cache).mdp
     assert pk.action_names[4] == "toggle ISO" and add.action_names[4] == "add ISO"
     for s in range(1, 128):
         for i in range(7):
@@ -140,7 +139,7 @@ def test_the_dag_flag(cache):
     with wrap-around and toggles come back: cycles. The flag agrees with the graph's."""
     for kwargs, dag in [({"actions": "add-only"}, True), ({"wrap": False}, True),
                         ({}, False), ({"actions": "per-keyword"}, False)]:
-        mdp = make_query(cache_dir=cache, **kwargs)
+        mdp = build_query(cache_dir=cache, **kwargs).mdp
         assert mdp.params["is_dag"] is dag, kwargs
         assert full_graph(mdp, ["closeness"]).is_dag is dag, kwargs
         if dag:
@@ -258,13 +257,13 @@ def test_goals_exist_a_few_steps_away_and_are_reachable(env, cache):
 
 def test_no_goal_or_a_goal_start_is_a_clear_error(cache):
     with pytest.raises(ValueError, match="no goal"):
-        make_query(goal_threshold=1.01, cache_dir=cache)
+        build_query(goal_threshold=1.01, cache_dir=cache)
     with pytest.raises(ValueError, match="already a goal"):
-        make_query(goal_threshold=0.0, cache_dir=cache)
+        build_query(goal_threshold=0.0, cache_dir=cache)
     with pytest.raises(ValueError, match="out of range"):
-        make_query(target=10_000, cache_dir=cache)
+        build_query(target=10_000, cache_dir=cache)
     with pytest.raises(ValueError, match="no review of a product"):
-        make_query(target="NOPE", cache_dir=cache)
+        build_query(target="NOPE", cache_dir=cache)
 
 
 # --- params, names, another corpus -----------------------------------------------------------
@@ -286,17 +285,18 @@ def test_params_are_json_and_rebuild_the_env(env, cache):
 
 def test_names_tell_settings_apart(cache):
     names = {
-        make_query(cache_dir=cache).name,
-        make_query(actions="add-only", cache_dir=cache).name,
-        make_query(wrap=False, cache_dir=cache).name,
-        make_query(goal_threshold=0.3, cache_dir=cache).name,
-        make_query(coverage_threshold=0.15, cache_dir=cache).name,
-        make_query(features=["Camera", *DEFAULT_FEATURES[1:][::-1]], cache_dir=cache).name,
+        build_query(cache_dir=cache).mdp.name,
+        build_query(actions="add-only", cache_dir=cache).mdp.name,
+        build_query(wrap=False, cache_dir=cache).mdp.name,
+        build_query(goal_threshold=0.3, cache_dir=cache).mdp.name,
+        build_query(coverage_threshold=0.15, cache_dir=cache).mdp.name,
+        build_query(features=["Camera", *DEFAULT_FEATURES[1:][::-1]], cache_dir=cache).mdp.name,
     }
     assert len(names) == 6
     assert {"query-7", "query-7-add", "query-7-fwd"} <= names
     # the defaults spelled out are the defaults
-    assert make_query(goal_threshold=0.35, target="B00FALC024", cache_dir=cache).name == "query-7"
+    assert build_query(goal_threshold=0.35, target="B00FALC024",
+                       cache_dir=cache).mdp.name == "query-7"
 
 
 def test_any_corpus_file_and_target(tmp_path, cache):
@@ -331,7 +331,7 @@ def trained_edges(mdp, task: str, seed: int) -> ModelEdges:
 
 @pytest.mark.parametrize("kwargs", [{}, {"actions": "add-only"}, {"actions": "per-keyword"}])
 def test_composing_trained_models_beats_training_from_scratch(cache, kwargs):
-    mdp = make_query(cache_dir=cache, **kwargs)
+    mdp = build_query(cache_dir=cache, **kwargs).mdp
     terms = [trained_edges(mdp, task, seed) for seed, task in enumerate(SUM)]
     graph = build_graph(terms, mdp.n_actions, mdp.start, mdp.goals)
     assert graph.is_dag is mdp.params["is_dag"]
@@ -362,7 +362,7 @@ def test_cli_worker_on_query(server, cache):
     assert model["task"] == "coverage" and model["n_edges"] > 0
     rows = stored_edges(server.database_url, model["id"])
     assert len(rows) == model["n_edges"]
-    mdp = make_query(cache_dir=cache)
+    mdp = build_query(cache_dir=cache).mdp
     for src, action, dst, _q, reward, visits in rows:
         assert mdp.next_state[src, action] == dst and visits > 0
         assert reward == pytest.approx(mdp.rewards["coverage"][src, action])
