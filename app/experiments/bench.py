@@ -163,22 +163,34 @@ def bench_graph(size: int, repeats: int = 3) -> dict[str, Any]:
             for m in ids:
                 con.execute(sql, (m,)).fetchall()
 
-        def our_fetch() -> None:
-            with sessions() as session:
-                for m in ids:
-                    edge_repo.load_edges(session, m, 0.99)
-
         raw_s = median_time(raw_fetch, repeats)
-        ours_s = median_time(our_fetch, repeats)
+        ours_s = median_time(lambda: load_models(sessions, ids), repeats)
         con.close()
         solved = build_and_solve(sessions, env, ids, repeats)
         engine.dispose()
+    return graph_row(size, n_rows, raw_s, ours_s, solved)
+
+
+def load_models(sessions: sessionmaker[Session], ids: list[int], start: int | None = None
+                ) -> int:
+    """Load every model's edges as a compose does (with ``start``, only those it reaches);
+    returns how many were loaded."""
+    with sessions() as session:
+        return sum(len(edge_repo.load_edges(session, m, 0.99, start=start)) for m in ids)
+
+
+def graph_row(size: int, n_rows: int, raw_s: float, load_s: float, solved: dict[str, Any],
+              **more: float) -> dict[str, Any]:
+    """A graph benchmark's row: the store's load of the models' ``n_rows`` edges in ``load_s``
+    against a raw fetch of them in ``raw_s``, ``more``, then ``solved``
+    (:func:`build_and_solve`'s) and the grid's optimum."""
     return {
         "W": size,
         "edges_per_model": n_rows // 2,
         "raw_fetch_rows_per_s": n_rows / raw_s,
-        "load_rows_per_s": n_rows / ours_s,
-        "load_vs_raw": raw_s / ours_s,
+        "load_rows_per_s": n_rows / load_s,
+        "load_vs_raw": raw_s / load_s,
+        **more,
         **solved,
         "optimum": 3 * size + 195,
     }

@@ -258,7 +258,13 @@ def bench_graph_postgres(size: int, repeats: int = 3) -> dict[str, Any]:
     rows; the recursive query from another start; build and solve."""
     import psycopg
 
-    from app.experiments.bench import WEIGHTS, build_and_solve, median_time
+    from app.experiments.bench import (
+        WEIGHTS,
+        build_and_solve,
+        graph_row,
+        load_models,
+        median_time,
+    )
 
     with scratch_database() as url:
         env, ids = new_models(url, size, list(WEIGHTS))
@@ -282,32 +288,18 @@ def bench_graph_postgres(size: int, repeats: int = 3) -> dict[str, Any]:
                 pg.execute(sql, (m,)).fetchall()
             pg.rollback()
 
-        def our_fetch() -> None:
-            with sessions() as session:
-                for m in ids:
-                    edge_repo.load_edges(session, m, 0.99)
-
         reach_rows = 0
 
         def our_reach() -> None:
             nonlocal reach_rows
-            with sessions() as session:
-                reach_rows = sum(len(edge_repo.load_edges(session, m, 0.99, start=1)) for m in ids)
+            reach_rows = load_models(sessions, ids, start=1)
 
         raw_fetch()  # warm the buffer cache for both sides alike
         raw_s = median_time(raw_fetch, repeats)
-        ours_s = median_time(our_fetch, repeats)
+        ours_s = median_time(lambda: load_models(sessions, ids), repeats)
         reach_s = median_time(our_reach, 1)
         pg.close()
         solved = build_and_solve(sessions, env, ids, repeats)
         engine.dispose()
-    return {
-        "W": size,
-        "edges_per_model": n_rows // 2,
-        "raw_fetch_rows_per_s": n_rows / raw_s,
-        "load_rows_per_s": n_rows / ours_s,
-        "load_vs_raw": raw_s / ours_s,
-        "recursive_rows_per_s": reach_rows / reach_s,
-        **solved,
-        "optimum": 3 * size + 195,
-    }
+    return graph_row(size, n_rows, raw_s, ours_s, solved,
+                     recursive_rows_per_s=reach_rows / reach_s)
