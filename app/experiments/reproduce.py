@@ -225,15 +225,24 @@ def rq3_pruning(scale: Scale, bar: tqdm) -> list[Row]:
         for gamma in scale.gammas:
             for seed in scale.seeds:
                 config = TabularConfig(gamma=gamma, seed=seed, episodes=scale.episodes)
-                trained = train_sources(grid(size), ["path", "gold"], config)
-                for hidden in (False, True):
-                    graph = graph_of(trained, hidden=hidden)
-                    objective = Objective((1.0, 1.0), trained.mdp.goals, trained.mdp.horizon)
-                    r = run_solver("ex-nonzero-discount", graph, objective, SolverOptions(),
-                                   trained.mdp, {"path": 1.0, "gold": 1.0}, repeats=1)
-                    rows.append({"W": size, "gamma": gamma, "seed": seed,
-                                 "rewards": "inferred" if hidden else "stored", **r})
+                rows += pruning_rows(grid(size), ["path", "gold"], config,
+                                     {"W": size, "gamma": gamma, "seed": seed})
                 bar.update(1)
+    return rows
+
+
+def pruning_rows(mdp: TabularMDP, tasks: Sequence[str], config: TabularConfig,
+                 extra: Row) -> list[Row]:
+    """Train the sources, then ex-nonzero-discount on their graph with stored and with
+    inferred rewards (every task weighted 1): one row each, after ``extra``."""
+    trained = train_sources(mdp, tasks, config)
+    weights = dict.fromkeys(tasks, 1.0)
+    objective = Objective(tuple(weights.values()), mdp.goals, mdp.horizon)
+    rows = []
+    for hidden in (False, True):
+        r = run_solver("ex-nonzero-discount", graph_of(trained, hidden=hidden), objective,
+                       SolverOptions(), mdp, weights, repeats=1)
+        rows.append({**extra, "rewards": "inferred" if hidden else "stored", **r})
     return rows
 
 
@@ -411,23 +420,27 @@ def run_grid(out: Path, quick: bool = False) -> str:
     return summarize(quality, weighted, by_m, pruning, greedy, memory)
 
 
+def recall_table(rows: list[Row], key: str, label: str | None = None,
+                 note: Callable[[list[Row]], str] = lambda rs: "") -> list[str]:
+    """Each solver's mean recall by ``key`` as Markdown (columns headed ``label``, default
+    ``key``), each cell followed by ``note`` of its rows."""
+    groups = sorted({r[key] for r in rows}, key=lambda g: (isinstance(g, str), g))
+    solvers = list(dict.fromkeys(r["solver"] for r in rows))
+    lines = ["| solver | " + " | ".join(f"{label or key} {g}" for g in groups) + " |",
+             "|---|" + "---|" * len(groups)]
+    for s in solvers:
+        cells = []
+        for g in groups:
+            rs = [r for r in rows if r["solver"] == s and r[key] == g]
+            cell = f"{100 * statistics.fmean(r['recall'] for r in rs):.0f}%" if rs else "–"
+            cells.append(cell + note(rs))
+        lines.append(f"| {s} | " + " | ".join(cells) + " |")
+    return lines
+
+
 def summarize(quality: list[Row], weighted: list[Row], by_m: list[Row], pruning: list[Row],
               greedy: list[Row], memory: list[Row]) -> str:
     """The headline numbers as Markdown tables, beside the paper's."""
-
-    def recall_table(rows: list[Row], key: str) -> list[str]:
-        groups = sorted({r[key] for r in rows}, key=lambda g: (isinstance(g, str), g))
-        solvers = list(dict.fromkeys(r["solver"] for r in rows))
-        lines = ["| solver | " + " | ".join(f"{key} {g}" for g in groups) + " |",
-                 "|---|" + "---|" * len(groups)]
-        for s in solvers:
-            cells = []
-            for g in groups:
-                rs = [r for r in rows if r["solver"] == s and r[key] == g]
-                cells.append(f"{100 * statistics.fmean(r['recall'] for r in rs):.0f}%"
-                             if rs else "–")
-            lines.append(f"| {s} | " + " | ".join(cells) + " |")
-        return lines
 
     def speedups(rows: list[Row]) -> str:
         vals = [r["speedup"] for r in rows if r["solver"] == "exact" and r["speedup"]]

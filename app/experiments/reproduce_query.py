@@ -32,16 +32,14 @@ from tqdm import tqdm
 
 from app.experiments.reproduce import (
     Row,
-    graph_of,
     line_plot,
+    pruning_rows,
     quality_rows,
-    run_solver,
-    train_sources,
+    recall_table,
     write_csv,
 )
 from app.rl.agents import Algorithm, TabularConfig
 from app.rl.mdp import TabularMDP
-from app.solvers import Objective, SolverOptions
 
 TASKS = ("closeness", "coverage")
 GRAPHS = ("cyclic", "dag")
@@ -120,7 +118,6 @@ def query_rq3_pruning(scale: QueryScale, bar: tqdm[Any]) -> list[Row]:
     """ex-nonzero-discount's pruning on the DAG graph, by |S| and training γ, with stored and
     with inferred rewards."""
     rows: list[Row] = []
-    w = dict.fromkeys(TASKS, 1.0)
     for n in scale.features:
         mdp = query_env(n, "dag")
         for gamma in scale.gammas:
@@ -128,14 +125,8 @@ def query_rq3_pruning(scale: QueryScale, bar: tqdm[Any]) -> list[Row]:
                 decay = scale.decays[-1]
                 config = TabularConfig(gamma=gamma, seed=seed, episodes=scale.episodes,
                                        epsilon_decay=decay)
-                trained = train_sources(mdp, TASKS, config)
-                for hidden in (False, True):
-                    graph = graph_of(trained, hidden=hidden)
-                    objective = Objective((1.0, 1.0), mdp.goals, mdp.horizon)
-                    r = run_solver("ex-nonzero-discount", graph, objective, SolverOptions(),
-                                   mdp, w, repeats=1)
-                    rows.append({**_extra(mdp, n, "dag", decay), "gamma": gamma, "seed": seed,
-                                 "rewards": "inferred" if hidden else "stored", **r})
+                rows += pruning_rows(mdp, TASKS, config, {**_extra(mdp, n, "dag", decay),
+                                                          "gamma": gamma, "seed": seed})
                 bar.update(1)
     return rows
 
@@ -182,21 +173,6 @@ def run_query(out: Path, quick: bool) -> str:
     return summarize_query(quality, weighted, pruning)
 
 
-def _recall_table(rows: list[Row], key: str, label: str) -> list[str]:
-    groups = sorted({r[key] for r in rows}, key=lambda g: (isinstance(g, str), g))
-    solvers = list(dict.fromkeys(r["solver"] for r in rows))
-    lines = ["| solver | " + " | ".join(f"{label} {g}" for g in groups) + " |",
-             "|---|" + "---|" * len(groups)]
-    for s in solvers:
-        cells = []
-        for g in groups:
-            rs = [r for r in rows if r["solver"] == s and r[key] == g]
-            cell = f"{100 * statistics.fmean(r['recall'] for r in rs):.0f}%" if rs else "–"
-            cells.append(cell + _failures(rs))
-        lines.append(f"| {s} | " + " | ".join(cells) + " |")
-    return lines
-
-
 def _failures(rows: Sequence[Row]) -> str:
     """`` (2 no path, 1 refused)``: runs where the solver found no path or refused."""
     no_path = sum(1 for r in rows if r["error"] == "NoPathError")
@@ -230,12 +206,12 @@ def summarize_query(quality: list[Row], weighted: list[Row], pruning: list[Row])
             rows = [r for r in quality if r["graph"] == graph and r["epsilon_decay"] == decay]
             if rows:
                 out += ["", f"## RQ1 recall by |S|: {title}, ε decay {decay:g}", ""]
-                out += _recall_table(rows, "states", "|S|")
+                out += recall_table(rows, "states", "|S|", _failures)
     for decay in sorted({r["epsilon_decay"] for r in weighted}):
         rows = [r for r in weighted if r["epsilon_decay"] == decay]
         out += ["", f"## RQ2 recall with weights (|S| = {rows[0]['states']}), ε decay "
                 f"{decay:g}", ""]
-        out += _recall_table(rows, "weights", "weights")
+        out += recall_table(rows, "weights", note=_failures)
     out += ["", "## RQ3", ""]
     for decay in sorted({r["epsilon_decay"] for r in quality}):
         rows = [r for r in quality if r["epsilon_decay"] == decay]
