@@ -71,8 +71,9 @@ class Client:
     def ensure_env(self, env: EnvCreate) -> dict[str, Any]:
         """The env of that name, registering it first if the store lacks it."""
         try:
+            # only the fields set: the server fills in the rest of an env of a registered kind
             created: dict[str, Any] = self.request(
-                "POST", "/envs", json=env.model_dump(mode="json")
+                "POST", "/envs", json=env.model_dump(mode="json", exclude_unset=True)
             )
             return created
         except ApiError as exc:
@@ -164,6 +165,11 @@ class Client:
 
     def delete_model(self, model_id: int) -> None:
         self.request("DELETE", f"/models/{model_id}")
+
+
+def path_moves(answer: dict[str, Any]) -> str:
+    """A compose answer's path, one action name a step (its number where it has none)."""
+    return " ".join(s["action_name"] or str(s["action"]) for s in answer["path"])
 
 
 def wait_until_up(base_url: str, timeout: float = 30.0) -> None:

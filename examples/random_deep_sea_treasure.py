@@ -15,9 +15,9 @@ import argparse
 
 import mo_gymnasium
 
-from app.client import ApiError, Client
+from app.client import Client, path_moves
 from app.recording import RecordEdges
-from app.schemas import ModelCreate
+from app.schemas import EnvCreate, ModelCreate
 
 ENV_ID = "deep-sea-treasure-v0"
 
@@ -31,13 +31,9 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
 
     with Client(args.server) as client:
-        try:  # the env's own dynamics, imported by id (409: registered already)
-            client.request("POST", "/envs", json={"name": args.env, "kind": "mo-gymnasium",
-                                                  "params": {"id": ENV_ID}})
-        except ApiError as exc:
-            if exc.status != 409:
-                raise
-        env = client.get_env(args.env)
+        # the env's own dynamics, imported by id
+        env = client.ensure_env(EnvCreate(name=args.env, kind="mo-gymnasium",
+                                          params={"id": ENV_ID}))
         model = client.create_model(args.env, ModelCreate(
             task="explore", algorithm="external", gamma=1.0, seed=args.seed,
             components=env["reward_names"]))
@@ -61,8 +57,7 @@ def main(argv: list[str] | None = None) -> None:
                 {"model": model["id"], "component": "treasure", "weight": w},
                 {"model": model["id"], "component": "time", "weight": 1.0 - w}]})
             treasure, time = (t["return"] for t in result["term_returns"])
-            moves = " ".join(s["action_name"] or str(s["action"]) for s in result["path"])
-            print(f"{w:>10}  {treasure:>8.1f}  {time:>5.0f}  {moves}")
+            print(f"{w:>10}  {treasure:>8.1f}  {time:>5.0f}  {path_moves(result)}")
 
 
 if __name__ == "__main__":

@@ -15,9 +15,9 @@ import gymnasium
 import torch
 from stable_baselines3 import DQN
 
-from app.client import ApiError, Client
+from app.client import Client, path_moves
 from app.recording import RecordEdges
-from app.schemas import ModelCreate
+from app.schemas import EnvCreate, ModelCreate
 
 ENV_ID = "CliffWalking-v1"
 MAX_STEPS = 200
@@ -47,12 +47,8 @@ def main(argv: list[str] | None = None) -> None:
     torch.set_num_threads(1)  # a small network: more threads only contend
 
     with Client(args.server) as client:
-        try:  # the env's own dynamics, from its P table (409: registered already)
-            client.request("POST", "/envs", json={"name": args.env, "kind": "gymnasium",
-                                                  "params": {"id": ENV_ID}})
-        except ApiError as exc:
-            if exc.status != 409:
-                raise
+        # the env's own dynamics, from its P table
+        client.ensure_env(EnvCreate(name=args.env, kind="gymnasium", params={"id": ENV_ID}))
         model = client.create_model(args.env, ModelCreate(
             task="reward", algorithm="dqn", gamma=0.99, seed=args.seed))
 
@@ -66,11 +62,10 @@ def main(argv: list[str] | None = None) -> None:
 
         dqn_return, dqn_goal = greedy_return(agent)
         result = client.compose({"env": args.env, "terms": [{"model": model["id"]}]})
-        moves = " ".join(s["action_name"] or str(s["action"]) for s in result["path"])
         print(f"the DQN's greedy policy: return {dqn_return:.0f}, reached the goal: {dqn_goal}")
         print(f"composed by qstore from its edges: return {result['return']:.0f}, reached the "
               f"goal: {result['reached_goal']}")
-        print(f"  {moves}")
+        print(f"  {path_moves(result)}")
 
 
 if __name__ == "__main__":
