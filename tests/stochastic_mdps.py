@@ -6,12 +6,15 @@ of the successors (a term may miss a successor another saw) with its own reward 
 State ids are arbitrary labels. :func:`reference` solves it with none of qstore's code: the
 estimated model (the ``(s, a)`` every term recorded, P̂ pooled over the models on the union of
 their successors, each term's reward its own mean R̂_i(s, a) over the outcomes it saw) and
-finite-horizon value iteration written out with dicts.
+finite-horizon value iteration written out with dicts; :func:`evaluate`, :func:`source_policy`
+and :func:`gpi_policy` are the same plain dynamic programming for a given policy (one
+:func:`backup` and one :func:`policy_step` for all of them).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -134,21 +137,55 @@ def mean_rewards(problem: Problem) -> tuple[dict[tuple[int, int, int], float], .
     return tuple(out)
 
 
+RewardC = Callable[[int, int, int], float]
+"""``r_c(s, a, s')``."""
+Values = dict[int, float]
+"""``V(s)`` at some steps left."""
+
+
+def composed_reward(rewards: tuple[dict[tuple[int, int, int], float], ...],
+                    weights: list[float]) -> RewardC:
+    """``r_c(s, a, s') = Σ_i w_i r_i(s, a, s')`` of the terms' ``rewards``."""
+
+    def r_c(s: int, a: int, d: int) -> float:
+        return sum(w * r[s, a, d] for w, r in zip(weights, rewards, strict=True))
+
+    return r_c
+
+
+def backup(p: dict[SA, dict[int, float]], r_c: RewardC, gamma: float, v: Values, s: int,
+           a: int) -> float:
+    """``Q(s, a) = Σ_s' P̂ (r_c + γ V(s'))`` on the next step's ``v``; ``−∞`` if some
+    successor's value is."""
+    if any(v[d] == -math.inf for d in p[s, a]):
+        return -math.inf
+    return sum(pr * (r_c(s, a, d) + gamma * v[d]) for d, pr in p[s, a].items())
+
+
+def policy_step(problem: Problem, policy: dict[tuple[int, int], int], k: int,
+                p: dict[SA, dict[int, float]], r_c: RewardC, gamma: float, v: Values) -> Values:
+    """``V_k`` of ``policy`` (``(s, k) -> a``, missing: no action) from ``V_{k−1}`` = ``v``:
+    0 at a goal, ``−∞`` where it has no action."""
+    goals = set(problem.goals)
+    out = {}
+    for s in problem.states:
+        a = policy.get((s, k))
+        if s in goals:
+            out[s] = 0.0
+        elif a is None:
+            out[s] = -math.inf
+        else:
+            out[s] = backup(p, r_c, gamma, v, s, a)
+    return out
+
+
 def reference(problem: Problem, weights: list[float], gamma: float, horizon: int,
               pooled: list[bool] | None = None) -> Reference:
     p, visits = kept_model(problem, pooled)
     goals = set(problem.goals)
     states = list(problem.states)
     rewards = mean_rewards(problem)
-
-    def r_c(s: int, a: int, d: int) -> float:
-        return sum(w * r[s, a, d] for w, r in zip(weights, rewards, strict=True))
-
-    def q_value(s: int, a: int, v: dict[int, float]) -> float:
-        if any(v[d] == -math.inf for d in p[s, a]):
-            return -math.inf
-        return sum(pr * (r_c(s, a, d) + gamma * v[d]) for d, pr in p[s, a].items())
-
+    r_c = composed_reward(rewards, weights)
     v = {s: 0.0 for s in states}
     policy: dict[tuple[int, int], int] = {}
     for k in range(1, horizon + 1):
@@ -160,7 +197,7 @@ def reference(problem: Problem, weights: list[float], gamma: float, horizon: int
             best, best_a = -math.inf, None
             for a in range(problem.n_actions):
                 if (s, a) in p:
-                    q = q_value(s, a, v)
+                    q = backup(p, r_c, gamma, v, s, a)
                     if q > best:
                         best, best_a = q, a
             nv[s] = best
@@ -195,22 +232,47 @@ def reference(problem: Problem, weights: list[float], gamma: float, horizon: int
 def evaluate(problem: Problem, policy: dict[tuple[int, int], int], weights: list[float],
              gamma: float, horizon: int, p: dict[SA, dict[int, float]]) -> float:
     """V_H(start) of ``policy`` (``(s, k) -> a``, missing: no action), ``−∞`` if unknown."""
-    goals = set(problem.goals)
-    rewards = mean_rewards(problem)
-
-    def r_c(s: int, a: int, d: int) -> float:
-        return sum(w * r[s, a, d] for w, r in zip(weights, rewards, strict=True))
-
+    r_c = composed_reward(mean_rewards(problem), weights)
     v = {s: 0.0 for s in problem.states}
     for k in range(1, horizon + 1):
-        nv = {}
-        for s in problem.states:
-            a = policy.get((s, k))
-            if s in goals:
-                nv[s] = 0.0
-            elif a is None or any(v[d] == -math.inf for d in p[s, a]):
-                nv[s] = -math.inf
-            else:
-                nv[s] = sum(pr * (r_c(s, a, d) + gamma * v[d]) for d, pr in p[s, a].items())
-        v = nv
+        v = policy_step(problem, policy, k, p, r_c, gamma, v)
     return v[problem.start]
+
+
+def source_policy(problem: Problem, p: dict[SA, dict[int, float]], i: int, horizon: int
+                  ) -> dict[tuple[int, int], int]:
+    """Term i's greedy policy in its own q over the kept (s, a), every steps left."""
+    out = {}
+    for s in problem.states:
+        acts = [a for a in range(problem.n_actions) if (s, a) in p]
+        if acts:
+            best = max(acts, key=lambda a: (problem.q[i][s, a], -a))
+            out.update({(s, k): best for k in range(1, horizon + 1)})
+    return out
+
+
+def gpi_policy(problem: Problem, p: dict[SA, dict[int, float]],
+               sources: list[dict[tuple[int, int], int]], weights: list[float], gamma: float,
+               horizon: int) -> dict[tuple[int, int], int]:
+    """argmax_a max_i Q_k^{π_i}(s, a), with each source's values by plain evaluation."""
+    goals = set(problem.goals)
+    r_c = composed_reward(mean_rewards(problem), weights)
+    values = [{s: 0.0 for s in problem.states} for _ in sources]
+    out = {}
+    for k in range(1, horizon + 1):
+        for s in problem.states:
+            if s in goals:
+                continue
+            best, best_a = -math.inf, None
+            for a in range(problem.n_actions):
+                if (s, a) not in p:
+                    continue
+                for v in values:
+                    q = backup(p, r_c, gamma, v, s, a)
+                    if q > best:
+                        best, best_a = q, a
+            if best_a is not None:
+                out[s, k] = best_a
+        values = [policy_step(problem, src, k, p, r_c, gamma, v)
+                  for src, v in zip(sources, values, strict=True)]
+    return out

@@ -22,10 +22,11 @@ from tests.stochastic_mdps import (
     Problem,
     Reference,
     evaluate,
+    gpi_policy,
     kept_model,
-    mean_rewards,
     random_problem,
     reference,
+    source_policy,
 )
 
 
@@ -167,60 +168,6 @@ def test_batch_equals_single() -> None:
         assert sol.policy.expected_returns == one.policy.expected_returns
         assert np.array_equal(sol.policy.actions, one.policy.actions)
         assert np.array_equal(sol.states, one.states)
-
-
-def source_policy(problem: Problem, p: dict, i: int, horizon: int) -> dict:
-    """Term i's greedy policy in its own q over the kept (s, a), every steps left."""
-    out = {}
-    for s in problem.states:
-        acts = [a for a in range(problem.n_actions) if (s, a) in p]
-        if acts:
-            best = max(acts, key=lambda a: (problem.q[i][s, a], -a))
-            out.update({(s, k): best for k in range(1, horizon + 1)})
-    return out
-
-
-def gpi_policy(problem: Problem, p: dict, sources: list[dict], weights: list[float],
-               gamma: float, horizon: int) -> dict:
-    """argmax_a max_i Q_k^{π_i}(s, a), with each source's values by plain evaluation."""
-    goals = set(problem.goals)
-    rewards = mean_rewards(problem)
-
-    def r_c(s: int, a: int, d: int) -> float:
-        return sum(w * r[s, a, d] for w, r in zip(weights, rewards, strict=True))
-
-    values = [{s: 0.0 for s in problem.states} for _ in sources]
-    out = {}
-    for k in range(1, horizon + 1):
-        for s in problem.states:
-            if s in goals:
-                continue
-            best, best_a = -math.inf, None
-            for a in range(problem.n_actions):
-                if (s, a) not in p:
-                    continue
-                for v in values:
-                    if any(v[d] == -math.inf for d in p[s, a]):
-                        continue
-                    q = sum(pr * (r_c(s, a, d) + gamma * v[d]) for d, pr in p[s, a].items())
-                    if q > best:
-                        best, best_a = q, a
-            if best_a is not None:
-                out[s, k] = best_a
-        new = []
-        for src, v in zip(sources, values, strict=True):
-            nv = {}
-            for s in problem.states:
-                a = src.get((s, k))
-                if s in goals:
-                    nv[s] = 0.0
-                elif a is None or any(v[d] == -math.inf for d in p[s, a]):
-                    nv[s] = -math.inf
-                else:
-                    nv[s] = sum(pr * (r_c(s, a, d) + gamma * v[d]) for d, pr in p[s, a].items())
-            new.append(nv)
-        values = new
-    return out
 
 
 @pytest.mark.parametrize("seed", range(30))
