@@ -420,22 +420,38 @@ def run_grid(out: Path, quick: bool = False) -> str:
     return summarize(quality, weighted, by_m, pruning, greedy, memory)
 
 
-def recall_table(rows: list[Row], key: str, label: str | None = None,
-                 note: Callable[[list[Row]], str] = lambda rs: "") -> list[str]:
-    """Each solver's mean recall by ``key`` as Markdown (columns headed ``label``, default
-    ``key``), each cell followed by ``note`` of its rows."""
-    groups = sorted({r[key] for r in rows}, key=lambda g: (isinstance(g, str), g))
-    solvers = list(dict.fromkeys(r["solver"] for r in rows))
-    lines = ["| solver | " + " | ".join(f"{label or key} {g}" for g in groups) + " |",
-             "|---|" + "---|" * len(groups)]
-    for s in solvers:
+def table(rows: list[Row], key: str, columns: Sequence[Any], cell: Callable[[list[Row]], str],
+          header: Callable[[Any], str] = str, by: str = "solver") -> list[str]:
+    """``rows`` as a Markdown table: a line per value of ``by`` (in order of appearance), a
+    column per value of ``key`` in ``columns`` (headed ``header`` of it), each cell ``cell``
+    of the rows there, ``–`` where there are none."""
+    lines = ["| solver | " + " | ".join(header(c) for c in columns) + " |",
+             "|---|" + "---|" * len(columns)]
+    for s in dict.fromkeys(r[by] for r in rows):
         cells = []
-        for g in groups:
-            rs = [r for r in rows if r["solver"] == s and r[key] == g]
-            cell = f"{100 * statistics.fmean(r['recall'] for r in rs):.0f}%" if rs else "–"
-            cells.append(cell + note(rs))
+        for c in columns:
+            rs = [r for r in rows if r[by] == s and r[key] == c]
+            cells.append(cell(rs) if rs else "–")
         lines.append(f"| {s} | " + " | ".join(cells) + " |")
     return lines
+
+
+def recall_table(rows: list[Row], key: str, label: str | None = None,
+                 note: Callable[[list[Row]], str] = lambda rs: "") -> list[str]:
+    """Each solver's mean recall by ``key`` (columns headed ``label``, default ``key``), each
+    cell followed by ``note`` of its rows."""
+    groups = sorted({r[key] for r in rows}, key=lambda g: (isinstance(g, str), g))
+    return table(rows, key, groups,
+                 lambda rs: f"{100 * statistics.fmean(r['recall'] for r in rs):.0f}%" + note(rs),
+                 lambda g: f"{label or key} {g}")
+
+
+def _regret(rows: list[Row]) -> str:
+    """The mean regret of the rows that reached a goal, and how many did not."""
+    regrets = [r["regret"] for r in rows if r["regret"] is not None]
+    failed = len(rows) - len(regrets)
+    return ((f"{statistics.fmean(regrets):.2f}" if regrets else "–")
+            + (f" ({failed} failed)" if failed else ""))
 
 
 def summarize(quality: list[Row], weighted: list[Row], by_m: list[Row], pruning: list[Row],
@@ -450,19 +466,7 @@ def summarize(quality: list[Row], weighted: list[Row], by_m: list[Row], pruning:
            "## RQ1 recall against training from scratch (paper: 100% for its exact solvers)", ""]
     out += recall_table(quality, "W")
     out += ["", "## RQ1 mean regret against the env's true optimum (the paper has none)", ""]
-    sizes = sorted({r["W"] for r in quality})
-    out += ["| solver | " + " | ".join(f"W {w}" for w in sizes) + " |",
-            "|---|" + "---|" * len(sizes)]
-    for s in dict.fromkeys(r["solver"] for r in quality):
-        cells = []
-        for w in sizes:
-            rs = [r["regret"] for r in quality
-                  if r["solver"] == s and r["W"] == w and r["regret"] is not None]
-            failed = sum(1 for r in quality
-                         if r["solver"] == s and r["W"] == w and r["regret"] is None)
-            cells.append((f"{statistics.fmean(rs):.2f}" if rs else "–")
-                         + (f" ({failed} failed)" if failed else ""))
-        out.append(f"| {s} | " + " | ".join(cells) + " |")
+    out += table(quality, "W", sorted({r["W"] for r in quality}), _regret, lambda w: f"W {w}")
     out += ["", "## RQ2 recall with weights (paper: ExNonZeroDiscount 100%)", ""]
     out += recall_table(weighted, "weights")
     out += ["", "## RQ2 recall by number of terms m", ""]

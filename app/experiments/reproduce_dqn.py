@@ -38,7 +38,7 @@ from typing import TYPE_CHECKING, Any
 
 from tqdm import tqdm
 
-from app.experiments.reproduce import Row, line_plot, run_solver, write_csv
+from app.experiments.reproduce import Row, line_plot, run_solver, table, write_csv
 from app.graph import Graph, ModelEdges, TermMeta, build_graph
 from app.rl.evaluate import path_return, true_optimum
 from app.rl.grid import make_grid
@@ -307,27 +307,17 @@ def summarize_dqn(recall: list[Row], trainings: list[Row], config: dict[str, Any
     for weights in dict.fromkeys(r["weights"] for r in recall):
         rows = [r for r in recall if r["weights"] == weights]
         out += [f"## Recall against a DQN trained from scratch, weights {weights} "
-                "(paper: DQN Greedy below 100%)", "",
-                "| solver | " + " | ".join(envs) + " |", "|---|" + "---|" * len(envs)]
-        for label in dict.fromkeys(r["label"] for r in rows):
-            cells = []
-            for env in envs:
-                rs = [r for r in rows if r["label"] == label and r["env"] == env]
-                cells.append(f"{100 * statistics.fmean(r['recall'] for r in rs):.0f}%"
-                             if rs else "–")
-            out.append(f"| {label} | " + " | ".join(cells) + " |")
+                "(paper: DQN Greedy below 100%)", ""]
+        out += table(rows, "env", envs,
+                     lambda rs: f"{100 * statistics.fmean(r['recall'] for r in rs):.0f}%",
+                     by="label")
         out.append("")
     out += ["## Recall on returns alone (goal or not) · how often the env's optimum is found "
-            "(all weights)", "",
-            "| solver | " + " | ".join(envs) + " |", "|---|" + "---|" * len(envs)]
-    for label in dict.fromkeys(r["label"] for r in recall):
-        cells = []
-        for env in envs:
-            rs = [r for r in recall if r["label"] == label and r["env"] == env]
-            cells.append(f"{100 * statistics.fmean(r['recall_return'] for r in rs):.0f}% · "
-                         f"{100 * statistics.fmean(r['optimal'] for r in rs):.0f}% optimal"
-                         if rs else "–")
-        out.append(f"| {label} | " + " | ".join(cells) + " |")
+            "(all weights)", ""]
+    out += table(recall, "env", envs,
+                 lambda rs: f"{100 * statistics.fmean(r['recall_return'] for r in rs):.0f}% · "
+                            f"{100 * statistics.fmean(r['optimal'] for r in rs):.0f}% optimal",
+                 by="label")
     no_goal = sorted({r["env"] for r in recall if not r["scratch_reached_goal"]})
     if no_goal:
         scratch_runs = [r for r in trainings if r["model"].startswith("scratch")]
