@@ -341,6 +341,14 @@ def _token_arg(p: argparse.ArgumentParser, write: bool) -> None:
                    help=f"bearer token for the server (default: {' or '.join(env_names)})")
 
 
+def _objective_args(p: argparse.ArgumentParser) -> None:
+    """What compose and front take of the objective besides its terms."""
+    p.add_argument("--gamma", type=float, default=1.0,
+                   help="the objective's discount (default 1: the cumulative reward)")
+    p.add_argument("--start", type=int, help="start state (default: the env's)")
+    p.add_argument("--horizon", type=int, help="at most this many steps (default: the env's)")
+
+
 def _server_arg(p: argparse.ArgumentParser) -> None:
     p.add_argument("--server", default=DEFAULT_SERVER, metavar="URL",
                    help=f"the qstore server (default {DEFAULT_SERVER})")
@@ -528,10 +536,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--solver", default="exact",
                    help="exact (default: optimal over the stored graph), greedy-k, gpi, … "
                         "(the README's table of solvers)")
-    p.add_argument("--gamma", type=float, default=1.0,
-                   help="the objective's discount (default 1: the cumulative reward)")
-    p.add_argument("--start", type=int, help="start state (default: the env's)")
-    p.add_argument("--horizon", type=int, help="at most this many steps (default: the env's)")
+    _objective_args(p)
     p.add_argument("--json", action="store_true",
                    help="print the server's JSON response instead of the summary")
     p.add_argument("--steps", type=int, default=50, metavar="N",
@@ -550,9 +555,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--kind", choices=["pareto", "convex"], default="pareto",
                    help="pareto: every Pareto-optimal return vector; convex: the convex "
                         "coverage set, each point with a weight where it is optimal")
-    p.add_argument("--gamma", type=float, default=1.0, help="the returns' discount")
-    p.add_argument("--start", type=int, help="default: the env's start")
-    p.add_argument("--horizon", type=int, help="default: the env's horizon")
+    _objective_args(p)
     p.add_argument("--max-points", type=int, help="refuse (422) a larger front")
     p.add_argument("--plot", metavar="PNG", help="draw the front there (the CCS marked)")
     _token_arg(p, write=False)
