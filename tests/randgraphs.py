@@ -9,15 +9,18 @@ distinct labels, to exercise the graph's renumbering.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
 
 import numpy as np
 from hypothesis import strategies as st
 
-from app.graph import ModelEdges
+from app.graph import Graph, ModelEdges, TermMeta, build_graph
+from app.solvers import NoPathError, Objective, Solution, SolverOptions
 
 Key = tuple[int, int]
+Step = tuple[int, int, int]
+"""``(src, action, dst)``, in env labels."""
 
 
 @dataclass(frozen=True)
@@ -201,3 +204,57 @@ def reachable(edges: dict[Key, tuple[int, tuple[float, ...]]], start: int) -> se
                 seen.add(d)
                 todo.append(d)
     return seen
+
+
+def graph_and_objective(p: Problem) -> tuple[Graph, Objective]:
+    graph = build_graph(p.model_edges(), p.n_actions, p.start, p.goal_array())
+    return graph, Objective(p.weights, p.goal_array(), p.horizon, p.gamma)
+
+
+def with_q(p: Problem, seed: int, metas: Sequence[TermMeta] | None = None
+           ) -> tuple[Graph, Objective, list[dict[Key, float]]]:
+    """The problem's graph with random, tie-prone stored Q-values per term (returned too),
+    each term with its ``metas`` entry when given."""
+    rng = np.random.default_rng(seed)
+    terms, qs = [], []
+    for i, (rewards, order) in enumerate(zip(p.term_edges, p.orders, strict=True)):
+        q = {k: float(rng.integers(-3, 4)) for k in rewards}
+        qs.append(q)
+        edges = model_edges(p.base, rewards, order, q=q)
+        terms.append(edges if metas is None else replace(edges, meta=metas[i]))
+    graph = build_graph(terms, p.n_actions, p.start, p.goal_array())
+    return graph, Objective(p.weights, p.goal_array(), p.horizon, p.gamma), qs
+
+
+def outcome(solver: Callable[..., Solution], graph: Graph, objective: Objective,
+            options: SolverOptions | None = None) -> Solution | None:
+    """The solver's solution, or ``None`` where it finds no path."""
+    try:
+        return solver(graph, objective, options)
+    except NoPathError:
+        return None
+
+
+def all_paths(p: Problem) -> list[tuple[list[Step], tuple[float, ...]]]:
+    """Every path from the start of at most ``horizon`` steps that ends on entering a goal,
+    with its per-term discounted returns."""
+    adj: dict[int, list[tuple[int, int, tuple[float, ...]]]] = {}
+    for (s, a), (d, rs) in p.common.items():
+        adj.setdefault(s, []).append((a, d, rs))
+    goals = set(p.goals)
+    m = len(p.weights)
+    found: list[tuple[list[Step], tuple[float, ...]]] = []
+
+    def dfs(s: int, t: int, ret: tuple[float, ...], path: list[Step]) -> None:
+        if s in goals:
+            found.append((list(path), ret))
+            return
+        if t == p.horizon:
+            return
+        for a, d, rs in adj.get(s, []):
+            path.append((s, a, d))
+            dfs(d, t + 1, tuple(ret[i] + p.gamma**t * rs[i] for i in range(m)), path)
+            path.pop()
+
+    dfs(p.start, 0, (0.0,) * m, [])
+    return found

@@ -11,9 +11,8 @@ from app.envs import registry
 from app.schemas import BatchComposeResponse, FrontResponse
 from tests.api.test_compose import DAG, post, register
 from tests.helpers import assert_problem, stored_counts
-from tests.randgraphs import Problem
+from tests.randgraphs import Problem, all_paths
 from tests.solvers.fronts.brute import (
-    all_paths,
     close,
     convex_subset,
     pareto_subset,

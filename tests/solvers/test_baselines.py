@@ -37,6 +37,7 @@ from app.solvers.baselines import (
     source_rollouts,
     training_config,
 )
+from tests import randgraphs
 from tests.randgraphs import Problem, model_edges, problems
 
 SETTINGS = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -44,17 +45,10 @@ Key = tuple[int, int]
 
 
 def with_q(p: Problem, seed: int, meta: TermMeta | None = None):
-    """The problem's graph with random, tie-prone stored Q-values per term (returned too)."""
-    rng = np.random.default_rng(seed)
-    terms, qs = [], []
-    for i, (rewards, order) in enumerate(zip(p.term_edges, p.orders, strict=True)):
-        q = {k: float(rng.integers(-3, 4)) for k in rewards}
-        qs.append(q)
-        edges = model_edges(p.base, rewards, order, q=q)
-        terms.append(replace(edges, meta=meta or TermMeta(model_id=10 + i, task=f"t{i}")))
-    graph = build_graph(terms, p.n_actions, p.start, p.goal_array())
-    objective = Objective(p.weights, p.goal_array(), p.horizon, p.gamma)
-    return graph, objective, qs
+    """:func:`tests.randgraphs.with_q` with each term's meta ``meta``, or its own model id and
+    task."""
+    return randgraphs.with_q(p, seed, [meta or TermMeta(model_id=10 + i, task=f"t{i}")
+                                       for i in range(len(p.term_edges))])
 
 
 def python_rollout(p: Problem, q: dict[Key, float]) -> tuple[list[tuple[int, int]], bool]:

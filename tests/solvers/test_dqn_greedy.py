@@ -20,7 +20,6 @@ from app.graph import TermMeta, build_graph
 from app.schemas import SolverName
 from app.solvers import (
     SOLVERS,
-    NoPathError,
     Objective,
     SolverOptions,
     dqn_greedy,
@@ -31,32 +30,16 @@ from app.solvers import (
 from app.solvers.baselines import source_rollouts
 from app.solvers.registry import READS_REWARDS_ONLY
 from tests.helpers import unique_name
-from tests.randgraphs import Problem, model_edges, problems
+from tests.randgraphs import Problem, model_edges, outcome, problems, with_q
 
 SETTINGS = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 DQN = TermMeta(algorithm="dqn")
 
 
-def with_q(p: Problem, seed: int):
-    rng = np.random.default_rng(seed)
-    terms = [model_edges(p.base, rewards, order, q={k: float(rng.integers(-3, 4))
-                                                    for k in rewards})
-             for rewards, order in zip(p.term_edges, p.orders, strict=True)]
-    graph = build_graph(terms, p.n_actions, p.start, p.goal_array())
-    return graph, Objective(p.weights, p.goal_array(), p.horizon, p.gamma)
-
-
-def outcome(solver, graph, objective, options=None):
-    try:
-        return solver(graph, objective, options)
-    except NoPathError:
-        return None
-
-
 @SETTINGS
 @given(problems(), st.integers(0, 2**32 - 1))
 def test_it_is_greedy_k_with_k_1(p: Problem, seed: int) -> None:
-    graph, objective = with_q(p, seed)
+    graph, objective, _ = with_q(p, seed)
     ref = outcome(greedy_k, graph, objective, SolverOptions(k=1))
     # whatever k the request carries: DQN Greedy keeps one action per term
     sol = outcome(dqn_greedy, graph, objective, SolverOptions(k=3))

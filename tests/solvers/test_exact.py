@@ -20,34 +20,22 @@ from app.graph import ModelEdges, build_graph
 from app.rl.evaluate import full_graph, path_return, true_optimum
 from app.rl.grid import make_grid
 from app.solvers import SOLVERS, NoPathError, Objective, SolverLimitError, exact
-from tests.randgraphs import Problem, model_edges, problems, random_problem
-
-Step = tuple[int, int, int]  # (src, action, dst), env labels
+from tests.randgraphs import (
+    Problem,
+    Step,
+    all_paths,
+    graph_and_objective,
+    model_edges,
+    problems,
+    random_problem,
+)
 
 
 def brute_force(p: Problem) -> list[tuple[list[Step], float]]:
-    """Every path from the start of at most ``horizon`` steps that ends at a goal."""
-    common = p.common
-    adj: dict[int, list[tuple[int, int, tuple[float, ...]]]] = {}
-    for (s, a), (d, rs) in common.items():
-        adj.setdefault(s, []).append((a, d, rs))
-    goals = set(p.goals)
-    found: list[tuple[list[Step], float]] = []
-
-    def dfs(s: int, t: int, ret: float, path: list[Step]) -> None:
-        if s in goals:
-            found.append((list(path), ret))
-            return
-        if t == p.horizon:
-            return
-        for a, d, rs in adj.get(s, []):
-            r = sum(w * r for w, r in zip(p.weights, rs, strict=True))
-            path.append((s, a, d))
-            dfs(d, t + 1, ret + p.gamma**t * r, path)
-            path.pop()
-
-    dfs(p.start, 0, 0.0, [])
-    return found
+    """Every path from the start of at most ``horizon`` steps that ends at a goal, with its
+    composed return."""
+    return [(path, sum(w * r for w, r in zip(p.weights, rets, strict=True)))
+            for path, rets in all_paths(p)]
 
 
 def score(p: Problem, path: list[Step], term: int | None = None) -> float:
@@ -61,15 +49,8 @@ def score(p: Problem, path: list[Step], term: int | None = None) -> float:
     return total
 
 
-def solve(p: Problem):
-    graph = build_graph(p.model_edges(), p.n_actions, p.start, p.goal_array())
-    objective = Objective(weights=p.weights, goals=p.goal_array(), horizon=p.horizon,
-                          gamma=p.gamma)
-    return graph, objective
-
-
 def check_against_brute_force(p: Problem):
-    graph, objective = solve(p)
+    graph, objective = graph_and_objective(p)
     paths = brute_force(p)
     if not paths:
         with pytest.raises(NoPathError):

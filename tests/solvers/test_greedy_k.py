@@ -22,34 +22,15 @@ from app.rl.grid import make_grid
 from app.rl.recorder import EdgeRecorder
 from app.solvers import SOLVERS, NoPathError, Objective, SolverOptions, exact, greedy_k
 from app.solvers.greedy_k import top_k_mask
-from tests.randgraphs import Problem, model_edges, problems
+from tests.randgraphs import Problem, model_edges, outcome, problems, with_q
 
 SETTINGS = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-
-
-def with_q(p: Problem, seed: int):
-    """The problem's graph with random (tie-prone) stored Q-values per term."""
-    rng = np.random.default_rng(seed)
-    terms = []
-    for rewards, order in zip(p.term_edges, p.orders, strict=True):
-        q = {k: float(rng.integers(-3, 4)) for k in rewards}
-        terms.append(model_edges(p.base, rewards, order, q=q))
-    graph = build_graph(terms, p.n_actions, p.start, p.goal_array())
-    objective = Objective(p.weights, p.goal_array(), p.horizon, p.gamma)
-    return graph, objective
-
-
-def outcome(solver, graph, objective, options=None):
-    try:
-        return solver(graph, objective, options)
-    except NoPathError:
-        return None
 
 
 @SETTINGS
 @given(problems(dag=True), st.integers(0, 2**32 - 1))
 def test_k_equal_n_actions_is_exact_on_dags(p: Problem, seed: int) -> None:
-    graph, objective = with_q(p, seed)
+    graph, objective, _ = with_q(p, seed)
     ref = outcome(exact, graph, objective)
     for k in (p.n_actions, p.n_actions + 3):
         sol = outcome(greedy_k, graph, objective, SolverOptions(k=k))
@@ -64,7 +45,7 @@ def test_k_equal_n_actions_is_exact_on_dags(p: Problem, seed: int) -> None:
 @SETTINGS
 @given(problems(dag=False), st.integers(0, 2**32 - 1))
 def test_k_equal_n_actions_is_exact_with_cycles_too(p: Problem, seed: int) -> None:
-    graph, objective = with_q(p, seed)
+    graph, objective, _ = with_q(p, seed)
     ref = outcome(exact, graph, objective)
     sol = outcome(greedy_k, graph, objective, SolverOptions(k=p.n_actions))
     assert (sol is None) == (ref is None)
@@ -75,7 +56,7 @@ def test_k_equal_n_actions_is_exact_with_cycles_too(p: Problem, seed: int) -> No
 @SETTINGS
 @given(problems(), st.integers(0, 2**32 - 1))
 def test_kept_edges_are_each_terms_top_k_at_each_state(p: Problem, seed: int) -> None:
-    graph, _ = with_q(p, seed)
+    graph, _, _ = with_q(p, seed)
     src = graph.src_of(np.arange(graph.n_edges))
     for k in range(1, p.n_actions + 1):
         expected = set()
@@ -94,7 +75,7 @@ def test_kept_edges_are_each_terms_top_k_at_each_state(p: Problem, seed: int) ->
 @SETTINGS
 @given(problems(), st.integers(0, 2**32 - 1))
 def test_return_grows_with_k_and_never_beats_exact(p: Problem, seed: int) -> None:
-    graph, objective = with_q(p, seed)
+    graph, objective, _ = with_q(p, seed)
     ref = outcome(exact, graph, objective)
     previous = None
     for k in range(1, p.n_actions + 1):

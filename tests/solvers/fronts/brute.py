@@ -1,16 +1,13 @@
-"""Brute force for the front tests: every path's vector of per-term returns, and the Pareto
-and convex-coverage subsets of a set of vectors."""
+"""Brute force for the front tests: the Pareto and convex-coverage subsets of a set of vectors
+(every path's vector of per-term returns is :func:`tests.randgraphs.all_paths`)."""
 
 from __future__ import annotations
 
 import numpy as np
 from scipy.optimize import linprog
 
-from app.graph import build_graph
-from app.solvers import Objective
 from tests.randgraphs import Problem, make_problem
 
-Step = tuple[int, int, int]
 TOL = 1e-7
 
 
@@ -18,36 +15,6 @@ def random_front_problem(rng: np.random.Generator, m: int, dag: bool, **kwargs) 
     gamma = float(rng.choice([1.0, 1.0, 0.9, 0.5, rng.random()]))
     return make_problem(rng, dag=dag, rewards=str(rng.choice(["int", "dyadic", "float"])),
                         gamma=gamma, weights=[1.0] * m, **kwargs)
-
-
-def graph_and_objective(p: Problem):
-    graph = build_graph(p.model_edges(), p.n_actions, p.start, p.goal_array())
-    return graph, Objective(p.weights, p.goal_array(), p.horizon, p.gamma)
-
-
-def all_paths(p: Problem) -> list[tuple[list[Step], tuple[float, ...]]]:
-    """Every path from the start of at most ``horizon`` steps that ends on entering a goal,
-    with its per-term discounted returns."""
-    adj: dict[int, list[tuple[int, int, tuple[float, ...]]]] = {}
-    for (s, a), (d, rs) in p.common.items():
-        adj.setdefault(s, []).append((a, d, rs))
-    goals = set(p.goals)
-    m = len(p.weights)
-    found: list[tuple[list[Step], tuple[float, ...]]] = []
-
-    def dfs(s: int, t: int, ret: tuple[float, ...], path: list[Step]) -> None:
-        if s in goals:
-            found.append((list(path), ret))
-            return
-        if t == p.horizon:
-            return
-        for a, d, rs in adj.get(s, []):
-            path.append((s, a, d))
-            dfs(d, t + 1, tuple(ret[i] + p.gamma**t * rs[i] for i in range(m)), path)
-            path.pop()
-
-    dfs(p.start, 0, (0.0,) * m, [])
-    return found
 
 
 def close(a, b, tol: float = TOL) -> bool:

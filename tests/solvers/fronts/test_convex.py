@@ -14,12 +14,11 @@ from app.solvers.fronts.convex import (
     convex_front,
     corner_weights,
 )
+from tests.randgraphs import all_paths, graph_and_objective
 from tests.solvers.fronts.brute import (
-    all_paths,
     check_paths,
     close,
     convex_subset,
-    graph_and_objective,
     random_front_problem,
     same_sets,
 )

@@ -8,10 +8,9 @@ import pytest
 
 from app.solvers import NoPathError, SolverLimitError
 from app.solvers.fronts.pareto import pareto_front
+from tests.randgraphs import all_paths, graph_and_objective
 from tests.solvers.fronts.brute import (
-    all_paths,
     check_paths,
-    graph_and_objective,
     pareto_subset,
     random_front_problem,
     same_sets,
