@@ -37,6 +37,18 @@ def same(got: list[tuple], want: list[tuple]) -> bool:
     return [tuple(map(type, g)) for g in got] == [tuple(map(type, w)) for w in want] and got == want
 
 
+def refusal(objs: list[dict], bad_at: int, field: str, value: object, bounds: Bounds) -> dict:
+    """What ``BadLine`` says of the batch ``objs`` with ``value`` at ``field`` of its line
+    ``bad_at + 1`` (failing the test if the batch is accepted)."""
+    objs[bad_at] = {**objs[bad_at], field: value}
+    lines = [json.dumps(o).encode() for o in objs]
+    try:
+        parse_lines(lines, list(range(1, len(lines) + 1)), bounds)
+    except BadLine as exc:
+        return exc.extra
+    raise AssertionError(f"accepted {field}={value!r} on line {bad_at + 1}")
+
+
 @settings(max_examples=200, deadline=None)
 @given(st.lists(edges, min_size=1, max_size=40), st.integers(1, 10_000))
 def test_fast_path_equals_the_line_by_line_reading(objs, first):
@@ -54,15 +66,9 @@ def test_one_bad_value_anywhere_is_named(objs, data):
         ("action", 4), ("visits", -1), ("visits", MAX_INT64 + 1), ("src", True),
         ("q", "1.0"), ("dst", 2**70), ("q", 10**400),
     ]))
-    objs[bad_at] = {**objs[bad_at], field: value}
-    lines = [json.dumps(o).encode() for o in objs]
-    try:
-        parse_lines(lines, list(range(1, len(lines) + 1)), BOUNDS)
-    except BadLine as exc:
-        assert exc.extra["line"] == bad_at + 1
-        assert exc.extra.get("field") in (field, None)
-    else:
-        raise AssertionError(f"accepted {field}={value!r} on line {bad_at + 1}")
+    refused = refusal(objs, bad_at, field, value, BOUNDS)
+    assert refused["line"] == bad_at + 1
+    assert refused.get("field") in (field, None)
 
 
 def test_sum_overflow_of_finite_floats_is_still_accepted():
@@ -123,12 +129,6 @@ def test_one_bad_reward_vector_anywhere_is_named(objs, data):
         ("reward", None), ("reward", [1.0, math.nan, 2.0]), ("reward", [math.inf, 0, 0]),
         ("reward", [0, 0, "1"]), ("reward", [0, True, 0]), ("q", 1.0),
     ]))
-    objs[bad_at] = {**objs[bad_at], field: value}
-    lines = [json.dumps(o).encode() for o in objs]
-    try:
-        parse_lines(lines, list(range(1, len(lines) + 1)), VECTOR)
-    except BadLine as exc:
-        assert exc.extra["line"] == bad_at + 1
-        assert exc.extra["field"] == field
-    else:
-        raise AssertionError(f"accepted {field}={value!r} on line {bad_at + 1}")
+    refused = refusal(objs, bad_at, field, value, VECTOR)
+    assert refused["line"] == bad_at + 1
+    assert refused["field"] == field
