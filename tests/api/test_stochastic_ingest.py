@@ -8,6 +8,7 @@ import httpx
 import pytest
 
 from tests.helpers import assert_problem, ndjson, post_edges, query, stored_counts, stored_edges
+from tests.stochastic_mdps import Problem, reference
 
 N_STATES, N_ACTIONS = 6, 2
 
@@ -187,21 +188,16 @@ CHAIN = [edge(0, 0, 1, 3, 1.0), edge(0, 0, 2, 1, 0.0), edge(0, 1, 3, 2, 5.0),
 
 
 def value_iteration(edges, goals, horizon: int, start: int) -> float:
-    """V_H(start) of the counts' P̂ by plain finite-horizon backward induction (V_0 = 0,
-    V = 0 at a goal), independent of the service's solver."""
-    by_sa: dict[tuple[int, int], list[tuple[int, float, int]]] = {}
+    """V_H(start) of the counts' P̂ by the tests' plain value iteration
+    (:func:`tests.stochastic_mdps.reference`), independent of the service's solver."""
+    counts: dict[tuple[int, int], dict[int, int]] = {}
+    rewards = {}
     for e in edges:
-        by_sa.setdefault((e["src"], e["action"]), []).append((e["dst"], e["reward"], e["visits"]))
-    states = {s for s, _ in by_sa} | {d for outs in by_sa.values() for d, _, _ in outs}
-    value = dict.fromkeys(states, 0.0)
-    for _ in range(horizon):
-        best: dict[int, float] = dict.fromkeys(states, 0.0)
-        for s in states - set(goals):
-            options = [sum(n * (r + value[d]) for d, r, n in outs) / sum(n for *_, n in outs)
-                       for (src, _), outs in by_sa.items() if src == s]
-            best[s] = max(options, default=0.0)
-        value = best
-    return value[start]
+        counts.setdefault((e["src"], e["action"]), {})[e["dst"]] = e["visits"]
+        rewards[e["src"], e["action"], e["dst"]] = e["reward"]
+    states = tuple(sorted({s for s, _ in counts} | {e["dst"] for e in edges}))
+    problem = Problem(N_ACTIONS, states, (counts,), (rewards,), start, tuple(goals))
+    return reference(problem, [1.0], 1.0, horizon).value
 
 
 def test_a_stored_stochastic_model_composes_on_its_counts(client, new_name):
