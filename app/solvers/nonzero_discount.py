@@ -29,11 +29,10 @@ from __future__ import annotations
 
 import math
 import time
-import warnings
 from dataclasses import dataclass
 
 import numpy as np
-from numba import NumbaWarning, njit, objmode
+from numba import njit
 from numpy.typing import NDArray
 
 from app.graph import FloatArray, Graph, IntArray
@@ -46,6 +45,7 @@ from app.solvers.bounds import (
     layered_value_bounds,
     term_reward_bounds,
 )
+from app.solvers.clock import monotonic
 from app.solvers.common import (
     NoPathError,
     Objective,
@@ -58,11 +58,6 @@ from app.solvers.common import (
 )
 
 BoolArray = NDArray[np.bool_]
-
-# The enumeration releases the GIL and takes it back only to read the clock, every
-# CLOCK_EVERY steps; numba warns of that object-mode block at compile time.
-warnings.filterwarnings("ignore", message="Code running in object mode won't allow parallel",
-                        category=NumbaWarning)
 
 NAME = "ex-nonzero-discount"
 PRUNE_MARGIN = 1e-10
@@ -166,24 +161,26 @@ def count_paths(graph: Graph, goal: BoolArray, horizon: int) -> float | None:
 
 
 CLOCK_EVERY = 1 << 14
-"""Enumeration steps between two looks at the clock (a look costs about a microsecond)."""
+"""Enumeration steps between two looks at the clock (a look, without the GIL, costs tens of
+nanoseconds; the steps between two, some tens of microseconds)."""
 
 
 @njit(nogil=True, cache=True)
 def _enumerate(
     indptr: IntArray, dst: IntArray, rc: FloatArray, goal: BoolArray, gamma: float,
     start: int, keep: BoolArray, count: FloatArray, depth_cap: int, layered: bool,
-    deadline: float = np.inf,
+    time_left: float = np.inf,
 ) -> tuple[IntArray, float, int]:
     """Every start-to-goal path over the kept edges, depth first, lowest edge first; returns
     the first best path, its return and how many paths were scored. Only edges into states
     from which a kept path reaches a goal in the steps left are followed, so every leaf is a
-    candidate and the work is O(candidates × depth). Past ``deadline`` (a
-    :func:`time.monotonic` instant) it stops and returns ``found = -1``."""
+    candidate and the work is O(candidates × depth). Once ``time_left`` seconds have passed
+    it stops and returns ``found = -1`` (the clock is read without the GIL)."""
     best_path = np.empty(0, dtype=np.int64)
     if goal[start]:
         return best_path, 0.0, 1
     steps = 0
+    end = monotonic() + time_left if time_left < np.inf else np.inf
     path = np.empty(depth_cap + 1, dtype=np.int64)
     states = np.empty(depth_cap + 1, dtype=np.int64)
     ptr = np.empty(depth_cap + 1, dtype=np.int64)
@@ -195,11 +192,8 @@ def _enumerate(
     states[0], ptr[0], prefix[0], discount[0] = start, indptr[start], 0.0, 1.0
     while depth >= 0:
         steps += 1
-        if steps % CLOCK_EVERY == 0 and deadline < np.inf:
-            with objmode(now="float64"):
-                now = time.monotonic()
-            if now > deadline:
-                return best_path, best, -1
+        if steps % CLOCK_EVERY == 0 and end < np.inf and monotonic() > end:
+            return best_path, best, -1
         s = states[depth]
         e = ptr[depth]
         left = depth_cap - depth  # steps left before taking this edge
@@ -382,7 +376,7 @@ def ex_nonzero_discount(
     edges, _best, found = _enumerate(
         graph.indptr, graph.dst, rc, goal, float(objective.gamma), graph.start,
         analysis.keep, analysis.counts, analysis.depth_cap, analysis.layered,
-        np.inf if options.deadline is None else float(options.deadline),
+        np.inf if options.deadline is None else options.deadline - time.monotonic(),
     )
     if found == -1:
         raise SolverTimeout(NAME, f"enumerating {_count_text(analysis.survivors)} paths")
@@ -424,5 +418,5 @@ def warm_up() -> None:
     _count_layered(indptr, dst, keep, goal, 1)
     _count_rolling(indptr, dst, goal, 1, 1)
     _enumerate(indptr, dst, rc, goal, 1.0, 1, keep, counts, 1, False)
-    _enumerate(indptr, dst, rc, goal, 1.0, 1, keep, counts, 1, False, 0.0)
+    _enumerate(indptr, dst, rc, goal, 1.0, 1, keep, counts, 1, False, 1.0)
     assert math.isfinite(float(counts[0, 1]))

@@ -1,15 +1,19 @@
 """The solvers' time budget (``SolverOptions.deadline``): ex-nonzero-discount's enumeration
-looks at the clock inside its compiled loop, scratch after every training episode."""
+looks at the clock inside its compiled loop (without the GIL), scratch after every training
+episode."""
 
 from __future__ import annotations
 
 import time
+import warnings
 
 import numpy as np
 import pytest
+from numba import NumbaWarning, njit
 
 from app.graph import ModelEdges, build_graph
 from app.solvers import SOLVERS
+from app.solvers.clock import monotonic
 from app.solvers.common import Objective, SolverLimitError, SolverOptions, SolverTimeout
 from app.solvers.nonzero_discount import (
     CLOCK_EVERY,
@@ -46,10 +50,45 @@ def test_the_enumeration_stops_at_the_deadline():
     assert 2**LAYERS > CLOCK_EVERY  # the walk looks at the clock on the way
     _, best, found = _enumerate(*args, np.inf)
     assert (found, best) == (2**LAYERS, float(LAYERS))
-    _, _, found = _enumerate(*args, 0.0)  # a deadline long gone
+    _, _, found = _enumerate(*args, -1.0)  # a deadline long gone
     assert found == -1
-    _, _, found = _enumerate(*args, time.monotonic() + 3600.0)
+    _, _, found = _enumerate(*args, 0.0)  # one that ends as the walk starts
+    assert found == -1
+    _, _, found = _enumerate(*args, 3600.0)
     assert found == 2**LAYERS
+
+
+def test_the_enumeration_compiles_without_an_object_mode_block():
+    """An ``objmode`` clock would take the GIL back at every look; numba says so when it
+    compiles one inside a ``nogil`` kernel."""
+    fresh = njit(nogil=True)(_enumerate.py_func)
+    graph, obj = ladder(3), objective(3)
+    goal = obj.goal_mask(graph)
+    rc = graph.composed_reward(obj.weights)
+    analysis = analyse(graph, obj, rc=rc, goal=goal)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", NumbaWarning)
+        _, best, found = fresh(graph.indptr, graph.dst, rc, goal, 1.0, graph.start,
+                               analysis.keep, analysis.counts, analysis.depth_cap,
+                               analysis.layered, 3600.0)
+    assert (found, best) == (2**3, 3.0)
+
+
+@njit(nogil=True)
+def _clock_span(seconds: float) -> tuple[float, float]:
+    """The kernel clock before and after spinning on it for ``seconds``."""
+    t0 = monotonic()
+    t1 = t0
+    while t1 - t0 < seconds:
+        t1 = monotonic()
+    return t0, t1
+
+
+def test_the_kernel_clock_keeps_time_with_time_monotonic():
+    before = time.monotonic()
+    t0, t1 = _clock_span(0.05)
+    elapsed = time.monotonic() - before
+    assert 0.05 <= t1 - t0 <= elapsed
 
 
 def test_ex_nonzero_discount_past_its_deadline():
