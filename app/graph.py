@@ -328,8 +328,9 @@ def build_graph(
                     <= INT32.max else np.int64)
     n_common, n_union, conflicts = (int(v) for v in gk.merge_join(src, action, dst, offsets,
                                                                     rows))
-    rows = rows[:, :n_common]
-    first = rows[0]
+    # the kernels read ``rows`` only where ``indptr`` points (its first ``n_common`` columns):
+    # passed whole, it keeps the C layout the start-up warm-up compiles them for
+    first = rows[0, :n_common]
     states, lsrc, ldst, lstart = local_states(src[first], dst[first], int(start))
     del src, dst, first  # done with: freed before the outputs are allocated
     indptr = gk.csr_indptr(lsrc, len(states))

@@ -101,14 +101,16 @@ def restrict(graph: Graph, keep: BoolArray) -> Graph:
     max_depth = graph.max_depth
     if graph.levels is not None:
         max_depth = _longest_from(indptr, dst, graph.levels, graph.start)
+    # ``compress`` keeps the [m, E] columns C-ordered (a mask index on axis 1 gives Fortran
+    # order): the layout the solvers' kernels are compiled for at start-up
     return replace(
         graph,
         indptr=indptr,
         action=graph.action[keep],
         dst=dst,
-        reward=graph.reward[:, keep],
-        q=graph.q[:, keep],
-        visits=graph.visits[:, keep],
+        reward=np.compress(keep, graph.reward, axis=1),
+        q=np.compress(keep, graph.q, axis=1),
+        visits=np.compress(keep, graph.visits, axis=1),
         max_depth=max_depth,
     )
 
