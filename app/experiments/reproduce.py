@@ -28,13 +28,10 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import numpy as np
 from tqdm import tqdm
 
+from app.charts import new_chart, save_line_chart
 from app.envs.registry import build
 from app.graph import Graph, ModelEdges, TermMeta, build_graph
 from app.rl.agents import Algorithm, TabularConfig, train_tabular
@@ -318,21 +315,14 @@ def _mean_by(
 def line_plot(path: Path, rows: list[Row], x: str, y: str, group: str, title: str,
               ylabel: str, keep: Callable[[Row], bool] = lambda r: True,
               logy: bool = False, logx: bool = False) -> None:
-    fig, ax = plt.subplots(figsize=(6.4, 4.2), dpi=110)
+    fig, ax = new_chart()
     for g, (xs, ys) in sorted(_mean_by(rows, x, y, group, keep).items(), key=lambda t: str(t[0])):
         ax.plot(xs, ys, marker="o", label=str(g))
-    ax.set_xlabel(x)
-    ax.set_ylabel(ylabel)
-    ax.set_title(title, fontsize=10)
     if logy:
         ax.set_yscale("log")
     if logx:
         ax.set_xscale("log")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    save_line_chart(fig, ax, path, x, ylabel, title)
 
 
 PARTS = ("grid", "query", "dqn", "stochastic")

@@ -138,9 +138,9 @@ def _normalized_plot(path: Path, trainings: Sequence[tuple[str, DQNResult, float
                      title: str) -> None:
     """Every training's greedy return over time, scaled so that 0 is the random policy's
     expected return and 1 the optimum."""
-    import matplotlib.pyplot as plt
+    from app.charts import new_chart, save_line_chart
 
-    fig, ax = plt.subplots(figsize=(7.2, 4.6), dpi=110)
+    fig, ax = new_chart(7.2, 4.6)
     for label, result, random_ret, optimum in trainings:
         span = optimum - random_ret
         if not result.curve.eval_returns or abs(span) < 1e-12:
@@ -149,14 +149,8 @@ def _normalized_plot(path: Path, trainings: Sequence[tuple[str, DQNResult, float
         ax.plot(result.curve.eval_steps, ys, marker=".", ms=3, lw=1, label=label)
     ax.axhline(1.0, ls="--", lw=1, color="k")
     ax.axhline(0.0, ls=":", lw=1, color="k")
-    ax.set_xlabel("timestep")
-    ax.set_ylabel("greedy return (0: random policy, 1: optimum)")
-    ax.set_title(title, fontsize=10)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=6, ncol=2)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    save_line_chart(fig, ax, path, "timestep", "greedy return (0: random policy, 1: optimum)",
+                    title, legend_size=6, legend_columns=2)
 
 
 def dqn_experiments(scale: DQNScale, out: Path,

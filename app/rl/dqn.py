@@ -365,10 +365,7 @@ def write_curve(curve: LearningCurve, out_dir: str | Path, name: str, title: str
                 references: Mapping[str, float] | None = None) -> tuple[Path, Path]:
     """The learning curve as ``<name>.csv`` and ``<name>.png`` (episode returns, their moving
     mean, the greedy policy's return; ``references``: horizontal lines, e.g. the optimum)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from app.charts import new_chart, save_line_chart
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -380,7 +377,7 @@ def write_curve(curve: LearningCurve, out_dir: str | Path, name: str, title: str
         writer = csv.DictWriter(f, fieldnames=keys)
         writer.writeheader()
         writer.writerows(rows)
-    fig, ax = plt.subplots(figsize=(6.4, 4.2), dpi=110)
+    fig, ax = new_chart()
     if curve.episode_returns:
         ax.plot(curve.episode_steps, curve.episode_returns, ".", ms=2, alpha=0.3,
                 color="tab:blue", label="episode return")
@@ -395,14 +392,7 @@ def write_curve(curve: LearningCurve, out_dir: str | Path, name: str, title: str
     for i, (label, value) in enumerate((references or {}).items()):
         if math.isfinite(value):
             ax.axhline(value, ls="--", lw=1, color=f"C{i + 2}", label=label)
-    ax.set_xlabel("timestep")
-    ax.set_ylabel("return")
-    ax.set_title(title or name, fontsize=10)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(png_path)
-    plt.close(fig)
+    save_line_chart(fig, ax, png_path, "timestep", "return", title or name)
     return csv_path, png_path
 
 
