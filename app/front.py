@@ -1,5 +1,6 @@
 """The front service: validate a ``POST /front`` against the store, get its graph (as compose
-does), compute the Pareto front or the convex coverage set, and measure it."""
+does, on the recorded edges or the env's own model), compute the Pareto front or the convex
+coverage set, and measure it."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ import numpy as np
 from sqlalchemy.orm import Session
 
 from app.compose import (
+    TRUE_MODEL_NOTE,
     LoadedGraph,
     Resolved,
     full_guarantee,
@@ -118,7 +120,7 @@ def front(
     t0 = time.perf_counter()
     max_points = _check(request, settings)
     resolved = resolve_terms(session, cache, request, settings)
-    loaded = get_graph(session, cache, resolved)
+    loaded = get_graph(session, cache, resolved, request.dynamics)
     t_solve = time.perf_counter()
     with refusals():
         result, stats = _compute(resolved, loaded, request, settings, max_points)
@@ -130,7 +132,8 @@ def front(
         env=resolved.env.name, kind=request.kind, start=resolved.start, gamma=request.gamma,
         horizon=resolved.horizon, terms=term_models(request, resolved),
         points=[_point(resolved, loaded, p) for p in result.points],
-        guarantee=full_guarantee(loaded.graph, result.guarantee, "exact"),
+        guarantee=full_guarantee(loaded.graph, result.guarantee, "exact")
+        + (TRUE_MODEL_NOTE if request.dynamics == "true" else ""),
         metrics=FrontMetricsOut(hypervolume=metrics.hypervolume,
                                 ref_point=list(metrics.ref_point), eum=metrics.eum,
                                 eum_weights=metrics.eum_weights, sparsity=metrics.sparsity,

@@ -37,6 +37,11 @@ UtcDatetime = Annotated[datetime, AfterValidator(_as_utc)]
 """A timestamp in responses: always with its zone, UTC, on every database."""
 Dynamics = Literal["deterministic", "stochastic"]
 """An env's dynamics (a model's are its env's)."""
+DynamicsSource = Literal["recorded", "true"]
+"""What a compose or a front runs on: ``recorded``, the terms' stored edges (P̂ on a
+stochastic env); ``true``, the env's own model, for an env whose kind the server builds
+(FrozenLake's ``P``, a grid with ``slip``): each term composes the env's reward its component
+(else its model's task) names, and its model's edges are not read."""
 AlgorithmName = Literal["q-learning", "sarsa", "dqn", "random", "external"]
 """``random``: uniform actions (``qstore record --policy random``); ``external``: trained
 elsewhere."""
@@ -425,11 +430,8 @@ class ComposeRequest(BaseModel):
     seed: Annotated[int, Field(ge=-MAX_INT64 - 1, le=MAX_INT64)] = 0
     """A stochastic model: the seed of the rollout sampled as the answer's ``path`` (the
     policy and its expected returns do not depend on it)."""
-    dynamics: Literal["recorded", "true"] = "recorded"
-    """``recorded``: over the terms' stored edges (P̂ on a stochastic env). ``true``: over the
-    env's own model, for an env whose kind the server builds (FrozenLake's ``P``, a grid with
-    ``slip``): each term composes the env's reward its component (else its model's task)
-    names, and its model's edges are not read."""
+    dynamics: DynamicsSource = "recorded"
+    """What the terms compose on (:data:`DynamicsSource`)."""
 
 
 Observation = int | float | list[Any]
@@ -682,6 +684,8 @@ class FrontRequest(BaseModel):
     ref_point: list[Finite] | None = None
     """The hypervolume's reference point, one value a term. Default: one below the front's
     worst value on every objective."""
+    dynamics: DynamicsSource = "recorded"
+    """What the objectives are computed on (:data:`DynamicsSource`), as in ``POST /compose``."""
 
 
 class FrontStep(BaseModel):

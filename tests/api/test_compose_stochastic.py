@@ -286,3 +286,91 @@ def test_terms_that_saw_different_successors_compose_on_the_estimated_model(
     assert body["expected_returns"] == pytest.approx(ref.term_values, rel=1e-12)
     assert body["stats"]["conflicts"] == 0 and body["min_visits"] == 3  # n(1, 0) = 2 + 1
     assert [r["action"] for r in body["policy"] if r["state"] == 0] == [0]
+
+
+def stationary_front(mdp, names: tuple[str, ...], horizon: int) -> list[tuple[float, ...]]:
+    """Every deterministic stationary policy of ``mdp`` evaluated plainly on its own ``P``,
+    the non-dominated return vectors, sorted."""
+    from app.rl import expected
+
+    choosers = [s for s in range(mdp.n_states) if s not in set(mdp.goals.tolist())
+                and mdp.valid[s].any()]
+    vectors = set()
+    for pick in itertools.product(*(np.flatnonzero(mdp.valid[s]) for s in choosers)):
+        table = np.full(mdp.n_states, -1, dtype=np.int64)
+        table[choosers] = pick
+        vectors.add(tuple(expected.policy_value(mdp, mdp.rewards[n], table, horizon, 1.0)
+                          for n in names))
+    tol = 1e-9
+    front = {v for v in vectors if not any(
+        all(b >= a - tol for a, b in zip(v, w, strict=True))
+        and any(b > a + tol for a, b in zip(v, w, strict=True)) for w in vectors)}
+    return sorted(front)
+
+
+def test_fronts_on_the_envs_true_dynamics(client, new_name) -> None:
+    from app.rl import expected
+    from app.rl.grid import make_grid, slippery
+
+    params = {"size": 4, "moves": 2, "slip": 0.2, "hazard_seed": 3, "hazard_density": 0.3}
+    env = new_name("slipfront")
+    response = client.http.post("/envs", json={"name": env, "kind": "grid", "params": params})
+    assert response.status_code == 201, response.text
+    ids = []
+    for task in ("gold", "hazard"):  # the terms name the env's rewards; nothing is recorded
+        model = client.http.post(f"/envs/{env}/models", json={
+            "task": task, "algorithm": "external", "gamma": 1.0}).json()["id"]
+        client.seal(model)
+        ids.append(model)
+    mdp = slippery(make_grid(4, moves=2, hazard_seed=3, hazard_density=0.3), 0.2)
+    objectives = [{"model": m} for m in ids]
+    body = {"env": env, "terms": objectives, "horizon": 12, "dynamics": "true"}
+
+    response = client.http.post("/front", json={**body, "kind": "pareto"})
+    assert response.status_code == 200, response.text
+    front = response.json()
+    want = stationary_front(mdp, ("gold", "hazard"), 12)
+    assert len(want) == 4  # a front with a trade-off, not one point
+    got = sorted(tuple(p["returns"]) for p in front["points"])
+    assert len(got) == len(want)
+    for g, w in zip(got, want, strict=True):
+        assert g == pytest.approx(w, rel=1e-9, abs=1e-9)
+    assert "dynamics: true" in front["guarantee"]
+    for point in front["points"]:  # each point's policy is worth its returns on the true P
+        table = expected.policy_table(point["policy"], mdp.n_states, 12)
+        for name, value in zip(("gold", "hazard"), point["returns"], strict=True):
+            assert expected.policy_value(mdp, mdp.rewards[name], table, 12, 1.0) == \
+                pytest.approx(value, rel=1e-9, abs=1e-9)
+
+    response = client.http.post("/front", json={**body, "kind": "convex"})
+    assert response.status_code == 200, response.text
+    points = response.json()["points"]
+    assert points and "dynamics: true" in response.json()["guarantee"]
+    for point in points:  # each CCS point is the true optimum of its weight
+        w = point["weight"]
+        reward = w[0] * mdp.rewards["gold"] + w[1] * mdp.rewards["hazard"]
+        best = expected.optimal(mdp, reward, horizon=12, gamma=1.0).value
+        assert sum(a * b for a, b in zip(w, point["returns"], strict=True)) == pytest.approx(
+            best, rel=1e-9, abs=1e-9)
+
+    # recorded: the models stored nothing, so there is nothing to compute a front on
+    assert_problem(client.http.post("/front", json={**body, "kind": "convex",
+                                                    "dynamics": "recorded"}), 422)
+    bad = client.http.post(f"/envs/{env}/models", json={
+        "task": "treasure", "algorithm": "external", "gamma": 1.0}).json()["id"]
+    client.seal(bad)
+    response = client.http.post("/front", json={
+        **body, "kind": "pareto", "terms": [*objectives[:1], {"model": bad}]})
+    problem = assert_problem(response, 422, field="terms.1")
+    assert "no reward 'treasure'" in problem["detail"]
+
+
+def test_front_true_dynamics_need_an_env_the_server_builds(client, stochastic) -> None:
+    env, _, _, ids = stochastic
+    response = client.http.post("/front", json={
+        "env": env, "terms": [{"model": m} for m in ids], "kind": "convex", "dynamics": "true"})
+    assert_problem(response, 422, field="dynamics")
+    response = client.http.post("/front", json={
+        "env": env, "terms": [{"model": m} for m in ids], "kind": "convex",
+        "dynamics": "estimated"})
+    assert_problem(response, 422)
