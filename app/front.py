@@ -100,7 +100,7 @@ def _point(resolved: Resolved, loaded: LoadedGraph, point: FrontPoint) -> FrontP
     e = point.edges
     edge = e if isinstance(graph, Graph) else graph.choice_of(e)
     src = graph.states[graph.src_of(edge)].tolist() if len(e) else []
-    rewards = graph.reward[:, e].T.tolist()
+    rewards = graph.reward[:, edge].T.tolist()  # a stochastic model's: its (s, a)'s expected
     steps = [
         FrontStep.model_construct(state=s, action=a, action_name=names[a] if names else None,
                                   next_state=d, rewards=r)

@@ -9,10 +9,10 @@ term's reward r_i(s, a, s'). The build keeps:
   once, however many of its components the terms compose) over the union of their
   successors: ``P̂(s' | s, a) = n(s, a, s') / n(s, a)``. Each term's reward is its own
   empirical mean over the outcomes it observed, ``R̂_i(s, a) = Σ_s' n_i(s, a, s') r_i(s, a,
-  s') / n_i(s, a)``, put on every outcome row of the ``(s, a)``: the estimated model is
-  ``(P̂, R̂)``, whose expectation ``Σ_s' P̂ · reward = R̂_i`` is defined even where one term
-  saw a successor another did not (so ``stats.conflicts`` is 0). Where the terms' counts
-  agree (components of one model, or one model twice) this is exactly ``Σ_s' P̂ r_i``;
+  s') / n_i(s, a)``, one value per ``(s, a)``: the estimated model is ``(P̂, R̂)``, defined
+  even where one term saw a successor another did not (so ``stats.conflicts`` is 0). Where the
+  terms' counts agree (components of one model, or one model twice) this is exactly
+  ``Σ_s' P̂ r_i``. No reward per outcome is kept: the model's rewards are its expected ones;
 - the states the start reaches over **every** successor of every kept ``(s, a)``.
 
 A successor may be a non-goal state where no ``(s, a)`` was kept (an *open* state: nothing is
@@ -28,7 +28,6 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
-from functools import cached_property
 
 import numpy as np
 from numpy.typing import NDArray
@@ -84,8 +83,9 @@ class StochasticGraph(LocalIds):
     prob: FloatArray
     """``[O]``: P̂(s' | s, a) = n(s, a, s') / n(s, a)."""
     reward: FloatArray
-    """``[m, O]``: each term's mean reward R̂_i(s, a) of each outcome's choice (the same on
-    every outcome of a choice)."""
+    """``[m, C]``: each term's mean reward R̂_i(s, a) of each choice, its expected reward
+    (per outcome there is none: the terms' rewards of one ``(s, a, s')`` may differ in what
+    they saw)."""
     q: FloatArray
     """``[m, C]``: each term's stored q of each choice (the visit-weighted mean of the q on the
     outcome rows it recorded, which a worker records as the one Q(s, a); NaN where any is
@@ -131,19 +131,11 @@ class StochasticGraph(LocalIds):
         return s
 
     def composed_reward(self, weights: Sequence[float] | FloatArray) -> FloatArray:
-        """``r_c = Σ w_i r_i`` on every outcome."""
+        """``R̂_c = Σ w_i R̂_i`` of every choice."""
         w = np.asarray(weights, dtype=np.float64)
         if w.shape != (self.n_terms,):
             raise ValueError(f"expected {self.n_terms} weights, got {w.shape}")
         return w @ self.reward
-
-    @cached_property
-    def expected_reward(self) -> FloatArray:
-        """``[m, C]``: each term's expected reward of each choice, ``Σ_s' P̂ · r_i``."""
-        if self.n_choices == 0:
-            return np.zeros((self.n_terms, 0))
-        out: FloatArray = np.add.reduceat(self.reward * self.prob, self.outptr[:-1], axis=1)
-        return out
 
     def restrict(self, keep: NDArray[np.bool_]) -> StochasticGraph:
         """The same states with only the kept choices (and their outcomes). A DAG stays one,
@@ -156,7 +148,7 @@ class StochasticGraph(LocalIds):
         np.cumsum(n_out[keep], out=outptr[1:])
         return replace(self, indptr=indptr, action=self.action[keep], outptr=outptr,
                        dst=self.dst[out_keep], count=self.count[out_keep],
-                       prob=self.prob[out_keep], reward=self.reward[:, out_keep],
+                       prob=self.prob[out_keep], reward=self.reward[:, keep],
                        q=self.q[:, keep], visits=self.visits[keep])
 
 
@@ -184,9 +176,9 @@ def build_stochastic_graph(
     per-term mean rewards, restricted to what ``start`` reaches over every successor.
 
     Linear in the rows when each term comes sorted by ``(src, action, dst)``: an m-way merge of
-    the ``(s, a)`` groups, then one pass each for local ids, reachability and (without a cycle)
-    the heights, compiled and without the GIL. Raises :class:`RewardsNeededError` when a term
-    stores no reward on some row."""
+    the ``(s, a)`` groups, then one pass each for local ids, reachability, each term's means
+    and (without a cycle) the heights, compiled and without the GIL. Raises
+    :class:`RewardsNeededError` when a term stores no reward on some row."""
     if not terms:
         raise ValueError("a graph needs at least one term")
     if any(t.reward.ndim != 1 for t in terms):
@@ -204,9 +196,6 @@ def build_stochastic_graph(
     states, lsrc, ldst, lstart = local_states(src[first], dst[first], int(start))
     choice_action = action[first[outptr[:-1]]].astype(np.int64)
     del src, action, dst
-    # rows in each term's own order, for its value columns; -1 where it saw no such outcome
-    own = [r if order is None else np.where(r >= 0, order[r], -1)
-           for r, order in zip(rows, orders, strict=True)]
     state_out = gk.csr_indptr(lsrc, len(states))  # lsrc ascends: outcomes are sorted by src
     reach = gk.reachable(state_out, ldst, lstart)
     keep_choice = reach[lsrc[outptr[:-1]]]  # a choice is kept whole, with its state
@@ -221,30 +210,21 @@ def build_stochastic_graph(
     indptr = gk.csr_indptr(choice_src, n)
     pooled = _pooled(terms)
     m = len(terms)
-    n_out = lengths[keep_choice]
     count = np.zeros(len(kept), dtype=np.int64)
-    reward = np.empty((m, len(kept)))
+    reward = np.empty((m, n_kept))
     q = np.empty((m, n_kept))
-    for i, t in enumerate(terms):
-        r = own[i][kept]
-        seen = r >= 0
-        r = np.where(seen, r, 0)
-        # a successor this term did not see weighs 0 in its own means
-        v = np.where(seen, np.asarray(t.visits)[r], 0).astype(np.int64)
-        if pooled[i]:
-            count += v
-        if not n_kept:
-            continue
-        total = np.add.reduceat(v, kept_outptr[:-1]).astype(np.float64)
-        if total.min() < 1:
+    unsorted = np.zeros(0, dtype=np.int64)
+    for i, (t, order) in enumerate(zip(terms, orders, strict=True)):
+        # R̂_i(s, a): the term's own mean reward over the outcomes it saw, so that
+        # Σ_s' P̂ · R̂_i = R̂_i under the pooled P̂
+        ok, reward[i], q[i] = sk.term_means(
+            rows[i], unsorted if order is None else order, kept, kept_outptr,
+            np.ascontiguousarray(t.visits, dtype=np.int64),
+            np.ascontiguousarray(t.reward, dtype=np.float64),
+            np.ascontiguousarray(t.q, dtype=np.float64), count, pooled[i])
+        if not ok:
             raise ValueError("a stochastic model's visits are counts n(s, a, s') ≥ 1")
-        # R̂_i(s, a): the term's own mean reward over the outcomes it saw, on every outcome
-        # row of the choice, so that Σ_s' P̂ · reward = R̂_i under the pooled P̂
-        reward[i] = np.repeat(np.add.reduceat(v * np.where(seen, t.reward[r], 0.0),
-                                              kept_outptr[:-1]) / total, n_out)
-        q[i] = np.add.reduceat(v * np.where(seen, t.q[r], 0.0), kept_outptr[:-1]) / total
-    visits = np.add.reduceat(count, kept_outptr[:-1]) if n_kept else np.zeros(0, np.int64)
-    prob = count / np.repeat(visits, n_out)
+    visits, prob = sk.probabilities(count, kept_outptr)
     height = gk.heights(gk.csr_indptr(lsrc, n), ldst)
     topo: IntArray | None = None
     max_depth = None
@@ -254,7 +234,7 @@ def build_stochastic_graph(
     return StochasticGraph(
         n_actions=n_actions, states=states, start=lstart, indptr=indptr,
         action=choice_action[keep_choice], outptr=kept_outptr, dst=ldst, count=count,
-        prob=prob, reward=reward, q=q, visits=visits.astype(np.int64), topo=topo,
+        prob=prob, reward=reward, q=q, visits=visits, topo=topo,
         max_depth=max_depth,
         stats=GraphStats(
             edges_per_term=tuple(len(t) for t in terms),

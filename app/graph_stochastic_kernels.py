@@ -15,6 +15,8 @@ from numpy.typing import NDArray
 from app.graph_kernels import least_head
 
 AnyInt = NDArray[np.integer]
+IntArray = NDArray[np.int64]
+FloatArray = NDArray[np.float64]
 
 
 @njit(nogil=True, cache=True)
@@ -91,3 +93,55 @@ def merge_outcomes(src: AnyInt, action: AnyInt, dst: AnyInt, offsets: AnyInt):  
         lengths[n_common] = n_out - first
         n_common += 1
     return rows[:, :n_out], flat[:n_out], lengths[:n_common], n_union
+
+
+@njit(nogil=True, cache=True)
+def term_means(rows: IntArray, order: IntArray, kept: IntArray, outptr: IntArray,
+               visits: IntArray, reward: FloatArray, q: FloatArray, count: IntArray,
+               pooled: bool) -> tuple[bool, FloatArray, FloatArray]:
+    """One term's visit-weighted means over the kept outcomes it saw, per choice: ``(every
+    choice has a count ≥ 1, R̂_i, its q)``. ``rows[kept[o]]`` is the term's row of outcome
+    ``o`` (``-1``: not seen), in its own order through ``order`` (empty: sorted already);
+    ``pooled``: its counts are added into ``count`` (per outcome). One pass, where numpy
+    would make a temporary per step."""
+    n_choices = len(outptr) - 1
+    mean_r = np.empty(n_choices)
+    mean_q = np.empty(n_choices)
+    sort = len(order) > 0
+    for c in range(n_choices):
+        total = 0
+        r_sum = 0.0
+        q_sum = 0.0
+        for o in range(outptr[c], outptr[c + 1]):
+            r = rows[kept[o]]
+            if r < 0:
+                continue  # a successor this term did not see weighs 0 in its own means
+            if sort:
+                r = order[r]
+            n = visits[r]
+            total += n
+            r_sum += n * reward[r]
+            q_sum += n * q[r]
+            if pooled:
+                count[o] += n
+        if total < 1:
+            return False, mean_r, mean_q
+        mean_r[c] = r_sum / total
+        mean_q[c] = q_sum / total
+    return True, mean_r, mean_q
+
+
+@njit(nogil=True, cache=True)
+def probabilities(count: IntArray, outptr: IntArray) -> tuple[IntArray, FloatArray]:
+    """``(n(s, a), P̂(s' | s, a) = n(s, a, s') / n(s, a))`` from the pooled counts."""
+    n_choices = len(outptr) - 1
+    visits = np.zeros(n_choices, dtype=np.int64)
+    prob = np.empty(len(count))
+    for c in range(n_choices):
+        total = 0
+        for o in range(outptr[c], outptr[c + 1]):
+            total += count[o]
+        visits[c] = total
+        for o in range(outptr[c], outptr[c + 1]):
+            prob[o] = count[o] / total
+    return visits, prob

@@ -444,7 +444,10 @@ class PathStep(BaseModel):
     action_name: str | None
     next_state: int
     reward: float
-    """Composed reward of the step, undiscounted."""
+    """Composed reward of the step, undiscounted. On a stochastic model (a rollout) it is the
+    step's expected composed reward ``Σ_i w_i R̂_i(s, a)`` under the estimated model, the same
+    whichever successor was drawn: the model keeps each term's mean reward per ``(s, a)``,
+    not a reward per outcome (a term may not have seen the drawn one)."""
     observation: Observation | None = None
     """The env's observation of ``state`` (its kind's codec decodes the id), so that the path
     replays in the env itself: ``env.reset()`` gives the first step's, ``env.step(action)``
@@ -575,8 +578,9 @@ class ComposeResponse(BaseModel):
     policy: list[PolicyStep] | None = None
     """A stochastic model: the policy, one row per state it reaches from the start (and per
     steps left where its action there depends on them); ``path`` is then one rollout of it
-    sampled with ``seed``, and ``return``, ``term_returns`` and ``reached_goal`` are that
-    rollout's. ``null`` for a deterministic model, whose answer is its path."""
+    sampled with ``seed`` (its successors drawn under P̂, its rewards each step's expected
+    ones), and ``return``, ``term_returns`` and ``reached_goal`` are that rollout's. ``null``
+    for a deterministic model, whose answer is its path."""
     expected_return: float | None = None
     """A stochastic model: the policy's expected composed return under the estimated model."""
     expected_returns: list[float] | None = None
@@ -694,7 +698,8 @@ class FrontStep(BaseModel):
     action_name: str | None
     next_state: int
     rewards: list[float]
-    """Each term's reward of the step, undiscounted."""
+    """Each term's reward of the step, undiscounted (a stochastic model's rollout: its
+    expected reward ``R̂_i(s, a)``, as :class:`PathStep`'s)."""
 
 
 class FrontPointOut(BaseModel):

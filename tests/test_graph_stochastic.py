@@ -31,17 +31,17 @@ def reachable(problem: Problem, p: dict) -> set[int]:
 
 
 def as_model(graph: StochasticGraph) -> tuple[dict, dict, dict]:
-    """``(s, a) -> {s': p}``, ``(s, a) -> n(s, a)`` and ``(s, a, s') -> per-term rewards``."""
+    """``(s, a) -> {s': p}``, ``(s, a) -> n(s, a)`` and ``(s, a) -> per-term mean rewards``."""
     p, n, r = {}, {}, {}
     for s in range(graph.n_states):
         for c in range(graph.indptr[s], graph.indptr[s + 1]):
             key = (int(graph.states[s]), int(graph.action[c]))
             n[key] = int(graph.visits[c])
+            r[key] = tuple(graph.reward[:, c].tolist())
             p[key] = {}
             for o in range(graph.outptr[c], graph.outptr[c + 1]):
                 d = int(graph.states[graph.dst[o]])
                 p[key][d] = float(graph.prob[o])
-                r[(*key, d)] = tuple(graph.reward[:, o].tolist())
     return p, n, r
 
 
@@ -64,9 +64,9 @@ def test_build_keeps_the_common_choices_pooled_with_mean_rewards_and_reachable(s
         assert p[key].keys() == succ.keys()
         assert all(abs(p[key][d] - succ[d]) <= 1e-15 for d in succ)
         assert n[key] == n_all[key]
-        for d in succ:
-            assert r[(*key, d)] == pytest.approx(tuple(t[(*key, d)] for t in means),
-                                                 rel=1e-12, abs=1e-15)
+        d = next(iter(succ))  # R̂_i(s, a) is the same on every successor
+        assert r[key] == pytest.approx(tuple(t[(*key, d)] for t in means), rel=1e-12,
+                                       abs=1e-15)
     assert set(graph.states.tolist()) == keep
     assert int(graph.states[graph.start]) == problem.start
     union = set().union(*problem.counts)
@@ -96,7 +96,7 @@ def test_a_model_composed_twice_is_counted_once() -> None:
                      components=("a", "b"))
     graph = build_stochastic_graph([vector.component("a"), vector.component("b")], 1, 0)
     assert graph.visits.tolist() == [4] and graph.prob.tolist() == [0.75, 0.25]
-    assert graph.reward.tolist() == [[1.25, 1.25], [-1.25, -1.25]]  # (3·1 + 1·2) / 4
+    assert graph.reward.tolist() == [[1.25], [-1.25]]  # (3·1 + 1·2) / 4
     other = replace(edges, visits=edges.visits.copy())  # another model: its counts pooled
     two = build_stochastic_graph([edges, other], 1, 0)
     assert two.visits.tolist() == [8] and two.prob.tolist() == [0.75, 0.25]
@@ -148,6 +148,5 @@ def test_terms_with_different_successors_pool_the_union_and_keep_their_mean_rewa
     assert graph.states.tolist() == [0, 1, 2, 3] and graph.visits.tolist() == [8]
     assert graph.prob.tolist() == [5 / 8, 1 / 8, 2 / 8]
     # each term's own mean over what it saw: (3·1 + 1·5) / 4 and (2·(−1) + 2·3) / 4
-    assert graph.reward.tolist() == [[2.0] * 3, [1.0] * 3]
-    assert graph.expected_reward.tolist() == [[2.0], [1.0]]
+    assert graph.reward.tolist() == [[2.0], [1.0]]
     assert graph.stats.conflicts == 0 and graph.stats.left_out == 0

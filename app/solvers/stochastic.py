@@ -3,16 +3,16 @@
 The objective on a stochastic model is the expected ``Σ_t γ^t r_c(s_t, a_t, s_{t+1})`` of an
 episode from the start that ends on entering a goal (goals are absorbing) or after ``horizon``
 steps, under ``P̂(s' | s, a) = n(s, a, s') / n(s, a)`` with each term's reward its mean
-``R̂_i(s, a)`` on every outcome (:mod:`app.graph_stochastic`), so that ``Σ_s' P̂·r_c =
-Σ_i w_i R̂_i(s, a)``: the estimated model ``(P̂, R̂)``. Reaching a
-goal is not required: under slip no policy may be sure to; the answer reports the probability
-that it does.
+``R̂_i(s, a)`` (:mod:`app.graph_stochastic`), whose expected composed reward is ``R̂_c(s, a) =
+Σ_i w_i R̂_i(s, a)``: the estimated model ``(P̂, R̂)``. Reaching a goal is not required: under
+slip no policy may be sure to; the answer reports the probability that it does.
 
 Backward induction on ``V_k``, the best expected return with ``k`` steps left:
-``V_0 = 0``; at a goal ``V_k = 0``; else ``V_k(s) = max_a Σ_s' P̂(s'|s,a)·(r_c + γ·V_{k−1}(s'))``
-over the state's kept ``(s, a)``. A non-goal state with no kept ``(s, a)`` (nothing recorded
-past it) is worth ``−∞`` while steps remain, and so is every ``(s, a)`` with such a successor:
-the policies compared are exactly those whose every step, while steps remain, is one every term
+``V_0 = 0``; at a goal ``V_k = 0``; else ``V_k(s) = max_a Σ_s' P̂(s'|s,a)·(R̂_c(s, a) +
+γ·V_{k−1}(s'))`` over the state's kept ``(s, a)`` (``R̂_c = Σ_i w_i R̂_i`` composed once per
+``(s, a)``, not per outcome). A non-goal state with no kept ``(s, a)`` (nothing recorded past
+it) is worth ``−∞`` while steps remain, and so is every ``(s, a)`` with such a successor: the
+policies compared are exactly those whose every step, while steps remain, is one every term
 recorded, and their values are exact for (P̂, R̂). The induction stops at the first ``k`` with
 ``V_k = V_{k−1}`` (every later step's greedy action is then that of step ``k``); on a DAG whose
 longest trajectory from the start is shorter than the horizon, one backward pass in
@@ -21,8 +21,9 @@ topological order is exact and the policy does not depend on the steps left.
 The policy is then followed forward from the start, exactly (the state distribution step by
 step): its per-term expected returns, the probability of reaching a goal, the ``(s, a)`` it
 takes (``min_visits``) and the ``(state, steps left)`` it reaches, which are the policy's rows
-(:class:`~app.solvers.common.Policy`). One rollout,
-sampled with the request's seed, is the answer's path. The loops are compiled with numba and
+(:class:`~app.solvers.common.Policy`). One rollout, sampled with the request's seed, is the
+answer's path; its step rewards are the model's expected ones, ``R̂_i(s, a)`` (there is no
+reward per outcome to report). The loops are compiled with numba and
 release the GIL.
 """
 
@@ -65,14 +66,19 @@ GUARANTEE = (
 @njit(nogil=True, cache=True)
 def choice_value(c: int, outptr: IntArray, dst: IntArray, prob: FloatArray, rc: FloatArray,
                  gamma: float, v: FloatArray) -> float:
-    """``Σ_s' P̂(s'|c)·(r_c + γ·V(s'))``; ``−∞`` if a successor is (``−∞`` never multiplied:
-    with γ = 0 it would be NaN)."""
+    """``Σ_s' P̂(s'|c)·(R̂_c(c) + γ·V(s'))``, ``R̂_c`` read once per choice; ``−∞`` if a
+    successor is (``−∞`` never multiplied: with γ = 0 it would be NaN). The sum keeps this
+    form rather than ``R̂_c + γ·Σ P̂·V``, which is the same value but not the same float: a
+    tie between two actions (their R̂_c equal) then breaks as plain value iteration on the
+    model breaks it, so the policy is the one the rounding of ``Σ_s' P̂(s'|s, a) r(s, a,
+    s')`` picks, as before rewards were kept per choice."""
+    r = rc[c]
     acc = 0.0
     for o in range(outptr[c], outptr[c + 1]):
         vd = v[dst[o]]
         if vd == -np.inf:
             return -np.inf
-        acc += prob[o] * (rc[o] + gamma * vd)
+        acc += prob[o] * (r + gamma * vd)
     return acc
 
 
@@ -145,20 +151,26 @@ def _optimal(
 def follow(
     indptr: IntArray, outptr: IntArray, dst: IntArray, prob: FloatArray, mean: FloatArray,
     weights: FloatArray, goal: BoolArray, gamma: float, horizon: int, start: int,
-    table: IntArray,
-) -> tuple[int, float, FloatArray, float, BoolArray, BoolArray]:
+    table: IntArray, record: bool,
+) -> tuple[int, float, FloatArray, float, BoolArray, IntArray, BoolArray]:
     """Follow ``table`` from the start under P̂, the state distribution step by step:
     ``(status, composed expected return, per-term expected returns, goal probability, choices
-    used, reached)`` with ``reached[min(k, T) − 1, s]`` where ``s`` (not a goal) is reached
-    with ``k`` steps left; ``mean[i, c]`` is term i's expected reward of choice ``c``. Status
-    1: the policy reaches, with steps left, a non-goal state where it has no action (its value
-    is unknown). The states are scanned in order each step (the support is a mask, not a
-    queue), so the distribution's writes land in one small array."""
+    used, first, differs)``; ``mean[i, c]`` is term i's expected reward of choice ``c``.
+    Status 1: the policy reaches, with steps left, a non-goal state where it has no action
+    (its value is unknown). With ``record`` (else both are empty), what the policy's rows
+    need: ``first[s]``, the choice at ``s`` (not a goal) when first reached, which is with
+    the most steps left it is reached with (``-1``: never), and ``differs[r, s]`` where ``s``
+    is reached later at row ``r`` with another choice (rows are ``min(k, T) − 1`` for ``k``
+    steps left). The states are scanned in order each step (the
+    support is a mask, not a queue), so the distribution's writes land in one small array;
+    the record's arrays are allocated once, outside the loop (growing one inside it would
+    slow every step)."""
     n = len(indptr) - 1
     m = mean.shape[0]
     rows = table.shape[0]
     used = np.zeros(len(outptr) - 1, dtype=np.bool_)
-    reached = np.zeros((max(rows, 1), n), dtype=np.bool_)
+    first = np.full(n if record else 0, -1, dtype=np.int64)
+    differs = np.zeros((max(rows, 1), n) if record else (0, 0), dtype=np.bool_)
     d = np.zeros(n)
     nd = np.zeros(n)
     cur = np.zeros(n, dtype=np.bool_)
@@ -182,9 +194,13 @@ def follow(
                 continue
             c = table[row, s]
             if c < 0:
-                return 1, -np.inf, rets, 0.0, used, reached
+                return 1, -np.inf, rets, 0.0, used, first, differs
             used[c] = True
-            reached[row, s] = True
+            if record:
+                if first[s] < 0:
+                    first[s] = c
+                elif first[s] != c:
+                    differs[row, s] = True
             for i in range(m):
                 rets[i] += disc * p * mean[i, c]
             for o in range(outptr[c], outptr[c + 1]):
@@ -203,7 +219,40 @@ def follow(
     ret_c = 0.0
     for i in range(m):
         ret_c += weights[i] * rets[i]
-    return 0, ret_c, rets, goal_p, used, reached
+    return 0, ret_c, rets, goal_p, used, first, differs
+
+
+@njit(nogil=True, cache=True)
+def _rows(table: IntArray, first: IntArray, differs: BoolArray
+          ) -> tuple[IntArray, IntArray, IntArray]:
+    """The policy's rows ``(local state, steps left (-1: any), choice)`` from
+    :func:`follow`'s record, by state, then steps left ascending: a state's first choice as
+    its ``-1`` row, then one for each row where the choice differs. Two passes over ``differs`` in
+    memory order (a count per state, then the fill)."""
+    rows, n = differs.shape
+    at = np.zeros(n + 1, dtype=np.int64)
+    for s in range(n):
+        at[s + 1] = 1 if first[s] >= 0 else 0
+    for r in range(rows):
+        for s in range(n):
+            if differs[r, s]:
+                at[s + 1] += 1
+    for s in range(n):
+        at[s + 1] += at[s]
+    total = at[n]
+    local = np.empty(total, dtype=np.int64)
+    steps = np.empty(total, dtype=np.int64)
+    choice = np.empty(total, dtype=np.int64)
+    for s in range(n):
+        if first[s] >= 0:
+            local[at[s]], steps[at[s]], choice[at[s]] = s, -1, first[s]
+            at[s] += 1
+    for r in range(rows):  # steps left r + 1, ascending
+        for s in range(n):
+            if differs[r, s]:
+                local[at[s]], steps[at[s]], choice[at[s]] = s, r + 1, table[r, s]
+                at[s] += 1
+    return local, steps, choice
 
 
 @njit(nogil=True, cache=True)
@@ -258,31 +307,18 @@ def table_limit(graph: StochasticGraph, horizon: int, rows: int) -> SolverLimitE
         f"{horizon}; lower the horizon", limit="horizon")
 
 
-def policy_rows(graph: StochasticGraph, table: IntArray, reached: BoolArray
+def policy_rows(graph: StochasticGraph, table: IntArray, first: IntArray, differs: BoolArray
                 ) -> tuple[IntArray, IntArray, IntArray]:
     """``(env states, steps left (-1: any), actions)`` of the reached ``(state, steps left)``:
     one row a state for the action at the most steps left it is reached with, plus one for
-    each steps left it is reached with where the action differs."""
-    rows = table.shape[0]
-    empty = np.zeros(0, dtype=np.int64)
-    if rows == 0 or not reached.any():
-        return empty, empty, empty
-    hit = np.flatnonzero(reached.any(axis=0))
-    last = rows - 1 - np.argmax(reached[::-1, hit], axis=0)
-    default = table[last, hit]
-    differs = reached[: rows - 1, hit] & (table[: rows - 1, hit] != default)
-    k_idx, s_idx = np.nonzero(differs)
-    total = len(hit) + len(k_idx)
-    if total > MAX_POLICY_ROWS:
+    each steps left it is reached with where the action differs. Env ids ascend with local
+    ids, so the rows come sorted by state, then steps left."""
+    local, steps, choice = _rows(table, first, differs)
+    if len(local) > MAX_POLICY_ROWS:
         raise SolverLimitError(
-            f"the policy has {total} rows (state, steps left), more than {MAX_POLICY_ROWS}; "
-            "lower the horizon", limit="policy_rows")
-    local = np.concatenate([hit, hit[s_idx]])
-    steps = np.concatenate([np.full(len(hit), -1, dtype=np.int64), k_idx + 1])
-    choice = np.concatenate([default, table[k_idx, hit[s_idx]]])
-    env = graph.states[local]
-    order = np.lexsort((steps, env))
-    return env[order], steps[order], graph.action[choice[order]]
+            f"the policy has {len(local)} rows (state, steps left), more than "
+            f"{MAX_POLICY_ROWS}; lower the horizon", limit="policy_rows")
+    return graph.states[local], steps, graph.action[choice]
 
 
 def answer(
@@ -294,18 +330,20 @@ def answer(
     sampled rollout. Raises :class:`NoPathError` when the policy's value is unknown."""
     h, gamma = int(objective.horizon), float(objective.gamma)
     w = np.asarray(objective.weights, dtype=np.float64)
-    status, ret_c, rets, goal_p, used, reached = follow(
-        graph.indptr, graph.outptr, graph.dst, graph.prob, graph.expected_reward, w, goal,
-        gamma, h, graph.start, table)
+    status, ret_c, rets, goal_p, used, first, differs = follow(
+        graph.indptr, graph.outptr, graph.dst, graph.prob, graph.reward, w, goal,
+        gamma, h, graph.start, table, True)
     if status:
         raise NoPathError(f"{solver}: its policy enters, with steps left, a state where no "
                           "(s, a) every term recorded leaves: its value is unknown")
-    states, steps_left, actions = policy_rows(graph, table, reached)
+    states, steps_left, actions = policy_rows(graph, table, first, differs)
     min_visits = int(graph.visits[used].min()) if used.any() else None
     seed = (options.seed if options is not None else 0) % 2**32
     path = rollout(graph.indptr, graph.outptr, graph.dst, graph.prob, goal, graph.start, h,
                    table, seed)
-    step_rewards, ret, per_term = score_steps(path, np.array([0, len(path)], dtype=np.int64),
+    # each step's rewards are its (s, a)'s expected ones, R̂_i: the model keeps no other
+    choices = graph.choice_of(path)
+    step_rewards, ret, per_term = score_steps(choices, np.array([0, len(path)], dtype=np.int64),
                                               graph.reward, w.reshape(1, graph.n_terms), gamma)
     visited = np.concatenate([[graph.start], graph.dst[path]]).astype(np.int64)
     policy = Policy(states=states, steps_left=steps_left, actions=actions,
@@ -313,7 +351,7 @@ def answer(
                     min_visits=min_visits, goal_probability=float(goal_p))
     return Solution(
         edges=path, states=graph.states[visited],
-        actions=graph.action[graph.choice_of(path)], step_rewards=step_rewards,
+        actions=graph.action[choices], step_rewards=step_rewards,
         ret=float(ret[0]), term_returns=tuple(per_term[0].tolist()),
         reached_goal=bool(goal[visited[-1]]), solver=solver,
         guarantee=guarantee.format(h=h, v="no" if min_visits is None else min_visits),
@@ -375,10 +413,10 @@ def work(graph: StochasticGraph, objective: Objective, terms: int) -> int:
 def warm_up_model() -> tuple[IntArray, IntArray, IntArray, FloatArray, FloatArray, BoolArray,
                              tuple[IntArray, IntArray]]:
     """What the stochastic kernels' warm-ups compile on: ``indptr, outptr, dst, prob, rc,
-    goal`` of a two-state model (state 0's one choice leads back to 0 or on to the goal 1),
-    and two ``topo`` orders for it, none (a cycle's path) and one (a DAG's)."""
+    goal`` of a two-state model (state 0's one choice, R̂_c = 1.5, leads back to 0 or on to the
+    goal 1), and two ``topo`` orders for it, none (a cycle's path) and one (a DAG's)."""
     return (np.array([0, 1, 1], dtype=np.int64), np.array([0, 2], dtype=np.int64),
-            np.array([0, 1], dtype=np.int64), np.array([0.5, 0.5]), np.array([1.0, 2.0]),
+            np.array([0, 1], dtype=np.int64), np.array([0.5, 0.5]), np.array([1.5]),
             np.array([False, True]),
             (np.zeros(0, dtype=np.int64), np.array([1, 0], dtype=np.int64)))
 
@@ -388,6 +426,8 @@ def warm_up() -> None:
     indptr, outptr, dst, prob, rc, goal, topos = warm_up_model()
     for topo in topos:
         table = _optimal(indptr, outptr, dst, prob, rc, goal, 0.9, 3, 0, topo, 100)[1]
-        follow(indptr, outptr, dst, prob, np.array([[1.5]]), np.ones(1), goal, 0.9, 3, 0,
-               table)
+        for record in (True, False):
+            follow(indptr, outptr, dst, prob, np.array([[1.5]]), np.ones(1), goal, 0.9, 3, 0,
+                   table, record)
+        _rows(table, np.zeros(2, dtype=np.int64), np.ones(table.shape, dtype=np.bool_))
         rollout(indptr, outptr, dst, prob, goal, 0, 3, table, 0)

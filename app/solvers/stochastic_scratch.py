@@ -49,7 +49,8 @@ def _graph_model(graph: StochasticGraph, rc: FloatArray, goal: np.ndarray, horiz
         name="stored-graph", kind="graph", n_states=graph.n_states,
         action_names=tuple(str(a) for a in range(graph.n_actions)), src=src[keep],
         action=np.repeat(graph.action, counts)[keep], dst=graph.dst[keep],
-        prob=graph.prob[keep], rewards={"composed": rc[keep]}, start=graph.start,
+        prob=graph.prob[keep], rewards={"composed": np.repeat(rc, counts)[keep]},
+        start=graph.start,
         goals=np.flatnonzero(goal).astype(np.int64), horizon=horizon)
 
 

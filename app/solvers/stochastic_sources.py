@@ -8,9 +8,9 @@ policy that enters, with steps left, a state where it has no kept ``(s, a)`` has
 (``−∞``).
 
 - ``transfer``: each source policy followed as it is; the best expected return wins.
-- ``gpi``: ``π(s, k) = argmax_a max_i Q_k^{π_i}(s, a)`` with ``Q_k^{π_i}(s, a) = Σ_s' P̂·(r_c +
-  γ·V_{k−1}^{π_i}(s'))``, which by the GPI theorem (finite-horizon form) is worth at least every
-  source at every state and steps left.
+- ``gpi``: ``π(s, k) = argmax_a max_i Q_k^{π_i}(s, a)`` with ``Q_k^{π_i}(s, a) = R̂_c(s, a) +
+  γ·Σ_s' P̂·V_{k−1}^{π_i}(s')``, which by the GPI theorem (finite-horizon form) is worth at
+  least every source at every state and steps left.
 - ``greedy-k``: the choices among each term's top-k by its own Q at each state, then ``exact``.
 """
 
@@ -138,8 +138,8 @@ def _source_returns(graph: StochasticGraph, objective: Objective, rc: FloatArray
     """Each source policy's expected composed return (``−∞``: unknown)."""
     h, gamma = int(objective.horizon), float(objective.gamma)
     w = np.asarray(objective.weights, dtype=np.float64)
-    return [float(follow(graph.indptr, graph.outptr, graph.dst, graph.prob, graph.expected_reward,
-                         w, goal, gamma, h, graph.start, sources[i : i + 1])[1])
+    return [float(follow(graph.indptr, graph.outptr, graph.dst, graph.prob, graph.reward,
+                         w, goal, gamma, h, graph.start, sources[i : i + 1], False)[1])
             for i in range(len(sources))]
 
 

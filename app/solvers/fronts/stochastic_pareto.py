@@ -82,8 +82,8 @@ def stochastic_pareto_front(graph: StochasticGraph, objective: Objective,
         table = np.full((1, graph.n_states), -1, dtype=np.int64)
         table[0, free] = graph.indptr[free] + digits
         status, _, rets, *_ = follow(graph.indptr, graph.outptr, graph.dst, graph.prob,
-                                     graph.expected_reward, zero, goal, gamma, h,
-                                     graph.start, table)
+                                     graph.reward, zero, goal, gamma, h, graph.start, table,
+                                     False)
         if not status:
             tables.append(table)
             values.append(rets)
