@@ -7,7 +7,9 @@ deterministic model records one successor per ``(s, a)``; the stochastic one, on
 counts. A compose's cost is what a request pays in-process once the terms' edges are loaded:
 the graph build plus ``exact`` (for the stochastic one also its policy's evaluation, rows and
 rollout), the least time of several runs taken in turn. The measure is the ratio of the two in
-one run, against the target ``≤ b``.
+one run, against the target ``≤ b``. Each row also shows the deterministic graph's size and
+both solvers' backward passes: the same horizon, run to its end by both (γ = 0.95 on cycles
+reaches no fixed point), so the ratio compares equal passes over ``b``× the rows.
 """
 
 from __future__ import annotations
@@ -105,8 +107,15 @@ def bench_stochastic(n: int = 20_000, successors: tuple[int, ...] = (1, 2, 4, 8)
         det_ms, sto_ms = _interleaved_ms(partial(_deterministic, det, goals, objective),
                                          partial(_stochastic, sto, objective), repeats)
         graph = build_stochastic_graph(sto, N_ACTIONS, 0)
+        det_graph = build_graph(det, N_ACTIONS, 0, goals)
+        # the two do the same passes: shown, so the ratio is read as one of equal work
+        passes = (exact(det_graph, objective).stats["iterations"],
+                  exact_stochastic(graph, objective).stats["iterations"])
         rows.append({"states": graph.n_states, "state_actions": graph.n_choices,
                      "successors": b, "outcomes": graph.n_edges, "horizon": horizon,
+                     "deterministic_states": det_graph.n_states,
+                     "deterministic_edges": det_graph.n_edges,
+                     "deterministic_passes": passes[0], "stochastic_passes": passes[1],
                      "deterministic_ms": det_ms, "stochastic_ms": sto_ms,
                      "ratio": sto_ms / det_ms, "target": float(b),
                      "within_target": sto_ms / det_ms <= b})
