@@ -148,8 +148,11 @@ class StochasticGraph(LocalIds):
         np.cumsum(n_out[keep], out=outptr[1:])
         return replace(self, indptr=indptr, action=self.action[keep], outptr=outptr,
                        dst=self.dst[out_keep], count=self.count[out_keep],
-                       prob=self.prob[out_keep], reward=self.reward[:, keep],
-                       q=self.q[:, keep], visits=self.visits[keep])
+                       prob=self.prob[out_keep],
+                       # ``compress``: C order, as the kernels are compiled for (a mask
+                       # index on axis 1 gives Fortran order)
+                       reward=np.compress(keep, self.reward, axis=1),
+                       q=np.compress(keep, self.q, axis=1), visits=self.visits[keep])
 
 
 AnyGraph = Graph | StochasticGraph

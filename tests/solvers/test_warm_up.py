@@ -4,6 +4,7 @@ each solver compiles nothing new, so that no first request pays for a compilatio
 
 from __future__ import annotations
 
+import contextlib
 import sys
 from dataclasses import replace
 
@@ -87,6 +88,46 @@ def test_after_the_warm_up_a_compose_compiles_nothing() -> None:
             except (NoPathError, SolverLimitError):  # ex-nonzero-discount on cycles
                 pass
     assert solved >= 3 * (len(SOLVERS) - len(TRAINS_A_POLICY))
+    after = _signatures()
+    compiled = {name: after[name] - before.get(name, set()) for name in after}
+    assert {name: new for name, new in compiled.items() if new} == {}
+
+
+def test_after_the_warm_up_a_stochastic_compose_compiles_nothing() -> None:
+    from app.graph_stochastic import build_stochastic_graph
+    from app.solvers.fronts.stochastic_pareto import stochastic_pareto_front
+    from app.solvers.registry import REGISTRY
+    from tests.stochastic_mdps import random_problem
+
+    warm_up_stochastic_graph()
+    warm_up()
+    before = _signatures()
+    solved = 0
+    for seed in range(6):  # through a snapshot's small dtypes, and unsorted
+        problem = random_problem(np.random.default_rng(seed), n_states=7, n_actions=3, terms=2)
+        terms = []
+        for edges in problem.model_edges(np.random.default_rng(seed) if seed % 2 else None):
+            edges = replace(edges, meta=TermMeta(gamma=0.9, algorithm="q-learning"))
+            if seed % 2 == 0:
+                layout, block = snapshots.encode(edges)
+                decoded = snapshots.decode(layout, block, edges.gamma, edges.meta,
+                                           stochastic=True)
+                assert decoded is not None and decoded.visits.dtype == np.int8
+                edges = decoded
+            terms.append(edges)
+        graph = build_stochastic_graph(terms, problem.n_actions, problem.start)
+        objective = Objective((1.0, 0.5), np.array(sorted(problem.goals)), 8, 0.9)
+        for name, spec in sorted(REGISTRY.items()):
+            if spec.stochastic is None or name in TRAINS_A_POLICY:
+                continue
+            try:
+                spec.stochastic(graph, objective, SolverOptions(k=2))
+                solved += 1
+            except NoPathError:
+                pass
+        with contextlib.suppress(NoPathError, SolverLimitError):
+            stochastic_pareto_front(graph, objective, None, max_points=100)
+    assert solved >= 6
     after = _signatures()
     compiled = {name: after[name] - before.get(name, set()) for name in after}
     assert {name: new for name, new in compiled.items() if new} == {}
