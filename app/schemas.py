@@ -677,7 +677,11 @@ class FrontRequest(BaseModel):
     """The objectives, one a term, without weights (at least 2)."""
     kind: FrontKind
     """``convex``: the convex coverage set, by OLS with ``exact`` as its oracle; ``pareto``:
-    every Pareto-optimal return vector, by multi-objective dynamic programming."""
+    every Pareto-optimal return vector, by multi-objective dynamic programming. On a
+    stochastic env ``convex`` is over every policy's expected returns, ``pareto`` over the
+    deterministic stationary policies' only (an action per state, enumerated; not the front
+    over every policy: one whose action depends on the steps left may lie outside it, as the
+    ``guarantee`` says)."""
     start: StateId | None = None
     goals: list[StateId] | None = None
     horizon: Int32 | None = None
@@ -731,7 +735,9 @@ class FrontStats(GraphReport):
     points: int
     solver_stats: dict[str, float | int | str | bool | None] = Field(default_factory=dict)
     """``convex``: ``oracle_calls`` (exact solves), ``rounds``, ``found``; ``pareto``:
-    ``layers`` (steps of the recursion), ``vectors_stored``, ``candidates``."""
+    ``layers`` (steps of the recursion), ``vectors_stored``, ``candidates``; ``pareto`` on a
+    stochastic env (``method: "policy-enumeration"``): ``policies`` (enumerated), ``known``
+    (those that stay on recorded ``(s, a)``)."""
 
 
 class FrontResponse(BaseModel):

@@ -162,6 +162,7 @@ def test_fronts_convex_and_pareto_over_expected_returns(client, stochastic) -> N
         assert all(abs(a - b) <= 1e-9 * max(1.0, abs(b)) for a, b in zip(g, w, strict=True))
     assert all(p["policy"] for p in front["points"])
     assert "deterministic stationary policies" in front["guarantee"]
+    assert "not the front over every policy" in front["guarantee"]
 
 
 def pareto_reference(problem: Problem, gamma: float, horizon: int) -> list[tuple[float, ...]]:

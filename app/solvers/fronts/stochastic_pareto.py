@@ -9,6 +9,14 @@ every branch at once, so a state's vectors are not the non-dominated sums of its
 :mod:`app.solvers.stochastic`, exact expectations) and keep the non-dominated vectors. Their
 number is the product of each state's choices, so past ``max_policies`` the front is refused
 (``limit: "stochastic_policies"``) rather than approximated.
+
+It is the front of those policies, not of every policy: where a state is reached with different
+numbers of steps left, a policy that acts there by the steps left mixes two stationary choices
+in one episode, and its vector can lie outside this front, even dominate a point of it
+(``tests/solvers/fronts/test_stochastic_pareto.py``). Enumerating those is the product over
+``(state, steps left)``, past any cap; the guarantee says which front this is. ``convex`` (OLS
+with the stochastic ``exact``, which optimises over every policy) is exact for linear
+preferences over all of them.
 """
 
 from __future__ import annotations
@@ -32,8 +40,11 @@ GUARANTEE = (
     "per state, for every number of steps left): every Pareto-optimal vector of per-term "
     "expected returns over at most {h} steps from the start, of the policies whose every step "
     "while steps remain is an (s, a) every term recorded, each with its policy and one "
-    "rollout (vectors equal within a relative 1e-9 are one); policies whose action depends on "
-    "the steps left are not enumerated"
+    "rollout (vectors equal within a relative 1e-9 are one). It is not the front over every "
+    "policy: a policy whose action at a state depends on the steps left (where the state is "
+    "reached with different numbers of them) is not enumerated, and its vector may lie "
+    "outside this front, even dominate a point of it; kind 'convex' is exact over every "
+    "policy for linear preferences"
 )
 
 
