@@ -16,6 +16,7 @@ from pathlib import Path
 
 from sqlalchemy.engine import make_url
 
+from app.experiments.bench_postgres import drop_database
 from tests.helpers import libpq_url
 
 DEFAULT_POSTGRES = "postgresql+psycopg://qstore:qstore@127.0.0.1:5432/postgres"
@@ -75,13 +76,11 @@ def create_postgres_database(prefix: str = "qstore_test") -> str:
 
 def drop_postgres_database(url: str) -> None:
     import psycopg
-    from psycopg import sql
 
     name = make_url(url).database
     admin = postgres_admin_url()
     with psycopg.connect(libpq_url(admin), autocommit=True) as pg:
-        pg.execute(sql.SQL("DROP DATABASE IF EXISTS {} WITH (FORCE)").format(
-            sql.Identifier(name)))
+        drop_database(pg, name)
 
 
 STALE_HOURS = 2
@@ -92,7 +91,6 @@ def drop_stale_postgres_databases(prefix: str = "qstore_test") -> list[str]:
     over ``STALE_HOURS`` ago, with no connection. Needs the right to read the data
     directory's file dates (a superuser); otherwise drops nothing."""
     import psycopg
-    from psycopg import sql
 
     with psycopg.connect(libpq_url(postgres_admin_url()), autocommit=True) as pg:
         try:
@@ -106,8 +104,7 @@ def drop_stale_postgres_databases(prefix: str = "qstore_test") -> list[str]:
         except psycopg.Error:
             return []
         for (name,) in rows:
-            pg.execute(sql.SQL("DROP DATABASE IF EXISTS {} WITH (FORCE)").format(
-                sql.Identifier(name)))
+            drop_database(pg, name)
     return [name for (name,) in rows]
 
 

@@ -79,8 +79,22 @@ def scratch_database() -> Iterator[str]:
         yield url
     finally:
         with psycopg.connect(libpq(admin_url()), autocommit=True) as pg:
-            pg.execute(sql.SQL("DROP DATABASE IF EXISTS {} WITH (FORCE)").format(
-                sql.Identifier(name)))
+            drop_database(pg, name)
+
+
+def drop_database(pg: Any, name: str) -> None:
+    """Drop database ``name`` over the autocommit connection ``pg``. A plain DROP ends an
+    autovacuum worker busy in it (one often is, after a large load), which ``WITH (FORCE)``
+    may not: the worker is no role's session, so only a role with ``pg_signal_backend`` may
+    terminate it. FORCE is for a session still open in it."""
+    import psycopg
+    from psycopg import sql
+
+    try:
+        pg.execute(sql.SQL("DROP DATABASE IF EXISTS {}").format(sql.Identifier(name)))
+    except psycopg.errors.ObjectInUse:
+        pg.execute(sql.SQL("DROP DATABASE IF EXISTS {} WITH (FORCE)").format(
+            sql.Identifier(name)))
 
 
 def grid_edges(size: int, task: str, seed: int) -> EdgeBatch:

@@ -4,11 +4,12 @@ right/down grid (a DAG) and a four-move grid (cycles everywhere).
 For every database, shape and size, in a fresh database and in fresh processes (so that each
 peak RSS is that step's own):
 
-- *prepare*: one term through the store's ingest path (NDJSON parsed, staged and merged in
-  requests of 50 000 lines, as a worker's requests are, without the HTTP transport; up to
-  2·10⁶ edges a term, past which both go in raw) beside the other loaded raw (SQLite
-  ``executemany``, PostgreSQL binary ``COPY`` into the same indexed table); each sealed, its
-  snapshot written (the seal), beside one plain fetch of its rows;
+- *ingest* (up to 2·10⁶ edges a term, in a database of its own): one worker posting one
+  term's edges in a random order over HTTP to a server on loopback, in requests of 20 000 and
+  of 50 000 lines, beside a raw load of the same rows in the same transactions (SQLite
+  ``executemany``, PostgreSQL binary ``COPY``) into the same emptied indexed table;
+- *prepare*: both terms loaded raw, each sealed, its snapshot written (the seal), beside one
+  plain fetch of its rows;
 - *compose*: a cold compose split into load (the snapshots) / build / solve (``exact``), its
   peak RSS over the process's own baseline, a warm compose (the service's ``compose`` on the
   cached graph), and the raw ceilings in the same process: fetching the snapshots' bytes, and
@@ -47,7 +48,9 @@ from app.graph import ModelEdges, build_graph
 from app.graph import warm_up as warm_up_graph
 from app.rl.recorder import EdgeBatch
 from app.schemas import ComposeRequest
+from app.server_process import running_server
 from app.solvers import Objective, exact, warm_up
+from app.store import edges as edge_repo
 from app.store import envs as env_repo
 from app.store import models as model_repo
 from app.store import snapshots
@@ -60,8 +63,11 @@ SIZES = (10_000, 100_000, 1_000_000, 10_000_000)
 QUICK_SIZES = (1_000, 10_000)
 SHAPES = ("dag", "cycles")
 REQUEST_LINES = 50_000
+INGEST_LINES = (20_000, 50_000)
+"""Lines a request when ingest is measured: both sizes issue 10's target names."""
 INGEST_UP_TO = 2_000_000
-"""Edges a term up to which one term goes in through the ingest path (the other raw)."""
+"""Edges a term up to which ingest is measured (its rate is per row: a larger term only takes
+longer)."""
 CONCURRENT_SIZE = 1_000_000
 """The size at which two cold composes run at once (the quick run: its largest)."""
 CYCLE_HORIZON = 16
@@ -132,9 +138,17 @@ def _is_postgres(url: str) -> bool:
     return url.startswith("postgresql")
 
 
+def shuffled(edges: EdgeBatch, seed: int) -> EdgeBatch:
+    """The same edges in a random order: a worker's requests carry states as it meets them,
+    not in key order."""
+    order = np.random.default_rng(seed).permutation(len(edges))
+    return EdgeBatch(edges.src[order], edges.action[order], edges.dst[order], edges.q[order],
+                     edges.reward[order], edges.visits[order])
+
+
 def ingest_path(engine: Engine, model_id: int, edges: EdgeBatch) -> float:
-    """Seconds in the store's ingest (parse, stage, merge), one request per 50 000 lines;
-    encoding the NDJSON, the client's work, is not counted."""
+    """Seconds in the store's ingest (parse, stage, merge) without the HTTP transport, one
+    request per 50 000 lines; encoding the NDJSON, the client's work, is not counted."""
     total = 0.0
     for part in edges.chunks(REQUEST_LINES):
         body = part.to_ndjson()
@@ -144,10 +158,10 @@ def ingest_path(engine: Engine, model_id: int, edges: EdgeBatch) -> float:
     return total
 
 
-def raw_load(url: str, model_id: int, edges: EdgeBatch) -> float:
-    """Seconds of a raw load of the same kind of rows into ``edges`` (building the tuples is
-    not counted): SQLite ``executemany`` of the upsert, PostgreSQL binary ``COPY``, one
-    transaction per 50 000 rows."""
+def raw_load(url: str, model_id: int, edges: EdgeBatch, lines: int = REQUEST_LINES) -> float:
+    """Seconds of a raw load of the same rows into ``edges`` (building the tuples is not
+    counted): SQLite ``executemany`` of an INSERT, PostgreSQL binary ``COPY``, one transaction
+    per ``lines`` rows."""
     from app.experiments.bench_postgres import COPY_EDGES, EDGE_TYPES, libpq
 
     total = 0.0
@@ -155,7 +169,7 @@ def raw_load(url: str, model_id: int, edges: EdgeBatch) -> float:
         import psycopg
 
         with psycopg.connect(libpq(url)) as pg, pg.cursor() as cur:
-            for part in edges.chunks(REQUEST_LINES):
+            for part in edges.chunks(lines):
                 rows = _rows(model_id, part)
                 t0 = time.perf_counter()
                 with cur.copy(COPY_EDGES) as copy:
@@ -171,7 +185,7 @@ def raw_load(url: str, model_id: int, edges: EdgeBatch) -> float:
     con.execute("PRAGMA synchronous=NORMAL")
     sql = ("INSERT INTO edges (model_id, src, action, dst, q, reward, visits)"
            " VALUES (?, ?, ?, ?, ?, ?, ?)")
-    for part in edges.chunks(REQUEST_LINES):
+    for part in edges.chunks(lines):
         rows = _rows(model_id, part)
         t0 = time.perf_counter()
         con.execute("BEGIN IMMEDIATE")
@@ -180,6 +194,54 @@ def raw_load(url: str, model_id: int, edges: EdgeBatch) -> float:
         total += time.perf_counter() - t0
     con.close()
     return total
+
+
+def _empty_edges(engine: Engine) -> None:
+    """Empty the edge table (PostgreSQL: a new, empty file for it and its indexes), so that
+    each load goes into the same empty indexed table."""
+    with engine.begin() as conn:
+        conn.exec_driver_sql("TRUNCATE edges" if conn.dialect.name == "postgresql"
+                             else "DELETE FROM edges")
+
+
+def _stored(engine: Engine, model_id: int) -> int:
+    with Session(engine) as session:
+        return edge_repo.count_edges(session, [model_id])[model_id]
+
+
+def ingest_run(url: str, shape: str, edges: int) -> dict[str, Any]:
+    """One worker over HTTP (a server on loopback, NDJSON bodies encoded beforehand) against
+    a raw load of the same rows in the same transactions, for each request size of
+    :data:`INGEST_LINES`: one term's edges in a random order, each load into the emptied
+    edge table, the two alternating (raw, HTTP, HTTP, raw, …) so that a drift in the machine's
+    load falls on both."""
+    from app.experiments.bench_postgres import post_stream
+
+    engine = make_engine(url)
+    g = grid(shape, edges)
+    with write_session(sessions_of(engine)) as session:
+        env = env_repo.create_env(session, name=f"{shape}-{g['W']}", n_states=g["n_states"],
+                                  n_actions=g["n_actions"], start=0, goals=[g["goal"]],
+                                  horizon=g["horizon"])
+        model_id = model_repo.create_model(session, env, task="ingest", algorithm="external",
+                                           gamma=1.0).id
+    rows = shuffled(term(g, 1), seed=3)
+    n = len(rows)
+    out: dict[str, Any] = {}
+    with running_server(url) as base:
+        for k, lines in enumerate(INGEST_LINES):
+            bodies = [part.to_ndjson() for part in rows.chunks(lines)]
+            seconds = {}
+            for how in ("raw", "http") if k % 2 == 0 else ("http", "raw"):
+                _empty_edges(engine)
+                seconds[how] = (timed(lambda: post_stream(base, model_id, bodies))  # noqa: B023
+                                if how == "http" else raw_load(url, model_id, rows, lines))
+                assert _stored(engine, model_id) == n, f"{how}: not every edge stored"
+            out[f"http_{lines}_rows_per_s"] = n / seconds["http"]
+            out[f"raw_{lines}_rows_per_s"] = n / seconds["raw"]
+            out[f"http_vs_raw_{lines}"] = seconds["raw"] / seconds["http"]
+    engine.dispose()
+    return out
 
 
 def fetch_rows(engine: Engine, model_id: int) -> float:
@@ -198,8 +260,8 @@ def fetch_rows(engine: Engine, model_id: int) -> float:
 
 
 def prepare(url: str, shape: str, edges: int) -> dict[str, Any]:
-    """Register the env and two models, store their edges (one through the ingest path, one
-    raw), seal them and write their snapshots."""
+    """Register the env and two models, store their edges (raw), seal them and write their
+    snapshots."""
     engine = make_engine(url)
     g = grid(shape, edges)
     name = f"{shape}-{g['W']}"
@@ -209,12 +271,8 @@ def prepare(url: str, shape: str, edges: int) -> dict[str, Any]:
                                   horizon=g["horizon"])
         ids = [model_repo.create_model(session, env, task=t, algorithm="external", gamma=1.0).id
                for t in ("a", "b")]
-    a, b = term(g, 1), term(g, 2)
-    # past INGEST_UP_TO both terms go in raw: the ingest path's rate is per row, measured below
-    ingest_s = ingest_path(engine, ids[0], a) if edges <= INGEST_UP_TO else None
-    if ingest_s is None:
-        raw_load(url, ids[0], a)
-    raw_s = raw_load(url, ids[1], b)
+    # both raw: ingest is measured in a database of its own (``ingest_run``)
+    raw_s = raw_load(url, ids[0], term(g, 1)) + raw_load(url, ids[1], term(g, 2))
     seal_s, read_s = [], []
     for model_id in ids:
         with write_session(sessions_of(engine)) as session:
@@ -228,8 +286,7 @@ def prepare(url: str, shape: str, edges: int) -> dict[str, Any]:
     engine.dispose()
     n = len(g["src"])
     return {"env": name, "ids": ids, "edges_per_term": n, "W": g["W"],
-            "ingest_rows_per_s": None if ingest_s is None else n / ingest_s,
-            "raw_rows_per_s": n / raw_s,
+            "raw_rows_per_s": 2 * n / raw_s,
             "seal_s": statistics.fmean(seal_s), "read_rows_s": statistics.fmean(read_s),
             "prepare_rss_mb": rss_mb()}
 
@@ -237,17 +294,12 @@ def prepare(url: str, shape: str, edges: int) -> dict[str, Any]:
 def _snapshot_bytes(engine: Engine, ids: list[int]) -> float:
     """Seconds to fetch the snapshots' chunks and nothing else: the floor under a load."""
     with engine.connect() as conn:
-        cursor = snapshots.driver_cursor(conn)
-        p = "?" if conn.dialect.name == "sqlite" else "%s"
         t0 = time.perf_counter()
         for model_id in ids:
-            cursor.execute(f"SELECT data FROM snapshot_chunks WHERE model_id = {p}"
-                           " ORDER BY chunk", (model_id,))
-            while cursor.fetchone() is not None:
-                pass
-        elapsed = time.perf_counter() - t0
-        cursor.close()
-    return elapsed
+            with snapshots.chunk_rows(conn, model_id, "data") as rows:
+                for _ in rows:
+                    pass
+        return time.perf_counter() - t0
 
 
 def _numpy_pass(terms: list[ModelEdges]) -> float:
@@ -402,6 +454,10 @@ def run_scale(quick: bool, kinds: list[str], sizes: tuple[int, ...] | None = Non
             for shape in shapes:
                 for size in sizes:
                     print(f"scale: {kind} {shape} {size} edges a term ...", flush=True)
+                    ingested: dict[str, Any] = {}
+                    if size <= INGEST_UP_TO:
+                        with _database(kind, Path(tmp), f"{shape}-{size}-ingest") as url:
+                            ingested = _child("ingest", url, shape, str(size))
                     with _database(kind, Path(tmp), f"{shape}-{size}") as url:
                         prepared = _child("prepare", url, shape, str(size))
                         composed = _child("compose", url, prepared["env"],
@@ -409,9 +465,7 @@ def run_scale(quick: bool, kinds: list[str], sizes: tuple[int, ...] | None = Non
                                           "1" if size == concurrent_at else "0")
                     n = prepared["edges_per_term"]
                     rows.append({
-                        "database": kind, "shape": shape, **prepared, **composed,
-                        "ingest_vs_raw": None if prepared["ingest_rows_per_s"] is None
-                        else prepared["ingest_rows_per_s"] / prepared["raw_rows_per_s"],
+                        "database": kind, "shape": shape, **ingested, **prepared, **composed,
                         "seal_vs_read": prepared["seal_s"] / prepared["read_rows_s"],
                         "bytes_per_edge_term": (composed["peak_rss_mb"]
                                                 - composed["baseline_rss_mb"]) * 2**20 / (2 * n),
@@ -423,8 +477,10 @@ def run_scale(quick: bool, kinds: list[str], sizes: tuple[int, ...] | None = Non
 
 
 SUMMARY = (("database", "db"), ("shape", "shape"), ("edges_per_term", "edges a term"),
-           ("ingest_rows_per_s", "ingest rows/s"), ("raw_rows_per_s", "raw load rows/s"),
-           ("ingest_vs_raw", "ingest / raw"), ("seal_s", "seal s"),
+           *((f"{what}_{lines}_rows_per_s", f"{label} rows/s ({lines} a request)")
+             for lines in INGEST_LINES for what, label in (("http", "HTTP"), ("raw", "raw"))),
+           *((f"http_vs_raw_{lines}", f"HTTP / raw ({lines})") for lines in INGEST_LINES),
+           ("raw_rows_per_s", "prepare: raw load rows/s"), ("seal_s", "seal s"),
            ("read_rows_s", "read rows s"), ("seal_vs_read", "seal / read"),
            ("load_s", "load s"), ("build_s", "build s"), ("solve_s", "solve s"),
            ("cold_s", "cold s"), ("warm_s", "warm s"), ("snapshot_bytes_s", "snapshot bytes s"),
@@ -462,6 +518,9 @@ def slopes(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return out
 
 
+_HTTP_RATE = f"http_{INGEST_LINES[-1]}_rows_per_s"
+
+
 def plot(rows: list[dict[str, Any]], path: Path) -> None:
     import matplotlib
 
@@ -475,14 +534,15 @@ def plot(rows: list[dict[str, Any]], path: Path) -> None:
     series = (("cold_s", "cold compose"), ("load_s", "load (snapshots)"), ("build_s", "build"),
               ("solve_s", "solve"), ("warm_s", "warm compose"), ("seal_s", "seal"),
               ("read_rows_s", "read rows once"), ("snapshot_bytes_s", "snapshot bytes (raw)"),
-              ("numpy_pass_s", "numpy pass (raw)"), ("ingest_s", "ingest a term"))
+              ("numpy_pass_s", "numpy pass (raw)"),
+              ("ingest_s", f"ingest a term over HTTP ({INGEST_LINES[-1]} a request)"))
     for ax, (db, shape) in zip(axes.flat, groups, strict=False):
         rs = sorted((r for r in rows if (r["database"], r["shape"]) == (db, shape)),
                     key=lambda r: r["edges_per_term"])
         for key, label in series:
-            pts = [(r["edges_per_term"], r["edges_per_term"] / r["ingest_rows_per_s"]
+            pts = [(r["edges_per_term"], r["edges_per_term"] / r[_HTTP_RATE]
                     if key == "ingest_s" else r[key]) for r in rs
-                   if key != "ingest_s" or r["ingest_rows_per_s"] is not None]
+                   if key != "ingest_s" or _HTTP_RATE in r]
             style = ":" if "raw" in label else "-"
             ax.loglog([p[0] for p in pts], [p[1] for p in pts], style, marker="o",
                       markersize=3, label=label)
@@ -559,12 +619,12 @@ def run_bench_scale(quick: bool, out_dir: str, sizes: str | None = None,
 
 def main() -> None:
     parser = argparse.ArgumentParser(prog="bench_scale")
-    parser.add_argument("step", choices=("prepare", "compose"))
+    parser.add_argument("step", choices=("ingest", "prepare", "compose"))
     parser.add_argument("args", nargs="+")
     args = parser.parse_args()
-    if args.step == "prepare":
+    if args.step in ("ingest", "prepare"):
         url, shape, size = args.args
-        result = prepare(url, shape, int(size))
+        result = (ingest_run if args.step == "ingest" else prepare)(url, shape, int(size))
     else:
         url, env, ids, concurrent = args.args
         result = compose_run(url, env, [int(i) for i in ids.split(",")], concurrent == "1")

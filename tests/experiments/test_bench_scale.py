@@ -4,6 +4,8 @@ give in memory."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -29,12 +31,17 @@ def test_bench_scale_quick(databases, tmp_path) -> None:
     for r in rows:
         assert r["return"] == in_memory_return(r["shape"], 2_000)
         assert r["graph_edges"] > 0 and r["edges_per_term"] > 1_500
-        for key in ("ingest_rows_per_s", "raw_rows_per_s", "seal_s", "read_rows_s", "load_s",
+        for key in ("http_20000_rows_per_s", "raw_50000_rows_per_s", "http_vs_raw_50000",
+                    "raw_rows_per_s", "seal_s", "read_rows_s", "load_s",
                     "build_s", "solve_s", "warm_s", "snapshot_bytes_s", "numpy_pass_s"):
             assert r[key] > 0, key
         assert r["peak_rss_mb"] >= r["baseline_rss_mb"] > 0
-        assert 0 < r["concurrent_vs_sequential"] < 10
-        assert 0 < r["processes_vs_sequential"] < 10
+        # a ratio of two measured times, so positive and finite (a zero, NaN or inf would be a
+        # step not timed); no bound above: at 2 000 edges a compose takes milliseconds, and
+        # starting two threads or forking two processes on a loaded machine can take ten times
+        # that, so any upper bound here would time the machine (targets live in the bench)
+        for ratio in ("concurrent_vs_sequential", "processes_vs_sequential"):
+            assert r[ratio] > 0 and math.isfinite(r[ratio]), ratio
     bench_scale.plot(rows, tmp_path / "scale.png")
     assert (tmp_path / "scale.png").stat().st_size > 10_000
     assert "| db | shape |" in bench_scale.table(rows)

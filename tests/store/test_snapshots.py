@@ -108,7 +108,11 @@ def test_a_sealed_models_snapshot_holds_its_edges_in_chunks(engine, monkeypatch)
 
 
 @pytest.mark.parametrize("damage", ["revision", "crc", "bytes", "missing-chunk", "none"])
-def test_a_stale_or_damaged_snapshot_is_rebuilt_never_served(engine, damage) -> None:
+def test_a_stale_or_damaged_snapshot_is_rebuilt_never_served(engine, damage,
+                                                             monkeypatch) -> None:
+    # several chunks: a read that stops at the first bad one leaves the rest of its query
+    # unread, and the same session goes on to the edge table
+    monkeypatch.setattr(snapshots, "CHUNK_BYTES", 16)
     env, model_id = sealed_model(engine, f"snap-{damage}")
     assert snapshots.store(engine, model_id)
     sql = {
