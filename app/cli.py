@@ -504,7 +504,8 @@ def build_parser() -> argparse.ArgumentParser:
                                       "model of its reward components")
     _server_arg(p)
     p.add_argument("--env", required=True,
-                   help="a registered env imported by id (kind gymnasium or mo-gymnasium)")
+                   help="a registered env imported by id (kind gymnasium or mo-gymnasium) "
+                        "or of a built-in kind (grid, with or without slip; query)")
     p.add_argument("--episodes", type=int, default=5000, help="episodes to run (default 5000)")
     p.add_argument("--seed", type=int, default=0, help="seed of the env and the policy")
     p.add_argument("--policy", default="random", choices=["random", "epsilon-greedy"],

@@ -17,12 +17,17 @@ Values are absolute (latest reward, total visits), so the client's retries of a 
 are harmless. Edges carry no ``q``: the agent's values are its own business, and ``exact``
 composes from rewards.
 
+A step whose ``info["invalid"]`` is set is not recorded: it is the no-op by which
+:class:`~app.rl.gym_env.TabularEnv` answers an unavailable action, no transition of the env.
+``qstore record`` (:func:`record`) runs an env of any kind qstore knows: imported by id, or
+built in (a grid, with or without slip), as :func:`gym_env_of` makes it.
+
 A wrapper needs ``gymnasium`` (the extra ``gym``).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, SupportsFloat
 
 import gymnasium
@@ -120,7 +125,8 @@ class RecordEdges(gymnasium.Wrapper[Any, Any, Any, Any]):
             raise RuntimeError("call reset() before step()")
         obs, reward, terminated, truncated, info = self.env.step(action)
         s2 = self.codec.encode(obs)
-        self.record(self._state, int(action) - self.action_start, s2, reward)
+        if not info.get("invalid"):  # an unavailable action's no-op is no transition
+            self.record(self._state, int(action) - self.action_start, s2, reward)
         self._state = s2
         return obs, reward, terminated, truncated, info
 
@@ -237,11 +243,11 @@ class _EpsilonGreedy:
     def _values(self, s: int) -> np.ndarray[Any, np.dtype[np.float64]]:
         return self.q.setdefault(s, np.zeros(self.n_actions))
 
-    def act(self, s: int) -> int:
+    def act(self, s: int, allowed: np.ndarray[Any, np.dtype[np.int64]]) -> int:
         if self.rng.random() < self.config.epsilon:
-            return int(self.rng.integers(self.n_actions))
-        values = self._values(s)
-        best = np.flatnonzero(values == values.max())
+            return int(self.rng.choice(allowed))
+        values = self._values(s)[allowed]
+        best = allowed[values == values.max()]
         return int(self.rng.choice(best))
 
     def learn(self, s: int, a: int, reward: Reward, s2: int, terminated: bool) -> None:
@@ -254,24 +260,37 @@ class _EpsilonGreedy:
         values[a] += self.config.alpha * (target - values[a])
 
 
+def _allowed(info: dict[str, Any], n_actions: int) -> np.ndarray[Any, np.dtype[np.int64]]:
+    """The actions to choose from: those of the env's ``info["action_mask"]`` (Gymnasium's
+    convention; a built-in env's gives its available actions), else all of them."""
+    mask = info.get("action_mask")
+    if mask is not None:
+        allowed = np.flatnonzero(np.asarray(mask)[:n_actions])
+        if len(allowed):
+            return allowed
+    return np.arange(n_actions)
+
+
 def run_policy(env: RecordEdges, config: RecordConfig, max_steps: int | None = None,
                progress: bool = True, desc: str = "record") -> RecordResult:
     """Run ``config.policy`` for ``config.episodes`` episodes in the recording env, each of at
     most ``max_steps`` steps (the env's horizon; ``None``: until it terminates or truncates).
-    Seeded: the first reset gets ``config.seed``, and so does the policy's generator."""
+    Both policies choose among the actions of the env's ``info["action_mask"]`` where it gives
+    one. Seeded: the first reset gets ``config.seed``, and so does the policy's generator."""
     rng = np.random.default_rng(config.seed)
     n_actions = env.n_actions
     agent = _EpsilonGreedy(n_actions, config, rng) if config.policy == "epsilon-greedy" else None
     result = RecordResult(episodes=0, steps=0, edges=0)
     bar = tqdm(total=config.episodes, desc=desc, unit="ep", disable=not progress)
     for episode in range(config.episodes):
-        env.reset(seed=config.seed if episode == 0 else None)
+        _, info = env.reset(seed=config.seed if episode == 0 else None)
         total: Any = 0.0
         steps, done = 0, False
         while not done and (max_steps is None or steps < max_steps):
             s = env.state
-            a = agent.act(s) if agent is not None else int(rng.integers(n_actions))
-            _, reward, terminated, truncated, _ = env.step(a + env.action_start)
+            allowed = _allowed(info, n_actions)
+            a = agent.act(s, allowed) if agent is not None else int(rng.choice(allowed))
+            _, reward, terminated, truncated, info = env.step(a + env.action_start)
             if agent is not None:
                 agent.learn(s, a, _reward(reward), env.state, terminated)
             total = total + np.asarray(reward, dtype=np.float64)
@@ -289,18 +308,38 @@ def run_policy(env: RecordEdges, config: RecordConfig, max_steps: int | None = N
 
 
 def gym_env_of(env: dict[str, Any]) -> gymnasium.Env[Any, Any]:
-    """A registered env (``GET /envs/{name}``) as the Gymnasium env it was imported from."""
+    """A registered env (``GET /envs/{name}``) as a Gymnasium env: the one it was imported
+    from (kinds ``gymnasium``, ``mo-gymnasium``), or for a built-in kind (``grid``, with or
+    without ``slip``; ``query``) :class:`~app.rl.gym_env.TabularEnv` over the model the server
+    builds from its params, each step's reward the vector of the env's ``reward_names`` (its
+    tasks), its start, goals and horizon the registered ones."""
     kind = env.get("kind")
-    if kind not in ("gymnasium", "mo-gymnasium"):
-        raise ValueError(f"env {env['name']} is of kind {kind or 'none (registered by hand)'}: "
-                         "qstore record runs envs imported by id (kind gymnasium or "
-                         "mo-gymnasium); train a built-in env with qstore train")
-    from app.envs.importer import make_env
-
     params = env.get("params") or {}
-    made: gymnasium.Env[Any, Any] = make_env(params["id"], params.get("kwargs") or {},
-                                             kind == "mo-gymnasium")
-    return made
+    if kind in ("gymnasium", "mo-gymnasium"):
+        from app.envs.importer import make_env
+
+        made: gymnasium.Env[Any, Any] = make_env(params["id"], params.get("kwargs") or {},
+                                                 kind == "mo-gymnasium")
+        return made
+    from app.envs.registry import build, is_known
+
+    if kind is None or not is_known(kind):
+        raise ValueError(f"env {env['name']} is of kind {kind or 'none (registered by hand)'}: "
+                         "qstore record runs an env whose kind qstore knows (imported by id, "
+                         "or built in), whose model it can step")
+    from app.rl.gym_env import TabularEnv
+
+    model = build(kind, params).outcomes
+    names = list(env.get("reward_names") or model.rewards)
+    missing = [n for n in names if n not in model.rewards]
+    if missing:
+        raise ValueError(f"env {env['name']} names rewards {', '.join(missing)} that its "
+                         f"{kind} model has not (it has {', '.join(model.rewards)})")
+    model = replace(model, name=env["name"], start=int(env["start"]),
+                    goals=np.array(sorted(env["goals"]), dtype=np.int64),
+                    horizon=int(env["horizon"]))
+    reward = np.stack([model.rewards[n] for n in names], axis=1)
+    return TabularEnv(model, reward, reward_scale=1.0)
 
 
 def record(client: Client, env_name: str, config: RecordConfig, task: str = "explore",

@@ -266,3 +266,86 @@ def test_qstore_record_refuses_what_it_cannot_run(client, server, lake, capsys):
     assert exit_.value.code == 1
     assert '"status": 404' in capsys.readouterr().err
     assert list(client.iter_models(env=lake)) == []
+
+
+SLIP_GRID = {"size": 5, "moves": 2, "slip": 0.2}
+"""Right and down, each slipping to the other with 0.2 (off the grid: not taken)."""
+
+
+def test_qstore_record_on_a_built_in_slip_grid(client, server, new_name, capsys):
+    """A built-in kind steps the model the server builds: every outcome with its count, each
+    reward the vector of the env's tasks, no unavailable action (the env's action mask); the
+    counts estimate P, and the compose on them is near the true optimum on the true P."""
+    from app.cli import main as cli
+    from app.envs.registry import build
+    from app.rl.expected import optimal, policy_table, policy_value
+
+    name = new_name("slipgrid")
+    r = client.http.post("/envs", json={"name": name, "kind": "grid", "params": SLIP_GRID})
+    assert r.status_code == 201 and r.json()["dynamics"] == "stochastic", r.text
+    env = client.get_env(name)
+    cli(["record", "--server", server.base_url, "--env", name, "--episodes", "3000",
+         "--seed", "0", "--no-progress"])
+    (model,) = client.iter_models(env=name)
+    assert model["status"] == "ready" and model["components"] == env["reward_names"]
+    assert capsys.readouterr().out.startswith(f"model {model['id']} (explore v1, ready)")
+    true = build("grid", SLIP_GRID).outcomes
+    outcome = {}
+    for s in range(true.n_states):
+        for a in range(true.n_actions):
+            for k in range(*true.sa_ptr[[s * true.n_actions + a, s * true.n_actions + a + 1]]):
+                outcome[s, a, int(true.dst[k])] = k
+    edges = list(client.iter_edges(int(model["id"])))
+    n_sa: Counter[tuple[int, int]] = Counter()
+    for e in edges:
+        k = outcome[e["src"], e["action"], e["dst"]]  # a true outcome: none of a no-op
+        assert e["reward"] == [float(true.rewards[t][k]) for t in env["reward_names"]]
+        n_sa[e["src"], e["action"]] += e["visits"]
+    assert max(Counter((e["src"], e["action"]) for e in edges).values()) == 2  # it slipped
+    for e in edges:
+        if n_sa[e["src"], e["action"]] >= 300:
+            k = outcome[e["src"], e["action"], e["dst"]]
+            assert abs(e["visits"] / n_sa[e["src"], e["action"]] - true.prob[k]) < 0.1
+    answer = client.compose({"env": name, "terms": [
+        {"model": int(model["id"]), "component": c, "weight": 1.0} for c in ("path", "hazard")]})
+    reward = true.composed_reward({"path": 1.0, "hazard": 1.0})
+    value = policy_value(true, reward, policy_table(answer["policy"], true.n_states,
+                                                    true.horizon))
+    best = optimal(true, reward).value  # 104.1; a uniformly random policy's: 99.8
+    print(f"slip grid recorded: true optimum {best:.4f}, the compose's {value:.4f} on the true P")
+    assert best - 0.01 * abs(best) < value <= best + 1e-9
+
+
+def test_the_wrapper_on_a_built_in_env_records_no_unavailable_action(client, new_name):
+    """An agent's own loop inside :class:`RecordEdges` over a built-in grid: an unavailable
+    action is the env's no-op (``info["invalid"]``), recorded as nothing; the slip grid's
+    successors are all kept, and a deterministic grid (slip 0) records as one."""
+    from app.recording import gym_env_of
+
+    for slip in (0.2, 0.0):
+        name = new_name("grid")
+        params = {**SLIP_GRID, "slip": slip}
+        r = client.http.post("/envs", json={"name": name, "kind": "grid", "params": params})
+        assert r.status_code == 201, r.text
+        env = RecordEdges(gym_env_of(client.get_env(name)), client, model_of(
+            client, name, components=client.get_env(name)["reward_names"]), seal=False)
+        assert env.stochastic == (slip > 0)
+        _, info = env.reset(seed=0)
+        assert info["action_mask"].tolist() == [1, 1]
+        for _ in range(4):  # right along the top row, to its last cell
+            _, _, _, _, info = env.step(0)
+        top_right = env.state
+        if slip == 0.0:
+            assert top_right == 4 and info["action_mask"].tolist() == [0, 1]
+            recorded = dict(env.edges)
+            _, reward, terminated, _, info = env.step(0)  # off the grid: unavailable
+            assert info["invalid"] and env.state == top_right and not terminated
+            assert env.edges == recorded and env.steps == 4
+            assert reward.tolist() == [-0.1] * len(env.components or [])
+        result = run_policy(env, RecordConfig(episodes=200, seed=1), progress=False)
+        env.close()
+        edges = stored(client, env.model)
+        assert sum(v for _, v in edges.values()) == env.steps
+        assert env.steps == result.steps + 4  # every step of the policy's recorded once
+        successors = Counter((s, a) for s, a, _ in edges)
+        assert max(successors.values()) == (2 if slip else 1)

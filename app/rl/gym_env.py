@@ -10,7 +10,8 @@ themselves and need none of it.
   ``reset(seed=…)`` makes a stochastic env's episodes repeat exactly; a deterministic model is
   the case of one outcome (no draw). The reward is the outcome's, ``r(s, a, s')``: a
   ``[n_states, n_actions]`` table for a ``TabularMDP``, ``[n_out]`` per outcome for a
-  ``StochasticMDP``.
+  ``StochasticMDP`` — or with a last axis of k, a vector of k tasks' rewards a step (as an
+  MO-Gymnasium env's: what ``qstore record`` records a built-in env by, one component a task).
 
 - *Observations.* ``onehot`` (default): a ``Discrete(n_states)`` space, which stable-baselines3
   one-hot encodes inside the network, so the replay buffer stores the state id itself.
@@ -24,11 +25,14 @@ themselves and need none of it.
   replay buffer can be counted per ``(s, a)``.
 - *Unavailable actions* (``next_state == -1``). DQN in stable-baselines3 has no action mask,
   so an unavailable action is a no-op: the state stays, the step counts toward the horizon,
-  and it earns ``invalid_reward`` (in the network's units, see below). The network thus
-  learns that it is worse than staying put would be; nothing of it is ever exported: the
-  edges, the greedy policy and every evaluation take the argmax over the *available* actions
-  only. A state with no available action that is not a goal (a dead end) ends the episode
-  (``terminated``: nothing more can be earned there, so its value is 0).
+  and it earns ``invalid_reward`` (in the network's units, see below), with ``info["invalid"]``
+  set (no transition of the env: :class:`~app.recording.RecordEdges` records none). The
+  network thus learns that it is worse than staying put would be; nothing of it is ever
+  exported: the edges, the greedy policy and every evaluation take the argmax over the
+  *available* actions only. Every ``reset`` and ``step`` gives the new state's available
+  actions as ``info["action_mask"]`` (Gymnasium's convention, ``int8`` a action). A state with
+  no available action that is not a goal (a dead end) ends the episode (``terminated``: nothing
+  more can be earned there, so its value is 0).
 - *Rewards* are the task's reward table times ``reward_scale`` (default: 1 / the largest
   |reward| of the table, so the network's targets stay within about ±1/(1−γ) whatever the
   task's units — Grid World's +100 at the target would otherwise need thousands of Adam steps
@@ -82,8 +86,9 @@ class TabularEnv(gym.Env[Any, np.int64]):
             model, shape = mdp, (mdp.n_outcomes,)
         else:
             model, shape = StochasticMDP.from_tabular(mdp), mdp.next_state.shape
-        if reward.shape != shape:
-            raise ValueError(f"reward table {reward.shape} does not match the env {shape}")
+        if reward.shape[:len(shape)] != shape or reward.ndim > len(shape) + 1:
+            raise ValueError(f"reward table {reward.shape} does not match the env {shape} "
+                             "(or the env's and a last axis of k tasks)")
         self.mdp = mdp
         self.reward = reward
         self.model = model
@@ -95,6 +100,9 @@ class TabularEnv(gym.Env[Any, np.int64]):
         self.reward_scale = (1.0 / peak if peak > 0 else 1.0) if reward_scale is None \
             else float(reward_scale)
         self.invalid_reward = float(invalid_reward)
+        self._invalid: Any = self.invalid_reward if reward.ndim == len(shape) \
+            else np.full(reward.shape[-1], self.invalid_reward)
+        """What an unavailable action earns: a number, or one a task of a vector reward."""
         self.observation = observation
         self._goal = np.zeros(mdp.n_states, dtype=bool)
         self._goal[mdp.goals] = True
@@ -121,7 +129,7 @@ class TabularEnv(gym.Env[Any, np.int64]):
             raise ValueError(f"observation must be one of {', '.join(OBSERVATIONS)}")
         self.state = mdp.start
         self.steps = 0
-        self.episode_return = 0.0
+        self.episode_return: Any = 0.0
         self.episode_invalid = 0
 
     # observations <-> state ids
@@ -152,15 +160,21 @@ class TabularEnv(gym.Env[Any, np.int64]):
         self.steps = 0
         self.episode_return = 0.0
         self.episode_invalid = 0
-        return self.obs(self.state), {"state": self.state}
+        return self.obs(self.state), {"state": self.state, "action_mask": self.mask(self.state)}
 
-    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+    def mask(self, state: int) -> np.ndarray[Any, np.dtype[np.int8]]:
+        """``[n_actions]``: 1 where the action is available at ``state``."""
+        mask: np.ndarray[Any, np.dtype[np.int8]] = self.valid[state].astype(np.int8)
+        return mask
+
+    def step(self, action: Any) -> tuple[Any, Any, bool, bool, dict[str, Any]]:
         a = int(action)
         s = self.state
         self.steps += 1
         info: dict[str, Any] = {}
+        r: Any
         if not 0 <= a < self.mdp.n_actions or not self.valid[s, a]:
-            r = self.invalid_reward
+            r = self._invalid
             s2 = s
             self.episode_invalid += 1
             info["invalid"] = True
@@ -169,13 +183,15 @@ class TabularEnv(gym.Env[Any, np.int64]):
             k = where.start if where.stop - where.start == 1 \
                 else self.model.sample(s, a, float(self.np_random.random()))
             s2 = int(self.model.dst[k])
-            env_r = float(self._outcome_reward[k])
-            self.episode_return += env_r
+            env_r = self._outcome_reward[k]
+            env_r = float(env_r) if np.ndim(env_r) == 0 else env_r.copy()
+            self.episode_return = self.episode_return + env_r
             r = self.reward_scale * env_r
         self.state = s2
         terminated = bool(self._goal[s2]) or not self.valid[s2].any()
         truncated = not terminated and self.steps >= self.mdp.horizon
         info["state"] = s2
+        info["action_mask"] = self.mask(s2)
         if terminated or truncated:
             info["episode_env_return"] = self.episode_return
             info["episode_invalid"] = self.episode_invalid

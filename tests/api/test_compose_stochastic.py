@@ -110,19 +110,74 @@ def test_gpi_transfer_greedy_k_answer_policies(client, stochastic) -> None:
             assert abs(body["expected_return"] - best) <= 1e-9 * max(1.0, abs(best))
 
 
-@pytest.mark.parametrize("solver", ["ex-zero-discount", "ex-nonzero-discount", "dqn-greedy",
-                                    "scratch", "ccs"])
-def test_solvers_that_assume_one_successor_refuse_saying_why(client, stochastic,
-                                                             solver) -> None:
+@pytest.mark.parametrize(("solver", "why"), [
+    ("ex-zero-discount", "assumes one successor per action"),
+    ("ex-nonzero-discount", "assumes one successor per action"),
+    ("dqn-greedy", "assumes one successor per action"),
+    ("ccs", "keeps each point's path, not a policy"),
+])
+def test_solvers_that_assume_one_successor_refuse_saying_why(client, stochastic, solver,
+                                                             why) -> None:
     env, _, weights, ids = stochastic
     response = client.http.post("/compose", json={
         "env": env, "terms": terms(ids, weights), "solver": solver})
-    if solver == "scratch" and response.status_code == 200:
-        return  # stoch-envs' scratch on a stochastic env, once it lands
     assert_problem(response, 422)
     body = response.json()
     assert body["limit"] == "stochastic" and "stochastic model" in body["detail"]
-    assert "'exact'" in body["detail"]
+    assert why in body["detail"] and "'exact'" in body["detail"]
+
+
+def test_scratch_trains_on_p_hat_without_a_built_in_env(client, stochastic) -> None:
+    """An env registered by hand has no model of its own: scratch trains in P̂, its greedy
+    policy scored there (never above exact's), and the same seed trains it again."""
+    env, problem, weights, ids = stochastic
+    best = reference(problem, weights, 1.0, 8).value
+    request = {"env": env, "terms": terms(ids, weights), "solver": "scratch", "seed": 3}
+    response = client.http.post("/compose", json=request)
+    assert response.status_code == 200, response.text
+    body = response.json()
+    assert body["solver"] == "scratch" and body["policy"]
+    assert body["stats"]["solver_stats"]["simulator"] == "stored-graph"
+    assert "scored on P̂" in body["guarantee"]
+    assert body["expected_return"] <= best + 1e-9 * max(1.0, abs(best))
+    p, _ = kept_model(problem)
+    policy = {(r["state"], k): r["action"] for r in body["policy"] if r["steps_left"] is None
+              for k in range(1, 9)}
+    policy |= {(r["state"], r["steps_left"]): r["action"] for r in body["policy"]
+               if r["steps_left"] is not None}
+    plain = evaluate(problem, policy, weights, 1.0, 8, p)
+    assert abs(body["expected_return"] - plain) <= 1e-9 * max(1.0, abs(plain))
+    again = client.http.post("/compose", json=request).json()
+    assert again["policy"] == body["policy"]
+
+
+def test_scratch_trains_in_a_slip_grids_own_model(client, new_name) -> None:
+    """A grid with slip: scratch's episodes draw each outcome from the env's P, and its
+    policy, scored on the env's true model (``dynamics: "true"``), is within exact's."""
+    from app.rl import expected
+    from app.rl.grid import make_grid, slippery
+
+    env = new_name("slipscratch")
+    response = client.http.post("/envs", json={
+        "name": env, "kind": "grid", "params": {"size": 4, "moves": 4, "slip": 0.2}})
+    assert response.status_code == 201, response.text
+    model = client.http.post(f"/envs/{env}/models", json={
+        "task": "path", "algorithm": "q-learning", "gamma": 0.99, "alpha": 0.1,
+        "episodes": 2000}).json()["id"]  # scratch trains with its sources' hyperparameters
+    client.seal(model)
+    request = {"env": env, "terms": [{"model": model, "weight": 1.0}], "dynamics": "true",
+               "horizon": 30, "solver": "scratch", "seed": 1}
+    response = client.http.post("/compose", json=request)
+    assert response.status_code == 200, response.text
+    body = response.json()
+    assert body["stats"]["solver_stats"]["simulator"] == "env"
+    mdp = slippery(make_grid(4, moves=4), 0.2)
+    reward = mdp.rewards["path"]
+    best = float(expected.optimal(mdp, reward, horizon=30).values[30, mdp.start])
+    value = expected.policy_value(mdp, reward, expected.policy_table(
+        body["policy"], mdp.n_states, 30), 30)
+    assert abs(body["expected_return"] - value) <= 1e-9 * max(1.0, abs(value))
+    assert best - 0.1 * abs(best) < value <= best + 1e-9
 
 
 def test_a_batch_answers_each_vector_as_alone(client, stochastic) -> None:

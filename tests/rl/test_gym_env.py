@@ -32,9 +32,12 @@ def test_reset_and_step_shape():
     g = make_grid(3)
     env = _env(g, g.rewards["path"])
     state, info = env.reset(seed=123)
-    assert state == g.start and info == {"state": g.start}
+    assert state == g.start and info["state"] == g.start
+    assert info["action_mask"].tolist() == [1, 1]
     s2, r, terminated, truncated, info = env.step(RIGHT)
     assert (int(s2), r, terminated, truncated, info["state"]) == (1, 1.0, False, False, 1)
+    env.step(RIGHT)  # the top right cell: only down is available
+    assert env.step(RIGHT)[4]["action_mask"].tolist() == [0, 1]
 
 
 def test_terminates_on_target():
@@ -82,3 +85,20 @@ def test_the_reward_table_must_fit():
     g = make_grid(3)
     with pytest.raises(ValueError, match="does not match"):
         TabularEnv(g, np.zeros((3, 2)))
+    with pytest.raises(ValueError, match="does not match"):
+        TabularEnv(g, np.zeros((9, 2, 2, 2)))
+
+
+def test_a_reward_vector_of_tasks():
+    """A last axis of k: each step's reward is the k tasks' rewards of the transition."""
+    g = make_grid(3)
+    tasks = ["path", "gold"]
+    env = _env(g, np.stack([g.rewards[t] for t in tasks], axis=-1), invalid_reward=-0.5)
+    env.reset(seed=0)
+    _, r, *_ = env.step(RIGHT)
+    assert r.tolist() == [float(g.rewards[t][0, RIGHT]) for t in tasks]
+    env.step(RIGHT)
+    _, r, _, _, info = env.step(RIGHT)  # unavailable
+    assert info["invalid"] and r.tolist() == [-0.5, -0.5]
+    _, r, *_ = env.step(DOWN)
+    assert r.tolist() == [float(g.rewards[t][2, DOWN]) for t in tasks]
