@@ -1,13 +1,13 @@
-"""``qstore bench partitions``: today's ``edges`` against the same table hash-partitioned by
-``model_id`` (PostgreSQL declarative partitions), on the same rows in one run.
+"""``qstore bench partitions``: ``edges`` hash-partitioned by ``model_id`` (PostgreSQL
+declarative partitions: the schema since migration 0008) against the same table plain (the
+schema before it), on the same rows in one run.
 
-Two scratch databases at the newest schema; in one, ``edges`` is replaced by a table
-partitioned ``BY HASH (model_id)`` with the same columns, primary key, indexes and foreign
-key. On each, alternately (so that the machine's other load falls on both alike), the same
-models are stored through the store's ingest path (parse, stage, merge, in 50 000-line
-requests) and by a raw binary ``COPY``, then sealed (which writes the snapshot) and composed
-cold: the snapshots (the compose path) and one load of the edge table (the path of a model
-without a snapshot, and of the seal).
+Two scratch databases at the newest schema; in one, ``edges`` is replaced by a plain table with
+the same columns, primary key, indexes and foreign key. On each, alternately (so that the
+machine's other load falls on both alike), the same models are stored through the store's
+ingest path (parse, stage, merge, in 50 000-line requests) and by a raw binary ``COPY``, then
+sealed (which writes the snapshot) and composed cold: the snapshots (the compose path) and one
+load of the edge table (the path of a model without a snapshot, and of the seal).
 """
 
 from __future__ import annotations
@@ -31,15 +31,13 @@ from app.store.db import make_engine, session_factory, write_session
 from app.store.subgraph import load_terms
 
 PARTITIONS = 8
-PARTITIONED_EDGES = [
-    "DROP TABLE edges",
+"""As migration 0008 makes them."""
+PLAIN_EDGES = [
+    "DROP TABLE edges",  # its partitions go with it
     "CREATE TABLE edges (model_id INTEGER NOT NULL, src BIGINT NOT NULL, action INTEGER NOT NULL,"
-    " dst BIGINT NOT NULL, q DOUBLE PRECISION, reward DOUBLE PRECISION, rewards BYTEA,"
-    " visits BIGINT NOT NULL, PRIMARY KEY (model_id, src, action, dst),"
-    " FOREIGN KEY (model_id) REFERENCES models (id) ON DELETE CASCADE)"
-    " PARTITION BY HASH (model_id)",
-    *(f"CREATE TABLE edges_p{i} PARTITION OF edges"
-      f" FOR VALUES WITH (MODULUS {PARTITIONS}, REMAINDER {i})" for i in range(PARTITIONS)),
+    " dst BIGINT NOT NULL, q DOUBLE PRECISION, reward DOUBLE PRECISION, visits BIGINT NOT NULL,"
+    " rewards BYTEA, PRIMARY KEY (model_id, src, action, dst),"
+    " FOREIGN KEY (model_id) REFERENCES models (id) ON DELETE CASCADE)",
     "CREATE INDEX ix_edges_src_dst_model ON edges (src, dst, model_id)",
     "CREATE INDEX ix_edges_model_dst ON edges (model_id, dst)",
 ]
@@ -48,10 +46,10 @@ PARTITIONED_EDGES = [
 @contextmanager
 def layout(partitioned: bool) -> Iterator[str]:
     with scratch_database() as url:
-        if partitioned:
+        if not partitioned:
             engine = make_engine(url)
             with engine.begin() as conn:
-                for sql in PARTITIONED_EDGES:
+                for sql in PLAIN_EDGES:
                     conn.execute(text(sql))
             engine.dispose()
         yield url

@@ -274,3 +274,47 @@ def test_0007_keys_edges_by_their_dst_and_carries_every_row_over(databases):
                 r for r in before if r[0] == scalar and (r[1], r[2]) != (0, 0)]
         assert inspect(engine).get_pk_constraint("edges")["constrained_columns"] == [
             "model_id", "src", "action"]
+
+
+def partitions(con: Connection) -> list[str]:
+    """The partitions of ``edges`` on PostgreSQL, by name (none: a plain table)."""
+    return list(con.execute(text(
+        "SELECT c.relname FROM pg_inherits i JOIN pg_class c ON c.oid = i.inhrelid"
+        " WHERE i.inhparent = 'edges'::regclass ORDER BY c.relname")).scalars())
+
+
+def test_0008_hash_partitions_edges_on_postgresql_and_carries_every_row_over(databases):
+    packed = struct.pack("<2d", 0.5, 4.0)
+    with store_at(databases, "migrate8", "0007") as (url, engine):
+        with engine.begin() as con:
+            env = add_env(con, n_states=4, n_actions=2)
+            scalar, vector = add_models(con, env)
+            con.execute(text(TWO_EDGES), {"m": scalar})
+            con.execute(text("INSERT INTO edges (model_id, src, action, dst, q, reward, visits)"
+                             " VALUES (:m, 0, 0, 2, NULL, -1.0, 3)"), {"m": scalar})
+            con.execute(text("INSERT INTO edges (model_id, src, action, dst, rewards, visits)"
+                             " VALUES (:m, 0, 1, 3, :r, 4)"), {"m": vector, "r": packed})
+            before = edge_rows(con, VECTOR_EDGE_ROWS)
+        migrate(url, engine, "0008")
+        postgres = engine.dialect.name == "postgresql"
+        with engine.begin() as con:
+            assert version(con) == "0008"
+            assert edge_rows(con, VECTOR_EDGE_ROWS) == before
+            if postgres:
+                assert partitions(con) == [f"edges_p{i}" for i in range(8)]
+            with pytest.raises(IntegrityError), con.begin_nested():  # the key holds
+                con.execute(text(TWO_EDGES), {"m": scalar})
+            with pytest.raises(IntegrityError), con.begin_nested():  # the foreign key stands
+                con.execute(text(TWO_EDGES), {"m": 999})
+        assert_edges_table(engine, ["model_id", "src", "action", "dst"])
+        with engine.begin() as con:
+            con.execute(text("DELETE FROM models WHERE id = :m"), {"m": vector})  # cascades
+            assert edge_rows(con, VECTOR_EDGE_ROWS) == [r for r in before if r[0] == scalar]
+            after_delete = edge_rows(con, VECTOR_EDGE_ROWS)
+        migrate(url, engine, "0007", down=True)
+        with engine.begin() as con:
+            assert version(con) == "0007"
+            assert edge_rows(con, VECTOR_EDGE_ROWS) == after_delete
+            if postgres:
+                assert partitions(con) == []
+        assert_edges_table(engine, ["model_id", "src", "action", "dst"])
