@@ -39,7 +39,7 @@ PLAIN_EDGES = [
     " rewards BYTEA, PRIMARY KEY (model_id, src, action, dst),"
     " FOREIGN KEY (model_id) REFERENCES models (id) ON DELETE CASCADE)",
     "CREATE INDEX ix_edges_src_dst_model ON edges (src, dst, model_id)",
-    "CREATE INDEX ix_edges_model_dst ON edges (model_id, dst)",
+    "CREATE INDEX ix_edges_dst_model ON edges (dst, model_id)",
 ]
 
 

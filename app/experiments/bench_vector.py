@@ -35,7 +35,7 @@ KS = (2, 6)
 REWARDS = ("float", "integer")
 BATCH = 20_000
 """Lines a request, as a worker sends them."""
-EDGE_RELATIONS = ("edges", "ix_edges_src_dst_model", "ix_edges_model_dst")
+EDGE_RELATIONS = ("edges", "ix_edges_src_dst_model", "ix_edges_dst_model")
 
 
 def ndjson(src: NDArray[np.int64], action: NDArray[np.int64], dst: NDArray[np.int64],

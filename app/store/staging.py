@@ -214,11 +214,18 @@ def merge_staged(conn: Connection, model_id: int, repeated: bool | None = None,
     (:func:`staged_count_decrease`). Both are tested by the statement's own probes.
     ``repeated`` is :attr:`Staged.repeated` when the caller knows it already.
     """
-    p = placeholder(conn)
     if repeated is None:
         repeated = conn.exec_driver_sql(
             f"SELECT 1 FROM {_STAGING} GROUP BY src, action, dst HAVING COUNT(*) > 1 LIMIT 1"
         ).first() is not None
+    result = conn.exec_driver_sql(*merge_statement(conn, model_id, repeated, stochastic))
+    return int(result.rowcount)
+
+
+def merge_statement(conn: Connection, model_id: int, repeated: bool, stochastic: bool
+                    ) -> tuple[str, tuple[int, ...]]:
+    """The SQL of :func:`merge_staged` and its parameters."""
+    p = placeholder(conn)
     last_only = (
         f" AND line IN (SELECT MAX(line) FROM {_STAGING} GROUP BY src, action, dst)"
         if repeated else ""
@@ -239,11 +246,8 @@ def merge_staged(conn: Connection, model_id: int, repeated: bool | None = None,
     # unique, so MAX(line) picks one row of each key), in key order: the index is written in
     # order, and two merges into the same rows can never take their row locks in opposite
     # orders (the caller holds the model's row lock as well).
-    result = conn.exec_driver_sql(
-        "INSERT INTO edges (model_id, src, action, dst, q, reward, rewards, visits)"
-        f" SELECT {p}, s.src, s.action, s.dst, s.q, s.reward, s.rewards, s.visits"
-        f" FROM {_STAGING} s WHERE TRUE{last_only}{keep} ORDER BY s.src, s.action, s.dst"
-        + on_conflict,
-        params,
-    )
-    return int(result.rowcount)
+    sql = ("INSERT INTO edges (model_id, src, action, dst, q, reward, rewards, visits)"
+           f" SELECT {p}, s.src, s.action, s.dst, s.q, s.reward, s.rewards, s.visits"
+           f" FROM {_STAGING} s WHERE TRUE{last_only}{keep} ORDER BY s.src, s.action, s.dst"
+           + on_conflict)
+    return sql, params

@@ -77,7 +77,7 @@ class Edge(Base):
     __tablename__ = "edges"
     __table_args__ = (
         Index("ix_edges_src_dst_model", "src", "dst", "model_id"),
-        Index("ix_edges_model_dst", "model_id", "dst"),
+        Index("ix_edges_dst_model", "dst", "model_id"),
         {"sqlite_with_rowid": False},
     )
 

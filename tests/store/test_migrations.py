@@ -81,14 +81,18 @@ def count(con: Connection, table: str) -> int:
     return int(con.execute(text(f"SELECT count(*) FROM {table}")).scalar_one())
 
 
-def assert_edges_table(engine: Engine, key: list[str]) -> None:
+MODEL_DST = ("ix_edges_model_dst", ["model_id", "dst"])
+"""``edges``' second index before 0009."""
+
+
+def assert_edges_table(engine: Engine, key: list[str],
+                       second: tuple[str, list[str]] = MODEL_DST) -> None:
     """``edges`` keyed by ``key``, with both its indexes, and on SQLite still a WITHOUT ROWID
     table whose rows go with their model (SQLite rebuilds the table to change it)."""
     insp = inspect(engine)
     assert insp.get_pk_constraint("edges")["constrained_columns"] == key
     assert {i["name"]: i["column_names"] for i in insp.get_indexes("edges")} == {
-        "ix_edges_src_dst_model": ["src", "dst", "model_id"],
-        "ix_edges_model_dst": ["model_id", "dst"]}
+        "ix_edges_src_dst_model": ["src", "dst", "model_id"], second[0]: second[1]}
     if engine.dialect.name == "sqlite":
         with engine.connect() as con:
             sql = con.execute(text("SELECT sql FROM sqlite_master WHERE name = 'edges'")
@@ -318,3 +322,23 @@ def test_0008_hash_partitions_edges_on_postgresql_and_carries_every_row_over(dat
             if postgres:
                 assert partitions(con) == []
         assert_edges_table(engine, ["model_id", "src", "action", "dst"])
+
+
+def test_0009_puts_dst_first_in_the_second_index_and_keeps_every_row(databases):
+    key = ["model_id", "src", "action", "dst"]
+    with store_at(databases, "migrate9", "0008") as (url, engine):
+        with engine.begin() as con:
+            env = add_env(con, n_states=4, n_actions=2)
+            scalar, _ = add_models(con, env)
+            con.execute(text(TWO_EDGES), {"m": scalar})
+            before = edge_rows(con, VECTOR_EDGE_ROWS)
+        migrate(url, engine, "0009")
+        with engine.begin() as con:
+            assert version(con) == "0009"
+            assert edge_rows(con, VECTOR_EDGE_ROWS) == before
+        assert_edges_table(engine, key, ("ix_edges_dst_model", ["dst", "model_id"]))
+        migrate(url, engine, "0008", down=True)
+        with engine.begin() as con:
+            assert version(con) == "0008"
+            assert edge_rows(con, VECTOR_EDGE_ROWS) == before
+        assert_edges_table(engine, key)

@@ -51,7 +51,7 @@ def test_migrations_build_the_design_schema(engine):
         "model_id", "src", "action", "dst"]
     indexes = {i["name"]: i["column_names"] for i in insp.get_indexes("edges")}
     assert indexes["ix_edges_src_dst_model"] == ["src", "dst", "model_id"]
-    assert indexes["ix_edges_model_dst"] == ["model_id", "dst"]
+    assert indexes["ix_edges_dst_model"] == ["dst", "model_id"]
     head = ScriptDirectory.from_config(alembic_config(str(engine.url))).get_current_head()
     with engine.connect() as con:
         assert con.execute(text("SELECT version_num FROM alembic_version")).scalar_one() == head

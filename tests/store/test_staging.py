@@ -112,6 +112,73 @@ def test_merge_counts_a_contradiction_with_a_stored_edge_as_not_written(engine, 
         assert stored(conn, model_id) == [(1, 0, 2, 1.0, 1.0, 1)]
 
 
+def partition_of(conn: Connection, model_id: int) -> str | None:
+    """The partition of ``edges`` that holds a model's rows (``None``: not partitioned)."""
+    if conn.dialect.name != "postgresql":
+        return None
+    bound = "pg_get_expr(c.relpartbound, c.oid)"
+    return conn.execute(text(
+        "SELECT c.relname FROM pg_inherits i JOIN pg_class c ON c.oid = i.inhrelid"
+        " WHERE i.inhparent = 'edges'::regclass AND satisfies_hash_partition('edges'::regclass,"
+        f" (regexp_match({bound}, 'modulus (\\d+)'))[1]::int,"
+        f" (regexp_match({bound}, 'remainder (\\d+)'))[1]::int, CAST(:m AS integer))"),
+        {"m": model_id}).scalar_one_or_none()
+
+
+def _rows_removed_on_edges(plan: dict) -> int:
+    """Rows that a PostgreSQL plan's nodes on ``edges`` (or its partitions) read and threw
+    away, over the whole run of an ``EXPLAIN ANALYZE``."""
+    here = plan.get("Rows Removed by Filter", 0) if str(
+        plan.get("Relation Name", "")).startswith("edges") else 0
+    return here * plan.get("Actual Loops", 1) + sum(
+        _rows_removed_on_edges(child) for child in plan.get("Plans", []))
+
+
+def test_the_merge_probes_the_key_when_the_statistics_predate_the_model(engine, databases):
+    """A new model's merge probes each staged row's ``(model, src, action)`` by the primary
+    key even when the table's statistics, gathered while it held only other models' rows,
+    know nothing of this model. (With an index on ``(model_id, dst)`` PostgreSQL planned the
+    probe on that one, estimating the new model at one row, and read all of the model's
+    stored rows per staged row: a quadratic ingest.)"""
+    with engine.connect() as conn:
+        sessions = session_factory(engine)
+        with write_session(sessions) as session:
+            env = env_repo.create_env(session, name=f"stats-{random.random()}", n_states=10**6,
+                                      n_actions=4, start=0, goals=[10**6 - 1], horizon=50)
+            new = model_repo.create_model(session, env, task="new", algorithm="external",
+                                          gamma=0.9).id
+            # the old rows in the new model's partition, whose statistics the planner reads
+            while True:
+                old = model_repo.create_model(session, env, task="old", algorithm="external",
+                                              gamma=0.9).id
+                if partition_of(conn, old) == partition_of(conn, new):
+                    break
+        conn.rollback()
+        n = 3000
+        with conn.begin():
+            edge_repo.upsert_edges(Session(bind=conn), [(old, s, a, s + 1, 1.0, 1.0, 1)
+                                                        for s in range(5 * n) for a in range(2)])
+        conn.exec_driver_sql("ANALYZE" if databases.kind == "sqlite" else "ANALYZE edges")
+        conn.commit()
+        with conn.begin():  # the new model's first request, after the statistics
+            edge_repo.upsert_edges(Session(bind=conn), [(new, s, 0, s + 1, 1.0, 1.0, 1)
+                                                        for s in range(n)])
+        stage(conn, [(i + 1, s, 0, s + 1, 2.0, 1.0, 2) for i, s in enumerate(range(n))])
+        sql, params = staging.merge_statement(conn, new, repeated=False, stochastic=False)
+        with conn.begin():
+            if databases.kind == "postgresql":
+                plan = conn.exec_driver_sql("EXPLAIN (ANALYZE, FORMAT JSON) " + sql,
+                                            params).scalar_one()[0]["Plan"]
+                # each probe may read the staged key's own row (same dst) and nothing else
+                assert _rows_removed_on_edges(plan) <= n
+            else:
+                details = [r[-1] for r in conn.exec_driver_sql("EXPLAIN QUERY PLAN " + sql,
+                                                               params)]
+                assert any("PRIMARY KEY (model_id=? AND src=? AND action=?)" in d
+                           for d in details), details
+            conn.rollback()
+
+
 def test_summary_sees_a_self_contradiction(engine):
     with engine.connect() as conn:
         stage(conn, [(1, 0, 0, 1, 1.0, None, 1), (2, 0, 0, 2, 1.0, None, 1)])

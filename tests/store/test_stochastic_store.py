@@ -208,7 +208,7 @@ def test_the_key_and_indexes_serve_every_query_of_the_edges(engine):
     assert len(plans) == 7
     for sql, plan in plans.items():
         on_edges = [step for step in plan if " e " in f" {step} " or "edges" in step]
-        assert on_edges and all("PRIMARY KEY" in step or "ix_edges_model_dst" in step
+        assert on_edges and all("PRIMARY KEY" in step or "ix_edges_dst_model" in step
                                 for step in on_edges), (sql, plan)
         assert not any(step.startswith("SCAN e") or step.startswith("SCAN edges")
                        for step in plan), (sql, plan)
