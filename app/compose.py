@@ -300,7 +300,8 @@ TRUE_MODEL_REVISION = -1
 """The cache key's revision of a term composed on the env's own model, which never changes."""
 TRUE_MODEL_NOTE = ("; composed on the env's own model (dynamics: true): its transitions are the "
                    "env's P, each (s, a)'s probabilities as exact integer counts, and its "
-                   "rewards the env's")
+                   "rewards the env's, so the values are exact for the env itself, and the "
+                   "counts said recorded (min_visits) are those integers: nothing was recorded")
 
 
 def true_graph(resolved: Resolved) -> AnyGraph:

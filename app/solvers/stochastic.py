@@ -59,8 +59,13 @@ GUARANTEE = (
     "with each term's reward its mean over the outcomes it recorded per (s, a): "
     "no policy whose every step (while steps remain) is an (s, a) every term recorded has a "
     "higher expected composed return over at most {h} steps from the start; its least-visited "
-    "(s, a) was recorded {v} times"
+    "(s, a) was recorded {v}"
 )
+
+
+def times(n: int | None) -> str:
+    """``n`` recorded visits as the guarantee says them: "no times", "1 time", "5 times"."""
+    return "no times" if n is None else f"{n} time" + ("" if n == 1 else "s")
 
 
 @njit(nogil=True, cache=True)
@@ -354,7 +359,7 @@ def answer(
         actions=graph.action[choices], step_rewards=step_rewards,
         ret=float(ret[0]), term_returns=tuple(per_term[0].tolist()),
         reached_goal=bool(goal[visited[-1]]), solver=solver,
-        guarantee=guarantee.format(h=h, v="no" if min_visits is None else min_visits),
+        guarantee=guarantee.format(h=h, v=times(min_visits)),
         stats={**stats, "goal_probability": float(goal_p), "policy_rows": len(states),
                "solve_ms": (time.perf_counter() - t0) * 1000.0},
         policy=policy,

@@ -43,18 +43,18 @@ BoolArray = NDArray[np.bool_]
 TRANSFER_GUARANTEE = (
     "none: the best of the {m} source policies (each term's greedy policy in its own Q over the "
     "recorded (s, a)) by expected composed return over at most {{h}} steps under the estimated "
-    "model P̂ (evaluated exactly); its least-visited (s, a) was recorded {{v}} times"
+    "model P̂ (evaluated exactly); its least-visited (s, a) was recorded {{v}}"
 )
 GPI_GUARANTEE = (
     "at least as good as every source policy: generalized policy improvement over the {m} "
     "terms' greedy policies, each evaluated exactly on the composed reward under the estimated "
     "model P̂, has an expected return over at most {{h}} steps at least each one's whose value "
-    "is known; not optimal in general; its least-visited (s, a) was recorded {{v}} times"
+    "is known; not optimal in general; its least-visited (s, a) was recorded {{v}}"
 )
 GREEDY_K_GUARANTEE = (
     "optimal for the estimated model P̂ over the top-{k} actions of each term's Q at every "
     "state (equals exact when k ≥ the number of actions, {n}); horizon {{h}}; its "
-    "least-visited (s, a) was recorded {{v}} times"
+    "least-visited (s, a) was recorded {{v}}"
 )
 
 

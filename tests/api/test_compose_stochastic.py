@@ -79,7 +79,8 @@ def test_exact_answers_the_optimal_policy_of_the_posted_counts(client, stochasti
             default = [r for r in rows if r["state"] == s and r["steps_left"] is None]
             assert (own or default)[0]["action"] == ref.policy[s, k]
         assert body["min_visits"] >= 1 and "optimal for the estimated model" in body["guarantee"]
-        assert f"recorded {body['min_visits']} times" in body["guarantee"]
+        n = body["min_visits"]
+        assert f"recorded {n} time{'' if n == 1 else 's'}" in body["guarantee"]
         stats = body["stats"]
         assert stats["stochastic"] is True and stats["state_actions"] >= len(rows) - len(
             [r for r in rows if r["steps_left"] is not None])
@@ -288,6 +289,7 @@ def test_compose_on_the_envs_true_dynamics(client, new_name) -> None:
         assert response.status_code == 200, response.text
         body = response.json()
         assert abs(body["expected_return"] - best) <= 1e-9 * max(1.0, abs(best))
+        assert body["guarantee"].endswith("are those integers: nothing was recorded")
         table = expected.policy_table(body["policy"], mdp.n_states, 30)
         assert abs(expected.policy_value(mdp, reward, table, 30, gamma) - best) <= 1e-9 * max(
             1.0, abs(best))

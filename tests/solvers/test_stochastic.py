@@ -149,6 +149,14 @@ def test_rollout_is_seeded() -> None:
                     for _ in range(2)] for seed in range(6)}
     assert all(a == b for a, b in paths.values())
     assert len({tuple(a) for a, _ in paths.values()}) > 1
+    # each (s, a) has two successors, each seen once: n(s, a) = 2
+    guarantee = exact_stochastic(graph, objective, SolverOptions()).guarantee
+    assert guarantee.endswith("its least-visited (s, a) was recorded 2 times")
+    one = Problem(1, (0, 1), ({(0, 0): {1: 1}},), ({(0, 0, 1): 1.0},), 0, (1,))
+    graph = build_stochastic_graph(one.model_edges(), 1, one.start)
+    guarantee = exact_stochastic(graph, Objective((1.0,), np.array([1]), 5, 1.0),
+                                 SolverOptions()).guarantee
+    assert guarantee.endswith("was recorded 1 time")
 
 
 def test_batch_equals_single() -> None:
