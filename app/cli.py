@@ -203,7 +203,7 @@ def _compose(args: argparse.Namespace) -> None:
 
     body: dict[str, object] = {"env": args.env, "terms": args.term, "solver": args.solver,
                                "gamma": args.gamma}
-    for name in ("start", "horizon"):
+    for name in ("start", "horizon", "dynamics", "seed"):
         if getattr(args, name) is not None:
             body[name] = getattr(args, name)
 
@@ -237,7 +237,7 @@ def _front(args: argparse.Namespace) -> None:
 
     body: dict[str, object] = {"env": args.env, "terms": args.term, "kind": args.kind,
                                "gamma": args.gamma}
-    for name in ("start", "horizon", "max_points"):
+    for name in ("start", "horizon", "max_points", "dynamics"):
         if getattr(args, name) is not None:
             body[name] = getattr(args, name)
     result = _api_call(args, lambda client: client.front(body))
@@ -347,6 +347,10 @@ def _objective_args(p: argparse.ArgumentParser) -> None:
                    help="the objective's discount (default 1: the cumulative reward)")
     p.add_argument("--start", type=int, help="start state (default: the env's)")
     p.add_argument("--horizon", type=int, help="at most this many steps (default: the env's)")
+    p.add_argument("--dynamics", choices=["recorded", "true"],
+                   help="recorded (the default): over the terms' stored edges; true: over the "
+                        "env's own model, for an env whose kind the server builds (a stochastic "
+                        "env's exact P)")
 
 
 def _server_arg(p: argparse.ArgumentParser) -> None:
@@ -538,6 +542,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="exact (default: optimal over the stored graph), greedy-k, gpi, … "
                         "(the README's table of solvers)")
     _objective_args(p)
+    p.add_argument("--seed", type=int,
+                   help="a stochastic env: the seed of the rollout shown as the path (default 0)")
     p.add_argument("--json", action="store_true",
                    help="print the server's JSON response instead of the summary")
     p.add_argument("--steps", type=int, default=50, metavar="N",

@@ -119,3 +119,43 @@ def test_a_stochastic_answer_prints_its_expectations_policy_and_rollout(client, 
     assert header.split()[:4] == ["term", "weight", "expected", "rollout"]
     if len(result["policy"]) > 3:
         assert f"{len(result['policy']) - 3} more rows" in text
+
+
+def test_compose_and_front_on_the_envs_true_dynamics_from_the_command_line(
+        client, server, new_name, capsys):
+    """``--dynamics true`` composes a slip grid on its own P, ``--seed`` picks the rollout;
+    ``qstore front --dynamics true`` gives that model's front."""
+    from app.envs.registry import build
+    from app.rl.expected import optimal
+
+    env = new_name("slipcli")
+    params = {"size": 3, "moves": 2, "slip": 0.2}
+    r = client.http.post("/envs", json={"name": env, "kind": "grid", "params": params})
+    assert r.status_code == 201, r.text
+    for task in ("path", "gold"):  # nothing recorded: the terms name the env's rewards
+        model = client.http.post(f"/envs/{env}/models", json={
+            "task": task, "algorithm": "external", "gamma": 1.0}).json()["id"]
+        client.seal(model)
+    args = ["compose", "--server", server.base_url, "--env", env, "--term", "path@latest",
+            "--term", "gold@latest:2", "--dynamics", "true"]
+    cli([*args, "--json", "--seed", "3"])
+    result = json.loads(capsys.readouterr().out)
+    true = build("grid", params).outcomes
+    best = optimal(true, true.composed_reward({"path": 1.0, "gold": 2.0})).value
+    assert result["expected_return"] == pytest.approx(best, abs=1e-9)
+    assert "nothing was recorded" in result["guarantee"]
+    rollouts = set()
+    for seed in range(8):
+        cli([*args, "--json", "--seed", str(seed)])
+        rollouts.add(tuple(s["next_state"] for s in json.loads(capsys.readouterr().out)["path"]))
+    assert len(rollouts) > 1  # the seed draws the rollout
+    cli(args)
+    assert capsys.readouterr().out.splitlines()[1].startswith(
+        f"expected return {result['expected_return']:.6g}")
+    with pytest.raises(SystemExit):  # recorded (the default): the models stored nothing
+        cli(args[:-2])
+    assert json.loads(capsys.readouterr().err)["reason"] == "no-path"
+    cli(["front", "--server", server.base_url, "--env", env, "--term", "path@latest",
+         "--term", "gold@latest", "--kind", "convex", "--dynamics", "true"])
+    out = capsys.readouterr().out
+    assert "convex front:" in out
