@@ -279,6 +279,7 @@ def test_qstore_record_on_a_built_in_slip_grid(client, server, new_name, capsys)
     from app.cli import main as cli
     from app.envs.registry import build
     from app.rl.expected import optimal, policy_table, policy_value
+    from tests.test_stochastic_measure import empirical
 
     name = new_name("slipgrid")
     r = client.http.post("/envs", json={"name": name, "kind": "grid", "params": SLIP_GRID})
@@ -308,6 +309,9 @@ def test_qstore_record_on_a_built_in_slip_grid(client, server, new_name, capsys)
             assert abs(e["visits"] / n_sa[e["src"], e["action"]] - true.prob[k]) < 0.1
     answer = client.compose({"env": name, "terms": [
         {"model": int(model["id"]), "component": c, "weight": 1.0} for c in ("path", "hazard")]})
+    p_hat = empirical(client, int(model["id"]), env)  # value iteration on the stored counts
+    oracle = optimal(p_hat, p_hat.rewards["path"] + p_hat.rewards["hazard"], open_value=-np.inf)
+    assert answer["expected_return"] == pytest.approx(oracle.value, abs=1e-9)
     reward = true.composed_reward({"path": 1.0, "hazard": 1.0})
     value = policy_value(true, reward, policy_table(answer["policy"], true.n_states,
                                                     true.horizon))
