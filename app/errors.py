@@ -39,3 +39,8 @@ class TooLarge(QstoreError):
     status = 413
     title = "Content too large"
 
+
+class Unavailable(QstoreError):
+    status = 503
+    title = "Service unavailable"
+

@@ -5,8 +5,11 @@ from __future__ import annotations
 from datetime import datetime, timedelta
 
 import pytest
+from fastapi.testclient import TestClient
 
 from app.client import ApiError
+from app.config import Settings
+from app.main import create_app
 from tests.helpers import assert_problem, kind_of, ndjson, post_edges, stored_counts
 
 
@@ -249,3 +252,14 @@ def test_client_raises_api_error(client):
         client.get_model(987655)
     assert info.value.status == 404
     assert info.value.problem["status"] == 404
+
+
+def test_ready_is_a_503_while_the_database_does_not_answer(tmp_path):
+    # a SQLite file in a directory that does not exist: every connection fails
+    app = create_app(Settings(database_url=f"sqlite:///{tmp_path / 'gone' / 'qstore.db'}"))
+    web = TestClient(app)
+    assert web.get("/health").status_code == 200  # liveness does not touch the database
+    response = web.get("/ready")
+    assert_problem(response, 503)
+    assert response.headers["Retry-After"] == "1"
+    app.state.engine.dispose()
