@@ -1,4 +1,4 @@
-"""``qstore``: serve, env, train, compose, front, models, edges, demo, reproduce, bench."""
+"""qstore: serve, env add, train, record, compose, front, models, edges, demo, reproduce, bench."""
 
 from __future__ import annotations
 
@@ -445,7 +445,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--database-url", help="default: QSTORE_DATABASE_URL or sqlite:///./qstore.db")
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
     p.add_argument("--port", type=int, default=8000, help="port to listen on (default 8000)")
-    p.add_argument("--workers", type=int, default=1, help="server processes")
+    p.add_argument("--workers", type=int, default=1,
+                   help="uvicorn worker processes on the one port (default 1)")
     p.add_argument("--log-level", default="info",
                    choices=["critical", "error", "warning", "info", "debug", "trace"],
                    help="uvicorn's log level (default info)")
@@ -483,7 +484,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="grid: path, gold, hazard, step-cost; query: closeness, coverage")
     p.add_argument("--algorithm", default="q-learning", choices=["q-learning", "sarsa", "dqn"],
                    help="dqn needs the extra 'deep' (stable-baselines3, torch)")
-    p.add_argument("--episodes", type=int, default=1000, help="tabular only")
+    p.add_argument("--episodes", type=int, default=1000,
+                   help="training episodes (default 1000; tabular only)")
     p.add_argument("--alpha", type=float, default=0.1, help="learning rate (default 0.1)")
     p.add_argument("--gamma", type=float, default=0.99, help="discount (default 0.99)")
     p.add_argument("--epsilon-decay", type=float, default=0.99,
@@ -590,7 +592,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--env", default="grid", choices=["grid", "query"],
                    help="grid: path + gold on Grid World; query: closeness + coverage on "
                         "Query Refinement")
-    p.add_argument("--size", type=int, default=8, help="grid only")
+    p.add_argument("--size", type=int, default=8, help="the grid's width W (default 8; grid only)")
     _query_args(p)
     p.add_argument("--episodes", type=int, default=1000,
                    help="training episodes of each worker (default 1000)")
@@ -604,7 +606,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("reproduce", help="the paper's experiments (CSV files and plots)")
     p.add_argument("--out", default="reproduce-out",
                    help="where the CSV files, plots and summary.md go (default reproduce-out)")
-    p.add_argument("--quick", action="store_true", help="a small slice, in a few minutes")
+    p.add_argument("--quick", action="store_true",
+                   help="a small slice (about 30 s of CPU; the tests run it)")
     p.add_argument("--parts", default="grid,query,dqn,stochastic",
                    help="comma-separated: grid (RQ1–RQ4), query (RQ1–RQ3), dqn (Figs. 7, 11; "
                         "needs the extra 'deep', skipped without it), stochastic (regret on "
