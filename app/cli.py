@@ -492,7 +492,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="ε is multiplied by this after every episode (the paper's code: 0.99)")
     p.add_argument("--seed", type=int, default=0, help="seed of the run (default 0)")
     p.add_argument("--batch-edges", type=int, default=5000,
-                   help="send the changed edges every this many updates (default 5000)")
+                   help="send the changed edges once this many have changed (checked after "
+                        "each episode; default 5000)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     d = p.add_argument_group("dqn (--algorithm dqn)")
     d.add_argument("--timesteps", type=int, help="environment steps (default 10000)")
@@ -526,7 +527,7 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--weights", metavar="W1,W2,…",
                    help="the scalarization it learns, one weight a component (default all 1)")
     p.add_argument("--batch-edges", type=int, default=5000,
-                   help="send the changed edges every this many (default 5000)")
+                   help="send the changed edges once this many have changed (default 5000)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     _token_arg(p, write=True)
     p.set_defaults(func=_record)

@@ -46,11 +46,12 @@ class Settings(BaseSettings):
 
     # -- security ------------------------------------------------------------------------------
     api_token: SecretStr | None = None
-    """When set, every write (POST, PUT, DELETE; not ``POST /compose``, which changes
-    nothing) needs ``Authorization: Bearer <token>``."""
+    """When set, every write (POST, PUT, DELETE; not ``POST /compose`` or ``POST /front``,
+    which change nothing) needs ``Authorization: Bearer <token>``."""
     read_token: SecretStr | None = None
-    """When set, reads (GET, ``POST /compose``) need it or the API token; ``/health``,
-    ``/ready`` and the API docs stay open."""
+    """When set, reads (GET, ``POST /compose``, ``POST /front``) need it or the API token, and
+    so do writes while ``api_token`` is unset; ``/health``, ``/ready`` and the API docs stay
+    open."""
 
     # -- limits --------------------------------------------------------------------------------
     max_body_bytes: int = Field(default=1024 * MiB, ge=0)
