@@ -31,7 +31,7 @@ from app.graph import FloatArray
 from app.server_process import running_server
 from app.solvers.fronts.metrics import hypervolume
 
-INSTALL = "pip install 'qstore[pql]' && pip install --no-deps 'morl-baselines==1.3.0'"
+INSTALL = "pip install -e '.[pql]' && pip install --no-deps 'morl-baselines==1.3.0'"
 
 
 def missing_pql() -> str | None:

@@ -80,7 +80,7 @@ def front_metrics(points: FloatArray, ref_point: FloatArray | None = None) -> Fr
     weights = eum_weights(points.shape[1])
     notes = []
     if hv is None:
-        notes.append("hypervolume needs pymoo: pip install 'qstore[fronts]'")
+        notes.append('hypervolume needs pymoo: pip install -e ".[fronts]"')
     if weights is None:
         notes.append(f"EUM weights are shipped for 2–8 objectives, not {points.shape[1]}")
     return FrontMetrics(
