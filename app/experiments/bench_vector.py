@@ -4,10 +4,10 @@ edges — bytes per edge stored, and ingest speed over HTTP — on SQLite and Po
 Both layouts hold the same information: each edge's ``dst``, its visit count and its k
 rewards (no q). Sizes are of the edge table with its indexes once the layout is stored alone
 and compacted (SQLite ``VACUUM``, then the pages ``dbstat`` counts for ``edges`` and its two
-indexes; PostgreSQL ``VACUUM FULL edges``, then ``pg_total_relation_size('edges')``: heap,
-indexes and TOAST), so both are measured as densely packed as the store can hold them. Rewards
-are random floats (SQLite stores a REAL with no fractional part as a small integer, so
-integer rewards are measured too).
+indexes; PostgreSQL ``VACUUM FULL edges``, then ``pg_total_relation_size`` summed over its
+partitions: heap, indexes and TOAST), so both are measured as densely packed as the store can
+hold them. Rewards are random floats (SQLite stores a REAL with no fractional part as a small
+integer, so integer rewards are measured too).
 """
 
 from __future__ import annotations
@@ -74,8 +74,10 @@ def _postgres_bytes(url: str) -> int:
 
     with psycopg.connect(bench_postgres.libpq(url), autocommit=True) as pg:
         pg.execute("VACUUM FULL edges")
-        row = pg.execute("SELECT pg_total_relation_size('edges')").fetchone()
-        return int(row[0]) if row else 0
+        # a partitioned table has no storage of its own: its partitions hold it all
+        row = pg.execute("SELECT SUM(pg_total_relation_size(relid))"
+                         " FROM pg_partition_tree('edges')").fetchone()
+        return int(row[0]) if row and row[0] is not None else 0
 
 
 def _upload(client: Client, env: str, task: str, bodies: list[bytes],

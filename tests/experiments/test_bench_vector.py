@@ -24,7 +24,8 @@ def test_one_vector_model_is_smaller_than_k_scalar_models(databases):
                 return bench_vector._postgres_bytes(url)
         mdp = make_grid(16)
         client.ensure_env(env_create(mdp))
-        assert stored() < 100_000  # empty tables: a few pages
+        # empty tables: a few pages (on PostgreSQL, each index's first pages in each partition)
+        assert stored() < 400_000
         for k in (2, 6):
             row = bench_vector.measure(client, mdp.name, 16, k, "float", stored)
             assert row["edges"] == 2 * 16 * 15
