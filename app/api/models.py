@@ -182,8 +182,9 @@ async def put_qtable(
     """Upload a dense Q-table ``q[s][a]`` as the model's edges, replacing any it had.
 
     ``.npy`` (``q``; the env must be built in), ``.npz`` (``q``, ``next_state``, optional
-    ``reward``) or JSON ``{"q", "next_state", "reward"?}``. ``next_state[s][a] = -1``: not
-    available (skipped). Without rewards the edges store none and the exact composer recovers
+    ``reward``) or JSON ``{"q", "next_state", "reward"?}``; ``next_state`` may be left out on a
+    built-in env, whose transitions are known. ``next_state[s][a] = -1``: not available
+    (skipped). Without rewards the edges store none and the exact composer recovers
     them from the Bellman residual at the model's γ. All or nothing; ``seal=true`` seals the
     model in the same transaction.
     """

@@ -88,6 +88,17 @@ def test_npy_on_a_built_in_grid_takes_the_env_transitions(client, server):
     assert [e[3] for e in stored] == pytest.approx([q[s, a] for s, a in valid])
 
 
+def test_json_without_next_state_on_a_built_in_grid_takes_the_env_transitions(client, server):
+    mdp = grid(client.http, 3)
+    model = new_model(client.http, mdp.name, "path")["id"]
+    q = np.where(mdp.next_state >= 0, 1.5, 0.0)
+    response = put_table(client.http, model, {"q": q.tolist()})
+    assert response.status_code == 200, response.text
+    stored = stored_edges(server.database_url, model)
+    assert [(s, a, d) for s, a, d, *_ in stored] == [
+        (int(s), int(a), int(mdp.next_state[s, a])) for s, a in np.argwhere(mdp.next_state >= 0)]
+
+
 def test_npy_needs_a_built_in_env(client, server, model):
     before = stored_counts(server.database_url)
     body = assert_problem(put_table(client.http, model, npy(np.array(Q))), 422,
