@@ -10,10 +10,10 @@ from fastapi import FastAPI
 from fastapi_offline import FastAPIOffline
 from starlette.concurrency import run_in_threadpool
 
-from app import offload
+from app import memory, offload
 from app.api import aliases, compose, docs, envs, fronts, health, models, problems
 from app.api.guard import DOCS_ASSETS, Guard
-from app.config import Settings, get_settings
+from app.config import MiB, Settings, get_settings
 from app.graph import warm_up as warm_up_graph
 from app.graph_stochastic import warm_up as warm_up_stochastic_graph
 from app.solvers import warm_up
@@ -44,6 +44,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         summary="Store trained RL models as a graph; compose new tasks without training.",
     )
     app.state.settings = settings
+    # before the compose threads start: each keeps the malloc arena it first allocates from
+    memory.keep_freed_memory(settings.malloc_keep_mb * MiB)
     app.state.engine = make_engine(settings.database_url, settings.db_pool_size,
                                    settings.db_max_overflow, settings.db_pool_timeout)
     app.state.sessions = session_factory(app.state.engine)

@@ -14,7 +14,9 @@ peak RSS is that step's own):
   peak RSS over the process's own baseline, a warm compose (the service's ``compose`` on the
   cached graph), and the raw ceilings in the same process: fetching the snapshots' bytes, and
   one numpy pass over the loaded columns; at one size, two cold composes at once against the
-  same two one after the other.
+  same two one after the other, on a pool of two threads as the service runs them and in two
+  forked processes (:func:`concurrency`). The process's allocator is tuned as the service's
+  (:mod:`app.memory`).
 
 Results go to ``OUT/scale.json``, a table, and ``OUT/scale.png`` (log-log, each step against
 edges a term).
@@ -34,6 +36,7 @@ import tempfile
 import threading
 import time
 from collections.abc import Callable, Iterator
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -43,9 +46,10 @@ from sqlalchemy import Engine
 from sqlalchemy.orm import Session
 
 from app.compose import compose
-from app.config import Settings
+from app.config import MiB, Settings
 from app.graph import ModelEdges, build_graph
 from app.graph import warm_up as warm_up_graph
+from app.memory import keep_freed_memory
 from app.rl.recorder import EdgeBatch
 from app.schemas import ComposeRequest
 from app.server_process import running_server
@@ -70,6 +74,9 @@ INGEST_UP_TO = 2_000_000
 longer)."""
 CONCURRENT_SIZE = 1_000_000
 """The size at which two cold composes run at once (the quick run: its largest)."""
+CONCURRENT_ROUNDS = 3
+"""Rounds of (two one after the other, two at once) whose ratios' median is reported: one
+round's ratio swings with what else the machine runs meanwhile."""
 CYCLE_HORIZON = 16
 """With cycles, backward induction costs horizon × edges: a short horizon, a goal it reaches."""
 
@@ -329,20 +336,48 @@ def _cold(engine: Engine, env: Any, refs: list[model_repo.ModelRef]) -> dict[str
             "graph_edges": graph.n_edges, "numpy_pass_s": numpy_pass_s}
 
 
+def _thread_clock() -> tuple[float, float] | None:
+    """This thread's seconds on a core and waiting for one so far (the kernel's schedstat),
+    ``None`` where it keeps none."""
+    try:
+        with open("/proc/thread-self/schedstat") as f:
+            on_cpu, waiting = f.read().split()[:2]
+    except (OSError, ValueError):
+        return None
+    return int(on_cpu) / 1e9, int(waiting) / 1e9
+
+
+def _timed_cold(engine: Engine, env: Any, refs: list[model_repo.ModelRef]) -> dict[str, Any]:
+    """One cold compose on this thread: when it started and ended, and how its wall time
+    splits into on a core, waiting for a core (the machine's other work), and the rest:
+    waiting on a lock (the GIL, the memory map's), or on I/O — what two composes in one
+    process can serialise on."""
+    c0, t0 = _thread_clock(), time.perf_counter()
+    _cold(engine, env, refs)
+    t1, c1 = time.perf_counter(), _thread_clock()
+    out: dict[str, Any] = {"start": t0, "end": t1}
+    if c0 is not None and c1 is not None:
+        on_cpu, waiting = c1[0] - c0[0], c1[1] - c0[1]
+        out.update(on_cpu_s=on_cpu, cpu_wait_s=waiting, other_wait_s=t1 - t0 - on_cpu - waiting)
+    return out
+
+
 def _process_cold(url: str, env: Any, refs: list[model_repo.ModelRef], ready: Any,
                   done: Any) -> None:
     engine = make_engine(url)  # a forked child opens its own connections
     ready.wait()
-    t0 = time.perf_counter()
-    _cold(engine, env, refs)
-    done.put((t0, time.perf_counter()))
+    done.put(_timed_cold(engine, env, refs))
     engine.dispose()
 
 
-def _two_processes(url: str, env: Any, refs: list[model_repo.ModelRef]) -> float:
-    """Seconds from the start of the first to the end of the last of two cold composes in
-    two forked processes started together: the same two composes without a GIL to share, the
-    control for the two threads (if threads take longer, the GIL is what they wait for)."""
+def _span(composes: list[dict[str, Any]]) -> float:
+    return float(max(c["end"] for c in composes) - min(c["start"] for c in composes))
+
+
+def _two_processes(url: str, env: Any, refs: list[model_repo.ModelRef]) -> list[dict[str, Any]]:
+    """Two cold composes in two forked processes started together: the same two composes
+    without a GIL or an address space to share, the control for the two threads (if threads
+    take longer, something the process shares is what they wait for)."""
     import multiprocessing
 
     ctx = multiprocessing.get_context("fork")
@@ -351,14 +386,52 @@ def _two_processes(url: str, env: Any, refs: list[model_repo.ModelRef]) -> float
              for _ in range(2)]
     for proc in procs:
         proc.start()
-    spans: list[tuple[float, float]] = [done.get(timeout=3600) for _ in procs]
+    composes: list[dict[str, Any]] = [done.get(timeout=3600) for _ in procs]
     for proc in procs:
         proc.join()
-    return max(end for _, end in spans) - min(start for start, _ in spans)
+    return composes
+
+
+def concurrency(url: str, engine: Engine, env: Any, refs: list[model_repo.ModelRef],
+                rounds: int = CONCURRENT_ROUNDS) -> dict[str, Any]:
+    """Two cold composes at once against the same two one after the other, as the service
+    runs them: on a pool of two threads (its compose pool), each thread warmed by a compose
+    first; and, the control, in two forked processes. ``rounds`` rounds of the three, each
+    ratio of one round's own sequential pair; medians. Per compose (medians): seconds on a
+    core, waiting for a core, and waiting on anything else (see :func:`_timed_cold`)."""
+    def one() -> dict[str, Any]:
+        return _timed_cold(engine, env, refs)
+
+    seen: dict[str, list[dict[str, Any]]] = {"sequential": [], "threads": [], "processes": []}
+    ratios: dict[str, list[float]] = {"threads": [], "processes": []}
+    with ThreadPoolExecutor(2, thread_name_prefix="bench-compose") as pool:
+        ready = threading.Barrier(2)
+        for f in [pool.submit(lambda: (ready.wait(), one())) for _ in range(2)]:
+            f.result()
+        for _ in range(rounds):
+            for way in ("threads", "processes"):
+                pair = [pool.submit(one).result() for _ in range(2)]
+                seen["sequential"] += pair
+                both = ([f.result() for f in [pool.submit(one) for _ in range(2)]]
+                        if way == "threads" else _two_processes(url, env, refs))
+                seen[way] += both
+                ratios[way].append(_span(both) / _span(pair))
+    out: dict[str, Any] = {"concurrent_vs_sequential": statistics.median(ratios["threads"]),
+                           "processes_vs_sequential": statistics.median(ratios["processes"]),
+                           "concurrent_rounds": ratios["threads"],
+                           "processes_rounds": ratios["processes"]}
+    for way, composes in seen.items():
+        out[f"{way}_compose_s"] = statistics.median(c["end"] - c["start"] for c in composes)
+        for part in ("on_cpu_s", "cpu_wait_s", "other_wait_s"):
+            if all(part in c for c in composes):
+                out[f"{way}_{part}"] = statistics.median(c[part] for c in composes)
+    return out
 
 
 def compose_run(url: str, env_name: str, ids: list[int], concurrent: bool) -> dict[str, Any]:
-    """A cold compose in a fresh process, its peak RSS, a warm one, the raw ceilings."""
+    """A cold compose in a fresh process, its peak RSS, a warm one, the raw ceilings; the
+    process's allocator tuned as the service's (``QSTORE_MALLOC_KEEP_MB``)."""
+    keep_freed_memory(Settings().malloc_keep_mb * MiB)
     warm_up_graph()
     warm_up()
     engine = make_engine(url)
@@ -385,22 +458,7 @@ def compose_run(url: str, env_name: str, ids: list[int], concurrent: bool) -> di
     out["warm_s"] = statistics.median(warm)
     out["snapshot_bytes_s"] = _snapshot_bytes(engine, ids)
     if concurrent:
-        def one() -> None:
-            _cold(engine, env, refs)
-
-        def both() -> None:
-            one()
-            one()
-
-        sequential = timed(both)
-        threads = [threading.Thread(target=one) for _ in range(2)]
-        t0 = time.perf_counter()
-        for t in threads:
-            t.start()
-        for t in threads:
-            t.join()
-        out["concurrent_vs_sequential"] = (time.perf_counter() - t0) / sequential
-        out["processes_vs_sequential"] = _two_processes(url, env, refs) / sequential
+        out.update(concurrency(url, engine, env, refs))
     engine.dispose()
     return out
 
@@ -487,7 +545,10 @@ SUMMARY = (("database", "db"), ("shape", "shape"), ("edges_per_term", "edges a t
            ("numpy_pass_s", "numpy pass s"), ("peak_rss_mb", "peak RSS MB"),
            ("bytes_per_edge_term", "B / edge-term"),
            ("concurrent_vs_sequential", "2 at once / 1 after the other"),
-           ("processes_vs_sequential", "2 processes at once / 1 after the other"))
+           ("processes_vs_sequential", "2 processes at once / 1 after the other"),
+           ("sequential_compose_s", "cold again s"),
+           ("threads_cpu_wait_s", "2 at once: waiting for a core s"),
+           ("threads_other_wait_s", "2 at once: waiting on a lock or I/O s"))
 
 
 def table(rows: list[dict[str, Any]]) -> str:

@@ -3,10 +3,18 @@ keeps answering while a long compose is in flight."""
 
 from __future__ import annotations
 
+import itertools
 import threading
+import time
+from typing import Any
 
 import httpx
+from fastapi.testclient import TestClient
 
+from app.api import compose as compose_route
+from app.config import Settings
+from app.main import create_app
+from app.store.db import upgrade
 from tests.helpers import ndjson, post_edges
 
 W = 40
@@ -77,3 +85,101 @@ def test_health_answers_while_a_long_compose_runs(client, new_name) -> None:
     assert result["compose"].status_code == 200
     assert result["compose"].json()["stats"]["cache_hit"] is True
     assert answered >= 10, answered
+
+
+def store_grid(http: Any, env: str, horizon: int) -> dict[str, Any]:
+    """The grid's env and two sealed models on it; the compose body of both."""
+    r = http.post("/envs", json={"name": env, "n_states": W * W + 1, "n_actions": 4,
+                                 "goals": [GOAL], "horizon": horizon})
+    assert r.status_code == 201, r.text
+    models = []
+    for task in ("a", "b"):
+        model = http.post(f"/envs/{env}/models", json={"task": task, "algorithm": "external",
+                                                        "gamma": 1.0}).json()["id"]
+        assert post_edges(http, model, ndjson(edges())).status_code == 200
+        assert http.post(f"/models/{model}/seal").status_code == 200
+        models.append(model)
+    return {"env": env, "terms": [{"model": m} for m in models]}
+
+
+def test_the_pool_runs_two_cold_composes_at_once(databases, monkeypatch) -> None:
+    """Two composes sent together run on two of the pool's threads at the same time (each
+    waits at a barrier that only both together pass, so one after the other would time out),
+    both cold (the same two models, in two orders: two graphs), and each answers what the
+    same compose answers from the cache afterwards."""
+    url = databases.new("pool")
+    upgrade(url)
+    real = compose_route.run_compose
+    spans: list[tuple[str, float, float]] = []
+    both_in = threading.Barrier(2, timeout=60)
+
+    def observed(*args: Any, **kwargs: Any) -> Any:
+        both_in.wait()
+        t0 = time.perf_counter()
+        result = real(*args, **kwargs)
+        spans.append((threading.current_thread().name, t0, time.perf_counter()))
+        return result
+
+    app = create_app(Settings(database_url=url, compose_workers=2))
+    with TestClient(app) as web:
+        body = store_grid(web, "pool-two", 200)
+        monkeypatch.setattr(compose_route, "run_compose", observed)
+        bodies = [body, {**body, "terms": body["terms"][::-1]}]
+        answers: dict[int, httpx.Response] = {}
+
+        def send(i: int) -> None:
+            answers[i] = web.post("/compose", json=bodies[i])
+
+        senders = [threading.Thread(target=send, args=(i,)) for i in range(2)]
+        for sender in senders:
+            sender.start()
+        for sender in senders:
+            sender.join()
+        monkeypatch.setattr(compose_route, "run_compose", real)
+        assert [answers[i].status_code for i in range(2)] == [200, 200], answers
+        assert [answers[i].json()["stats"]["cache_hit"] for i in range(2)] == [False, False]
+        (a, t0, t1), (b, u0, u1) = spans
+        assert a != b and a.startswith("qstore-compose") and b.startswith("qstore-compose")
+        assert t0 < u1 and u0 < t1  # the two composes' intervals overlap
+        assert len(app.state.cache) == 2
+        for i in range(2):
+            again = web.post("/compose", json=bodies[i]).json()
+            assert again["stats"]["cache_hit"] is True
+            assert answers[i].json()["path"] == again["path"]
+            assert answers[i].json()["return"] == again["return"]
+
+
+def test_one_worker_runs_composes_one_at_a_time(databases, monkeypatch) -> None:
+    """With ``QSTORE_COMPOSE_WORKERS=1`` the second compose waits for the first: their
+    intervals do not overlap (the pool bounds the composes in flight)."""
+    url = databases.new("pool")
+    upgrade(url)
+    real = compose_route.run_compose
+    spans: list[tuple[float, float]] = []
+    inside = threading.Lock()
+
+    def observed(*args: Any, **kwargs: Any) -> Any:
+        assert inside.acquire(blocking=False), "two composes at once on one worker"
+        try:
+            t0 = time.perf_counter()
+            result = real(*args, **kwargs)
+            spans.append((t0, time.perf_counter()))
+            return result
+        finally:
+            inside.release()
+
+    app = create_app(Settings(database_url=url, compose_workers=1))
+    with TestClient(app) as web:
+        body = store_grid(web, "pool-one", 200)
+        monkeypatch.setattr(compose_route, "run_compose", observed)
+        answers: list[httpx.Response] = []
+        senders = [threading.Thread(target=lambda: answers.append(web.post("/compose",
+                                                                            json=body)))
+                   for _ in range(3)]
+        for sender in senders:
+            sender.start()
+        for sender in senders:
+            sender.join()
+        assert [a.status_code for a in answers] == [200, 200, 200]
+        spans.sort()
+        assert all(end <= start for (_, end), (start, _) in itertools.pairwise(spans))
