@@ -114,8 +114,8 @@ def test_the_pool_runs_two_cold_composes_at_once(databases, monkeypatch) -> None
     both_in = threading.Barrier(2, timeout=60)
 
     def observed(*args: Any, **kwargs: Any) -> Any:
+        t0 = time.perf_counter()  # from its start on its pool thread, past the barrier
         both_in.wait()
-        t0 = time.perf_counter()
         result = real(*args, **kwargs)
         spans.append((threading.current_thread().name, t0, time.perf_counter()))
         return result
