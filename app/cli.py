@@ -635,7 +635,16 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> None:
     args = build_parser().parse_args(argv)
-    args.func(args)
+    try:
+        args.func(args)
+    except Exception as exc:
+        import httpx  # only here: --help needs no heavy import
+
+        if isinstance(exc, httpx.TransportError) and getattr(args, "server", None):
+            # after the client's retries: one line, not a traceback
+            raise SystemExit(f"qstore {args.command}: cannot reach the server at "
+                             f"{args.server} ({exc})") from exc
+        raise
 
 
 if __name__ == "__main__":

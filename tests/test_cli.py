@@ -90,3 +90,13 @@ def test_a_front_term_may_name_a_component() -> None:
     assert cli._parse_model("7") == {"model": 7}
     with pytest.raises(argparse.ArgumentTypeError, match="COMPONENT"):
         cli._parse_model("7/")
+
+
+def test_a_server_that_cannot_be_reached_is_one_line_not_a_traceback(monkeypatch) -> None:
+    import app.client
+
+    monkeypatch.setattr(app.client.time, "sleep", lambda seconds: None)  # the retries' backoff
+    with pytest.raises(SystemExit) as stopped:
+        cli.main(["models", "--server", "http://127.0.0.1:9"])  # the discard port: refused
+    assert str(stopped.value.code).startswith(
+        "qstore models: cannot reach the server at http://127.0.0.1:9 (")
