@@ -481,7 +481,9 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--id", help="a registered env id (deep-sea-treasure-v0); extra 'gym'")
     g.add_argument("--kwargs", metavar="JSON", help="gymnasium.make's keyword arguments")
     p.add_argument("--task", required=True,
-                   help="grid: path, gold, hazard, step-cost; query: closeness, coverage")
+                   help="grid: path, gold, hazard, step-cost; query: closeness, coverage; "
+                        "gymnasium, mo-gymnasium: one of the env's reward components "
+                        "(deep-sea-treasure: treasure, time; a scalar env: reward)")
     p.add_argument("--algorithm", default="q-learning", choices=["q-learning", "sarsa", "dqn"],
                    help="dqn needs the extra 'deep' (stable-baselines3, torch)")
     p.add_argument("--episodes", type=int, default=1000,
