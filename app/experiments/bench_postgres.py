@@ -168,8 +168,9 @@ def staging_rates(url: str, edges: EdgeBatch, batch: int) -> dict[str, float]:
 def _stage_by_executemany(conn: Any, rows: Sequence[tuple[Any, ...]]) -> None:
     cursor = conn.connection.cursor()
     try:
-        cursor.executemany("INSERT INTO qstore_staging VALUES (%s, %s, %s, %s, %s, %s, %s)",
-                           rows)
+        # the columns named: the table also has a vector model's rewards, which these rows lack
+        cursor.executemany("INSERT INTO qstore_staging (line, src, action, dst, q, reward, visits)"
+                           " VALUES (%s, %s, %s, %s, %s, %s, %s)", rows)
     finally:
         cursor.close()
 
