@@ -99,3 +99,14 @@ def test_the_rest_table_has_every_route_and_no_other(openapi):
                                      if p["in"] == "query"}
             for path, ops in openapi["paths"].items() for method, op in ops.items()}
     assert documented_routes() == real
+
+
+def test_every_field_the_rest_table_names_is_one_the_schemas_have(openapi):
+    fields = {name for schema in openapi["components"]["schemas"].values()
+              for name in schema.get("properties", {})}
+    named = set()
+    for row in table_rows("### The REST API"):
+        for code in re.findall(r"`([^`]*\{[^`]*)`", row[1]):  # the JSON shapes, `{…}`
+            named.update(re.findall(r"[{,]\s*([a-z_][a-z_0-9]*)\??(?=\s*[,}:])", code))
+    assert len(named) > 50  # the shapes were read
+    assert named <= fields, named - fields
