@@ -99,15 +99,17 @@ def store_heavy(client: Client, edges: int) -> dict[str, Any]:
     """A four-move grid of ``edges`` edges a term with its two sealed models, and the compose
     body of the longest horizon ``exact`` accepts on it: backward induction's work (horizon ×
     edges) within ``QSTORE_MAX_SOLVE_WORK``, its value table ((horizon + 1) × states) within
-    ``MAX_VALUE_TABLE``."""
+    ``MAX_VALUE_TABLE``, and the horizon itself within ``QSTORE_MAX_HORIZON`` (which binds on a
+    small graph, as ``--quick``'s)."""
     from app.config import Settings
     from app.experiments.bench_scale import grid, term
     from app.schemas import EnvCreate, ModelCreate
     from app.solvers.exact import MAX_VALUE_TABLE
 
     g = grid("cycles", edges)
-    horizon = max(1, min(Settings().max_solve_work // len(g["src"]),
-                         MAX_VALUE_TABLE // g["n_states"] - 1))
+    settings = Settings()
+    horizon = max(1, min(settings.max_solve_work // len(g["src"]),
+                         MAX_VALUE_TABLE // g["n_states"] - 1, settings.max_horizon))
     name = f"heavy-{g['W']}"
     client.ensure_env(EnvCreate(name=name, n_states=g["n_states"], n_actions=g["n_actions"],
                                 start=0, goals=[g["n_states"] - 1], horizon=horizon))

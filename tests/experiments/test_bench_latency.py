@@ -6,6 +6,7 @@ from __future__ import annotations
 import pytest
 
 from app.client import ApiError, Client
+from app.config import Settings
 from app.experiments import bench_latency
 from app.server_process import running_server
 
@@ -19,6 +20,7 @@ def test_health_is_probed_during_a_compose_and_the_horizon_is_the_largest_accept
         # the bench's own horizon takes seconds here; a shorter one exercises the same probe
         row = bench_latency.health_during_heavy_compose(base, {**body, "horizon": 200})
     assert refused.value.status == 422 and "horizon" in str(refused.value)
+    assert body["horizon"] <= Settings().max_horizon  # what bench latency --quick sends
     assert row["horizon"] == 200 and row["work"] == row["edges"] * 200 > 0
     assert row["probes_idle"] > 10 and row["probes_during"] >= 1
     for key in ("health_p50_ms_idle", "health_p99_ms_idle", "health_p50_ms_during",
