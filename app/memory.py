@@ -9,8 +9,8 @@ pages into one address space at once (in a fresh thread's arena, its heaps growi
 kernel time). :func:`keep_freed_memory` tunes it instead: one arena for every thread (what
 one compose thread frees, the next compose reuses, on whichever thread it runs); blocks up to
 :data:`LARGEST_HEAP_BLOCK` from that arena, not mapped one by one; its free top given back
-only past ``keep`` bytes. Larger blocks (a graph of 4·10⁶ edges and more) are still mapped
-and unmapped each time.
+only once it grows past ``keep`` bytes (and then whole). Larger blocks (a graph of 4·10⁶
+edges and more) are still mapped and unmapped each time.
 """
 
 from __future__ import annotations
@@ -28,19 +28,24 @@ LARGEST_HEAP_BLOCK = 32 * 2**20
 refused."""
 
 
+def _glibc() -> ctypes.CDLL | None:
+    try:
+        libc = ctypes.CDLL(None)
+        libc.gnu_get_libc_version  # noqa: B018 - glibc's own symbol: musl has a no-op mallopt
+    except (OSError, AttributeError):
+        return None
+    return libc
+
+
 def keep_freed_memory(keep: int) -> bool:
     """Tune glibc's malloc so that freed memory stays mapped for reuse, up to ``keep`` bytes
     of free space at the top of the heap (``0``: leave its defaults). Returns whether it took
     (``False`` on another C library). Set before the threads that compose are started: a
     thread that has allocated keeps the arena it has."""
-    if keep <= 0:
+    libc = _glibc() if keep > 0 else None
+    if libc is None:
         return False
-    try:
-        libc = ctypes.CDLL(None)
-        libc.gnu_get_libc_version  # noqa: B018 - glibc's own symbol: musl has a no-op mallopt
-        mallopt = libc.mallopt
-    except (OSError, AttributeError):
-        return False
+    mallopt = libc.mallopt
     mallopt.argtypes, mallopt.restype = (ctypes.c_int, ctypes.c_int), ctypes.c_int
     took = all(mallopt(param, value) == 1 for param, value in (
         (M_ARENA_MAX, 1), (M_MMAP_THRESHOLD, LARGEST_HEAP_BLOCK),
@@ -48,3 +53,15 @@ def keep_freed_memory(keep: int) -> bool:
     if not took:
         log.warning("glibc refused a malloc setting; freed memory is returned as by default")
     return took
+
+
+def give_back() -> bool:
+    """Give every free page of the heap back to the kernel (glibc's ``malloc_trim``): what a
+    forked child does first, whose parent's freed heap it would otherwise reuse a
+    copy-on-write fault at a time (a page copied, where a fresh one is only zeroed)."""
+    libc = _glibc()
+    if libc is None:
+        return False
+    libc.malloc_trim.argtypes, libc.malloc_trim.restype = (ctypes.c_size_t,), ctypes.c_int
+    libc.malloc_trim(0)
+    return True

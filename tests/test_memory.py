@@ -11,12 +11,12 @@ import sys
 
 import pytest
 
-from app.memory import keep_freed_memory
+from app.memory import give_back, keep_freed_memory
 
 BUILDS = """
 import json, resource, sys, threading
 import numpy as np
-from app.memory import keep_freed_memory
+from app.memory import give_back, keep_freed_memory
 took = keep_freed_memory(256 * 2**20) if sys.argv[1] == "tuned" else False
 from app.experiments.bench_scale import grid, term
 from app.graph import ModelEdges, build_graph
@@ -55,3 +55,8 @@ def test_builds_after_the_first_reuse_the_freed_memory() -> None:
 
 def test_zero_leaves_the_allocator_as_it_is() -> None:
     assert keep_freed_memory(0) is False
+
+
+@pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="glibc's malloc_trim")
+def test_give_back_trims_the_heap() -> None:
+    assert give_back() is True

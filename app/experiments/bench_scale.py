@@ -49,7 +49,7 @@ from app.compose import compose
 from app.config import MiB, Settings
 from app.graph import ModelEdges, build_graph
 from app.graph import warm_up as warm_up_graph
-from app.memory import keep_freed_memory
+from app.memory import give_back, keep_freed_memory
 from app.rl.recorder import EdgeBatch
 from app.schemas import ComposeRequest
 from app.server_process import running_server
@@ -364,6 +364,7 @@ def _timed_cold(engine: Engine, env: Any, refs: list[model_repo.ModelRef]) -> di
 
 def _process_cold(url: str, env: Any, refs: list[model_repo.ModelRef], ready: Any,
                   done: Any) -> None:
+    give_back()  # its own memory, as a process of its own has: not its parent's, page by page
     engine = make_engine(url)  # a forked child opens its own connections
     ready.wait()
     done.put(_timed_cold(engine, env, refs))
