@@ -353,9 +353,10 @@ def _timed_cold(engine: Engine, env: Any, refs: list[model_repo.ModelRef]) -> di
     waiting on a lock (the GIL, the memory map's), or on I/O — what two composes in one
     process can serialise on."""
     c0, t0 = _thread_clock(), time.perf_counter()
-    _cold(engine, env, refs)
+    steps = _cold(engine, env, refs)
     t1, c1 = time.perf_counter(), _thread_clock()
-    out: dict[str, Any] = {"start": t0, "end": t1}
+    out: dict[str, Any] = {"start": t0, "end": t1,
+                           **{k: steps[k] for k in ("load_s", "build_s", "solve_s")}}
     if c0 is not None and c1 is not None:
         on_cpu, waiting = c1[0] - c0[0], c1[1] - c0[1]
         out.update(on_cpu_s=on_cpu, cpu_wait_s=waiting, other_wait_s=t1 - t0 - on_cpu - waiting)
@@ -398,8 +399,9 @@ def concurrency(url: str, engine: Engine, env: Any, refs: list[model_repo.ModelR
     """Two cold composes at once against the same two one after the other, as the service
     runs them: on a pool of two threads (its compose pool), each thread warmed by a compose
     first; and, the control, in two forked processes. ``rounds`` rounds of the three, each
-    ratio of one round's own sequential pair; medians. Per compose (medians): seconds on a
-    core, waiting for a core, and waiting on anything else (see :func:`_timed_cold`)."""
+    ratio of one round's own sequential pair; medians. Per compose (medians): its load, build
+    and solve, and its seconds on a core, waiting for a core, and waiting on anything else
+    (see :func:`_timed_cold`)."""
     def one() -> dict[str, Any]:
         return _timed_cold(engine, env, refs)
 
@@ -423,7 +425,7 @@ def concurrency(url: str, engine: Engine, env: Any, refs: list[model_repo.ModelR
                            "processes_rounds": ratios["processes"]}
     for way, composes in seen.items():
         out[f"{way}_compose_s"] = statistics.median(c["end"] - c["start"] for c in composes)
-        for part in ("on_cpu_s", "cpu_wait_s", "other_wait_s"):
+        for part in ("load_s", "build_s", "solve_s", "on_cpu_s", "cpu_wait_s", "other_wait_s"):
             if all(part in c for c in composes):
                 out[f"{way}_{part}"] = statistics.median(c[part] for c in composes)
     return out
