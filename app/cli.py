@@ -639,6 +639,12 @@ def main(argv: Sequence[str] | None = None) -> None:
     args = build_parser().parse_args(argv)
     try:
         args.func(args)
+        sys.stdout.flush()  # a reader gone away shows here, not at the interpreter's exit
+    except BrokenPipeError:
+        # the output's reader went away (qstore models | head): stop quietly, as Unix tools
+        # do, with stdout on /dev/null so that nothing tries to write to the pipe again
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        raise SystemExit(141) from None  # 128 + SIGPIPE, what a shell reports for one
     except Exception as exc:
         import httpx  # only here: --help needs no heavy import
 

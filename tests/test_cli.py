@@ -100,3 +100,21 @@ def test_a_server_that_cannot_be_reached_is_one_line_not_a_traceback(monkeypatch
         cli.main(["models", "--server", "http://127.0.0.1:9"])  # the discard port: refused
     assert str(stopped.value.code).startswith(
         "qstore models: cannot reach the server at http://127.0.0.1:9 (")
+
+
+def test_a_reader_that_goes_away_ends_the_command_quietly() -> None:
+    # qstore models | head -1, with a command whose output outlasts the pipe's buffer
+    import subprocess
+    import sys
+
+    script = ("from app import cli\n"
+              "cli._models = lambda args: [print('row', i) for i in range(200_000)]\n"
+              "cli.main(['models'])\n")
+    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE)
+    assert proc.stdout is not None and proc.stderr is not None
+    assert proc.stdout.readline() == b"row 0\n"
+    proc.stdout.close()  # head exits
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=60) == 141, err
+    assert "Traceback" not in err and "Exception ignored" not in err, err
