@@ -110,3 +110,11 @@ def test_every_field_the_rest_table_names_is_one_the_schemas_have(openapi):
             named.update(re.findall(r"[{,]\s*([a-z_][a-z_0-9]*)\??(?=\s*[,}:])", code))
     assert len(named) > 50  # the shapes were read
     assert named <= fields, named - fields
+
+
+def test_the_benchmarks_line_names_every_benchmark():
+    from app.cli import BENCHES
+
+    listed = re.search(r"`qstore bench \[([a-z|]+)\]", README)
+    assert listed is not None
+    assert sorted(listed.group(1).split("|")) == sorted(BENCHES)
