@@ -5,6 +5,7 @@ from __future__ import annotations
 import fcntl
 from collections.abc import Iterator
 from contextlib import contextmanager
+from itertools import islice
 from pathlib import Path
 from typing import Any
 
@@ -134,3 +135,30 @@ def placeholder(bind: Session | Connection) -> str:
     """The driver's parameter placeholder, for SQL run on its own cursor: ``?`` or ``%s``."""
     dialect = bind.get_bind().dialect if isinstance(bind, Session) else bind.dialect
     return "?" if dialect.name == "sqlite" else "%s"
+
+
+@contextmanager
+def driver_rows(cursor: Any, sql: str, params: tuple[Any, ...], size: int = 1
+                ) -> Iterator[Iterator[list[Any]]]:
+    """A query's rows in lists of at most ``size`` on a driver's ``cursor``, which it closes
+    after. psycopg streams them (libpq's single-row mode, or chunks of ``size`` rows from
+    libpq 17), where a plain execute would hold the whole result in libpq's memory; SQLite's
+    cursor steps its statement as rows are fetched anyway."""
+    rows: Iterator[Any] | None = None
+    pieces: Iterator[list[Any]]
+    if hasattr(cursor, "stream"):
+        import psycopg
+
+        chunked = size > 1 and psycopg.pq.version() >= 170000
+        stream = rows = cursor.stream(sql, params, size=size if chunked else 1)
+        pieces = iter(lambda: list(islice(stream, size)), [])
+    else:
+        cursor.execute(sql, params)
+        pieces = iter(lambda: cursor.fetchmany(size), [])
+    try:
+        yield pieces
+    finally:
+        close = getattr(rows, "close", None)
+        if close is not None:  # a stream left early: psycopg ends the query on the server
+            close()
+        cursor.close()

@@ -5,7 +5,8 @@ the database as a bound parameter, never as SQL text."""
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from itertools import chain
 from typing import Any
@@ -16,7 +17,7 @@ from sqlalchemy.orm import Session
 
 from app.graph import FloatArray, ModelEdges, TermMeta
 from app.store import vectors
-from app.store.db import IN_CHUNK, placeholder
+from app.store.db import IN_CHUNK, driver_rows, placeholder
 from app.store.tables import Edge
 
 EDGE_COLUMNS = ("src", "action", "dst", "q", "reward", "visits")
@@ -90,6 +91,46 @@ _EXACT_FLOAT = 2.0**53
 """Integers below it convert through a float64 exactly (one C-level pass for the rows)."""
 
 
+@contextmanager
+def row_pieces(session: Session, sql: str, params: tuple[Any, ...]) -> Iterator[Iterator[Any]]:
+    """The rows of a query in lists of at most :data:`_FETCH_ROWS`, on the driver's own cursor
+    (:func:`~app.store.db.driver_rows`: on psycopg streamed in chunks; a server-side cursor's
+    ``FETCH`` would leave the server idle while each piece is converted: at 2.5·10⁶ rows
+    1.7–1.9 s streamed against 2.7–2.9 s by a plain execute and 3.1–3.4 s by ``FETCH``)."""
+    cursor = session.connection().connection.cursor()
+    with driver_rows(cursor, sql, params, _FETCH_ROWS) as pieces:
+        yield pieces
+
+
+class _Columns:
+    """A load's int64 columns (src, action, dst, visits) and ``reals`` float64 ones, filled in
+    place a piece at a time, doubling when full. Counting the rows first would cost a scan
+    (0.27 s at 2.5·10⁶ rows on PostgreSQL, 0.1–0.28 s on SQLite); a doubled array's tail is
+    never written, so its pages are never faulted in (the kernel maps them on first write)."""
+
+    def __init__(self, capacity: int, reals: int) -> None:
+        self.ints = np.empty((4, capacity), dtype=np.int64)
+        self.reals = np.empty((reals, capacity), dtype=np.float64)
+        self.n = 0
+
+    def add(self, ints: np.ndarray[Any, Any], reals: np.ndarray[Any, Any]) -> None:
+        m = ints.shape[1]
+        if self.n + m > self.ints.shape[1]:
+            size = max(2 * self.ints.shape[1], self.n + m)
+            for name in ("ints", "reals"):
+                old = getattr(self, name)
+                grown = np.empty((old.shape[0], size), dtype=old.dtype)
+                grown[:, :self.n] = old[:, :self.n]
+                setattr(self, name, grown)
+        self.ints[:, self.n:self.n + m] = ints
+        self.reals[:, self.n:self.n + m] = reals
+        self.n += m
+
+    def filled(self) -> tuple[np.ndarray[Any, Any], np.ndarray[Any, Any]]:
+        """The columns of the rows added: views, each row of them contiguous."""
+        return self.ints[:, :self.n], self.reals[:, :self.n]
+
+
 def _nan_where_inf(values: np.ndarray[Any, np.dtype[np.float64]]) -> FloatArray:
     out = np.ascontiguousarray(values)
     out[np.isposinf(out)] = np.nan
@@ -105,9 +146,12 @@ def load_edges(
     model's reward names (its rewards load as ``[k, E]``); ``stochastic``: its env's dynamics
     (:attr:`ModelEdges.stochastic`).
 
-    Rows are read through the driver's own cursor into numpy a chunk at a time: building a
-    Row object per edge would cost more than the database's own work. A vector model's
-    packed rewards are joined per chunk and decoded by one ``frombuffer``.
+    Rows are read through the driver's own cursor a piece of :data:`_FETCH_ROWS` at a time
+    (:func:`row_pieces`; on PostgreSQL streamed: a plain execute held the whole result in
+    libpq's memory, ~4× the arrays) into columns filled in place (:class:`_Columns`), so that a
+    load's peak is its arrays and one piece; a Row
+    object per edge would cost more than the database's own work. A vector model's packed
+    rewards are joined per piece and decoded by one ``frombuffer``.
     """
     dialect = session.get_bind().dialect.name
     p = placeholder(session)
@@ -120,30 +164,25 @@ def load_edges(
         sql, params = _WHOLE_MODEL.format(p=p, **columns), (model_id,)
     else:
         sql, params = _REACHABLE.format(p=p, **columns), (start, model_id, model_id)
-    cursor = session.connection().connection.cursor()
-    ints, reals = [], []
+    out = _Columns(_FETCH_ROWS, 1 if k else 2)
     blobs: list[bytes] = []
-    try:
-        cursor.execute(sql, params)
-        while rows := cursor.fetchmany(_FETCH_ROWS):
+    with row_pieces(session, sql, params) as pieces:
+        for rows in pieces:
             if k:
                 cols = list(zip(*rows, strict=True))
-                ints.append(np.array((*cols[:3], cols[4]), dtype=np.int64))
-                reals.append(np.array(cols[3:4], dtype=np.float64))
+                out.add(np.array((*cols[:3], cols[4]), dtype=np.int64),
+                        np.array(cols[3:4], dtype=np.float64))
                 blobs.extend(cols[5])
                 continue
             flat = np.fromiter(chain.from_iterable(rows), dtype=np.float64, count=6 * len(rows))
             chunk = flat.reshape(-1, 6).T
             if np.abs(chunk[_INT_COLUMNS]).max() < _EXACT_FLOAT:
-                ints.append(chunk[_INT_COLUMNS].astype(np.int64))
+                out.add(chunk[_INT_COLUMNS], chunk[_REAL_COLUMNS])
             else:  # ids past 2⁵³ (they go up to 2⁶³−1): exact, from the driver's own ints
                 src, action, dst, _, visits, _ = zip(*rows, strict=True)
-                ints.append(np.array((src, action, dst, visits), dtype=np.int64))
-            reals.append(chunk[_REAL_COLUMNS])
-    finally:
-        cursor.close()
-    as_int = np.concatenate(ints, axis=1) if ints else np.empty((4, 0), dtype=np.int64)
-    table = np.concatenate(reals, axis=1) if reals else np.empty((1 if k else 2, 0))
+                out.add(np.array((src, action, dst, visits), dtype=np.int64),
+                        chunk[_REAL_COLUMNS])
+    as_int, table = out.filled()
     reward = vectors.unpack(blobs, k).T.copy() if k else _nan_where_inf(table[1])
     return ModelEdges(
         src=as_int[0], action=as_int[1], dst=as_int[2],

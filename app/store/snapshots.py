@@ -21,6 +21,7 @@ import logging
 import zlib
 from collections.abc import Iterator
 from contextlib import contextmanager
+from itertools import chain
 from typing import Any
 
 import numpy as np
@@ -31,7 +32,7 @@ from sqlalchemy.orm import Session
 from app.graph import ModelEdges, TermMeta
 from app.store import edges as edge_repo
 from app.store import models as model_repo
-from app.store.db import IMMEDIATE
+from app.store.db import IMMEDIATE, driver_rows
 from app.store.tables import Model, Snapshot
 
 log = logging.getLogger(__name__)
@@ -74,22 +75,24 @@ def _smallest_real(values: np.ndarray[Any, Any]) -> np.dtype[Any]:
 
 
 def encode(edges: ModelEdges) -> tuple[list[dict[str, Any]], np.ndarray[Any, np.dtype[np.uint8]]]:
-    """The block of a model's edges (sorted by ``(src, action, dst)``) and its layout."""
+    """The block of a model's edges (sorted by ``(src, action, dst)``) and its layout. Each
+    column is narrowed straight into its place in the block: the edges and the block are all
+    that is held, not a narrowed copy of every column besides."""
     layout = []
     offset = 0
     parts = []
     for name in COLUMNS:
         column = np.asarray(getattr(edges, name))
         dtype = _smallest_int(column) if name in INT_COLUMNS else _smallest_real(column)
-        data = np.ascontiguousarray(column, dtype=dtype)
         # a reward of k components is k columns one after the other: rows of a [k, E] block
         layout.append({"name": name, "dtype": dtype.str, "offset": offset,
-                       "count": int(data.size), "shape": list(data.shape)})
-        parts.append((offset, data))
-        offset += -(-data.nbytes // 8) * 8
+                       "count": int(column.size), "shape": list(column.shape)})
+        parts.append((offset, column, dtype))
+        offset += -(-column.size * dtype.itemsize // 8) * 8
     block = np.zeros(offset, dtype=np.uint8)
-    for start, data in parts:
-        block[start:start + data.nbytes] = data.reshape(-1).view(np.uint8)
+    for start, column, dtype in parts:
+        place = block[start:start + column.size * dtype.itemsize].view(dtype)
+        place.reshape(column.shape)[...] = column
     return layout, block
 
 
@@ -139,21 +142,9 @@ def chunk_rows(conn: Connection, model_id: int, columns: str = "chunk, crc32, da
     streams them (libpq's single-row mode), where a plain execute would hold the whole result
     in libpq's memory beside the block being filled (twice the memory, and slower: at 190 MB a
     model, 0.58 s against 0.34 s to fetch two); SQLite's cursor steps row by row anyway."""
-    cursor = driver_cursor(conn)
     sql = f"SELECT {columns} FROM snapshot_chunks WHERE model_id = {_p(conn)} ORDER BY chunk"
-    rows: Iterator[Any]
-    if hasattr(cursor, "stream"):
-        rows = cursor.stream(sql, (model_id,))
-    else:
-        cursor.execute(sql, (model_id,))
-        rows = iter(cursor.fetchone, None)
-    try:
-        yield rows
-    finally:
-        close = getattr(rows, "close", None)
-        if close is not None:  # a stream left early: psycopg ends the query on the server
-            close()
-        cursor.close()
+    with driver_rows(driver_cursor(conn), sql, (model_id,)) as pieces:
+        yield chain.from_iterable(pieces)
 
 
 def read(session: Session, model: model_repo.ModelRef) -> ModelEdges | None:

@@ -4,6 +4,8 @@ the smallest dtypes, chunks, and a snapshot that is stale or damaged is rebuilt,
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
+from contextlib import contextmanager
 from typing import Any
 
 import numpy as np
@@ -105,6 +107,42 @@ def test_a_sealed_models_snapshot_holds_its_edges_in_chunks(engine, monkeypatch)
     same_edges(got, want)
     assert got.src.dtype == np.int8 and got.visits.dtype == np.int64  # 2^33 visits
     assert math.isnan(got.reward[1])
+
+
+def test_a_seal_reads_the_models_rows_in_bounded_pieces(engine, monkeypatch) -> None:
+    """The seal gets the edge table's rows a piece at a time (on PostgreSQL while the query
+    is still sending them, not as one result that libpq holds whole) into columns that grow
+    in place; a walk's load gets the same edges."""
+    chain = [(s, 0, s + 1, s / 8, float(s % 3), s + 1) for s in range(50)]
+    _, model_id = sealed_model(engine, "snap-pieces", chain, n_states=51)
+    monkeypatch.setattr(edge_repo, "_FETCH_ROWS", 8)
+    fetched: list[int] = []
+    states: list[str] = []
+    row_pieces = edge_repo.row_pieces
+
+    @contextmanager
+    def counting(session: Session, sql: str, params: tuple[Any, ...]) -> Iterator[Any]:
+        with row_pieces(session, sql, params) as pieces:
+            def counted() -> Iterator[Any]:
+                for piece in pieces:
+                    fetched.append(len(piece))
+                    if engine.dialect.name == "postgresql":
+                        info = session.connection().connection.driver_connection.info
+                        states.append(info.transaction_status.name)
+                    yield piece
+            yield counted()
+
+    monkeypatch.setattr(edge_repo, "row_pieces", counting)
+    assert snapshots.store(engine, model_id)
+    assert fetched == [8] * 6 + [2]
+    if engine.dialect.name == "postgresql":
+        assert states[0] == "ACTIVE"  # the query still running: its rows not all received
+    with Session(engine) as session:
+        got = snapshots.read(session, ref(engine, model_id))
+        walked = edge_repo.load_edges(session, model_id, 0.5, start=0)
+    assert got is not None and len(got) == 50
+    same_edges(got, walked)
+    assert got.q.tolist() == [s / 8 for s in range(50)] and got.visits[-1] == 50
 
 
 @pytest.mark.parametrize("damage", ["revision", "crc", "bytes", "missing-chunk", "none"])
