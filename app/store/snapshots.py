@@ -32,7 +32,7 @@ from sqlalchemy.orm import Session
 from app.graph import ModelEdges, TermMeta
 from app.store import edges as edge_repo
 from app.store import models as model_repo
-from app.store.db import IMMEDIATE, driver_rows
+from app.store.db import IMMEDIATE, driver_rows, placeholder
 from app.store.tables import Model, Snapshot
 
 log = logging.getLogger(__name__)
@@ -131,10 +131,6 @@ def driver_cursor(conn: Connection) -> Any:
     return conn.connection.cursor()
 
 
-def _p(conn: Connection) -> str:
-    return "?" if conn.dialect.name == "sqlite" else "%s"
-
-
 @contextmanager
 def chunk_rows(conn: Connection, model_id: int, columns: str = "chunk, crc32, data"
                ) -> Iterator[Iterator[Any]]:
@@ -142,7 +138,8 @@ def chunk_rows(conn: Connection, model_id: int, columns: str = "chunk, crc32, da
     streams them (libpq's single-row mode), where a plain execute would hold the whole result
     in libpq's memory beside the block being filled (twice the memory, and slower: at 190 MB a
     model, 0.58 s against 0.34 s to fetch two); SQLite's cursor steps row by row anyway."""
-    sql = f"SELECT {columns} FROM snapshot_chunks WHERE model_id = {_p(conn)} ORDER BY chunk"
+    sql = (f"SELECT {columns} FROM snapshot_chunks WHERE model_id = {placeholder(conn)}"
+           " ORDER BY chunk")
     with driver_rows(driver_cursor(conn), sql, (model_id,)) as pieces:
         yield chain.from_iterable(pieces)
 
@@ -179,7 +176,7 @@ def write(conn: Connection, model_id: int, revision: int, edges: ModelEdges) -> 
     conn.execute(delete(Snapshot).where(Snapshot.model_id == model_id))  # its chunks cascade
     conn.execute(insert(Snapshot).values(model_id=model_id, revision=revision,
                                          n_edges=len(edges), n_bytes=len(block), layout=layout))
-    p = _p(conn)
+    p = placeholder(conn)
     cursor = driver_cursor(conn)
     try:
         for chunk, start in enumerate(range(0, len(block), CHUNK_BYTES)):
