@@ -182,10 +182,11 @@ def both_databases() -> dict[str, Callable[[], AbstractContextManager[str]]]:
     from app.experiments import bench_postgres
 
     databases: dict[str, Callable[[], AbstractContextManager[str]]] = {"sqlite": sqlite_database}
-    if bench_postgres.unreachable() is None:
+    problem = bench_postgres.unreachable()  # a connection attempt: once
+    if problem is None:
         databases["postgresql"] = bench_postgres.scratch_database
     else:
-        print(f"  latency: {bench_postgres.unreachable()}: PostgreSQL skipped", flush=True)
+        print(f"  latency: {problem}: PostgreSQL skipped", flush=True)
     return databases
 
 
