@@ -263,21 +263,27 @@ def test_a_stochastic_model_without_rewards_is_refused(client, new_name) -> None
     assert response.json()["model"] == model and "stores no reward" in response.json()["detail"]
 
 
+def slip_grid_terms(client, env: str, params: dict, tasks: tuple[str, ...]) -> list[int]:
+    """A built-in stochastic grid env and a sealed model of each task with nothing recorded:
+    terms that name the env's own rewards, for a compose on its true dynamics."""
+    response = client.http.post("/envs", json={"name": env, "kind": "grid", "params": params})
+    assert response.status_code == 201, response.text
+    assert response.json()["dynamics"] == "stochastic"
+    ids = []
+    for task in tasks:
+        model = client.http.post(f"/envs/{env}/models", json={
+            "task": task, "algorithm": "external", "gamma": 1.0}).json()["id"]
+        client.seal(model)
+        ids.append(model)
+    return ids
+
+
 def test_compose_on_the_envs_true_dynamics(client, new_name) -> None:
     from app.rl import expected
     from app.rl.grid import make_grid, slippery
 
     env = new_name("slipgrid")
-    response = client.http.post("/envs", json={
-        "name": env, "kind": "grid", "params": {"size": 4, "moves": 4, "slip": 0.2}})
-    assert response.status_code == 201, response.text
-    assert response.json()["dynamics"] == "stochastic"
-    ids = []
-    for task in ("path", "gold"):  # the terms name the env's rewards; nothing is recorded
-        model = client.http.post(f"/envs/{env}/models", json={
-            "task": task, "algorithm": "external", "gamma": 1.0}).json()["id"]
-        client.seal(model)
-        ids.append(model)
+    ids = slip_grid_terms(client, env, {"size": 4, "moves": 4, "slip": 0.2}, ("path", "gold"))
     mdp = slippery(make_grid(4, moves=4), 0.2)
     reward = mdp.rewards["path"] + 0.5 * mdp.rewards["gold"]
     for gamma in (1.0, 0.9):
@@ -372,14 +378,7 @@ def test_fronts_on_the_envs_true_dynamics(client, new_name) -> None:
 
     params = {"size": 4, "moves": 2, "slip": 0.2, "hazard_seed": 3, "hazard_density": 0.3}
     env = new_name("slipfront")
-    response = client.http.post("/envs", json={"name": env, "kind": "grid", "params": params})
-    assert response.status_code == 201, response.text
-    ids = []
-    for task in ("gold", "hazard"):  # the terms name the env's rewards; nothing is recorded
-        model = client.http.post(f"/envs/{env}/models", json={
-            "task": task, "algorithm": "external", "gamma": 1.0}).json()["id"]
-        client.seal(model)
-        ids.append(model)
+    ids = slip_grid_terms(client, env, params, ("gold", "hazard"))
     mdp = slippery(make_grid(4, moves=2, hazard_seed=3, hazard_density=0.3), 0.2)
     objectives = [{"model": m} for m in ids]
     body = {"env": env, "terms": objectives, "horizon": 12, "dynamics": "true"}
