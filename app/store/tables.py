@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from datetime import datetime
+from datetime import UTC, datetime
 from typing import Any
 
 from sqlalchemy import (
@@ -25,6 +25,18 @@ class Base(DeclarativeBase):
     pass
 
 
+def utc_now() -> datetime:
+    return datetime.now(UTC)
+
+
+def created_at_column() -> Mapped[datetime]:
+    """Stamped by the application's clock to the microsecond, as ``sealed_at`` is: SQLite's
+    ``CURRENT_TIMESTAMP`` has whole seconds and PostgreSQL's ``now()`` is the transaction's
+    start, so rows made within one second or one transaction would tie in an order by it. The
+    server default stays for rows written by raw SQL."""
+    return mapped_column(DateTime(timezone=True), default=utc_now, server_default=func.now())
+
+
 class Env(Base):
     __tablename__ = "envs"
 
@@ -43,7 +55,7 @@ class Env(Base):
                                           server_default="deterministic")
     """``deterministic`` (one ``dst`` per ``(src, action)``) or ``stochastic`` (several, each
     with its own count); a model's dynamics are its env's."""
-    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), server_default=func.now())
+    created_at: Mapped[datetime] = created_at_column()
 
 
 class Model(Base):
@@ -69,7 +81,7 @@ class Model(Base):
     """A vector-reward model's k reward names; ``None``: one (scalar) reward."""
     revision: Mapped[int] = mapped_column(BigInteger, default=0)
     """Bumped by every ingest and the seal: a cached graph keyed by it is never stale."""
-    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), server_default=func.now())
+    created_at: Mapped[datetime] = created_at_column()
     sealed_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
 
 
@@ -114,7 +126,7 @@ class Snapshot(Base):
     n_edges: Mapped[int] = mapped_column(BigInteger)
     n_bytes: Mapped[int] = mapped_column(BigInteger)
     layout: Mapped[list[dict[str, Any]]] = mapped_column(JSON)
-    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), server_default=func.now())
+    created_at: Mapped[datetime] = created_at_column()
 
 
 class SnapshotChunk(Base):

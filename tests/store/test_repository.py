@@ -4,6 +4,7 @@ Alembic migrations (the fixtures in conftest.py: each test's work is rolled back
 from __future__ import annotations
 
 import math
+from datetime import UTC, datetime
 
 import numpy as np
 import pytest
@@ -160,6 +161,23 @@ def test_seal_and_revisions(session, model):
     assert model.revision == 2
     model_repo.seal_model(session, model)
     assert (model.status, model.revision) == ("ready", 3) and model.sealed_at is not None
+
+
+
+def as_utc(stamp: datetime) -> datetime:
+    """SQLite gives back naive UTC, PostgreSQL an aware timestamp in its session's zone."""
+    return stamp.astimezone(UTC) if stamp.tzinfo else stamp.replace(tzinfo=UTC)
+
+
+def test_created_at_is_as_fine_as_sealed_at(session, env):
+    first = model_repo.create_model(session, env, task="a", algorithm="sarsa", gamma=0.9)
+    second = model_repo.create_model(session, env, task="a", algorithm="sarsa", gamma=0.9)
+    model_repo.seal_model(session, first)
+    session.expire_all()  # what the database stored, not what the session remembers
+    # one transaction, well within a second: a stamp in whole seconds, or the transaction's
+    # start, would tie
+    assert as_utc(env.created_at) < as_utc(first.created_at) < as_utc(second.created_at)
+    assert as_utc(first.created_at) <= as_utc(first.sealed_at)
 
 
 # The graph of the load tests: 0 -> 1 -> 2 -> 9 and 1 -> 3 (both actions); 2 -> 2 (a loop);
