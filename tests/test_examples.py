@@ -39,10 +39,13 @@ def test_a_random_agent_on_deep_sea_treasure(server, new_name, capsys):
     assert len(rows["1.0"]) - 3 == 19  # the path, one action name a step
 
 
-def test_stable_baselines3_dqn_on_cliffwalking(server, new_name, capsys):
+def test_stable_baselines3_dqn_on_cliffwalking(server, new_name, capsys, tmp_path,
+                                               monkeypatch):
     pytest.importorskip("stable_baselines3", reason="the extra 'deep' is not installed")
     pytest.importorskip("gymnasium", reason="the extra 'gym' is not installed")
     needs_import_by_id()
+    # the example uses SB3 as it comes, whose logger makes a folder at every learn()
+    monkeypatch.setenv("SB3_LOGDIR", str(tmp_path))
     run_example("sb3_cliffwalking.py", "--server", server.base_url, "--env", new_name("cliff"),
                 "--timesteps", "6000")
     out = capsys.readouterr().out.splitlines()

@@ -34,6 +34,7 @@ import numpy as np
 import torch
 from stable_baselines3 import DQN
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.utils import set_random_seed
 from tqdm import tqdm
 
@@ -320,6 +321,9 @@ def train_dqn(
             device="cpu",
             verbose=0,
         )
+        # SB3's own logger makes a folder tempdir/SB3-<time> at every learn(), even at
+        # verbose 0, and writes nothing there; the learning curve is _Monitor's
+        model.set_logger(Logger(folder=None, output_formats=[]))
         result = DQNResult(model, env, config, LearningCurve(), 0.0, task)
         bar = tqdm(total=config.total_timesteps, desc=desc, unit="step", position=position,
                    leave=True) if progress else None

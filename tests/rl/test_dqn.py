@@ -13,6 +13,7 @@ import json
 import os
 import subprocess
 import sys
+import tempfile
 from dataclasses import replace
 from pathlib import Path
 
@@ -186,6 +187,17 @@ def test_on_the_path_task_every_right_down_path_is_optimal(grid4):
     reward = grid4.rewards["path"]
     assert rollout_return(grid4, result.rollout(), reward) == pytest.approx(
         random_policy_return(grid4, reward)) == 105.0
+
+
+def test_training_makes_no_log_folder(grid4, tmp_path, monkeypatch):
+    # where SB3's default logger would put its SB3-<time> folder; tempfile caches the
+    # temporary directory, so it is cleared for TMPDIR to count in this process
+    monkeypatch.delenv("SB3_LOGDIR", raising=False)
+    monkeypatch.setenv("TMPDIR", str(tmp_path))
+    monkeypatch.setattr(tempfile, "tempdir", None)
+    assert tempfile.gettempdir() == str(tmp_path)
+    train_dqn(grid4, "path", replace(SHORT, total_timesteps=400, learning_starts=100))
+    assert not list(tmp_path.glob("SB3-*"))
 
 
 def test_random_policy_return_is_exact():
