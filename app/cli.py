@@ -11,6 +11,7 @@ from typing import TYPE_CHECKING, Any, TypeVar
 
 if TYPE_CHECKING:
     from app.client import Client
+    from app.rl.mdp import EnvModel
 
 T = TypeVar("T")
 
@@ -78,16 +79,17 @@ def _env_params(args: argparse.Namespace) -> dict[str, Any]:
     if args.env == "query":
         return _query_kwargs(args)
     if args.env == "grid":
-        return {"size": args.size, "moves": args.moves, "hazard_seed": args.hazard_seed}
+        return {"size": args.size, "moves": args.moves, "hazard_seed": args.hazard_seed,
+                "slip": args.slip}
     if not args.id:
         raise SystemExit(f"qstore: --env {args.env} needs --id (a registered env id)")
     return {"id": args.id, "kwargs": _json_object(args.kwargs, "--kwargs")}
 
 
-def _env_from(args: argparse.Namespace):  # type: ignore[no-untyped-def]
+def _env_from(args: argparse.Namespace) -> EnvModel:
     from app.envs import registry
 
-    return registry.build(args.env, _env_params(args)).mdp
+    return registry.build(args.env, _env_params(args)).model
 
 
 def _train(args: argparse.Namespace) -> None:
@@ -114,11 +116,14 @@ def _train(args: argparse.Namespace) -> None:
     print(json.dumps(model, indent=2))
 
 
-def _train_dqn(args: argparse.Namespace, mdp: object) -> None:
+def _train_dqn(args: argparse.Namespace, mdp: EnvModel) -> None:
     """``qstore train --algorithm dqn``: a DQN (extra ``deep``) streamed as a model."""
     from app.rl.mdp import TabularMDP
 
-    assert isinstance(mdp, TabularMDP)
+    if not isinstance(mdp, TabularMDP):
+        raise SystemExit(f"qstore train: env {mdp.name} is stochastic, "
+                         "and a DQN trains on one next state per action: train it with "
+                         "--algorithm q-learning or sarsa")
     if args.task not in mdp.rewards:
         raise SystemExit(f"qstore train: env {mdp.name} has no task {args.task!r}; it has "
                          f"{', '.join(mdp.tasks)}")
@@ -406,6 +411,9 @@ def _grid_args(p: argparse.ArgumentParser) -> None:
                         "remembers the golds collected (W ≤ 12)")
     g.add_argument("--hazard-seed", type=int, default=0,
                    help="seed of the hazard cells (task hazard)")
+    g.add_argument("--slip", type=float, default=0.0, metavar="P",
+                   help="the probability a move goes sideways instead (default 0); above 0 the "
+                        "env is stochastic (grid-8-slip0.1): q-learning and sarsa only")
 
 
 def _query_args(p: argparse.ArgumentParser) -> None:

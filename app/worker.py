@@ -1,6 +1,7 @@
 """A training worker: train one task on a built-in env, streaming its edges while it learns.
 
-Tabular agents (:func:`train_and_stream`) send the edges each episode updated; a DQN
+Tabular agents (:func:`train_and_stream`) send the edges each episode updated (on a stochastic
+env, every outcome taken of each ``(s, a)`` updated, with its count); a DQN
 (:func:`train_dqn_and_stream`, extra ``deep``) sends a snapshot of every edge of the network
 every ``StreamConfig.every_steps`` steps and at the end (absolute values, so each snapshot
 simply overwrites the last).
@@ -16,8 +17,8 @@ from tqdm import tqdm
 
 from app.client import Client
 from app.rl.agents import TabularConfig, train_tabular
-from app.rl.mdp import FloatArray, TabularMDP
-from app.rl.recorder import EdgeBatch, EdgeRecorder
+from app.rl.mdp import EnvModel, FloatArray, StochasticMDP, TabularMDP
+from app.rl.recorder import EdgeBatch, EdgeRecorder, OutcomeRecorder
 from app.schemas import EnvCreate, ModelCreate
 
 if TYPE_CHECKING:
@@ -36,17 +37,18 @@ class StreamConfig:
     """DQN: send a snapshot of every edge after this many environment steps."""
 
 
-def env_create(mdp: TabularMDP) -> EnvCreate:
+def env_create(mdp: EnvModel) -> EnvCreate:
     """The ``POST /envs`` body of a built-in env."""
     return EnvCreate(
         name=mdp.name, n_states=mdp.n_states, n_actions=mdp.n_actions,
         action_names=list(mdp.action_names), start=int(mdp.start), goals=mdp.goals.tolist(),
         horizon=int(mdp.horizon), kind=mdp.kind, params=dict(mdp.params),
         reward_names=list(mdp.tasks),
+        dynamics="stochastic" if isinstance(mdp, StochasticMDP) else "deterministic",
     )
 
 
-def _register(client: Client, mdp: TabularMDP, model: ModelCreate) -> int:
+def _register(client: Client, mdp: EnvModel, model: ModelCreate) -> int:
     """Register the env (if new) and a new model of one of its tasks; returns its id."""
     if model.task not in mdp.rewards:
         raise ValueError(
@@ -57,7 +59,7 @@ def _register(client: Client, mdp: TabularMDP, model: ModelCreate) -> int:
 
 def train_and_stream(
     client: Client,
-    mdp: TabularMDP,
+    mdp: EnvModel,
     task: str,
     config: TabularConfig,
     stream: StreamConfig | None = None,
@@ -70,7 +72,9 @@ def train_and_stream(
     model_id = _register(client, mdp, ModelCreate(
         task=task, algorithm=config.algorithm, gamma=config.gamma, alpha=config.alpha,
         episodes=config.episodes, seed=config.seed))
-    recorder = EdgeRecorder(mdp.n_states, mdp.n_actions)
+    reward = mdp.rewards[task]
+    recorder = (OutcomeRecorder(mdp, reward) if isinstance(mdp, StochasticMDP)
+                else EdgeRecorder(mdp.n_states, mdp.n_actions))
     bar = tqdm(total=config.episodes, desc=f"{task} (model {model_id})", unit="ep",
                disable=not progress, position=position, leave=True)
     sent = 0
@@ -87,7 +91,11 @@ def train_and_stream(
             flush(q)
             bar.set_postfix(ret=f"{total:.0f}", sent=sent)
 
-    q = train_tabular(mdp, mdp.rewards[task], config, recorder, on_episode)
+    if isinstance(recorder, OutcomeRecorder):
+        q = train_tabular(mdp, reward, config, on_episode=on_episode,
+                          outcome_counts=recorder.counts)
+    else:
+        q = train_tabular(mdp, reward, config, recorder, on_episode)
     flush(q)
     bar.close()
     return client.seal(model_id)

@@ -118,3 +118,17 @@ def test_a_reader_that_goes_away_ends_the_command_quietly() -> None:
     err = proc.stderr.read().decode()
     assert proc.wait(timeout=60) == 141, err
     assert "Traceback" not in err and "Exception ignored" not in err, err
+
+
+@pytest.mark.parametrize(("extra", "message"), [
+    (["--slip", "0.1", "--algorithm", "dqn"],
+     "qstore train: env grid-4-slip0.1 is stochastic, and a DQN trains on one next state"),
+    (["--slip", "1.5"], "qstore train: bad grid: slip must be in [0, 1)"),
+])
+def test_train_refuses_a_slip_it_cannot_train_before_any_request(extra, message) -> None:
+    from app import cli
+
+    with pytest.raises(SystemExit) as stopped:  # the discard port: a request would fail
+        cli.main(["train", "--server", "http://127.0.0.1:9", "--size", "4", "--task", "path",
+                  *extra])
+    assert str(stopped.value.code).startswith(message)

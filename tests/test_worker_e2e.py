@@ -5,15 +5,18 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from collections import Counter
 from pathlib import Path
 
 import pytest
 
 from app.client import Client
+from app.rl import expected
 from app.rl.agents import TabularConfig, train_tabular
 from app.rl.evaluate import true_optimum
-from app.rl.grid import make_grid
-from app.rl.recorder import EdgeRecorder
+from app.rl.grid import make_grid, slippery
+from app.rl.mdp import StochasticMDP
+from app.rl.recorder import EdgeBatch, EdgeRecorder, OutcomeRecorder
 from app.schemas import ModelCreate
 from app.worker import StreamConfig, env_create, train_and_stream
 from tests.helpers import stored_edges
@@ -36,14 +39,27 @@ class CountingClient(Client):
         return super().post_edges(model_id, ndjson)
 
 
+def rows_of(batch: EdgeBatch) -> list[tuple]:
+    """A batch as the store orders its edges."""
+    return sorted(zip(batch.src.tolist(), batch.action.tolist(), batch.dst.tolist(),
+                      batch.q.tolist(), batch.reward.tolist(), batch.visits.tolist(),
+                      strict=True))
+
+
 def recorded_edges(mdp, task: str) -> list[tuple]:
     """The recorder's final edges of the same seeded training, as the store orders them."""
+    if isinstance(mdp, StochasticMDP):
+        outcomes = OutcomeRecorder(mdp, mdp.rewards[task])
+        q = train_tabular(mdp, mdp.rewards[task], CONFIG, outcome_counts=outcomes.counts)
+        return rows_of(outcomes.all_edges(q))
     recorder = EdgeRecorder(mdp.n_states, mdp.n_actions)
     q = train_tabular(mdp, mdp.rewards[task], CONFIG, recorder)
-    batch = recorder.all_edges(q)
-    rows = zip(batch.src.tolist(), batch.action.tolist(), batch.dst.tolist(), batch.q.tolist(),
-               batch.reward.tolist(), batch.visits.tolist(), strict=True)
-    return sorted(rows)
+    return rows_of(recorder.all_edges(q))
+
+
+def most_successors(rows: list[tuple]) -> int:
+    """The most ``dst`` of one ``(src, action)`` among stored edges."""
+    return max(Counter((src, action) for src, action, *_ in rows).values())
 
 
 def test_workers_stream_then_compose_the_optimum(server):
@@ -113,10 +129,19 @@ def test_a_retried_batch_changes_nothing(server):
         last = [body for body in sent if body][-1]  # nothing changed since it was sent
         assert client.post_edges(model["id"], last) > 0
         assert stored_edges(server.database_url, model["id"]) == rows
-    final = recorder.all_edges(q)
-    assert rows == sorted(zip(final.src.tolist(), final.action.tolist(), final.dst.tolist(),
-                              final.q.tolist(), final.reward.tolist(), final.visits.tolist(),
-                              strict=True))
+    assert rows == rows_of(recorder.all_edges(q))
+
+
+def test_a_worker_on_a_slip_grid_streams_every_outcome_with_its_count(server):
+    mdp = slippery(make_grid(4), 0.2)
+    with CountingClient(server.base_url) as client:
+        sealed = train_and_stream(client, mdp, "gold", CONFIG, STREAM, progress=False)
+        assert client.get_env(mdp.name)["dynamics"] == "stochastic"
+    assert sealed["status"] == "ready" and client.posts > 2
+    rows = stored_edges(server.database_url, sealed["id"])
+    # what was sent last of each (s, a), while it trained, is its final q and counts
+    assert rows == recorded_edges(mdp, "gold")
+    assert most_successors(rows) == 2  # right or down, each may slip into the other
 
 
 def test_cli_worker(server):
@@ -134,3 +159,25 @@ def test_cli_worker(server):
     rows = stored_edges(server.database_url, model["id"])
     assert len(rows) == model["n_edges"]
     assert all(visits > 0 for *_, visits in rows)
+
+
+def test_cli_worker_on_a_slip_grid_composes_on_both_dynamics(server):
+    completed = subprocess.run(
+        [str(QSTORE), "train", "--server", server.base_url, "--size", "4", "--slip", "0.2",
+         "--task", "path", "--algorithm", "sarsa", "--episodes", "200", "--no-progress"],
+        capture_output=True, text=True, timeout=120, check=False,
+    )
+    assert completed.returncode == 0, completed.stderr
+    model = json.loads(completed.stdout)
+    assert model["env"] == "grid-4-slip0.2" and model["algorithm"] == "sarsa"
+    assert most_successors(stored_edges(server.database_url, model["id"])) == 2
+    mdp = slippery(make_grid(4), 0.2)
+    best = expected.optimal(mdp, mdp.rewards["path"], horizon=mdp.horizon).values[
+        mdp.horizon, mdp.start]
+    with Client(server.base_url) as client:
+        answers = {dynamics: client.compose({
+            "env": model["env"], "terms": [{"model": model["id"], "weight": 1.0}],
+            "dynamics": dynamics}) for dynamics in ("recorded", "true")}
+    assert answers["true"]["expected_return"] == pytest.approx(best, rel=1e-9)
+    assert answers["recorded"]["policy"]
+    assert answers["recorded"]["expected_return"] > 0

@@ -44,6 +44,7 @@ from app.graph_stochastic import warm_up as warm_up_graph
 from app.rl.agents import TabularConfig, train_tabular
 from app.rl.expected import optimal, policy_table, policy_value
 from app.rl.mdp import IntArray, StochasticMDP
+from app.rl.recorder import outcome_edges
 from app.solvers import NoPathError, Objective, SolverLimitError, SolverOptions
 from app.solvers.registry import REGISTRY, warm_up
 
@@ -90,14 +91,12 @@ def recorded_edges(mdp: StochasticMDP, counts: IntArray, q: np.ndarray, task: st
                    config: TabularConfig, model_id: int) -> ModelEdges:
     """The outcomes a source took (``counts`` > 0) as a stochastic model's stored edges:
     ``(s, a, s')`` sorted, n(s, a, s'), the outcome's reward, the source's q of ``(s, a)``."""
-    taken = np.flatnonzero(counts > 0)
-    sa = mdp.outcome_sa[taken]
-    src, action = sa // mdp.n_actions, sa % mdp.n_actions
+    edges = outcome_edges(mdp, mdp.rewards[task], counts, q, np.flatnonzero(counts > 0))
     meta = TermMeta(model_id=model_id, task=task, algorithm=config.algorithm,
                     gamma=config.gamma, alpha=config.alpha, episodes=config.episodes,
                     seed=config.seed)
-    return ModelEdges(src=src, action=action, dst=mdp.dst[taken], q=q[src, action],
-                      reward=mdp.rewards[task][taken], visits=counts[taken],
+    return ModelEdges(src=edges.src, action=edges.action, dst=edges.dst, q=edges.q,
+                      reward=edges.reward, visits=edges.visits,
                       gamma=config.gamma, meta=meta, stochastic=True)
 
 

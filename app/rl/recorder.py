@@ -3,6 +3,8 @@
 It keeps, per ``(s, a)``, the destination, the latest observed reward and the visit count, and
 marks the pair dirty; :meth:`EdgeRecorder.drain` hands out the dirty edges with their latest
 q. Values are absolute (latest q, total visits), so sending a drained batch twice is harmless.
+On a stochastic model (:class:`OutcomeRecorder`) an edge is an outcome ``(s, a, s')`` taken,
+with its count n(s, a, s').
 """
 
 from __future__ import annotations
@@ -12,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from app.rl.mdp import FloatArray, IntArray
+from app.rl.mdp import FloatArray, IntArray, StochasticMDP
 
 
 @dataclass(frozen=True)
@@ -88,3 +90,41 @@ class EdgeRecorder:
             src=s, action=a, dst=self.dst[s, a], q=q[s, a].astype(np.float64),
             reward=self.reward[s, a], visits=self.visits[s, a],
         )
+
+
+def outcome_edges(mdp: StochasticMDP, reward: FloatArray, counts: IntArray, q: FloatArray,
+                  outcomes: IntArray) -> EdgeBatch:
+    """Outcomes of ``mdp`` (indices into its ``dst``) as edges: n(s, a, s') from ``counts``,
+    the outcome's ``reward``, the q of its ``(s, a)``."""
+    sa = mdp.outcome_sa[outcomes]
+    s, a = sa // mdp.n_actions, sa % mdp.n_actions
+    return EdgeBatch(src=s, action=a, dst=mdp.dst[outcomes], q=q[s, a].astype(np.float64),
+                     reward=reward[outcomes].astype(np.float64), visits=counts[outcomes])
+
+
+class OutcomeRecorder:
+    """The edge recorder of a stochastic model: :func:`app.rl.agents.train_tabular` counts the
+    outcomes it takes into :attr:`counts` (its ``outcome_counts``)."""
+
+    def __init__(self, mdp: StochasticMDP, reward: FloatArray) -> None:
+        self.mdp = mdp
+        self.reward = reward
+        self.counts = np.zeros(mdp.n_outcomes, dtype=np.int64)
+        self._drained = np.zeros(mdp.n_outcomes, dtype=np.int64)
+
+    @property
+    def pending(self) -> int:
+        return int((self.counts != self._drained).sum())
+
+    def drain(self, q: FloatArray) -> EdgeBatch:
+        """Every outcome taken of each ``(s, a)`` taken since the last drain: its q changed,
+        and each edge of the pair carries it."""
+        sa = self.mdp.outcome_sa
+        touched = np.isin(sa, sa[self.counts != self._drained])
+        self._drained[:] = self.counts
+        return outcome_edges(self.mdp, self.reward, self.counts, q,
+                             np.flatnonzero(touched & (self.counts > 0)))
+
+    def all_edges(self, q: FloatArray) -> EdgeBatch:
+        return outcome_edges(self.mdp, self.reward, self.counts, q,
+                             np.flatnonzero(self.counts > 0))
