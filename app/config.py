@@ -29,10 +29,14 @@ class Settings(BaseSettings):
     """Threads that run composes (their kernels release the GIL): two heavy composes use two
     cores, and the event loop and the other routes keep answering meanwhile. More composes
     than this wait their turn."""
-    malloc_keep_mb: int = Field(default=256, ge=0)
+    malloc_keep_mb: int = Field(default=2048, ge=0)
     """MiB of freed memory at the top of the heap the process keeps mapped for the next
     compose instead of giving it back to the kernel (glibc: one malloc arena for every thread,
-    blocks up to 32 MiB from it; :mod:`app.memory`); ``0`` leaves glibc's defaults."""
+    every block from its heap; at most 2 GiB; :mod:`app.memory`); ``0`` leaves glibc's
+    defaults."""
+    malloc_idle_s: float = Field(default=10.0, ge=0)
+    """Seconds without a compose after which the process gives its free memory back to the
+    kernel (``0``: never); composes closer together reuse it."""
     ingest_idle_timeout: float = Field(default=60.0, gt=0)
     """Seconds any request body may pause between two pieces before it is refused (408)."""
     body_timeout: float = Field(default=600.0, gt=0)

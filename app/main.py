@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 from collections.abc import AsyncIterator
-from concurrent.futures import ThreadPoolExecutor
 from contextlib import asynccontextmanager
 
 from fastapi import FastAPI
@@ -50,8 +49,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                                    settings.db_max_overflow, settings.db_pool_timeout)
     app.state.sessions = session_factory(app.state.engine)
     app.state.cache = GraphCache(settings.cache_max_edges)
-    app.state.compose_pool = ThreadPoolExecutor(settings.compose_workers,
-                                                thread_name_prefix="qstore-compose")
+    app.state.compose_pool = memory.GiveBackWhenIdle(settings.compose_workers,
+                                                     settings.malloc_idle_s,
+                                                     thread_name_prefix="qstore-compose")
     problems.install(app)
     for module in (health, envs, models, aliases, compose, fronts):
         app.include_router(module.router)

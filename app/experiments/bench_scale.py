@@ -13,10 +13,10 @@ peak RSS is that step's own):
 - *compose*: a cold compose split into load (the snapshots) / build / solve (``exact``), its
   peak RSS over the process's own baseline, a warm compose (the service's ``compose`` on the
   cached graph), and the raw ceilings in the same process: fetching the snapshots' bytes, and
-  one numpy pass over the loaded columns; at one size, two cold composes at once against the
-  same two one after the other, on a pool of two threads as the service runs them and in two
-  forked processes (:func:`concurrency`). The process's allocator is tuned as the service's
-  (:mod:`app.memory`).
+  one numpy pass over the loaded columns; from 10⁶ edges a term up, two cold composes at once
+  against the same two one after the other, on a pool of two threads as the service runs them
+  and in two forked processes (:func:`concurrency`). The process's allocator is tuned as the
+  service's (:mod:`app.memory`).
 
 Results go to ``OUT/scale.json``, a table, and ``OUT/scale.png`` (log-log, each step against
 edges a term).
@@ -36,7 +36,6 @@ import tempfile
 import threading
 import time
 from collections.abc import Callable, Iterator
-from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -49,7 +48,7 @@ from app.compose import compose
 from app.config import MiB, Settings
 from app.graph import ModelEdges, build_graph
 from app.graph import warm_up as warm_up_graph
-from app.memory import give_back, keep_freed_memory
+from app.memory import GiveBackWhenIdle, give_back, keep_freed_memory
 from app.rl.recorder import EdgeBatch
 from app.schemas import ComposeRequest
 from app.server_process import running_server
@@ -72,8 +71,8 @@ INGEST_LINES = (20_000, 50_000)
 INGEST_UP_TO = 2_000_000
 """Edges a term up to which ingest is measured (its rate is per row: a larger term only takes
 longer)."""
-CONCURRENT_SIZE = 1_000_000
-"""The size at which two cold composes run at once (the quick run: its largest)."""
+CONCURRENT_FROM = 1_000_000
+"""From this size up, two cold composes also run at once (the quick run: at its largest)."""
 CONCURRENT_ROUNDS = 3
 """Rounds of (two one after the other, two at once) whose ratios' median is reported: one
 round's ratio swings with what else the machine runs meanwhile."""
@@ -407,7 +406,7 @@ def concurrency(url: str, engine: Engine, env: Any, refs: list[model_repo.ModelR
 
     seen: dict[str, list[dict[str, Any]]] = {"sequential": [], "threads": [], "processes": []}
     ratios: dict[str, list[float]] = {"threads": [], "processes": []}
-    with ThreadPoolExecutor(2, thread_name_prefix="bench-compose") as pool:
+    with GiveBackWhenIdle(2, Settings().malloc_idle_s, thread_name_prefix="bench-compose") as pool:
         ready = threading.Barrier(2)
         for f in [pool.submit(lambda: (ready.wait(), one())) for _ in range(2)]:
             f.result()
@@ -508,7 +507,7 @@ def run_scale(quick: bool, kinds: list[str], sizes: tuple[int, ...] | None = Non
     """Every database × shape × size; each row is also appended to ``log`` (JSON lines) as it
     is measured, so that a long run's finished rows survive it."""
     sizes = sizes or (QUICK_SIZES if quick else SIZES)
-    concurrent_at = sizes[-1] if quick else CONCURRENT_SIZE
+    concurrent_from = sizes[-1] if quick else CONCURRENT_FROM
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for kind in kinds:
@@ -523,7 +522,7 @@ def run_scale(quick: bool, kinds: list[str], sizes: tuple[int, ...] | None = Non
                         prepared = _child("prepare", url, shape, str(size))
                         composed = _child("compose", url, prepared["env"],
                                           ",".join(map(str, prepared["ids"])),
-                                          "1" if size == concurrent_at else "0")
+                                          "1" if size >= concurrent_from else "0")
                     n = prepared["edges_per_term"]
                     rows.append({
                         "database": kind, "shape": shape, **ingested, **prepared, **composed,
