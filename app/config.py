@@ -32,8 +32,8 @@ class Settings(BaseSettings):
     malloc_keep_mb: int = Field(default=2048, ge=0)
     """MiB of freed memory at the top of the heap the process keeps mapped for the next
     compose instead of giving it back to the kernel (glibc: one malloc arena for every thread,
-    every block from its heap; at most 2 GiB; :mod:`app.memory`); ``0`` leaves glibc's
-    defaults."""
+    every block from its heap; 2048 and more: all of it; :mod:`app.memory`); ``0`` leaves
+    glibc's defaults."""
     malloc_idle_s: float = Field(default=10.0, ge=0)
     """Seconds without a compose after which the process gives its free memory back to the
     kernel (``0``: never); composes closer together reuse it."""

@@ -10,7 +10,8 @@ twice over (1.0 s of kernel time each at 10⁷; huge pages make it worse, 1.7 s:
 zero and compact 2 MiB pages under the same locks). :func:`keep_freed_memory` tunes it
 instead: one arena for every thread (what one compose thread frees, the next compose reuses,
 on whichever thread it runs); every block from that arena's heap, none mapped on its own; the
-heap's free top given back only once it grows past ``keep`` bytes. A
+heap's free top given back only once it grows past ``keep`` bytes (two concurrent composes of
+10⁷ edges a term free ≈ 2.8 GB: the service's default keeps all of it). A
 :class:`GiveBackWhenIdle` pool gives the rest back (:func:`give_back`) once no compose has run
 for a while, so that a burst's memory does not stay the process's for good.
 """
@@ -32,7 +33,8 @@ M_TRIM_THRESHOLD = -1
 M_MMAP_MAX = -4
 M_ARENA_MAX = -8
 LARGEST_KEEP = 2**31 - 1
-"""glibc takes the trim threshold as a C ``int``: ``keep`` is bounded by it (2 GiB)."""
+"""glibc takes the trim threshold as a C ``int``: a larger ``keep`` keeps all of it (glibc's
+``-1``: the heap's top is never trimmed, only given back by :func:`give_back`)."""
 
 
 def _glibc() -> ctypes.CDLL | None:
@@ -46,8 +48,8 @@ def _glibc() -> ctypes.CDLL | None:
 
 def keep_freed_memory(keep: int) -> bool:
     """Tune glibc's malloc so that freed memory stays mapped for reuse, up to ``keep`` bytes
-    (at most :data:`LARGEST_KEEP`) of free space at the top of the heap (``0``: leave its
-    defaults). Returns whether it took (``False`` on another C library). Set before the
+    of free space at the top of the heap (past :data:`LARGEST_KEEP`: all of it; ``0``: leave
+    its defaults). Returns whether it took (``False`` on another C library). Set before the
     threads that compose are started: a thread that has allocated keeps the arena it has."""
     libc = _glibc() if keep > 0 else None
     if libc is None:
@@ -58,7 +60,8 @@ def keep_freed_memory(keep: int) -> bool:
     # graph's smallest column): the heap grows by brk, and what it frees in the middle stays
     # for the next compose until :func:`give_back`
     took = all(mallopt(param, value) == 1 for param, value in (
-        (M_ARENA_MAX, 1), (M_MMAP_MAX, 0), (M_TRIM_THRESHOLD, min(keep, LARGEST_KEEP))))
+        (M_ARENA_MAX, 1), (M_MMAP_MAX, 0),
+        (M_TRIM_THRESHOLD, keep if keep <= LARGEST_KEEP else -1)))
     if not took:
         log.warning("glibc refused a malloc setting; freed memory is returned as by default")
     return took

@@ -71,8 +71,8 @@ import numpy as np
 from app.memory import GiveBackWhenIdle, keep_freed_memory
 def rss():
     return int(open("/proc/self/statm").read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
-assert keep_freed_memory(1024 * 2**20)
-idle, wait = float(sys.argv[1]), float(sys.argv[2])
+idle, wait, keep_mb = float(sys.argv[1]), float(sys.argv[2]), int(sys.argv[3])
+assert keep_freed_memory(keep_mb * 2**20)
 pool = GiveBackWhenIdle(2, idle)
 def job():  # 300 MB written and freed, as a compose's arrays are
     return int(np.ones(300 * 2**20 // 8)[-1])
@@ -87,9 +87,9 @@ pool.shutdown()
 """
 
 
-def idle_run(idle: float, wait: float) -> dict[str, int]:
-    done = subprocess.run([sys.executable, "-c", IDLE, str(idle), str(wait)], check=True,
-                          capture_output=True, text=True)
+def idle_run(idle: float, wait: float, keep_mb: int = 1024) -> dict[str, int]:
+    done = subprocess.run([sys.executable, "-c", IDLE, str(idle), str(wait), str(keep_mb)],
+                          check=True, capture_output=True, text=True)
     out: dict[str, int] = json.loads(done.stdout.strip().splitlines()[-1])
     return out
 
@@ -103,7 +103,7 @@ def test_the_pool_keeps_what_a_job_freed_until_it_has_been_idle() -> None:
 
 @pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="tunes glibc's malloc")
 def test_an_idle_of_zero_keeps_the_memory() -> None:
-    out = idle_run(idle=0, wait=1)
+    out = idle_run(idle=0, wait=1, keep_mb=4096)  # past glibc's int: never trimmed
     assert out["given_back"] == 0 and out["after"] > 250 * 2**20, out
 
 

@@ -15,8 +15,8 @@ peak RSS is that step's own):
   cached graph), and the raw ceilings in the same process: fetching the snapshots' bytes, and
   one numpy pass over the loaded columns; from 10⁶ edges a term up, two cold composes at once
   against the same two one after the other, on a pool of two threads as the service runs them
-  and in two forked processes (:func:`concurrency`). The process's allocator is tuned as the
-  service's (:mod:`app.memory`).
+  and in two processes of their own, warmed the same way (:func:`concurrency`). The process's
+  allocator is tuned as the service's (:mod:`app.memory`).
 
 Results go to ``OUT/scale.json``, a table, and ``OUT/scale.png`` (log-log, each step against
 edges a term).
@@ -36,6 +36,7 @@ import tempfile
 import threading
 import time
 from collections.abc import Callable, Iterator
+from concurrent.futures import ProcessPoolExecutor
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -48,7 +49,7 @@ from app.compose import compose
 from app.config import MiB, Settings
 from app.graph import ModelEdges, build_graph
 from app.graph import warm_up as warm_up_graph
-from app.memory import GiveBackWhenIdle, give_back, keep_freed_memory
+from app.memory import GiveBackWhenIdle, keep_freed_memory
 from app.rl.recorder import EdgeBatch
 from app.schemas import ComposeRequest
 from app.server_process import running_server
@@ -335,6 +336,12 @@ def _cold(engine: Engine, env: Any, refs: list[model_repo.ModelRef]) -> dict[str
             "graph_edges": graph.n_edges, "numpy_pass_s": numpy_pass_s}
 
 
+def _thread_faults() -> int:
+    """This thread's page faults so far that took no I/O: a compose that reuses the freed
+    memory (:mod:`app.memory`) takes none."""
+    return resource.getrusage(resource.RUSAGE_THREAD).ru_minflt
+
+
 def _thread_clock() -> tuple[float, float] | None:
     """This thread's seconds on a core and waiting for one so far (the kernel's schedstat),
     ``None`` where it keeps none."""
@@ -351,10 +358,10 @@ def _timed_cold(engine: Engine, env: Any, refs: list[model_repo.ModelRef]) -> di
     splits into on a core, waiting for a core (the machine's other work), and the rest:
     waiting on a lock (the GIL, the memory map's), or on I/O — what two composes in one
     process can serialise on."""
-    c0, t0 = _thread_clock(), time.perf_counter()
+    f0, c0, t0 = _thread_faults(), _thread_clock(), time.perf_counter()
     steps = _cold(engine, env, refs)
     t1, c1 = time.perf_counter(), _thread_clock()
-    out: dict[str, Any] = {"start": t0, "end": t1,
+    out: dict[str, Any] = {"start": t0, "end": t1, "page_faults": _thread_faults() - f0,
                            **{k: steps[k] for k in ("load_s", "build_s", "solve_s")}}
     if c0 is not None and c1 is not None:
         on_cpu, waiting = c1[0] - c0[0], c1[1] - c0[1]
@@ -362,60 +369,70 @@ def _timed_cold(engine: Engine, env: Any, refs: list[model_repo.ModelRef]) -> di
     return out
 
 
-def _process_cold(url: str, env: Any, refs: list[model_repo.ModelRef], ready: Any,
-                  done: Any) -> None:
-    give_back()  # its own memory, as a process of its own has: not its parent's, page by page
-    engine = make_engine(url)  # a forked child opens its own connections
-    ready.wait()
-    done.put(_timed_cold(engine, env, refs))
-    engine.dispose()
+_worker: dict[str, Any] = {}
+"""A control process's engine, env, model refs and barrier (:func:`_control_process`)."""
+
+
+def _control_process(url: str, env_name: str, ids: list[int], ready: Any) -> None:
+    """Start one control process as the service starts its compose threads: its allocator
+    tuned, its kernels warm, its own engine."""
+    keep_freed_memory(Settings().malloc_keep_mb * MiB)
+    warm_up_graph()
+    warm_up()
+    engine = make_engine(url)
+    with Session(engine) as session:
+        refs = model_repo.get_model_refs(session, ids)
+        _worker.update(engine=engine, env=env_repo.get_env(session, env_name),
+                       refs=[refs[m] for m in ids], ready=ready)
+
+
+def _control_cold() -> dict[str, Any]:
+    """One cold compose in a control process, once both are ready to start theirs."""
+    _worker["ready"].wait()
+    return _timed_cold(_worker["engine"], _worker["env"], _worker["refs"])
 
 
 def _span(composes: list[dict[str, Any]]) -> float:
     return float(max(c["end"] for c in composes) - min(c["start"] for c in composes))
 
 
-def _two_processes(url: str, env: Any, refs: list[model_repo.ModelRef]) -> list[dict[str, Any]]:
-    """Two cold composes in two forked processes started together: the same two composes
-    without a GIL or an address space to share, the control for the two threads (if threads
-    take longer, something the process shares is what they wait for)."""
-    import multiprocessing
-
-    ctx = multiprocessing.get_context("fork")
-    ready, done = ctx.Barrier(2), ctx.Queue()
-    procs = [ctx.Process(target=_process_cold, args=(url, env, refs, ready, done))
-             for _ in range(2)]
-    for proc in procs:
-        proc.start()
-    composes: list[dict[str, Any]] = [done.get(timeout=3600) for _ in procs]
-    for proc in procs:
-        proc.join()
-    return composes
-
-
 def concurrency(url: str, engine: Engine, env: Any, refs: list[model_repo.ModelRef],
                 rounds: int = CONCURRENT_ROUNDS) -> dict[str, Any]:
     """Two cold composes at once against the same two one after the other, as the service
     runs them: on a pool of two threads (its compose pool), each thread warmed by a compose
-    first; and, the control, in two forked processes. ``rounds`` rounds of the three, each
-    ratio of one round's own sequential pair; medians. Per compose (medians): its load, build
-    and solve, and its seconds on a core, waiting for a core, and waiting on anything else
-    (see :func:`_timed_cold`)."""
+    first; and, the control, in two processes of their own, started and warmed the same way:
+    the same two composes without a GIL or an address space to share (if threads take
+    longer, something the process shares is what they wait for). ``rounds`` rounds of the
+    three, each ratio of one round's own sequential pair; medians. Per compose (medians): its
+    load, build and solve, and its seconds on a core, waiting for a core, and waiting on
+    anything else (see :func:`_timed_cold`)."""
+    import multiprocessing
+
     def one() -> dict[str, Any]:
         return _timed_cold(engine, env, refs)
 
+    ctx = multiprocessing.get_context("forkserver")  # fresh processes: no parent's pages
+    control = ProcessPoolExecutor(2, mp_context=ctx, initializer=_control_process,
+                                  initargs=(url, env.name, [r.id for r in refs], ctx.Barrier(2)))
+
+    def two_processes() -> list[dict[str, Any]]:
+        # each waits for the other at the barrier, so each of the two runs on its own process
+        return [f.result() for f in [control.submit(_control_cold) for _ in range(2)]]
+
     seen: dict[str, list[dict[str, Any]]] = {"sequential": [], "threads": [], "processes": []}
     ratios: dict[str, list[float]] = {"threads": [], "processes": []}
-    with GiveBackWhenIdle(2, Settings().malloc_idle_s, thread_name_prefix="bench-compose") as pool:
+    with control, GiveBackWhenIdle(2, Settings().malloc_idle_s,
+                                   thread_name_prefix="bench-compose") as pool:
         ready = threading.Barrier(2)
         for f in [pool.submit(lambda: (ready.wait(), one())) for _ in range(2)]:
             f.result()
+        two_processes()  # the control's warm-up compose
         for _ in range(rounds):
             for way in ("threads", "processes"):
                 pair = [pool.submit(one).result() for _ in range(2)]
                 seen["sequential"] += pair
                 both = ([f.result() for f in [pool.submit(one) for _ in range(2)]]
-                        if way == "threads" else _two_processes(url, env, refs))
+                        if way == "threads" else two_processes())
                 seen[way] += both
                 ratios[way].append(_span(both) / _span(pair))
     out: dict[str, Any] = {"concurrent_vs_sequential": statistics.median(ratios["threads"]),
@@ -424,7 +441,8 @@ def concurrency(url: str, engine: Engine, env: Any, refs: list[model_repo.ModelR
                            "processes_rounds": ratios["processes"]}
     for way, composes in seen.items():
         out[f"{way}_compose_s"] = statistics.median(c["end"] - c["start"] for c in composes)
-        for part in ("load_s", "build_s", "solve_s", "on_cpu_s", "cpu_wait_s", "other_wait_s"):
+        for part in ("load_s", "build_s", "solve_s", "on_cpu_s", "cpu_wait_s", "other_wait_s",
+                     "page_faults"):
             if all(part in c for c in composes):
                 out[f"{way}_{part}"] = statistics.median(c[part] for c in composes)
     return out
@@ -550,7 +568,8 @@ SUMMARY = (("database", "db"), ("shape", "shape"), ("edges_per_term", "edges a t
            ("processes_vs_sequential", "2 processes at once / 1 after the other"),
            ("sequential_compose_s", "cold again s"),
            ("threads_cpu_wait_s", "2 at once: waiting for a core s"),
-           ("threads_other_wait_s", "2 at once: waiting on a lock or I/O s"))
+           ("threads_other_wait_s", "2 at once: waiting on a lock or I/O s"),
+           ("threads_page_faults", "2 at once: page faults a compose"))
 
 
 def table(rows: list[dict[str, Any]]) -> str:
