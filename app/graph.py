@@ -7,6 +7,7 @@ the edge arrays; ``levels`` is ``None`` when the graph reachable from the start 
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from functools import cached_property
@@ -147,15 +148,17 @@ class Graph(LocalIds):
     """Local id of the start state."""
     indptr: IntArray
     """``[n_local + 1]``: the edges of local state ``i`` are ``indptr[i]:indptr[i+1]``."""
-    action: IntArray
+    action: AnyInt
+    """Each edge's action (int32 from a build where the ids fit)."""
     dst: IntArray
     """Local id of each edge's destination."""
     reward: FloatArray
     """``[m, E]``: each term's reward on each edge."""
     q: FloatArray
     """``[m, E]``: each term's stored Q-value on each edge."""
-    visits: IntArray
-    """``[m, E]``: each term's visit count on each edge."""
+    visits: AnyInt
+    """``[m, E]``: each term's visit count on each edge (int32 from a build where every
+    count fits)."""
     levels: IntArray | None
     """On a DAG: local ids ``levels[k]:levels[k+1]`` form level k (level 0: no out-edges),
     every edge going to a lower level; ``None`` if there is a cycle."""
@@ -323,9 +326,11 @@ def build_graph(
         rewards.append(reward)
     src, action, dst, offsets, orders = flat_keys(terms)
     shortest = min(len(t) for t in terms)
-    # int32 rows where every term's rows fit: the build's largest temporary, halved
-    rows = np.empty((len(terms), shortest), dtype=np.int32 if max(len(t) for t in terms)
-                    <= INT32.max else np.int64)
+    # int32 rows where every term's rows fit, and its visits, which the rows become in the
+    # graph: the build's largest temporary, halved
+    narrow = max(len(t) for t in terms) <= INT32.max and all(
+        np.can_cast(np.asarray(t.visits).dtype, np.int32) for t in terms)
+    rows = np.empty((len(terms), shortest), dtype=np.int32 if narrow else np.int64)
     n_common, n_union, conflicts = (int(v) for v in gk.merge_join(src, action, dst, offsets,
                                                                     rows))
     # the kernels read ``rows`` only where ``indptr`` points (its first ``n_common`` columns):
@@ -407,10 +412,12 @@ def _take(column: NDArray[Any], rows: AnyInt, out: NDArray[Any]) -> None:
 
 
 def warm_up() -> None:
-    """Compile (or load from numba's cache) the build's kernels for both key dtypes, on two
-    terms (one sorted, one not), a DAG and a cycle, so that no request pays for it."""
-    one = np.ones(2, dtype=np.int64)
-    for base in (0, 2**40):  # int32 keys, int64 keys
+    """Compile (or load from numba's cache) the build's kernels for both key dtypes and both
+    row dtypes, on two terms (one sorted, one not), a DAG and a cycle, so that no request pays
+    for it."""
+    for base, visits in itertools.product((0, 2**40), (np.int8, np.int64)):
+        # int32 or int64 keys; int32 rows (a snapshot's small visits) or int64 (the edge table's)
+        one = np.ones(2, dtype=visits)
         for dst in (np.array([1, 2]), np.array([1, 0])):
             terms = [ModelEdges(base + np.array(s), np.zeros(2, dtype=np.int64),
                                 base + dst[list(s)], np.zeros(2), np.zeros(2), one, 1.0)
