@@ -150,8 +150,8 @@ class Graph(LocalIds):
     """``[n_local + 1]``: the edges of local state ``i`` are ``indptr[i]:indptr[i+1]``."""
     action: AnyInt
     """Each edge's action (int32 from a build where the ids fit)."""
-    dst: IntArray
-    """Local id of each edge's destination."""
+    dst: AnyInt
+    """Local id of each edge's destination (int32 from a build where the states fit)."""
     reward: FloatArray
     """``[m, E]``: each term's reward on each edge."""
     q: FloatArray
@@ -353,8 +353,9 @@ def build_graph(
     else:  # reached states in the order they have: by env id
         perm, inverse, _ = gk.renumber(gk.reachable(indptr, ldst, lstart).astype(np.int64) - 1)
     del height
+    dst_like: AnyInt = np.empty(0, dtype=np.int32 if len(perm) <= INT32.max else np.int64)
     indptr, ldst, graph_action, edge_rows = gk.gather_edges(indptr, ldst, perm, inverse, rows,
-                                                            action)
+                                                            action, dst_like)
     del rows, action
     # what ``Graph.local`` would sort ``states`` for, in one pass: the reached states'
     # env ids ascending (the local ids before the reordering ascend with them), their new ids

@@ -23,8 +23,10 @@ FAST = settings(max_examples=300, deadline=None, suppress_health_check=[HealthCh
 def assert_same_graph(got: Graph, want: Graph) -> None:
     for name in ("states", "indptr", "action", "dst", "reward", "q", "visits"):
         a, b = getattr(got, name), getattr(want, name)
-        # the build keeps actions and visits int32 where they fit (the reference: int64)
-        assert a.dtype == b.dtype or (name in ("action", "visits") and a.dtype == np.int32), name
+        # the build keeps actions, destinations and visits int32 where they fit (the
+        # reference: int64)
+        narrowed = name in ("action", "dst", "visits") and a.dtype == np.int32
+        assert a.dtype == b.dtype or narrowed, name
         assert np.array_equal(a, b, equal_nan=True), name
     assert got.start == want.start
     assert (got.levels is None) == (want.levels is None)

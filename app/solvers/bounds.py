@@ -73,7 +73,7 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-from app.graph import FloatArray, Graph, IntArray
+from app.graph import AnyInt, FloatArray, Graph, IntArray
 from app.rl.mdp import TabularMDP
 
 BoolArray = NDArray[np.bool_]
@@ -176,7 +176,7 @@ class VisitBounds:
 
 @njit(nogil=True, cache=True)
 def _visit_passes(
-    indptr: IntArray, dst: IntArray, lo: IntArray, hi: FloatArray, episodes: int,
+    indptr: IntArray, dst: AnyInt, lo: IntArray, hi: FloatArray, episodes: int,
     acyclic: bool, flow: bool, n_avail: IntArray, train_goal: BoolArray, train_start: int,
 ) -> None:
     """Tighten ``lo`` (forward, descending ids) then ``hi`` (backward, ascending ids) in place.
@@ -386,7 +386,7 @@ def _edge_bounds(
 
 @njit(nogil=True, cache=True)
 def dag_value_bounds(
-    indptr: IntArray, dst: IntArray, rlo: FloatArray, rhi: FloatArray, goal: BoolArray,
+    indptr: IntArray, dst: AnyInt, rlo: FloatArray, rhi: FloatArray, goal: BoolArray,
     gamma: float,
 ) -> tuple[FloatArray, FloatArray]:
     """BackTrackDAG: ``LB ≤ Q*_c ≤ UB`` on every edge, one pass in ascending local id (reverse
@@ -412,7 +412,7 @@ def dag_value_bounds(
 
 @njit(nogil=True, cache=True)
 def layered_value_bounds(
-    indptr: IntArray, dst: IntArray, rlo: FloatArray, rhi: FloatArray, goal: BoolArray,
+    indptr: IntArray, dst: AnyInt, rlo: FloatArray, rhi: FloatArray, goal: BoolArray,
     gamma: float, horizon: int,
 ) -> tuple[FloatArray, FloatArray]:
     """Rows ``k − 1`` for ``k = 1..horizon`` steps left: ``LB_k ≤ Q*_k ≤ UB_k``."""

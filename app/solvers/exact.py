@@ -24,7 +24,7 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-from app.graph import FloatArray, Graph, IntArray
+from app.graph import AnyInt, FloatArray, Graph, IntArray
 from app.solvers.common import (
     NoPathError,
     Objective,
@@ -47,7 +47,7 @@ GUARANTEE = (
 
 @njit(nogil=True, cache=True)
 def _best_edge(
-    s: int, indptr: IntArray, dst: IntArray, rc: FloatArray, gamma: float, v: FloatArray
+    s: int, indptr: IntArray, dst: AnyInt, rc: FloatArray, gamma: float, v: FloatArray
 ) -> tuple[int, float]:
     """The edge out of ``s`` maximising ``r_c + γ·V(s')`` and that value; ``(−1, −∞)`` if no
     successor reaches a goal. Ties go to the first edge (the lowest action)."""
@@ -64,7 +64,7 @@ def _best_edge(
 
 @njit(nogil=True, cache=True)
 def _dag_values(
-    indptr: IntArray, dst: IntArray, rc: FloatArray, goal: BoolArray, gamma: float
+    indptr: IntArray, dst: AnyInt, rc: FloatArray, goal: BoolArray, gamma: float
 ) -> FloatArray:
     """One backward pass: on a DAG, :func:`app.graph.build_graph` numbers states so that every
     edge goes to a lower id, so ascending ids is a reverse topological order."""
@@ -77,7 +77,7 @@ def _dag_values(
 
 @njit(nogil=True, cache=True)
 def _induction_values(
-    indptr: IntArray, dst: IntArray, rc: FloatArray, goal: BoolArray, gamma: float,
+    indptr: IntArray, dst: AnyInt, rc: FloatArray, goal: BoolArray, gamma: float,
     horizon: int,
 ) -> FloatArray:
     """Rows ``V_0, V_1, …, V_K`` (K ≤ horizon) of the best return in at most k steps,
@@ -99,7 +99,7 @@ def _induction_values(
 
 @njit(nogil=True, cache=True)
 def _walk(
-    indptr: IntArray, dst: IntArray, rc: FloatArray, goal: BoolArray, gamma: float,
+    indptr: IntArray, dst: AnyInt, rc: FloatArray, goal: BoolArray, gamma: float,
     start: int, values: FloatArray, budget: int,
 ) -> IntArray:
     """Follow the argmax forward with ``V_{b−1}``, the budget b dropping by one each step."""
@@ -118,7 +118,7 @@ def _walk(
 
 @njit(nogil=True, cache=True)
 def _solve_into(
-    indptr: IntArray, dst: IntArray, reward: FloatArray, w: FloatArray, goal: BoolArray,
+    indptr: IntArray, dst: AnyInt, reward: FloatArray, w: FloatArray, goal: BoolArray,
     gamma: float, horizon: int, start: int, dag_budget: int, rc: FloatArray,
 ) -> tuple[int, IntArray, int]:
     """One weight vector: ``r_c`` into ``rc``, the values, the path. Returns a status (0: a
@@ -153,7 +153,7 @@ def _solve_into(
 
 @njit(nogil=True, cache=True)
 def _solve_many(
-    indptr: IntArray, dst: IntArray, reward: FloatArray, weights: FloatArray,
+    indptr: IntArray, dst: AnyInt, reward: FloatArray, weights: FloatArray,
     goal: BoolArray, gamma: float, horizon: int, start: int, dag_budget: int,
 ) -> tuple[IntArray, IntArray, IntArray, IntArray]:
     """Every row of ``weights`` in one compiled loop: the paths back to back (``offsets``
@@ -181,7 +181,7 @@ def _solve_many(
 def warm_up() -> None:
     """Compile (or load from numba's cache) the kernels, so no request pays for it."""
     indptr = np.array([0, 0, 1], dtype=np.int64)
-    dst, reward = np.array([0], dtype=np.int64), np.array([[1.0]])
+    dst, reward = np.array([0], dtype=np.int32), np.array([[1.0]])  # a build's dst
     goal = np.array([True, False])
     for budget in (1, -1):
         _solve_into(indptr, dst, reward, np.ones(1), goal, 1.0, 2, 1, budget, np.empty(1))

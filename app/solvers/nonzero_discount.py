@@ -35,7 +35,7 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-from app.graph import FloatArray, Graph, IntArray
+from app.graph import AnyInt, FloatArray, Graph, IntArray
 from app.rl.mdp import TabularMDP
 from app.solvers.bounds import (
     TermBounds,
@@ -72,7 +72,7 @@ MAX_COUNT_WORK = 50_000_000
 
 
 @njit(nogil=True, cache=True)
-def _count_dag(indptr: IntArray, dst: IntArray, keep: BoolArray, goal: BoolArray) -> FloatArray:
+def _count_dag(indptr: IntArray, dst: AnyInt, keep: BoolArray, goal: BoolArray) -> FloatArray:
     """Start-to-goal paths from every state over the kept edges of a DAG (goals absorbing)."""
     n = len(indptr) - 1
     count = np.zeros((1, n))
@@ -90,7 +90,7 @@ def _count_dag(indptr: IntArray, dst: IntArray, keep: BoolArray, goal: BoolArray
 
 @njit(nogil=True, cache=True)
 def _count_layered(
-    indptr: IntArray, dst: IntArray, keep: BoolArray, goal: BoolArray, horizon: int
+    indptr: IntArray, dst: AnyInt, keep: BoolArray, goal: BoolArray, horizon: int
 ) -> FloatArray:
     """Row t: paths of at most t steps to a goal from every state; ``keep[t − 1, e]`` says
     whether edge e may be taken with t steps left (one row for all t if ``keep`` has one)."""
@@ -122,7 +122,7 @@ def _count_layered(
 
 @njit(nogil=True, cache=True)
 def _count_rolling(
-    indptr: IntArray, dst: IntArray, goal: BoolArray, start: int, horizon: int
+    indptr: IntArray, dst: AnyInt, goal: BoolArray, start: int, horizon: int
 ) -> float:
     """Paths of at most ``horizon`` steps from ``start`` to a goal over every edge, keeping two
     rows only; stops at a fixed point."""
@@ -167,7 +167,7 @@ nanoseconds; the steps between two, some tens of microseconds)."""
 
 @njit(nogil=True, cache=True)
 def _enumerate(
-    indptr: IntArray, dst: IntArray, rc: FloatArray, goal: BoolArray, gamma: float,
+    indptr: IntArray, dst: AnyInt, rc: FloatArray, goal: BoolArray, gamma: float,
     start: int, keep: BoolArray, count: FloatArray, depth_cap: int, layered: bool,
     time_left: float = np.inf,
 ) -> tuple[IntArray, float, int]:
@@ -409,7 +409,7 @@ def ex_nonzero_discount(
 def warm_up() -> None:
     """Compile (or load from numba's cache) the kernels, so no request pays for it."""
     indptr = np.array([0, 0, 1], dtype=np.int64)
-    dst, rc = np.array([0], dtype=np.int64), np.array([1.0])
+    dst, rc = np.array([0], dtype=np.int32), np.array([1.0])  # a build's dst
     goal = np.array([True, False])
     lo, hi = dag_value_bounds(indptr, dst, rc, rc, goal, 1.0)
     layered_value_bounds(indptr, dst, rc, rc, goal, 1.0, 1)

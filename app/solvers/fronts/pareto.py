@@ -32,7 +32,7 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-from app.graph import FloatArray, Graph, IntArray
+from app.graph import AnyInt, FloatArray, Graph, IntArray
 from app.solvers.common import NoPathError, Objective, Policy, SolverLimitError
 
 BoolArray = NDArray[np.bool_]
@@ -75,7 +75,7 @@ def _grow_int(arr: IntArray, need: int) -> IntArray:
 
 @njit(nogil=True, cache=True)
 def _pareto(
-    indptr: IntArray, dst: IntArray, reward: FloatArray, goal: BoolArray, gamma: float,
+    indptr: IntArray, dst: AnyInt, reward: FloatArray, goal: BoolArray, gamma: float,
     horizon: int, start: int, one_pass: bool, max_vectors: int, max_compares: int, tol: float,
 ) -> tuple[int, FloatArray, IntArray, IntArray, IntArray, int, int, int]:
     """Returns ``(status, values, edge, child, start_ids, layers, stored, candidates)``:
@@ -219,7 +219,7 @@ def _pareto(
 def warm_up() -> None:
     """Compile (or load from numba's cache) the kernels."""
     indptr = np.array([0, 0, 1], dtype=np.int64)
-    dst, reward = np.array([0], dtype=np.int64), np.array([[1.0], [2.0]])
+    dst, reward = np.array([0], dtype=np.int32), np.array([[1.0], [2.0]])  # a build's
     goal = np.array([True, False])
     for one_pass in (True, False):
         _pareto(indptr, dst, reward, goal, 1.0, 2, 1, one_pass, 100, 6400, REL_TOL)
