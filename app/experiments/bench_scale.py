@@ -373,17 +373,26 @@ _worker: dict[str, Any] = {}
 """A control process's engine, env, model refs and barrier (:func:`_control_process`)."""
 
 
-def _control_process(url: str, env_name: str, ids: list[int], ready: Any) -> None:
-    """Start one control process as the service starts its compose threads: its allocator
-    tuned, its kernels warm, its own engine."""
+def _composer(url: str, env_name: str, ids: list[int]
+              ) -> tuple[Engine, Any, list[model_repo.ModelRef]]:
+    """Set this process up to compose as the service's does — its allocator tuned
+    (``QSTORE_MALLOC_KEEP_MB``), its kernels warm, an engine of its own — and look up the env
+    and the models' refs."""
     keep_freed_memory(Settings().malloc_keep_mb * MiB)
     warm_up_graph()
     warm_up()
     engine = make_engine(url)
     with Session(engine) as session:
-        refs = model_repo.get_model_refs(session, ids)
-        _worker.update(engine=engine, env=env_repo.get_env(session, env_name),
-                       refs=[refs[m] for m in ids], ready=ready)
+        env = env_repo.get_env(session, env_name)
+        assert env is not None
+        refs_by_id = model_repo.get_model_refs(session, ids)
+    return engine, env, [refs_by_id[m] for m in ids]
+
+
+def _control_process(url: str, env_name: str, ids: list[int], ready: Any) -> None:
+    """Start one control process as the service starts its compose threads."""
+    engine, env, refs = _composer(url, env_name, ids)
+    _worker.update(engine=engine, env=env, refs=refs, ready=ready)
 
 
 def _control_cold() -> dict[str, Any]:
@@ -450,16 +459,9 @@ def concurrency(url: str, engine: Engine, env: Any, refs: list[model_repo.ModelR
 
 def compose_run(url: str, env_name: str, ids: list[int], concurrent: bool) -> dict[str, Any]:
     """A cold compose in a fresh process, its peak RSS, a warm one, the raw ceilings; the
-    process's allocator tuned as the service's (``QSTORE_MALLOC_KEEP_MB``)."""
-    keep_freed_memory(Settings().malloc_keep_mb * MiB)
-    warm_up_graph()
-    warm_up()
-    engine = make_engine(url)
+    process set up as the service's (:func:`_composer`)."""
+    engine, env, refs = _composer(url, env_name, ids)
     with Session(engine) as session:
-        env = env_repo.get_env(session, env_name)
-        assert env is not None
-        refs_by_id = model_repo.get_model_refs(session, ids)
-        refs = [refs_by_id[m] for m in ids]
         for ref in refs:  # the snapshots must serve the load, not the edge table
             assert snapshots.read(session, ref) is not None
     baseline = rss_mb()
