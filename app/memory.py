@@ -68,10 +68,8 @@ def keep_freed_memory(keep: int) -> bool:
 
 
 def give_back() -> bool:
-    """Give every free page of the heap back to the kernel (glibc's ``malloc_trim``): what a
-    forked child does first, whose parent's freed heap it would otherwise reuse a
-    copy-on-write fault at a time (a page copied, where a fresh one is only zeroed), and what
-    an idle service does (:class:`GiveBackWhenIdle`)."""
+    """Give every free page of the heap back to the kernel (glibc's ``malloc_trim``): what an
+    idle service does (:class:`GiveBackWhenIdle`)."""
     libc = _glibc()
     if libc is None:
         return False
