@@ -79,28 +79,33 @@ def _dag_values(
 def _induction_values(
     indptr: IntArray, dst: AnyInt, rc: FloatArray, goal: BoolArray, gamma: float,
     horizon: int,
-) -> FloatArray:
+) -> list[FloatArray]:
     """Rows ``V_0, V_1, …, V_K`` (K ≤ horizon) of the best return in at most k steps,
-    stopping at the first fixed point ``V_K = V_{K−1}``."""
+    stopping at the first fixed point ``V_K = V_{K−1}``. Each row is a block of its own, made
+    when reached: one ``(K+1) × |S|`` block would not fit the holes a build leaves in the heap
+    (:mod:`app.memory` keeps them), and would grow it by the whole table."""
     n = len(indptr) - 1
-    values = np.empty((horizon + 1, n))
+    first = np.empty(n)
     for s in range(n):
-        values[0, s] = 0.0 if goal[s] else -np.inf
-    for k in range(1, horizon + 1):
+        first[s] = 0.0 if goal[s] else -np.inf
+    values = [first]
+    for _ in range(horizon):
+        prev, row = values[-1], np.empty(n)
         changed = False
         for s in range(n):
-            v = 0.0 if goal[s] else _best_edge(s, indptr, dst, rc, gamma, values[k - 1])[1]
-            values[k, s] = v
-            changed |= v != values[k - 1, s]
+            v = 0.0 if goal[s] else _best_edge(s, indptr, dst, rc, gamma, prev)[1]
+            row[s] = v
+            changed |= v != prev[s]
         if not changed:
-            return values[:k]
+            break
+        values.append(row)
     return values
 
 
 @njit(nogil=True, cache=True)
 def _walk(
     indptr: IntArray, dst: AnyInt, rc: FloatArray, goal: BoolArray, gamma: float,
-    start: int, values: FloatArray, budget: int,
+    start: int, values: list[FloatArray], budget: int,
 ) -> IntArray:
     """Follow the argmax forward with ``V_{b−1}``, the budget b dropping by one each step."""
     path = np.empty(budget, dtype=np.int64)
@@ -134,19 +139,18 @@ def _solve_into(
             return 2, np.empty(0, dtype=np.int64), 0
         rc[e] = acc
     if dag_budget >= 0:
-        v = _dag_values(indptr, dst, rc, goal, gamma)
-        values = v.reshape((1, v.shape[0]))
+        values = [_dag_values(indptr, dst, rc, goal, gamma)]
         budget, passes = dag_budget, 1
     else:
         values = _induction_values(indptr, dst, rc, goal, gamma, horizon)
         # V_k only grows with k: the least budget already worth the optimum gives a shortest
         # optimal path (with γ = 1, zero-reward cycles would let ties wander otherwise).
-        last = values[len(values) - 1, start]
+        last = values[-1][start]
         budget = 0
-        while values[budget, start] != last:
+        while values[budget][start] != last:
             budget += 1
         passes = len(values) - 1
-    if not np.isfinite(values[len(values) - 1, start]):
+    if not np.isfinite(values[-1][start]):
         return 1, np.empty(0, dtype=np.int64), passes
     return 0, _walk(indptr, dst, rc, goal, gamma, start, values, budget), passes
 
