@@ -275,18 +275,25 @@ def flat_keys(terms: Sequence[ModelEdges], stochastic: bool = False
 
 
 def local_states(
-    src: AnyInt, dst: AnyInt, start: int
-) -> tuple[IntArray, IntArray, IntArray, int]:
-    """Env ids to local ids ascending with the env id: ``(states, lsrc, ldst, lstart)``."""
+    src: AnyInt, dst: AnyInt, first: AnyInt, start: int
+) -> tuple[IntArray, IntArray, AnyInt, int]:
+    """The edges ``first`` picks out of ``src``/``dst`` (sources ascending), in local ids
+    ascending with the env id: ``(states, indptr, ldst, lstart)``, CSR by local source,
+    ``ldst`` int32 where the states fit."""
     lo, hi = start, start
-    if len(src):
+    if len(first):
+        # the picked ids' range: the flat arrays' bounds every pick lies within
         lo = min(lo, int(src.min()), int(dst.min()))
         hi = max(hi, int(src.max()), int(dst.max()))
-    if hi - lo + 1 <= DENSE_SPAN * (len(src) + 1) + 4096:
-        states, lsrc, ldst, lstart = gk.dense_states(src, dst, start, lo, hi - lo + 1)
-        return states, lsrc, ldst, int(lstart)
-    states = np.unique(np.concatenate([src, dst, np.array([start], dtype=np.int64)]))
-    return (states, np.searchsorted(states, src), np.searchsorted(states, dst),
+    like: AnyInt = np.empty(0, dtype=np.int32 if 2 * len(first) < INT32.max else np.int64)
+    if hi - lo + 1 <= DENSE_SPAN * (len(first) + 1) + 4096:
+        states, indptr, ldst, lstart = gk.dense_csr(src, dst, first, start, lo, hi - lo + 1,
+                                                    like)
+        return states, indptr, ldst, int(lstart)
+    psrc, pdst = src[first], dst[first]
+    states = np.unique(np.concatenate([psrc, pdst, np.array([start], dtype=np.int64)]))
+    indptr = gk.csr_indptr(np.searchsorted(states, psrc), len(states))
+    return (states, indptr, np.searchsorted(states, pdst).astype(like.dtype),
             int(np.searchsorted(states, start)))
 
 
@@ -335,11 +342,8 @@ def build_graph(
                                                                     rows))
     # the kernels read ``rows`` only where ``indptr`` points (its first ``n_common`` columns):
     # passed whole, it keeps the C layout the start-up warm-up compiles them for
-    first = rows[0, :n_common]
-    states, lsrc, ldst, lstart = local_states(src[first], dst[first], int(start))
-    del src, dst, first  # done with: freed before the outputs are allocated
-    indptr = gk.csr_indptr(lsrc, len(states))
-    del lsrc
+    states, indptr, ldst, lstart = local_states(src, dst, rows[0, :n_common], int(start))
+    del src, dst  # done with: freed before the outputs are allocated
     # what the start reaches and, without a cycle, each state's level: two sweeps when the
     # edges go up, else one depth-first pass
     height, acyclic = gk.forward_heights(indptr, ldst, lstart)
@@ -371,10 +375,10 @@ def build_graph(
     for i, (t, sort_order) in enumerate(zip(terms, orders, strict=True)):
         r = edge_rows[i]  # term i's row of every graph edge
         if sort_order is not None:
-            r[:] = sort_order[r]  # in the term's own order
+            _take(sort_order, r, r)  # in the term's own order
         _take(rewards[i], r, reward[i])
         _take(t.q, r, q[i])
-        r[:] = np.asarray(t.visits)[r]  # a temporary of the stored dtype (a snapshot's: small)
+        _take(np.asarray(t.visits), r, r)
     graph = Graph(
         n_actions=n_actions,
         states=states,
@@ -403,13 +407,22 @@ def build_graph(
     return graph
 
 
+TAKE_CHUNK = 1 << 20
+"""Rows a gather takes at once: numpy gathers through an intp copy of the indices and, across
+dtypes, a temporary of the output, whole (80 MB each at 10⁷ int32 rows); a chunk's are 8 MB."""
+
+
 def _take(column: NDArray[Any], rows: AnyInt, out: NDArray[Any]) -> None:
-    """``out[:] = column[rows]``, without a temporary where the dtypes agree (``clip``: the
-    rows are in range, and ``raise`` would buffer the whole output)."""
-    if column.dtype == out.dtype:
-        np.take(column, rows, out=out, mode="clip")
-    else:
-        out[:] = column[rows]
+    """``out[:] = column[rows]`` a chunk at a time (``out`` may be ``rows`` itself), without a
+    temporary of the output where the dtypes agree (``clip``: the rows are in range, and
+    ``raise`` would buffer the whole output)."""
+    direct = column.dtype == out.dtype and not np.may_share_memory(rows, out)
+    for lo in range(0, len(rows), TAKE_CHUNK):
+        part = slice(lo, lo + TAKE_CHUNK)
+        if direct:
+            np.take(column, rows[part], out=out[part], mode="clip")
+        else:
+            out[part] = column[rows[part]]
 
 
 def warm_up() -> None:

@@ -82,17 +82,21 @@ def merge_join(src: AnyInt, action: AnyInt, dst: AnyInt, offsets: IntArray,
 
 
 @njit(nogil=True, cache=True)
-def dense_states(src: AnyInt, dst: AnyInt, start: int, lo: int, span: int):  # type: ignore[no-untyped-def]
-    """Local ids for env ids in ``[lo, lo + span)``, ascending with the env id (what
-    ``np.unique`` + ``searchsorted`` give), by one table of ``span`` entries instead of a sort.
+def dense_csr(src: AnyInt, dst: AnyInt, first: AnyInt, start: int, lo: int, span: int,  # type: ignore[no-untyped-def]
+              dst_like: AnyInt):
+    """Local ids for the env ids of the edges ``first`` picks out of ``src``/``dst``, all in
+    ``[lo, lo + span)``, ascending with the env id (what ``np.unique`` + ``searchsorted``
+    give), by one table of ``span`` entries instead of a sort; the edges' sources ascend.
 
-    Returns ``(states, lsrc, ldst, lstart)``.
+    Returns ``(states, indptr, ldst, lstart)``: the CSR offsets straight from the table, and
+    ``ldst`` in ``dst_like``'s dtype, so that neither the picked ids nor the local sources
+    are ever copied out whole (at 10⁷ edges a term, 200 MB less at the build's peak).
     """
     local = np.zeros(span, dtype=np.int64)
     local[start - lo] = 1
-    for i in range(len(src)):
-        local[src[i] - lo] = 1
-        local[dst[i] - lo] = 1
+    for e in first:
+        local[src[e] - lo] = 1
+        local[dst[e] - lo] = 1
     n = 0
     for k in range(span):
         if local[k]:
@@ -104,12 +108,15 @@ def dense_states(src: AnyInt, dst: AnyInt, start: int, lo: int, span: int):  # t
     for k in range(span):
         if local[k] >= 0:
             states[local[k]] = k + lo
-    lsrc = np.empty(len(src), dtype=np.int64)
-    ldst = np.empty(len(src), dtype=np.int64)
-    for i in range(len(src)):
-        lsrc[i] = local[src[i] - lo]
-        ldst[i] = local[dst[i] - lo]
-    return states, lsrc, ldst, local[start - lo]
+    indptr = np.zeros(n + 1, dtype=np.int64)
+    ldst = np.empty(len(first), dtype=dst_like.dtype)
+    for j in range(len(first)):
+        e = first[j]
+        indptr[local[src[e] - lo] + 1] += 1
+        ldst[j] = local[dst[e] - lo]
+    for k in range(n):
+        indptr[k + 1] += indptr[k]
+    return states, indptr, ldst, local[start - lo]
 
 
 @njit(nogil=True, cache=True)

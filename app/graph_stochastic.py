@@ -196,10 +196,10 @@ def build_stochastic_graph(
     n_union, n_common = int(n_union), len(lengths)
     outptr = np.zeros(n_common + 1, dtype=np.int64)
     np.cumsum(lengths, out=outptr[1:])
-    states, lsrc, ldst, lstart = local_states(src[first], dst[first], int(start))
+    states, state_out, ldst, lstart = local_states(src, dst, first, int(start))
     choice_action = action[first[outptr[:-1]]].astype(np.int64)
     del src, action, dst
-    state_out = gk.csr_indptr(lsrc, len(states))  # lsrc ascends: outcomes are sorted by src
+    lsrc = np.repeat(np.arange(len(states)), np.diff(state_out))  # outcomes sorted by src
     reach = gk.reachable(state_out, ldst, lstart)
     keep_choice = reach[lsrc[outptr[:-1]]]  # a choice is kept whole, with its state
     kept, lsrc, ldst, lstart_kept, _ = gk.compact(lsrc, ldst, lstart, reach)
