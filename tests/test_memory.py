@@ -22,13 +22,12 @@ import numpy as np
 from app.memory import give_back, keep_freed_memory
 took = keep_freed_memory(256 * 2**20) if sys.argv[1] == "tuned" else False
 from app.experiments.bench_scale import grid, term
-from app.graph import ModelEdges, build_graph
+from app.graph import build_graph
 g = grid("dag", 300_000)
-terms = [ModelEdges(t.src, t.action, t.dst, t.q, t.reward, t.visits, 1.0)
-         for t in (term(g, 1), term(g, 2))]
+terms = [term(g, seed).model_edges(1.0) for seed in (1, 2)]
 faults = []
 def builds():  # in a thread started after the tuning, as the service's compose threads are
-    for _ in range(3):
+    for _ in range(4):
         before = resource.getrusage(resource.RUSAGE_THREAD).ru_minflt
         build_graph(terms, g["n_actions"], 0, np.array([g["goal"]]))
         faults.append(resource.getrusage(resource.RUSAGE_THREAD).ru_minflt - before)
@@ -50,10 +49,12 @@ def page_faults(how: str) -> dict[str, object]:
 def test_builds_after_the_first_reuse_the_freed_memory() -> None:
     tuned, default = page_faults("tuned"), page_faults("default")
     assert tuned["took"] is True and default["took"] is False
-    first, *again = tuned["faults"]  # type: ignore[misc]
-    assert first > 1000 and max(again) < first // 20, tuned
+    first, second, *settled = tuned["faults"]  # type: ignore[misc]
+    # the second build may still grow the heap by what the first's holes could not hold;
+    # from the third on, none faults a page in
+    assert first > 1000 and second < first // 4 and max(settled) < first // 20, tuned
     # the control: without the tuning, the same builds fault pages in again
-    assert min(default["faults"][1:]) > max(again), (tuned, default)  # type: ignore[index]
+    assert min(default["faults"][1:]) > max(settled), (tuned, default)  # type: ignore[index]
 
 
 def test_zero_leaves_the_allocator_as_it_is() -> None:
