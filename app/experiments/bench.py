@@ -348,7 +348,8 @@ def run_bench(which: str, out_dir: str = "bench/results", quick: bool = False,
         results["latency"] = bench_latency.bench_latency(
             sizes=(8, 40) if quick else (8, 317),
             requests={8: 400, 40: 200} if quick else None)
-        print("GET /health during a compose at QSTORE_MAX_SOLVE_WORK ...", flush=True)
+        print("GET /health during a compose at QSTORE_MAX_SOLVE_WORK, and two at once ...",
+              flush=True)
         results["health_during_compose"] = bench_latency.bench_health(
             2_000 if quick else bench_latency.HEAVY_EDGES)
     if which in ("all", "vector"):

@@ -8,11 +8,14 @@ runs disable the cache, so that every compose loads its subgraph from the databa
 
 ``health_during_heavy_compose`` is the other side of latency: ``GET /health`` probed every
 10 ms while one compose runs whose work estimate is just under ``QSTORE_MAX_SOLVE_WORK``
-(the largest the service accepts), against the same probe with nothing else running.
+(the largest the service accepts), against the same probe with nothing else running; and
+``two_heavy_composes``: two such composes sent at once against the same two one after the
+other, so that the service's compose pool is seen to use both cores.
 """
 
 from __future__ import annotations
 
+import statistics
 import tempfile
 import threading
 import time
@@ -32,6 +35,9 @@ CLIENTS = (1, 8, 32)
 HEAVY_EDGES = 100_000
 """Edges a term of the four-move grid (cycles) the cap-sized compose runs on."""
 PROBE_EVERY_S = 0.01
+HEAVY_ROUNDS = 5
+"""Rounds of (two heavy composes one after the other, two at once) whose ratios' median is
+reported: one round's ratio swings with what else the machine runs meanwhile."""
 
 
 def percentiles(latencies: list[float]) -> dict[str, float]:
@@ -171,6 +177,58 @@ def health_during_heavy_compose(base_url: str, body: dict[str, Any]) -> dict[str
             "health_max_ms_during": float(ms_during.max())}
 
 
+def _at_once(clients: tuple[Client, ...], body: dict[str, Any]) -> list[tuple[float, float]]:
+    """Each client sends ``body`` from a thread of its own, all released at once: when each
+    compose was sent and answered."""
+    ready = threading.Barrier(len(clients))
+    spans: list[tuple[float, float]] = []
+
+    def send(c: Client) -> None:
+        ready.wait()
+        t = time.perf_counter()
+        c.compose(body)
+        spans.append((t, time.perf_counter()))
+
+    threads = [threading.Thread(target=send, args=(c,)) for c in clients]
+    for th in threads:
+        th.start()
+    for th in threads:
+        th.join()
+    if len(spans) != len(clients):
+        raise RuntimeError("a compose sent at once failed: see the server's log")
+    return spans
+
+
+def two_heavy_composes(base_url: str, body: dict[str, Any], rounds: int = HEAVY_ROUNDS
+                       ) -> dict[str, Any]:
+    """Two composes ``body`` (``store_heavy``'s) at once, from two clients on connections of
+    their own, against the same two one after the other from one of them: ``rounds`` rounds,
+    each one's ratio of the wall time from the first send to the last answer; medians. Each
+    client composes once first, so that both find the graph cached and the ratio is the
+    solves' (the compose pool, ``QSTORE_COMPOSE_WORKERS``), not one load shared by two."""
+    with Client(base_url, retries=0) as first, Client(base_url, retries=0) as second:
+        clients = (first, second)
+        for c in clients:
+            c.compose(body)
+        alone: list[float] = []
+        at_once: list[float] = []
+        ratios: list[float] = []
+        for _ in range(rounds):
+            t0 = time.perf_counter()
+            for _ in range(2):
+                t = time.perf_counter()
+                first.compose(body)
+                alone.append(time.perf_counter() - t)
+            sequential = time.perf_counter() - t0
+            spans = _at_once(clients, body)
+            at_once += [end - start for start, end in spans]
+            both = max(end for _, end in spans) - min(start for start, _ in spans)
+            ratios.append(both / sequential)
+    return {"two_at_once_vs_one_after_other": statistics.median(ratios),
+            "two_rounds": ratios, "compose_s_alone": statistics.median(alone),
+            "compose_s_at_once": statistics.median(at_once)}
+
+
 @contextmanager
 def sqlite_database() -> Iterator[str]:
     with tempfile.TemporaryDirectory() as tmp:
@@ -191,14 +249,18 @@ def both_databases() -> dict[str, Callable[[], AbstractContextManager[str]]]:
 
 
 def bench_health(edges: int = HEAVY_EDGES) -> list[dict[str, Any]]:
-    """Rows ``{db, …}`` of ``health_during_heavy_compose`` on each database."""
+    """Rows ``{db, …}`` of ``health_during_heavy_compose`` and ``two_heavy_composes`` on
+    each database."""
     rows = []
     for db, make in both_databases().items():
         with make() as url, running_server(url) as base, Client(base) as client:
-            row = {"db": db, **health_during_heavy_compose(base, store_heavy(client, edges))}
+            body = store_heavy(client, edges)
+            row = {"db": db, **health_during_heavy_compose(base, body),
+                   **two_heavy_composes(base, body)}
             print(f"  {db}: /health p99 {row['health_p99_ms_during']:.1f} ms during a "
-                  f"{row['compose_s']:.1f} s compose ({row['health_p99_ms_idle']:.1f} ms idle)",
-                  flush=True)
+                  f"{row['compose_s']:.1f} s compose ({row['health_p99_ms_idle']:.1f} ms idle);"
+                  f" two at once / one after the other "
+                  f"{row['two_at_once_vs_one_after_other']:.3f}", flush=True)
             rows.append(row)
     return rows
 

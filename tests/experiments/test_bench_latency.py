@@ -1,5 +1,6 @@
 """``qstore bench latency``'s probe of ``GET /health`` during the largest compose the service
-accepts, as a smoke test at a small size against a real server on SQLite."""
+accepts, and its two such composes at once, as a smoke test at a small size against a real
+server on SQLite."""
 
 from __future__ import annotations
 
@@ -19,6 +20,7 @@ def test_health_is_probed_during_a_compose_and_the_horizon_is_the_largest_accept
             client.compose({**body, "horizon": body["horizon"] + 1})
         # the bench's own horizon takes seconds here; a shorter one exercises the same probe
         row = bench_latency.health_during_heavy_compose(base, {**body, "horizon": 200})
+        two = bench_latency.two_heavy_composes(base, {**body, "horizon": 200}, rounds=2)
     assert refused.value.status == 422 and "horizon" in str(refused.value)
     assert body["horizon"] <= Settings().max_horizon  # what bench latency --quick sends
     assert row["horizon"] == 200 and row["work"] == row["edges"] * 200 > 0
@@ -26,3 +28,5 @@ def test_health_is_probed_during_a_compose_and_the_horizon_is_the_largest_accept
     for key in ("health_p50_ms_idle", "health_p99_ms_idle", "health_p50_ms_during",
                 "health_p99_ms_during", "health_max_ms_during", "compose_s"):
         assert row[key] > 0, key
+    assert len(two["two_rounds"]) == 2 and two["two_at_once_vs_one_after_other"] > 0
+    assert two["compose_s_at_once"] > 0 and two["compose_s_alone"] > 0
