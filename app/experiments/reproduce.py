@@ -106,7 +106,7 @@ def train_sources(mdp: TabularMDP, tasks: Sequence[str], config: TabularConfig) 
         b = recorder.all_edges(q)
         meta = TermMeta(task=task, algorithm=cfg.algorithm, gamma=cfg.gamma, alpha=cfg.alpha,
                         episodes=cfg.episodes, seed=cfg.seed)
-        edges.append(ModelEdges(b.src, b.action, b.dst, b.q, b.reward, b.visits, cfg.gamma, meta))
+        edges.append(b.model_edges(cfg.gamma, meta))
     return Trained(mdp, list(tasks), edges, seconds, config)
 
 

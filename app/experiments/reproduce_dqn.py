@@ -105,7 +105,7 @@ def model_edges(result: DQNResult, edges: EdgeSet) -> ModelEdges:
     cfg = result.config
     meta = TermMeta(task=result.task, algorithm="dqn", gamma=cfg.gamma,
                     alpha=cfg.learning_rate, seed=cfg.seed)
-    return ModelEdges(b.src, b.action, b.dst, b.q, b.reward, b.visits, cfg.gamma, meta)
+    return b.model_edges(cfg.gamma, meta)
 
 
 def _training_row(a: App, seed: int, model: str, result: DQNResult, reward: FloatArray,

@@ -95,9 +95,7 @@ def recorded_edges(mdp: StochasticMDP, counts: IntArray, q: np.ndarray, task: st
     meta = TermMeta(model_id=model_id, task=task, algorithm=config.algorithm,
                     gamma=config.gamma, alpha=config.alpha, episodes=config.episodes,
                     seed=config.seed)
-    return ModelEdges(src=edges.src, action=edges.action, dst=edges.dst, q=edges.q,
-                      reward=edges.reward, visits=edges.visits,
-                      gamma=config.gamma, meta=meta, stochastic=True)
+    return edges.model_edges(config.gamma, meta, stochastic=True)
 
 
 def run_env(env: StochasticEnv, episodes: int, seed: int) -> list[Row]:

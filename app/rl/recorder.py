@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from app.graph import ModelEdges, TermMeta
 from app.rl.mdp import FloatArray, IntArray, StochasticMDP
 
 
@@ -28,6 +29,13 @@ class EdgeBatch:
 
     def __len__(self) -> int:
         return int(self.src.shape[0])
+
+    def model_edges(self, gamma: float, meta: TermMeta | None = None,
+                    stochastic: bool = False) -> ModelEdges:
+        """These edges as one model's stored edges, as a build reads them: trained with
+        ``gamma``, described by ``meta``."""
+        return ModelEdges(self.src, self.action, self.dst, self.q, self.reward, self.visits,
+                          gamma, meta or TermMeta(), stochastic=stochastic)
 
     def chunks(self, size: int) -> Iterator[EdgeBatch]:
         """Consecutive pieces of at most ``size`` edges (the requests a worker sends)."""

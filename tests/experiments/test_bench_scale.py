@@ -10,15 +10,15 @@ import numpy as np
 import pytest
 
 from app.experiments import bench_scale
-from app.graph import ModelEdges, build_graph
+from app.graph import build_graph
 from app.solvers import Objective, exact
 
 
 def in_memory_return(shape: str, edges: int) -> float:
     g = bench_scale.grid(shape, edges)
     terms = [bench_scale.term(g, seed) for seed in (1, 2)]
-    graph = build_graph([ModelEdges(t.src, t.action, t.dst, t.q, t.reward, t.visits, 1.0)
-                         for t in terms], g["n_actions"], 0, np.array([g["goal"]]))
+    graph = build_graph([t.model_edges(1.0) for t in terms], g["n_actions"], 0,
+                        np.array([g["goal"]]))
     return exact(graph, Objective((1.0, 1.0), np.array([g["goal"]]), g["horizon"])).ret
 
 

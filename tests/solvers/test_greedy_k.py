@@ -15,7 +15,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from app.graph import ModelEdges, build_graph
+from app.graph import build_graph
 from app.rl.agents import TabularConfig, train_tabular
 from app.rl.evaluate import full_graph
 from app.rl.grid import make_grid
@@ -165,7 +165,7 @@ def test_trained_grid_k_2_equals_exact_and_k_1_does_not_beat_it(size: int) -> No
         rec = EdgeRecorder(g.n_states, g.n_actions)
         q = train_tabular(g, g.rewards[task], TabularConfig(episodes=300, seed=seed), rec)
         b = rec.all_edges(q)
-        terms.append(ModelEdges(b.src, b.action, b.dst, b.q, b.reward, b.visits, 0.99))
+        terms.append(b.model_edges(0.99))
     graph = build_graph(terms, g.n_actions, g.start, g.goals)
     objective = Objective((1.0, 1.0), g.goals, g.horizon)
     ref = exact(graph, objective)

@@ -353,8 +353,7 @@ def trained_grid(size: int, task: str, algorithm: str, episodes: int, seed: int,
     batch = recorder.all_edges(q)
     meta = TermMeta(task=task, algorithm=algorithm, gamma=config.gamma, alpha=config.alpha,
                     episodes=episodes)
-    edges = ModelEdges(batch.src, batch.action, batch.dst, batch.q, batch.reward,
-                       batch.visits, config.gamma, meta)
+    edges = batch.model_edges(config.gamma, meta)
     return mdp, edges
 
 
@@ -410,8 +409,7 @@ def test_inferred_bounds_on_trained_grids(algorithm, hide_visits) -> None:
                     b = recorder.all_edges(q)
                     meta = TermMeta(task=t, algorithm=algorithm, gamma=cfg.gamma,
                                     alpha=cfg.alpha, episodes=300)
-                    models.append((mdp, ModelEdges(b.src, b.action, b.dst, b.q, b.reward,
-                                                   b.visits, cfg.gamma, meta)))
+                    models.append((mdp, b.model_edges(cfg.gamma, meta)))
             terms = [hide(e, hide_visits) for _, e in models]
             graph = build_graph(terms, mdp.n_actions, mdp.start, mdp.goals)
             true_graph = build_graph([e for _, e in models], mdp.n_actions, mdp.start,

@@ -68,7 +68,7 @@ def gamma_zero_grid(tasks: tuple[str, ...], algorithm: str, moves: int):
         b = recorder.all_edges(q)
         meta = TermMeta(task=task, algorithm=algorithm, gamma=0.0, alpha=config.alpha,
                         episodes=config.episodes)
-        terms.append(ModelEdges(b.src, b.action, b.dst, b.q, b.reward, b.visits, 0.0, meta))
+        terms.append(b.model_edges(0.0, meta))
     return mdp, terms
 
 
@@ -136,7 +136,7 @@ def test_trained_with_a_discount_claims_nothing() -> None:
     recorder = EdgeRecorder(mdp.n_states, mdp.n_actions)
     q = train_tabular(mdp, mdp.rewards["gold"], TabularConfig(episodes=200), recorder)
     b = recorder.all_edges(q)
-    graph = build_graph([ModelEdges(b.src, b.action, b.dst, b.q, b.reward, b.visits, 0.99)],
+    graph = build_graph([b.model_edges(0.99)],
                         mdp.n_actions, mdp.start, mdp.goals)
     sol = ex_zero_discount(graph, Objective((1.0,), mdp.goals, mdp.horizon, 0.0))
     assert sol.guarantee.startswith("no optimality claimed: models trained with γ ≠ 0")
