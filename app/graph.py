@@ -180,6 +180,11 @@ class Graph(LocalIds):
     def is_dag(self) -> bool:
         return self.levels is not None
 
+    @cached_property
+    def max_out_degree(self) -> int:
+        """The most edges any state has."""
+        return int(np.diff(self.indptr).max(initial=0))
+
     def missing_q(self) -> tuple[int, ...]:
         """Per term, how many of the graph's edges have no stored q (a solver that reads q
         cannot run on a term that has any)."""

@@ -8,7 +8,9 @@ solved exactly, not bounded:
   backward pass over the topological levels: ``V(s) = max_a r_c(s, a) + γ V(s')``, ``O(|E|)``;
 - otherwise (cycles, or a binding horizon), backward induction on ``V_k``, the best return in
   at most ``k`` steps, ``O(H·|E|)``. It stops early only at a fixed point ``V_k = V_{k−1}``,
-  after which every further ``V`` is the same, so stopping changes nothing.
+  after which every further ``V`` is the same, so stopping changes nothing. It holds two
+  rows of ``V`` and, to walk the path forward, each state's best edge for every k (a byte
+  each where no state has over 256 edges): ``H × |S|`` bytes, not eight times as many.
 
 Goals are absorbing (``V = 0``); a state from which no goal can be reached has ``V = −∞``.
 Ties go to the lowest edge index (lowest action). The loops are compiled with numba: the
@@ -37,7 +39,8 @@ from app.solvers.common import (
 BoolArray = NDArray[np.bool_]
 
 MAX_VALUE_TABLE = 50_000_000
-"""Backward induction keeps ``V_k`` for every k to walk the path forward: cap ``H × |S|``."""
+"""Backward induction keeps, for every k ≤ H, each state's best edge with k steps left, to walk
+the path forward (one byte an entry where no state has over 256 edges): cap ``H × |S|``."""
 
 GUARANTEE = (
     "optimal over the stored graph: no path of at most {h} steps from the start to a goal, "
@@ -45,7 +48,7 @@ GUARANTEE = (
 )
 
 
-@njit(nogil=True, cache=True)
+@njit(nogil=True, cache=True, inline="always")
 def _best_edge(
     s: int, indptr: IntArray, dst: AnyInt, rc: FloatArray, gamma: float, v: FloatArray
 ) -> tuple[int, float]:
@@ -62,59 +65,79 @@ def _best_edge(
     return best_e, best_q
 
 
+@njit(nogil=True, cache=True, inline="always")
+def _choose(
+    s: int, indptr: IntArray, dst: AnyInt, rc: FloatArray, gamma: float, v: FloatArray,
+    choice: AnyInt,
+) -> float:
+    """:func:`_best_edge` of ``s``: its value returned, its edge (as an offset among the
+    state's) into ``choice[s]``, 0 where no successor reaches a goal (no walk goes there)."""
+    e, q = _best_edge(s, indptr, dst, rc, gamma, v)
+    choice[s] = e - indptr[s] if e >= 0 else 0
+    return q
+
+
 @njit(nogil=True, cache=True)
-def _dag_values(
-    indptr: IntArray, dst: AnyInt, rc: FloatArray, goal: BoolArray, gamma: float
-) -> FloatArray:
+def _dag_choices(
+    indptr: IntArray, dst: AnyInt, rc: FloatArray, goal: BoolArray, gamma: float,
+    choice_like: AnyInt,
+) -> tuple[list[AnyInt], FloatArray]:
     """One backward pass: on a DAG, :func:`app.graph.build_graph` numbers states so that every
-    edge goes to a lower id, so ascending ids is a reverse topological order."""
+    edge goes to a lower id, so ascending ids is a reverse topological order. Returns the one
+    row of best edges (V does not depend on the steps left) and V."""
     n = len(indptr) - 1
     v = np.full(n, -np.inf)
+    choice = np.zeros(n, dtype=choice_like.dtype)
     for s in range(n):
-        v[s] = 0.0 if goal[s] else _best_edge(s, indptr, dst, rc, gamma, v)[1]
-    return v
+        v[s] = 0.0 if goal[s] else _choose(s, indptr, dst, rc, gamma, v, choice)
+    return [choice], v
 
 
 @njit(nogil=True, cache=True)
-def _induction_values(
+def _induction_choices(
     indptr: IntArray, dst: AnyInt, rc: FloatArray, goal: BoolArray, gamma: float,
-    horizon: int,
-) -> list[FloatArray]:
-    """Rows ``V_0, V_1, …, V_K`` (K ≤ horizon) of the best return in at most k steps,
-    stopping at the first fixed point ``V_K = V_{K−1}``. Each row is a block of its own, made
-    when reached: one ``(K+1) × |S|`` block would not fit the holes a build leaves in the heap
-    (:mod:`app.memory` keeps them), and would grow it by the whole table."""
+    horizon: int, start: int, choice_like: AnyInt,
+) -> tuple[list[AnyInt], FloatArray]:
+    """Backward induction on ``V_k``, the best return in at most k steps, for k ≤ horizon,
+    stopping at the first fixed point ``V_K = V_{K−1}``. Only two rows of V are held: the
+    walk needs each state's best edge with k steps left (row k−1 of the choices returned,
+    each a block of its own, one byte an entry where the states' edges allow), and the
+    start's ``V_0, V_1, …`` (returned) to choose its budget."""
     n = len(indptr) - 1
-    first = np.empty(n)
+    prev, cur = np.empty(n), np.empty(n)
     for s in range(n):
-        first[s] = 0.0 if goal[s] else -np.inf
-    values = [first]
+        prev[s] = 0.0 if goal[s] else -np.inf
+    at_start = [prev[start]]
+    choices = []
     for _ in range(horizon):
-        prev, row = values[-1], np.empty(n)
+        choice = np.zeros(n, dtype=choice_like.dtype)
         changed = False
         for s in range(n):
-            v = 0.0 if goal[s] else _best_edge(s, indptr, dst, rc, gamma, prev)[1]
-            row[s] = v
+            v = 0.0 if goal[s] else _choose(s, indptr, dst, rc, gamma, prev, choice)
+            cur[s] = v
             changed |= v != prev[s]
+        choices.append(choice)
         if not changed:
             break
-        values.append(row)
-    return values
+        at_start.append(cur[start])
+        prev, cur = cur, prev
+    return choices, np.array(at_start)
 
 
 @njit(nogil=True, cache=True)
 def _walk(
-    indptr: IntArray, dst: AnyInt, rc: FloatArray, goal: BoolArray, gamma: float,
-    start: int, values: list[FloatArray], budget: int,
+    indptr: IntArray, dst: AnyInt, goal: BoolArray, start: int, choices: list[AnyInt],
+    budget: int,
 ) -> IntArray:
-    """Follow the argmax forward with ``V_{b−1}``, the budget b dropping by one each step."""
+    """Follow the best edges forward, the budget b dropping by one each step: with b steps
+    left, row ``b − 1`` of the choices (the last row past a fixed point)."""
     path = np.empty(budget, dtype=np.int64)
-    last = len(values) - 1
+    last = len(choices) - 1
     s, n = start, 0
     for t in range(budget):
         if goal[s]:
             break
-        e = _best_edge(s, indptr, dst, rc, gamma, values[min(budget - t - 1, last)])[0]
+        e = indptr[s] + choices[min(budget - t - 1, last)][s]
         path[n] = e
         n += 1
         s = dst[e]
@@ -125,6 +148,7 @@ def _walk(
 def _solve_into(
     indptr: IntArray, dst: AnyInt, reward: FloatArray, w: FloatArray, goal: BoolArray,
     gamma: float, horizon: int, start: int, dag_budget: int, rc: FloatArray,
+    choice_like: AnyInt,
 ) -> tuple[int, IntArray, int]:
     """One weight vector: ``r_c`` into ``rc``, the values, the path. Returns a status (0: a
     path, 1: none, 2: ``r_c`` overflows), the path's edges and the backward passes made.
@@ -139,26 +163,28 @@ def _solve_into(
             return 2, np.empty(0, dtype=np.int64), 0
         rc[e] = acc
     if dag_budget >= 0:
-        values = [_dag_values(indptr, dst, rc, goal, gamma)]
-        budget, passes = dag_budget, 1
+        choices, v = _dag_choices(indptr, dst, rc, goal, gamma, choice_like)
+        best, budget, passes = v[start], dag_budget, 1
     else:
-        values = _induction_values(indptr, dst, rc, goal, gamma, horizon)
+        choices, at_start = _induction_choices(indptr, dst, rc, goal, gamma, horizon, start,
+                                               choice_like)
         # V_k only grows with k: the least budget already worth the optimum gives a shortest
         # optimal path (with γ = 1, zero-reward cycles would let ties wander otherwise).
-        last = values[-1][start]
+        best = at_start[-1]
         budget = 0
-        while values[budget][start] != last:
+        while at_start[budget] != best:
             budget += 1
-        passes = len(values) - 1
-    if not np.isfinite(values[-1][start]):
+        passes = len(at_start) - 1
+    if not np.isfinite(best):
         return 1, np.empty(0, dtype=np.int64), passes
-    return 0, _walk(indptr, dst, rc, goal, gamma, start, values, budget), passes
+    return 0, _walk(indptr, dst, goal, start, choices, budget), passes
 
 
 @njit(nogil=True, cache=True)
 def _solve_many(
     indptr: IntArray, dst: AnyInt, reward: FloatArray, weights: FloatArray,
     goal: BoolArray, gamma: float, horizon: int, start: int, dag_budget: int,
+    choice_like: AnyInt,
 ) -> tuple[IntArray, IntArray, IntArray, IntArray]:
     """Every row of ``weights`` in one compiled loop: the paths back to back (``offsets``
     into ``flat``), each one's status and backward passes (as :func:`_solve_into`)."""
@@ -170,7 +196,7 @@ def _solve_many(
     passes = np.zeros(k, dtype=np.int64)
     for j in range(k):
         st, path, p = _solve_into(indptr, dst, reward, weights[j], goal, gamma, horizon, start,
-                                  dag_budget, rc)
+                                  dag_budget, rc, choice_like)
         status[j], passes[j] = st, p
         end = offsets[j] + len(path)
         if end > len(flat):
@@ -187,11 +213,22 @@ def warm_up() -> None:
     indptr = np.array([0, 0, 1], dtype=np.int64)
     dst, reward = np.array([0], dtype=np.int32), np.array([[1.0]])  # a build's dst
     goal = np.array([True, False])
-    for budget in (1, -1):
-        _solve_into(indptr, dst, reward, np.ones(1), goal, 1.0, 2, 1, budget, np.empty(1))
+    for budget, like in itertools.product((1, -1), CHOICE_DTYPES):
+        choice_like = np.empty(0, dtype=like)
+        _solve_into(indptr, dst, reward, np.ones(1), goal, 1.0, 2, 1, budget, np.empty(1),
+                    choice_like)
         flat, offsets, _, _ = _solve_many(indptr, dst, reward, np.ones((2, 1)), goal, 1.0, 2, 1,
-                                          budget)
+                                          budget, choice_like)
     score_steps(flat, offsets, reward, np.ones((2, 1)), 1.0)
+
+
+CHOICE_DTYPES = (np.uint8, np.int32)
+
+
+def _choice_like(graph: Graph) -> AnyInt:
+    """What the best edges are kept in: a byte a state where no state has over 256 edges."""
+    wide = graph.max_out_degree > np.iinfo(np.uint8).max + 1
+    return np.empty(0, dtype=CHOICE_DTYPES[wide])
 
 
 def _plan(graph: Graph, objective: Objective) -> tuple[str, int]:
@@ -256,7 +293,7 @@ def exact_many(
             options.check_deadline("exact", f"after {lo} of {len(w)} weight vectors")
         flat, offsets, status, passes = _solve_many(
             graph.indptr, graph.dst, graph.reward, w[lo:lo + BATCH_CHUNK], goal, gamma, h,
-            graph.start, dag_budget)
+            graph.start, dag_budget, _choice_like(graph))
         if (status == 2).any():
             j = lo + int(np.argmax(status == 2))
             where = f"weight vector {j}: " if w.shape[0] > 1 else ""

@@ -182,6 +182,23 @@ def test_weights_must_match_terms() -> None:
         exact(g, Objective((1.0, 2.0), np.array([1]), horizon=1))
 
 
+@pytest.mark.parametrize("cycle", [False, True])
+def test_a_state_of_more_edges_than_a_byte_counts(cycle: bool) -> None:
+    # the walk keeps each state's best edge as an offset among its edges: a byte each where
+    # no state has over 256, wider here, where the best is the 288th
+    rewards = np.random.default_rng(3).permutation(300).astype(float)
+    rewards[[287, int(np.argmax(rewards))]] = rewards[[int(np.argmax(rewards)), 287]]
+    edges = {(0, a): (1, float(r)) for a, r in enumerate(rewards)}
+    if cycle:  # a way back: backward induction, not the DAG's one pass
+        edges[(1, 0)] = (0, -1000.0)
+    edges[(1, 1)] = (2, 0.0)
+    g = graph_of(edges, 300, 0, [2])
+    assert g.max_out_degree == 300 and g.is_dag is not cycle
+    sol = exact(g, Objective((1.0,), np.array([2]), horizon=6))
+    assert sol.actions.tolist() == [287, 1] and sol.ret == 299.0
+    assert sol.stats["method"] == ("backward-induction" if cycle else "dag")
+
+
 def test_value_table_limit(monkeypatch) -> None:
     # the package re-exports the function under the submodule's name: get the module itself
     exact_module = importlib.import_module("app.solvers.exact")
