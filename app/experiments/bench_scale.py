@@ -74,7 +74,7 @@ INGEST_UP_TO = 2_000_000
 longer)."""
 CONCURRENT_FROM = 1_000_000
 """From this size up, two cold composes also run at once (the quick run: at its largest)."""
-CONCURRENT_ROUNDS = 3
+CONCURRENT_ROUNDS = 5
 """Rounds of (two one after the other, two at once) whose ratios' median is reported: one
 round's ratio swings with what else the machine runs meanwhile."""
 CYCLE_HORIZON = 16
