@@ -104,7 +104,7 @@ def store_grid(client: Client, size: int) -> dict[str, Any]:
 def store_heavy(client: Client, edges: int) -> dict[str, Any]:
     """A four-move grid of ``edges`` edges a term with its two sealed models, and the compose
     body of the longest horizon ``exact`` accepts on it: backward induction's work (horizon ×
-    edges) within ``QSTORE_MAX_SOLVE_WORK``, its value table ((horizon + 1) × states) within
+    edges) within ``QSTORE_MAX_SOLVE_WORK``, its table of best edges ((horizon + 1) × states) within
     ``MAX_VALUE_TABLE``, and the horizon itself within ``QSTORE_MAX_HORIZON`` (which binds on a
     small graph, as ``--quick``'s)."""
     from app.config import Settings

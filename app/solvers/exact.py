@@ -233,7 +233,7 @@ def _choice_like(graph: Graph) -> AnyInt:
 
 def _plan(graph: Graph, objective: Objective) -> tuple[str, int]:
     """``("dag", the walk's budget)`` when one backward pass is exact, else
-    ``("backward-induction", −1)`` once the value table is known to fit."""
+    ``("backward-induction", −1)`` once its table of best edges is known to fit."""
     h = int(objective.horizon)
     if graph.levels is not None and graph.max_depth is not None and graph.max_depth <= h:
         # the DAG bounds the walk; V does not depend on the steps left. Not ``h``: the walk
@@ -241,8 +241,9 @@ def _plan(graph: Graph, objective: Objective) -> tuple[str, int]:
         return "dag", min(h, graph.max_depth)
     if (h + 1) * graph.n_states > MAX_VALUE_TABLE:
         raise SolverLimitError(
-            f"horizon {h} × {graph.n_states} states exceeds the exact solver's value "
-            f"table of {MAX_VALUE_TABLE} entries on a graph with cycles; lower the horizon",
+            f"horizon {h} × {graph.n_states} states exceeds the exact solver's table of "
+            f"best edges a step ({MAX_VALUE_TABLE} entries) on a graph with cycles; lower the "
+            "horizon",
             limit="horizon",
         )
     return "backward-induction", -1
