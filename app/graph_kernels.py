@@ -90,7 +90,7 @@ def dense_csr(src: AnyInt, dst: AnyInt, first: AnyInt, start: int, lo: int, span
 
     Returns ``(states, indptr, ldst, lstart)``: the CSR offsets straight from the table, and
     ``ldst`` in ``dst_like``'s dtype, so that neither the picked ids nor the local sources
-    are ever copied out whole (at 10⁷ edges a term, 200 MB less at the build's peak).
+    are ever copied out whole (at 10⁷ edges a term, 200 MB less while this step runs).
     """
     local = np.zeros(span, dtype=np.int64)
     local[start - lo] = 1
