@@ -208,6 +208,15 @@ def _solve_many(
     return flat[: offsets[k]], offsets, status, passes
 
 
+CHOICE_DTYPES = (np.uint8, np.int32)
+
+
+def _choice_like(graph: Graph) -> AnyInt:
+    """What the best edges are kept in: a byte a state where no state has over 256 edges."""
+    wide = graph.max_out_degree > np.iinfo(np.uint8).max + 1
+    return np.empty(0, dtype=CHOICE_DTYPES[wide])
+
+
 def warm_up() -> None:
     """Compile (or load from numba's cache) the kernels, so no request pays for it."""
     indptr = np.array([0, 0, 1], dtype=np.int64)
@@ -220,15 +229,6 @@ def warm_up() -> None:
         flat, offsets, _, _ = _solve_many(indptr, dst, reward, np.ones((2, 1)), goal, 1.0, 2, 1,
                                           budget, choice_like)
     score_steps(flat, offsets, reward, np.ones((2, 1)), 1.0)
-
-
-CHOICE_DTYPES = (np.uint8, np.int32)
-
-
-def _choice_like(graph: Graph) -> AnyInt:
-    """What the best edges are kept in: a byte a state where no state has over 256 edges."""
-    wide = graph.max_out_degree > np.iinfo(np.uint8).max + 1
-    return np.empty(0, dtype=CHOICE_DTYPES[wide])
 
 
 def _plan(graph: Graph, objective: Objective) -> tuple[str, int]:
@@ -288,13 +288,14 @@ def exact_many(
     goal = objective.goal_mask(graph)
     h, gamma = int(objective.horizon), float(objective.gamma)
     method, dag_budget = _plan(graph, objective)
+    choice_like = _choice_like(graph)
     flats, offsets_, passes_ = [], [np.zeros(1, dtype=np.int64)], []
     for lo in range(0, len(w), BATCH_CHUNK):
         if options is not None and lo:
             options.check_deadline("exact", f"after {lo} of {len(w)} weight vectors")
         flat, offsets, status, passes = _solve_many(
             graph.indptr, graph.dst, graph.reward, w[lo:lo + BATCH_CHUNK], goal, gamma, h,
-            graph.start, dag_budget, _choice_like(graph))
+            graph.start, dag_budget, choice_like)
         if (status == 2).any():
             j = lo + int(np.argmax(status == 2))
             where = f"weight vector {j}: " if w.shape[0] > 1 else ""
