@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+import logging
 import math
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from typing import Any, Protocol
@@ -17,7 +18,7 @@ from app.config import Settings
 from app.envs import registry
 from app.envs.codec import Codec
 from app.envs.registry import BuiltEnv
-from app.envs.true_model import true_edges
+from app.envs.true_model import reached_shape, true_edges
 from app.errors import Conflict, Invalid, NotFound
 from app.graph import FloatArray, MissingQError
 from app.graph_stochastic import AnyGraph, RewardsNeededError, StochasticGraph, build_any_graph
@@ -45,11 +46,15 @@ from app.solvers import (
     dqn_note,
 )
 from app.solvers.common import Policy
+from app.solvers.exact import table_limit
+from app.solvers.work import dp_work, dynamic_programming
 from app.store import aliases as alias_repo
 from app.store import envs as env_repo
 from app.store import models as model_repo
 from app.store.subgraph import GraphCache, cache_key, load_graph
 from app.store.tables import Env
+
+log = logging.getLogger(__name__)
 
 
 def _served_kind(env: Env) -> str | None:
@@ -151,15 +156,44 @@ def _check_work(solver: str, graph: AnyGraph, objective: Objective, options: Sol
                 settings: Settings, solves: int = 1) -> None:
     """Refuse, before it starts, a solve (or a batch of ``solves``) estimated past
     ``QSTORE_MAX_SOLVE_WORK``."""
-    work = REGISTRY[solver].estimate(graph, objective, options) * solves
+    _refuse_work(solver, REGISTRY[solver].estimate(graph, objective, options) * solves,
+                 graph.n_edges, int(objective.horizon), settings)
+
+
+def _refuse_work(solver: str, work: int, n_edges: int, horizon: int, settings: Settings
+                 ) -> None:
     if work > settings.max_solve_work:
         raise Invalid(
             f"solver {solver!r} is estimated at {work} steps of work on this graph "
-            f"({graph.n_edges} edges, horizon {objective.horizon}), over this server's limit "
+            f"({n_edges} edges, horizon {horizon}), over this server's limit "
             f"of {settings.max_solve_work} (QSTORE_MAX_SOLVE_WORK): lower the horizon"
             + (" or max_candidates" if solver == "ex-nonzero-discount" else ""),
             limit="max_solve_work", estimate=work,
         )
+
+
+def check_true_shape(solver: str, resolved: Resolved, built: BuiltEnv, settings: Settings,
+                     solves: int = 1) -> None:
+    """The caps a compose on the env's own model can be refused by, checked on the shape of
+    its graph (:func:`~app.envs.true_model.reached_shape`, one compiled pass) before the
+    graph is built: the exact solver's table and the dynamic programming's work, on a
+    deterministic env (a stochastic one's table depends on when its values converge)."""
+    if built.stochastic:
+        return
+    spec = REGISTRY[solver]
+    if spec.name != "exact" and spec.work is not dynamic_programming:
+        return
+    shape = reached_shape(built, resolved.start)
+    log.info("env %s's own model from state %d: %d states, %d edges, %s", resolved.env.name,
+             resolved.start, shape.states, shape.edges,
+             "with cycles" if shape.max_depth is None else f"longest path {shape.max_depth}")
+    if spec.name == "exact":
+        refused = table_limit(shape.states, shape.max_depth, resolved.horizon)
+        if refused is not None:
+            raise Invalid(str(refused), limit=refused.limit)
+    if spec.work is dynamic_programming:
+        _refuse_work(solver, dp_work(shape.edges, shape.max_depth, resolved.horizon) * solves,
+                     shape.edges, resolved.horizon, settings)
 
 
 def _split_ref(ref: str) -> tuple[str, str]:
@@ -304,10 +338,12 @@ TRUE_MODEL_NOTE = ("; composed on the env's own model (dynamics: true): its tran
                    "counts said recorded (min_visits) are those integers: nothing was recorded")
 
 
-def true_graph(resolved: Resolved) -> AnyGraph:
+def true_graph(resolved: Resolved, check: Callable[[BuiltEnv], None] | None = None
+               ) -> AnyGraph:
     """The terms composed on the env's own model (``dynamics: "true"``): its transitions
     (:func:`app.envs.true_model.true_edges`) and, for each term, the env's reward that its
-    component (else its model's task) names."""
+    component (else its model's task) names. ``check`` sees the built env before its graph
+    is built (the caps its shape decides)."""
     env = resolved.env
     built = built_env(env)
     if built is None:
@@ -322,6 +358,8 @@ def true_graph(resolved: Resolved) -> AnyGraph:
                           f"{', '.join(map(repr, built.reward_names))}): name one as the "
                           "term's component, or use a model of that task",
                           field=f"terms.{i}", term=i)
+    if check is not None:
+        check(built)
     edges = [replace(e, meta=replace(m.meta, component=c)) for e, m, c in zip(
         true_edges(built, names), resolved.models, resolved.components, strict=True)]
     return build_any_graph(edges, int(env.n_actions), resolved.start,
@@ -329,9 +367,10 @@ def true_graph(resolved: Resolved) -> AnyGraph:
 
 
 def get_graph(session: Session, cache: GraphCache, resolved: Resolved,
-              dynamics: str = "recorded") -> LoadedGraph:
+              dynamics: str = "recorded", check: Callable[[BuiltEnv], None] | None = None
+              ) -> LoadedGraph:
     """The terms' common graph from the start, from the cache or loaded into it (or built
-    from the env's own model: :func:`true_graph`)."""
+    from the env's own model: :func:`true_graph`, ``check`` seeing the env before)."""
     true = dynamics == "true"
     key = cache_key(resolved.models, resolved.start, resolved.components)
     if true:
@@ -340,13 +379,20 @@ def get_graph(session: Session, cache: GraphCache, resolved: Resolved,
     t_load = time.perf_counter()
     if graph is not None:
         return LoadedGraph(graph, cache_hit=True, load_ms=(time.perf_counter() - t_load) * 1e3)
+    # a cold load of a large model takes seconds: say it began, and what it built
+    models = [m.id for m in resolved.models]
+    log.info("building the graph of env %s (%s dynamics), models %s, from state %d",
+             resolved.env.name, dynamics, models, resolved.start)
     try:
-        graph = true_graph(resolved) if true else load_graph(
+        graph = true_graph(resolved, check) if true else load_graph(
             session, resolved.env, resolved.models, resolved.start, resolved.components)
     except (MissingQError, RewardsNeededError) as exc:
         raise Invalid(str(exc), model=exc.model_id) from exc
+    load_ms = (time.perf_counter() - t_load) * 1e3
+    log.info("built the graph of env %s, models %s: %d states, %d edges in %.0f ms",
+             resolved.env.name, models, graph.n_states, graph.n_edges, load_ms)
     cache.put(key, graph)
-    return LoadedGraph(graph, cache_hit=False, load_ms=(time.perf_counter() - t_load) * 1e3)
+    return LoadedGraph(graph, cache_hit=False, load_ms=load_ms)
 
 
 def build_objective(
@@ -685,10 +731,11 @@ def compose(
     t0 = time.perf_counter()
     resolved = resolve_terms(session, cache, request, settings)
     weights = batch_weights(request, settings)
-    loaded = get_graph(session, cache, resolved, request.dynamics)
+    solves = 1 if weights is None else len(weights)
+    loaded = get_graph(session, cache, resolved, request.dynamics, lambda built: (
+        check_true_shape(request.solver, resolved, built, settings, solves)))
     objective, options = build_objective(request, resolved, settings)
-    _check_work(request.solver, loaded.graph, objective, options, settings,
-                1 if weights is None else len(weights))
+    _check_work(request.solver, loaded.graph, objective, options, settings, solves)
     if weights is not None:
         t_solve = time.perf_counter()
         solutions = solve_batch(request, loaded.graph, weights, objective, options)

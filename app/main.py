@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import AsyncIterator
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import asynccontextmanager
 
 from fastapi import FastAPI
@@ -13,6 +14,7 @@ from app import memory, offload
 from app.api import aliases, compose, docs, envs, fronts, health, models, problems
 from app.api.guard import DOCS_ASSETS, Guard
 from app.config import MiB, Settings, get_settings
+from app.envs.true_model import warm_up as warm_up_true_model
 from app.graph import warm_up as warm_up_graph
 from app.graph_stochastic import warm_up as warm_up_stochastic_graph
 from app.solvers import warm_up
@@ -26,9 +28,11 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     await run_in_threadpool(warm_up_graph)
     await run_in_threadpool(warm_up_stochastic_graph)
     await run_in_threadpool(warm_up)
+    await run_in_threadpool(warm_up_true_model)
     yield
     offload.shutdown()
     app.state.compose_pool.shutdown(wait=True, cancel_futures=True)
+    app.state.env_build_pool.shutdown(wait=True, cancel_futures=True)
     app.state.engine.dispose()
 
 
@@ -52,6 +56,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.compose_pool = memory.GiveBackWhenIdle(settings.compose_workers,
                                                      settings.malloc_idle_s,
                                                      thread_name_prefix="qstore-compose")
+    # imports that enumerate an env for a minute run here, one at a time (app/api/envs.py)
+    app.state.env_build_pool = ThreadPoolExecutor(1, thread_name_prefix="qstore-env-build")
     problems.install(app)
     for module in (health, envs, models, aliases, compose, fronts):
         app.include_router(module.router)

@@ -1,17 +1,20 @@
 from __future__ import annotations
 
+import asyncio
 from collections import defaultdict
+from concurrent.futures import ThreadPoolExecutor
 from typing import Annotated, Any, Literal
 from urllib.parse import quote
 
 from fastapi import APIRouter, Query, Request, Response, status
 from pydantic import Field, ValidationError
 from sqlalchemy.orm import Session, sessionmaker
+from starlette.concurrency import run_in_threadpool
 
 from app.api.deps import SessionDep, SettingsDep
 from app.api.docs import example_content, problems
 from app.envs import registry
-from app.errors import Invalid, NotFound
+from app.errors import Conflict, Invalid, NotFound
 from app.schemas import (
     ENV_EXAMPLE,
     MAX_INT32,
@@ -76,26 +79,16 @@ def _built_fields(body: EnvCreate, max_states: int) -> dict[str, Any]:
                       field=".".join(str(p) for p in first["loc"]) or None) from exc
 
 
-@router.post("", status_code=status.HTTP_201_CREATED, responses=problems(409, 422))
-def create_env(body: EnvCreate, request: Request, settings: SettingsDep,
-               response: Response) -> EnvOut:
-    """Register an env; 409 if the name is taken. An env of a registered ``kind``
-    (``grid``, ``query``, ``gymnasium``, ``mo-gymnasium``) may omit ``n_states`` and
-    ``n_actions``: the server builds its model from ``params`` and fills in its shape, action
-    names, start, goals, horizon and reward components (those given win, the shape's
-    excepted). ``{"kind": "mo-gymnasium", "params": {"id": "deep-sea-treasure-v0"}}`` reads
-    the env's dynamics (its ``P`` table, or by stepping it); 422 for an unknown id (listing
-    close matches), an unsupported space, stochastic dynamics or more states than
-    ``QSTORE_MAX_ENV_STATES``."""
-    if body.n_states is None:
-        if not registry.is_known(body.kind):
-            raise Invalid(f"{body.kind!r} is not a registered env kind, so n_states and "
-                          f"n_actions are needed; the kinds are "
-                          f"{', '.join(registry.kind_names())}", field="kind")
-        fields = _built_fields(body, settings.max_env_states)
-    else:
-        fields = body.model_dump()
-    sessions: sessionmaker[Session] = request.app.state.sessions
+def _refuse_taken(sessions: sessionmaker[Session], name: str) -> None:
+    """409 for a taken name before anything is built (the insert's own check still decides a
+    race between two requests)."""
+    with sessions() as session:
+        if env_repo.get_env(session, name) is not None:
+            raise Conflict(f"an env named {name!r} exists already", name=name)
+
+
+def _insert(sessions: sessionmaker[Session], fields: dict[str, Any], response: Response
+            ) -> EnvOut:
     with sessions() as session:
         session.connection(execution_options={IMMEDIATE: True})
         env = env_repo.create_env(session, **fields)
@@ -104,6 +97,34 @@ def create_env(body: EnvCreate, request: Request, settings: SettingsDep,
         response.headers["Location"] = f"/envs/{quote(out.name, safe='')}"
         session.commit()
     return out
+
+
+@router.post("", status_code=status.HTTP_201_CREATED, responses=problems(409, 422))
+async def create_env(body: EnvCreate, request: Request, settings: SettingsDep,
+                     response: Response) -> EnvOut:
+    """Register an env; 409 if the name is taken (before anything is built). An env of a
+    registered ``kind`` (``grid``, ``query``, ``gymnasium``, ``mo-gymnasium``) may omit
+    ``n_states`` and ``n_actions``: the server builds its model from ``params`` and fills in
+    its shape, action names, start, goals, horizon and reward components (those given win,
+    the shape's excepted). ``{"kind": "mo-gymnasium", "params": {"id":
+    "deep-sea-treasure-v0"}}`` reads the env's dynamics (its ``P`` table, or by stepping it);
+    422 for an unknown id (listing close matches), an unsupported space, stochastic dynamics
+    or more states than ``QSTORE_MAX_ENV_STATES``."""
+    sessions: sessionmaker[Session] = request.app.state.sessions
+    await run_in_threadpool(_refuse_taken, sessions, body.name)
+    if body.n_states is None:
+        if not registry.is_known(body.kind):
+            raise Invalid(f"{body.kind!r} is not a registered env kind, so n_states and "
+                          f"n_actions are needed; the kinds are "
+                          f"{', '.join(registry.kind_names())}", field="kind")
+        # a build may enumerate an env for a minute: on its own thread, not the event
+        # loop's nor the small threads every read shares
+        pool: ThreadPoolExecutor = request.app.state.env_build_pool
+        fields = await asyncio.wrap_future(
+            pool.submit(_built_fields, body, settings.max_env_states))
+    else:
+        fields = body.model_dump()
+    return await run_in_threadpool(_insert, sessions, fields, response)
 
 
 @router.get("", responses={200: example_content([ENV_EXAMPLE])})

@@ -17,8 +17,12 @@ from __future__ import annotations
 import difflib
 import importlib
 import json
+import logging
 import pkgutil
+import threading
+import time
 from abc import ABC, abstractmethod
+from collections import OrderedDict
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, fields
 from functools import lru_cache
@@ -29,6 +33,8 @@ from pydantic import TypeAdapter, ValidationError
 
 from app.envs.codec import Codec
 from app.rl.mdp import EnvModel, FloatArray, StochasticMDP, TabularMDP
+
+log = logging.getLogger(__name__)
 
 
 class EnvBuildError(ValueError):
@@ -221,11 +227,38 @@ def canonical(params: Any) -> str:
     return json.dumps(value, sort_keys=True, default=str)
 
 
+MAX_CACHED_BUILDS = 16
+"""Builds kept, least recently used dropped first."""
+_builds: OrderedDict[tuple[str, str], BuiltEnv] = OrderedDict()
+_builds_lock = threading.Lock()
+
+
 def build(kind: str, params: Mapping[str, Any] | None = None,
           max_states: int | None = None) -> BuiltEnv:
-    """Build an env of a registered kind from JSON params (cached)."""
-    parsed = get_kind(kind).parse(params)
-    return _build(kind, canonical(parsed), max_states)
+    """Build an env of a registered kind from JSON params (cached by kind and params: a build
+    that fits ``max_states`` is served to every later caller whose cap it also fits, so that a
+    compose on an env ``POST /envs`` imported under ``QSTORE_MAX_ENV_STATES`` reuses that
+    import rather than enumerating the env again under its own size as the cap)."""
+    env_kind = get_kind(kind)
+    parsed = env_kind.parse(params)
+    key = (kind, canonical(parsed))
+    with _builds_lock:
+        built = _builds.get(key)
+        if built is not None and (max_states is None or built.model.n_states <= max_states):
+            _builds.move_to_end(key)
+            return built
+    t0 = time.perf_counter()
+    log.info("building env %s %s (up to %s states)", kind, key[1],
+             "any number of" if max_states is None else max_states)
+    built = env_kind.build(parsed, max_states)
+    log.info("built env %s %s: %d states × %d actions in %.1f s", kind, key[1],
+             built.model.n_states, built.model.n_actions, time.perf_counter() - t0)
+    with _builds_lock:
+        _builds[key] = built
+        _builds.move_to_end(key)
+        while len(_builds) > MAX_CACHED_BUILDS:
+            _builds.popitem(last=False)
+    return built
 
 
 def codec(kind: str, params: Mapping[str, Any] | None = None) -> Codec:
@@ -239,7 +272,3 @@ def _codec(kind: str, params_json: str) -> Codec:
     return env_kind.codec(env_kind.parse(json.loads(params_json)))
 
 
-@lru_cache(maxsize=16)
-def _build(kind: str, params_json: str, max_states: int | None) -> BuiltEnv:
-    env_kind = get_kind(kind)
-    return env_kind.build(env_kind.parse(json.loads(params_json)), max_states)

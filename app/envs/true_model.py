@@ -13,10 +13,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 from fractions import Fraction
 
 import numpy as np
 
+from app import graph_kernels as gk
 from app.envs.registry import BuiltEnv
 from app.graph import ModelEdges, TermMeta
 from app.rl.mdp import IntArray, StochasticMDP
@@ -65,3 +67,43 @@ def true_edges(built: BuiltEnv, components: Sequence[str] | None = None,
                        meta=TermMeta(task=c, algorithm="external", component=c),
                        stochastic=built.stochastic)
             for c in names]
+
+
+@dataclass(frozen=True)
+class Shape:
+    """What the graph of an env's own model from a start will be, known before it is built:
+    what a request's caps are checked against (the build of a large env's graph takes
+    seconds; this, one compiled pass over its transitions)."""
+
+    states: int
+    """States the start reaches (the graph's ``n_states``)."""
+    edges: int
+    """Outcomes out of them (the graph's ``n_edges``)."""
+    max_depth: int | None
+    """The longest path from the start; ``None`` when a cycle is reached."""
+
+
+def reached_shape(built: BuiltEnv, start: int) -> Shape:
+    """The shape of ``true_edges(built)``'s graph from ``start``: the same edges, reached the
+    same way (every outcome of every action; a goal has none)."""
+    model = built.model
+    if isinstance(model, StochasticMDP):
+        indptr = np.ascontiguousarray(model.sa_ptr[::model.n_actions])  # by state, not (s, a)
+        dst = np.ascontiguousarray(model.dst, dtype=np.int64)
+    else:  # its next states row by row, without the outcomes' copy of every reward
+        valid = model.next_state >= 0
+        indptr = np.concatenate([[0], np.cumsum(valid.sum(axis=1))]).astype(np.int64)
+        dst = np.ascontiguousarray(model.next_state[valid], dtype=np.int64)
+    height, acyclic = gk.reached_heights(indptr, dst, start)
+    reached = height >= 0 if acyclic else gk.reachable(indptr, dst, start)
+    out = np.diff(indptr)[reached]
+    return Shape(states=int(reached.sum()), edges=int(out.sum()),
+                 max_depth=int(height[start]) if acyclic else None)
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) :func:`reached_shape`'s kernels for its int64
+    transitions (a graph's build compiles them for its own int32 ones)."""
+    indptr, dst = np.array([0, 1, 1], dtype=np.int64), np.array([1], dtype=np.int64)
+    gk.reached_heights(indptr, dst, 0)
+    gk.reachable(indptr, dst, 0)

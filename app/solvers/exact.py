@@ -231,6 +231,24 @@ def warm_up() -> None:
     score_steps(flat, offsets, reward, np.ones((2, 1)), 1.0)
 
 
+def table_limit(n_states: int, max_depth: int | None, horizon: int) -> SolverLimitError | None:
+    """Why backward induction cannot run on a graph of ``n_states`` whose longest path is
+    ``max_depth`` (``None``: it has a cycle) within ``horizon``, or ``None`` if it can: one
+    pass serves a DAG the horizon does not bind; otherwise the table of best edges a step
+    needs ``(horizon + 1) × n_states`` entries. Decided from the shape alone, so a compose
+    checks it before the graph is built where the shape is known first."""
+    if max_depth is not None and max_depth <= horizon:
+        return None
+    if (horizon + 1) * n_states > MAX_VALUE_TABLE:
+        return SolverLimitError(
+            f"horizon {horizon} × {n_states} states exceeds the exact solver's table of "
+            f"best edges a step ({MAX_VALUE_TABLE} entries) on a graph with cycles; lower the "
+            "horizon",
+            limit="horizon",
+        )
+    return None
+
+
 def _plan(graph: Graph, objective: Objective) -> tuple[str, int]:
     """``("dag", the walk's budget)`` when one backward pass is exact, else
     ``("backward-induction", −1)`` once its table of best edges is known to fit."""
@@ -239,13 +257,9 @@ def _plan(graph: Graph, objective: Objective) -> tuple[str, int]:
         # the DAG bounds the walk; V does not depend on the steps left. Not ``h``: the walk
         # allocates its path up front, and a horizon of 10^10 is a valid request.
         return "dag", min(h, graph.max_depth)
-    if (h + 1) * graph.n_states > MAX_VALUE_TABLE:
-        raise SolverLimitError(
-            f"horizon {h} × {graph.n_states} states exceeds the exact solver's table of "
-            f"best edges a step ({MAX_VALUE_TABLE} entries) on a graph with cycles; lower the "
-            "horizon",
-            limit="horizon",
-        )
+    refused = table_limit(graph.n_states, None, h)
+    if refused is not None:
+        raise refused
     return "backward-induction", -1
 
 

@@ -21,13 +21,18 @@ from app.solvers.baselines import training_config
 from app.solvers.common import Objective, SolverOptions
 
 
-def dynamic_programming(graph: Graph, objective: Objective, _options: SolverOptions) -> int:
-    """One backward pass on a DAG the horizon does not bind, else one per step of it."""
-    edges = max(graph.n_edges, 1)
-    h = int(objective.horizon)
-    if graph.max_depth is not None and graph.max_depth <= h:
+def dp_work(n_edges: int, max_depth: int | None, horizon: int) -> int:
+    """One backward pass on a DAG the horizon does not bind, else one per step of it: from
+    the graph's shape alone (a compose on an env's own model checks it before the build)."""
+    edges = max(n_edges, 1)
+    if max_depth is not None and max_depth <= horizon:
         return edges
-    return edges * max(h, 1)
+    return edges * max(horizon, 1)
+
+
+def dynamic_programming(graph: Graph, objective: Objective, _options: SolverOptions) -> int:
+    """:func:`dp_work` of the graph."""
+    return dp_work(graph.n_edges, graph.max_depth, int(objective.horizon))
 
 
 def _path_length(graph: Graph, horizon: int) -> int:

@@ -1,10 +1,11 @@
 """Loading the graph a compose needs, and caching it by the models' revisions.
 
-Every edge a worker records lies on an episode from the env's start, so from that start the
-reachable subgraph is the whole model, which its snapshot holds (:mod:`app.store.snapshots`,
-read at memory speed; rebuilt from the edge table when missing, stale or damaged); from any
-other start one recursive query loads only what that start reaches.
-:func:`app.graph.build_graph` then keeps exactly the part reachable over the common edges.
+Every compose loads each model's snapshot (:mod:`app.store.snapshots`, the whole model read at
+memory speed; rebuilt from the edge table when missing, stale or damaged), from any start:
+:func:`app.graph.build_graph` keeps exactly the part the start reaches over the common edges,
+in one compiled pass. A recursive query for only what another start reaches (what this
+did before) joins the edge table once per step of the walk: 28–56 s on a 2·10⁶-edge grid
+(issue 18), outside the solver's work cap and deadline.
 
 A cached graph is keyed by ``(start, (model id, revision), …)``. A sealed model's revision
 never changes again and an ingest or seal bumps it, so a key can never name stale edges —
@@ -22,7 +23,6 @@ from sqlalchemy.orm import Session
 
 from app.graph import ModelEdges
 from app.graph_stochastic import AnyGraph, build_any_graph
-from app.store import edges as edge_repo
 from app.store import models as model_repo
 from app.store import snapshots
 from app.store.tables import Env
@@ -86,19 +86,15 @@ def load_terms(
     components: Sequence[str | None] | None = None,
 ) -> list[ModelEdges]:
     """Each term's edges: one term per model, composing ``components[i]`` of a vector-reward
-    model; a model that several terms name (two components of one model) is loaded once. From
-    the env's start, the model's snapshot (whole, at memory speed); from another start, what
-    it reaches in the edge table."""
+    model; a model that several terms name (two components of one model) is loaded once,
+    from its snapshot (whole: the graph's build keeps what ``start`` reaches)."""
     names = components or [None] * len(models)
     loaded: dict[int, ModelEdges] = {}
     terms = []
     for m, name in zip(models, names, strict=True):
         edges = loaded.get(m.id)
         if edges is None:
-            edges = (snapshots.load(session, m)[0] if start == env.start
-                     else edge_repo.load_edges(session, m.id, m.gamma, start, m.meta,
-                                               m.components or (), m.stochastic))
-            loaded[m.id] = edges
+            edges = loaded[m.id] = snapshots.load(session, m)[0]
         terms.append(edges if name is None else edges.component(name))
     return terms
 

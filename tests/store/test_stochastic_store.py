@@ -106,8 +106,16 @@ def test_the_reachable_walk_follows_every_successor(engine):
         from_zero = edge_repo.load_edges(session, model_id, 0.5, start=0, stochastic=True)
         # 4 and 5 only through the second and third outcomes of (0, 0); 6 never
         assert triples(from_zero) == [e[:3] for e in SORTED if e[0] != 6]
+        # a compose from another start loads the snapshot whole; its graph keeps what the
+        # recursive query reaches
         (term,) = load_terms(session, env, [ref], 2)
-        same_edges(term, from_two)
+        assert term.stochastic and len(term) == len(EDGES)
+        graph = load_graph(session, env, [ref], 2)
+        assert isinstance(graph, StochasticGraph)
+        choices = np.arange(graph.n_choices)
+        reached = set(zip(graph.states[graph.src_of(choices)].tolist(),
+                          graph.action[choices].tolist(), strict=True))
+        assert reached == {(s, a) for s, a, _ in triples(from_two)}
         (whole,) = load_terms(session, env, [ref], 0)
         assert whole.stochastic and len(whole) == len(EDGES)
 
