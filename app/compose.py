@@ -22,6 +22,7 @@ from app.envs.true_model import reached_shape, true_edges
 from app.errors import Conflict, Invalid, NotFound
 from app.graph import FloatArray, MissingQError
 from app.graph_stochastic import AnyGraph, RewardsNeededError, StochasticGraph, build_any_graph
+from app.response_size import POLICY_ROW_BYTES, Budget
 from app.rl.mdp import EnvModel, TabularMDP
 from app.schemas import (
     BatchComposeResponse,
@@ -486,16 +487,35 @@ def solve(
         return spec.run(graph, objective, options)
 
 
+RESPONSE_CHUNK = 256
+"""Weight vectors a batch solves between two checks of its answer's least size."""
+
+
 def solve_batch(
     request: ComposeRequest, graph: AnyGraph, weights: FloatArray, objective: Objective,
-    options: SolverOptions,
+    options: SolverOptions, budget: Budget,
 ) -> list[Solution]:
-    """The request's solver for every row of ``weights``; its refusals as 422s."""
+    """The request's solver for every row of ``weights``, a chunk at a time, refused (by
+    ``budget``) as soon as the paths and policies solved so far pass the answer's cap; the
+    solver's refusals as 422s."""
     spec = REGISTRY[request.solver]
+    solutions: list[Solution] = []
+    steps = rows = 0
     with refusals():
         if spec.reads_q and spec.supports(graph):
             _require_q(graph, spec.name)
-        return spec.solve_many(graph, weights, objective, options)
+        for lo in range(0, len(weights), RESPONSE_CHUNK):
+            part = spec.solve_many(graph, weights[lo:lo + RESPONSE_CHUNK], objective, options)
+            steps += sum(len(sol.actions) for sol in part)
+            rows += sum(n_policy_rows(sol) for sol in part)
+            solutions.extend(part)
+            budget.floor(len(solutions), steps=steps, policy_rows=rows)
+    return solutions
+
+
+def n_policy_rows(solution: Solution) -> int:
+    """The rows of a stochastic answer's policy (0 for a path)."""
+    return 0 if solution.policy is None else len(solution.policy.states)
 
 
 def env_codec(env: Env) -> Codec | None:
@@ -528,11 +548,13 @@ def _steps(env: Env, solution: Solution) -> list[dict[str, Any]]:
     ]
 
 
-def _batch_paths(env: Env, solutions: Sequence[Solution]) -> list[orjson.Fragment]:
+def _batch_paths(env: Env, solutions: Sequence[Solution], budget: Budget
+                 ) -> list[orjson.Fragment]:
     """Each solution's path as the JSON of :func:`_steps` by orjson, byte for byte, for a
     batch's thousands of steps: a step's fields but its reward are serialized once per
     distinct path (a batch's vectors share few) into a template, every reward in one call,
-    and no dict is built per step."""
+    and no dict is built per step. Each path's bytes (and its policy's least) are spent from
+    ``budget`` as they are made."""
     names = env.action_names
     codec = env_codec(env)
     templates: dict[tuple[bytes, bytes], bytes] = {}
@@ -560,7 +582,9 @@ def _batch_paths(env: Env, solutions: Sequence[Solution]) -> list[orjson.Fragmen
                 for i, (s, a, s2) in enumerate(zip(states[:-1], actions, states[1:],
                                                    strict=True))]
             template = templates[key] = b"[" + b",".join(steps) + b"]"
-        out.append(orjson.Fragment(template % tuple(rewards[at:at + n])))
+        path = template % tuple(rewards[at:at + n])
+        budget.spend(len(path) + n_policy_rows(sol) * POLICY_ROW_BYTES)
+        out.append(orjson.Fragment(path))
         at += n
     return out
 
@@ -693,7 +717,7 @@ class BatchAnswer:
 
 def shape_batch_response(
     request: ComposeRequest, resolved: Resolved, loaded: LoadedGraph, weights: FloatArray,
-    solutions: list[Solution], t0: float, solve_ms: float,
+    solutions: list[Solution], t0: float, solve_ms: float, budget: Budget,
 ) -> BatchAnswer:
     """A batch's answers, one result per weight vector; a result repeats the guarantee only
     where it differs from the first's."""
@@ -707,7 +731,8 @@ def shape_batch_response(
          else full_guarantee(graph, sol.guarantee, request.solver),
          **policy_fields(resolved.env, sol)}
         for row, sol, path in zip(weights.tolist(), solutions,
-                                  _batch_paths(resolved.env, solutions), strict=True)
+                                  _batch_paths(resolved.env, solutions, budget),
+                                  strict=True)
     ]
     head = BatchComposeResponse(
         env=resolved.env.name,
@@ -737,13 +762,17 @@ def compose(
     objective, options = build_objective(request, resolved, settings)
     _check_work(request.solver, loaded.graph, objective, options, settings, solves)
     if weights is not None:
+        budget = Budget(settings.max_response_bytes, len(weights), "weight vectors",
+                        "send fewer weight vectors (no more than {fit} fit), or lower the horizon")
         t_solve = time.perf_counter()
-        solutions = solve_batch(request, loaded.graph, weights, objective, options)
+        solutions = solve_batch(request, loaded.graph, weights, objective, options, budget)
         if request.dynamics == "true":
             solutions = [replace(s, guarantee=s.guarantee + TRUE_MODEL_NOTE) for s in solutions]
         return shape_batch_response(request, resolved, loaded, weights, solutions, t0,
-                                    (time.perf_counter() - t_solve) * 1000.0)
+                                    (time.perf_counter() - t_solve) * 1000.0, budget)
     solution = solve(request, loaded.graph, objective, options)
+    Budget(settings.max_response_bytes, 1, "path", "lower the horizon").floor(
+        1, steps=len(solution.actions), policy_rows=n_policy_rows(solution))
     if request.dynamics == "true":
         solution = replace(solution, guarantee=solution.guarantee + TRUE_MODEL_NOTE)
     return shape_response(request, resolved, loaded, solution, t0)

@@ -82,6 +82,10 @@ class Settings(BaseSettings):
     """The largest enumeration budget (``max_candidates``) a compose may ask for (422)."""
     max_weights: int = Field(default=10_000, ge=1)
     """Weight vectors of one batch compose (``weights``, 422)."""
+    max_response_bytes: int = Field(default=64 * MiB, ge=1)
+    """Bytes of one compose or front answer: a batch is refused (422) once what its paths and
+    policies must take at the least passes it, checked between chunks of its solves and
+    before any JSON is made, and once what is made passes it (:mod:`app.response_size`)."""
     max_front_points: int = Field(default=10_000, ge=1)
     """Points of one front, and the largest ``max_points`` a front may ask for (422)."""
     max_front_work: int = Field(default=10_000_000, ge=1)

@@ -27,6 +27,7 @@ from app.config import Settings
 from app.errors import Invalid
 from app.graph import Graph
 from app.graph_stochastic import StochasticGraph
+from app.response_size import Budget
 from app.schemas import (
     FrontMetricsOut,
     FrontPointOut,
@@ -124,6 +125,12 @@ def front(
     t_solve = time.perf_counter()
     with refusals():
         result, stats = _compute(resolved, loaded, request, settings, max_points)
+    steps = sum(len(p.edges) for p in result.points)
+    Budget(settings.max_response_bytes, len(result.points), "points",
+           "ask for fewer points (max_points: no more than {fit} fit), or lower the horizon").floor(
+        len(result.points), front_steps=steps, rewards=steps * len(request.terms),
+        policy_rows=sum(0 if p.policy is None else len(p.policy.states)
+                        for p in result.points))
     values = np.array([p.returns for p in result.points], dtype=np.float64)
     ref = None if request.ref_point is None else np.asarray(request.ref_point, dtype=np.float64)
     metrics = front_metrics(values, ref)

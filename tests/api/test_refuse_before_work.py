@@ -104,3 +104,26 @@ def test_an_import_leaves_the_read_threads_free(server, http):
     worker.join()
     assert "import_s" in done and len(reads) >= 3, (done, reads)
     assert max(reads) < done["import_s"] / 3, (max(reads), done)
+
+
+@pytest.mark.slow
+def test_four_room_past_the_table_is_a_422_within_2_s(http):
+    """The issue's case, measured: MO-Gymnasium's four-room (692 224 state ids, 598 016
+    reached) at horizon 200 on its own model. The import enumerates it (about a minute);
+    the compose after it is refused from the model's shape."""
+    pytest.importorskip("mo_gymnasium")
+    env = unique_name("four-room")
+    r = http.post("/envs", json={"name": env, "kind": "mo-gymnasium",
+                                 "params": {"id": "four-room-v0"}}, timeout=600)
+    assert r.status_code == 201, r.text
+    component = r.json()["reward_names"][0]
+    model = new_model(http, env, task="recorded", components=r.json()["reward_names"])["id"]
+    assert http.post(f"/models/{model}/seal").status_code == 200
+    t0 = time.perf_counter()
+    response = http.post("/compose", json={
+        "env": env, "terms": [{"model": model, "component": component}],
+        "dynamics": "true", "horizon": 200})
+    took = time.perf_counter() - t0
+    problem = assert_problem(response, 422, limit="horizon")
+    assert "horizon 200 × 598016 states" in problem["detail"]
+    assert took <= 2.0, took
