@@ -56,7 +56,7 @@ def model_out(model: Model, env: Env, n_edges: int, aliases: list[str] | None = 
 
 def full_model_out(session: Session, model: Model, env: Env) -> ModelOut:
     """The model as ``GET /models/{id}`` shows it: with its edge count and aliases."""
-    return model_out(model, env, edge_repo.count_edges(session, [model.id])[model.id],
+    return model_out(model, env, model_repo.edge_counts(session, [model])[model.id],
                      alias_repo.aliases_of(session, [model.id])[model.id])
 
 
@@ -236,7 +236,7 @@ def list_models(
     more = len(rows) > limit
     rows = rows[:limit]
     ids = [m.id for m, _ in rows]
-    counts = edge_repo.count_edges(session, ids) if ids else {}
+    counts = model_repo.edge_counts(session, [m for m, _ in rows])
     aliases = alias_repo.aliases_of(session, ids) if ids else {}
     items = [model_out(m, e, counts[m.id], aliases[m.id]) for m, e in rows]
     return ModelPage(items=items,

@@ -15,6 +15,7 @@ from sqlalchemy.orm import Session
 
 from app.errors import Conflict, NotFound
 from app.graph import TermMeta
+from app.store import edges as edge_repo
 from app.store.db import placeholder
 from app.store.tables import Env, Model
 
@@ -132,7 +133,16 @@ def seal_model(session: Session, model: Model) -> None:
     model.status = "ready"
     model.sealed_at = datetime.now(UTC)
     model.revision = model.revision + 1
+    model.n_edges = edge_repo.count_edges(session, [model.id])[model.id]
     session.flush()
+
+
+def edge_counts(session: Session, models: Sequence[Model]) -> dict[int, int]:
+    """Each model's edges: a sealed model's as counted at its seal, a training model's
+    counted now (in one query for all of them)."""
+    counts = {m.id: m.n_edges for m in models if m.n_edges is not None}
+    live = [m.id for m in models if m.n_edges is None]
+    return {**counts, **(edge_repo.count_edges(session, live) if live else {})}
 
 
 def page_models(

@@ -81,6 +81,9 @@ class Model(Base):
     """A vector-reward model's k reward names; ``None``: one (scalar) reward."""
     revision: Mapped[int] = mapped_column(BigInteger, default=0)
     """Bumped by every ingest and the seal: a cached graph keyed by it is never stale."""
+    n_edges: Mapped[int | None] = mapped_column(BigInteger)
+    """A sealed model's edges, counted once at its seal (it takes no more), so that listing
+    models counts nothing; ``None`` while it trains (its count is live)."""
     created_at: Mapped[datetime] = created_at_column()
     sealed_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
 

@@ -342,3 +342,28 @@ def test_0009_puts_dst_first_in_the_second_index_and_keeps_every_row(databases):
             assert version(con) == "0008"
             assert edge_rows(con, VECTOR_EDGE_ROWS) == before
         assert_edges_table(engine, key)
+
+
+def test_0010_counts_the_sealed_models_edges_once(databases):
+    with store_at(databases, "migrate10", "0009") as (url, engine):
+        with engine.begin() as con:
+            env = add_env(con, n_states=4, n_actions=2)
+            sealed, empty = add_models(con, env)
+            con.execute(text(TWO_EDGES), {"m": sealed})
+            con.execute(text("INSERT INTO models (env_id, task, algorithm, gamma, version, "
+                             "status, revision) VALUES (:e, 'u', 'external', 0.5, 1, "
+                             "'training', 0)"), {"e": env})
+            training = int(con.execute(text("SELECT max(id) FROM models")).scalar_one())
+            con.execute(text(TWO_EDGES), {"m": training})
+            before = edge_rows(con)
+        migrate(url, engine, "0010")
+        with engine.begin() as con:
+            assert version(con) == "0010"
+            counts = dict(con.execute(text("SELECT id, n_edges FROM models")).all())
+            assert counts == {sealed: 2, empty: 0, training: None}
+            assert edge_rows(con) == before
+        migrate(url, engine, "0009", down=True)
+        with engine.begin() as con:
+            assert version(con) == "0009"
+            assert "n_edges" not in {c["name"] for c in inspect(con).get_columns("models")}
+            assert edge_rows(con) == before
