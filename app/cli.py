@@ -32,7 +32,22 @@ def _serve(args: argparse.Namespace) -> None:
     uvicorn.run(
         "app.main:create_app", factory=True, host=args.host, port=args.port,
         log_level=args.log_level, workers=args.workers, http=PROTOCOL,
+        log_config=_log_config(args.log_level),
     )
+
+
+def _log_config(level: str) -> dict[str, Any]:
+    """uvicorn's logging, with qstore's own loggers (``app.*``: env builds, cold graph
+    builds, snapshots) on its handler at the same level; without this only their warnings
+    reached stderr."""
+    import copy
+
+    from uvicorn.config import LOGGING_CONFIG
+
+    config: dict[str, Any] = copy.deepcopy(LOGGING_CONFIG)
+    config["loggers"]["app"] = {"handlers": ["default"], "propagate": False,
+                                "level": "DEBUG" if level == "trace" else level.upper()}
+    return config
 
 
 def _features(text: str | None) -> list[str] | None:
@@ -457,7 +472,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="uvicorn worker processes on the one port (default 1)")
     p.add_argument("--log-level", default="info",
                    choices=["critical", "error", "warning", "info", "debug", "trace"],
-                   help="uvicorn's log level (default info)")
+                   help="uvicorn's and qstore's log level (default info)")
     p.set_defaults(func=_serve)
 
     p = sub.add_parser("env", help="register envs on a server")

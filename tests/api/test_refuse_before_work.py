@@ -5,6 +5,8 @@ before the env is built; an import builds off the threads the reads share."""
 
 from __future__ import annotations
 
+import subprocess
+import sys
 import threading
 import time
 from collections.abc import Iterator
@@ -127,3 +129,34 @@ def test_four_room_past_the_table_is_a_422_within_2_s(http):
     problem = assert_problem(response, 422, limit="horizon")
     assert "horizon 200 × 598016 states" in problem["detail"]
     assert took <= 2.0, took
+
+
+def test_costly_work_logs_that_it_started_and_its_size(databases, tmp_path):
+    """``qstore serve`` logs an env's build and a cold graph's build, at their start and with
+    their size, on its own stderr."""
+    from app.client import wait_until_up
+    from app.server_process import free_port
+
+    port, log = free_port(), tmp_path / "serve.log"
+    cmd = [sys.executable, "-m", "app.cli", "serve", "--database-url", databases.new("logs"),
+           "--host", "127.0.0.1", "--port", str(port), "--log-level", "info"]
+    with log.open("wb") as out:
+        proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT)
+        try:
+            base = f"http://127.0.0.1:{port}"
+            wait_until_up(base, timeout=90)
+            with httpx.Client(base_url=base, timeout=120) as http:
+                env = unique_name("logged")
+                r = http.post("/envs", json={"name": env, "kind": "grid", "params": GRID})
+                assert r.status_code == 201, r.text
+                model = new_model(http, env, task="path")["id"]
+                assert http.post(f"/models/{model}/seal").status_code == 200
+                assert compose(http, env, model, 300).status_code == 200
+        finally:
+            proc.terminate()
+            proc.wait(timeout=30)
+    text = log.read_text()
+    assert "building env grid" in text and "(up to 1000000 states)" in text
+    assert "built env grid" in text and "147456 states × 4 actions" in text
+    assert f"building the graph of env {env} (true dynamics), models [{model}]" in text
+    assert f"{REACHED} states, 518144 edges" in text
