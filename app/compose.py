@@ -681,7 +681,12 @@ def shape_batch_response(
 def compose(
     session: Session, cache: GraphCache, request: ComposeRequest, settings: Settings
 ) -> ComposeResponse | BatchAnswer:
-    """One weight vector (the terms' weights), or a batch (``weights``) on one graph."""
+    """One weight vector (the terms' weights), or a batch (``weights``) on one graph; a
+    ``reward`` expression or a ``utility`` by :mod:`app.nonlinear`."""
+    if request.reward is not None or request.utility is not None:
+        # imported here: app.nonlinear builds on this module's steps
+        from app.nonlinear import compose_nonlinear
+        return compose_nonlinear(session, cache, request, settings)
     t0 = time.perf_counter()
     resolved = resolve_terms(session, cache, request, settings)
     weights = batch_weights(request, settings)

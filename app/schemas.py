@@ -7,6 +7,7 @@ from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validator
 
+from app.expressions import NAME_PATTERN as EXPRESSION_NAME
 from app.solvers.registry import SOLVER_NAMES
 
 NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._\-]*$"
@@ -376,8 +377,53 @@ class IngestResult(BaseModel):
     """Lines stored (a line repeating an edge counts each time)."""
 
 
+# --- non-linear objectives: a term's name, a reward expression, a utility of the returns ----
+# (docs/nonlinear.md; the language is app.expressions', the utility solve
+# app.solvers.fronts.utility's)
+
+TermName = Annotated[str, Field(min_length=1, max_length=64, pattern=EXPRESSION_NAME)]
+
+
+class ChebyshevUtility(BaseModel):
+    """``u(R) = −max_i w_i · (z_i − R_i)``, over the terms in their order."""
+
+    model_config = STRICT
+
+    kind: Literal["chebyshev"]
+    weights: list[Finite]
+    """``w``: one per term, non-negative, not all zero."""
+    ref: list[Finite] | None = None
+    """``z``: one per term. Default: the front's utopia point (each term's best return on it)
+    plus one."""
+
+
+UtilitySpec = ChebyshevUtility | Annotated[str, Field(min_length=1)]
+"""A Chebyshev utility, or an expression over the terms' names (their returns), which the
+request declares ``monotone``."""
+
+
+class UtilityOut(BaseModel):
+    """The utility an answer maximised, and its value there."""
+
+    kind: Literal["chebyshev", "expression"]
+    value: float
+    """The utility of the answer's per-term returns (expected returns on a stochastic
+    model)."""
+    weights: list[float] | None = None
+    """Chebyshev: ``w``."""
+    ref: list[float] | None = None
+    """Chebyshev: the reference point used (the request's, or the front's utopia + 1)."""
+    expression: str | None = None
+    front_points: int
+    """The points of the exact Pareto front it was maximised over."""
+
+
 class Term(BaseModel):
     model_config = STRICT
+
+    name: TermName | None = None
+    """What a ``reward`` or ``utility`` expression calls this term. Default: its component,
+    else its model's task. Names are unique in a request."""
 
     model: Annotated[int, Field(ge=1, le=MAX_INT32)] | ModelRefText
     """A model id, or ``task@alias`` within the compose's env (``path@latest``)."""
@@ -432,6 +478,17 @@ class ComposeRequest(BaseModel):
     policy and its expected returns do not depend on it)."""
     dynamics: DynamicsSource = "recorded"
     """What the terms compose on (:data:`DynamicsSource`)."""
+    reward: Annotated[str, Field(min_length=1)] | list[Annotated[str, Field(min_length=1)]] \
+        | None = None
+    """Instead of weights: a per-step reward, an expression over the terms' names (their
+    rewards on each edge), at most 1 000 characters; a list is a batch, one result per
+    expression. Only solvers that read only rewards compose it."""
+    utility: UtilitySpec | list[UtilitySpec] | None = None
+    """Instead of weights: a utility of the terms' returns, maximised over the exact Pareto
+    front; a list is a batch over one front, one result per utility."""
+    monotone: bool = False
+    """Declares every expression ``utility`` non-decreasing in each return (required for
+    one; checked on the front's points)."""
 
 
 Observation = int | float | list[Any]
@@ -443,8 +500,9 @@ class PathStep(BaseModel):
     action: int
     action_name: str | None
     next_state: int
-    reward: float
-    """Composed reward of the step, undiscounted. On a stochastic model (a rollout) it is the
+    reward: float | None
+    """Composed reward of the step, undiscounted (``null`` in a ``utility`` answer: a utility
+    is of the returns, not a sum of steps). On a stochastic model (a rollout) it is the
     step's expected composed reward ``Σ_i w_i R̂_i(s, a)`` under the estimated model, the same
     whichever successor was drawn: the model keeps each term's mean reward per ``(s, a)``,
     not a reward per outcome (a term may not have seen the drawn one)."""
@@ -474,12 +532,15 @@ class TermReturn(BaseModel):
 
     model: int
     task: str
-    weight: float
+    weight: float | None
+    """``null`` when the request's objective is a ``reward`` or a ``utility``."""
     return_: float = Field(alias="return")
     ref: str | None = None
     """The ``task@alias`` the request named the model by, if it did."""
     component: str | None = None
     """The component of a vector-reward model the term composed."""
+    name: str | None = None
+    """The term's name in the request's expressions (given, or its default)."""
 
 
 class GraphReport(BaseModel):
@@ -575,6 +636,10 @@ class ComposeResponse(BaseModel):
     stats: ComposeStats
     source: TransferSource | None = None
     """transfer (and gpi when it falls back to it): the source whose policy won."""
+    reward: str | None = None
+    """The request's ``reward`` expression, when it composed one: ``return`` is its return."""
+    utility: UtilityOut | None = None
+    """The utility maximised, when the request gave one: ``return`` is its value."""
     policy: list[PolicyStep] | None = None
     """A stochastic model: the policy, one row per state it reaches from the start (and per
     steps left where its action there depends on them); ``path`` is then one rollout of it
@@ -601,12 +666,19 @@ class TermModel(BaseModel):
     """The ``task@alias`` the request named the model by, if it did."""
     component: str | None = None
     """The component of a vector-reward model the term names."""
+    name: str | None = None
+    """The term's name in the request's expressions."""
 
 
 class BatchResult(BaseModel):
     model_config = ConfigDict(populate_by_name=True)
 
-    weights: list[float]
+    weights: list[float] | None
+    """The weight vector; ``null`` in a batch of ``reward`` expressions or of utilities."""
+    reward: str | None = None
+    """A batch of ``reward`` expressions: this result's."""
+    utility: UtilityOut | None = None
+    """A batch of utilities: this result's (``return`` is its value)."""
     path: list[PathStep]
     return_: float = Field(alias="return")
     term_returns: list[float]

@@ -56,8 +56,10 @@ def test_batch_answers_equal_one_by_one_answers(client, dag, solver) -> None:
     weights += [[1.0, 1.0], [0.0, 0.0], [2.5, 0.0]]
     batch = ok(client, "/compose", {"env": env, "terms": [{"model": a}, {"model": "b@latest"}],
                                     "weights": weights, "solver": solver})
-    assert batch["terms"] == [{"model": a, "task": "a", "ref": None, "component": None},
-                              {"model": b, "task": "b", "ref": "b@latest", "component": None}]
+    assert batch["terms"] == [{"model": a, "task": "a", "ref": None, "component": None,
+                               "name": None},
+                              {"model": b, "task": "b", "ref": "b@latest", "component": None,
+                               "name": None}]
     assert batch["stats"]["vectors"] == len(weights) == len(batch["results"])
     BatchComposeResponse.model_validate(batch)  # the body is what the schema says
     for w, result in zip(weights, batch["results"], strict=True):
