@@ -182,12 +182,15 @@ def _record(args: argparse.Namespace) -> None:
 def _model_term(text: str) -> dict[str, float | int | str]:
     """``MODEL_ID`` or ``TASK@ALIAS``, with ``/COMPONENT`` for one reward of a vector-reward
     model (``explore@latest/time``); raises ``ValueError``."""
-    model, slash, component = text.partition("/")
-    if slash and not component:
+    name, equals, rest = text.partition("=")
+    model, slash, component = (rest if equals else text).partition("/")
+    if (slash and not component) or (equals and not name):
         raise ValueError(text)
     term: dict[str, float | int | str] = {"model": model if "@" in model else int(model)}
     if component:
         term["component"] = component
+    if equals:
+        term["name"] = name
     return term
 
 
@@ -196,18 +199,43 @@ def _parse_term(text: str) -> dict[str, float | int | str]:
     ``TASK@ALIAS[/COMPONENT][:WEIGHT]`` (``path@latest:2``, ``explore@latest/time:-1``)."""
     named, _, weight = text.partition(":")
     try:
-        return {**_model_term(named), "weight": float(weight) if weight else 1.0}
+        # no weight: the server's default of 1, and none beside --reward or a utility
+        return {**_model_term(named), **({"weight": float(weight)} if weight else {})}
     except ValueError:
         raise argparse.ArgumentTypeError(
-            f"expected MODEL_ID[/COMPONENT][:WEIGHT] or TASK@ALIAS[/COMPONENT][:WEIGHT], got "
-            f"{text!r}") from None
+            f"expected [NAME=]MODEL_ID[/COMPONENT][:WEIGHT] or "
+            f"[NAME=]TASK@ALIAS[/COMPONENT][:WEIGHT], got {text!r}") from None
+
+
+def _numbers(text: str) -> list[float]:
+    """``W1,W2,…`` of ``--chebyshev`` and ``--ref``."""
+    try:
+        return [float(x) for x in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected numbers like 0.5,0.5, got {text!r}"
+                                         ) from None
+
+
+def _nonlinear(args: argparse.Namespace) -> dict[str, object]:
+    """``--reward``, ``--chebyshev [--ref]`` or ``--utility --monotone`` as the request's
+    objective (docs/nonlinear.md)."""
+    if args.ref is not None and args.chebyshev is None:
+        raise SystemExit("qstore compose: --ref goes with --chebyshev")
+    if args.reward is not None:
+        return {"reward": args.reward}
+    if args.chebyshev is not None:
+        ref = {} if args.ref is None else {"ref": args.ref}
+        return {"utility": {"kind": "chebyshev", "weights": args.chebyshev, **ref}}
+    if args.utility is not None:
+        return {"utility": args.utility, "monotone": args.monotone}
+    return {}
 
 
 def _compose(args: argparse.Namespace) -> None:
     from app.summary import compose_summary
 
     body: dict[str, object] = {"env": args.env, "terms": args.term, "solver": args.solver,
-                               "gamma": args.gamma}
+                               "gamma": args.gamma, **_nonlinear(args)}
     for name in ("start", "horizon", "dynamics", "seed"):
         if getattr(args, name) is not None:
             body[name] = getattr(args, name)
@@ -547,10 +575,26 @@ def build_parser() -> argparse.ArgumentParser:
     _server_arg(p)
     p.add_argument("--env", required=True, help="the registered env's name")
     p.add_argument("--term", type=_parse_term, action="append", required=True,
-                   metavar="MODEL[/COMPONENT][:WEIGHT]",
+                   metavar="[NAME=]MODEL[/COMPONENT][:WEIGHT]",
                    help="a model id or TASK@ALIAS (path@latest), /COMPONENT for one reward of "
                         "a vector-reward model (explore@latest/time), with an optional weight "
-                        "(default 1)")
+                        "(default 1; none with --reward or a utility) and NAME= the name "
+                        "expressions call it (default: its component, else its task)")
+    objective = p.add_mutually_exclusive_group()
+    objective.add_argument("--reward", metavar="EXPR",
+                           help="a per-step reward over the terms' names instead of weights: "
+                                "min(cost, risk), a * b, where(a > 0, a, 2 * a)")
+    objective.add_argument("--chebyshev", type=_numbers, metavar="W1,W2,…",
+                           help="maximise the Chebyshev utility -max_i w_i (z_i - R_i) of the "
+                                "returns over the exact Pareto front")
+    objective.add_argument("--utility", metavar="EXPR",
+                           help="maximise a utility of the terms' returns (by name) over the "
+                                "exact Pareto front; needs --monotone")
+    p.add_argument("--ref", type=_numbers, metavar="Z1,Z2,…",
+                   help="--chebyshev's reference point (default: the front's utopia + 1)")
+    p.add_argument("--monotone", action="store_true",
+                   help="declare --utility non-decreasing in each return (checked on the "
+                        "front)")
     p.add_argument("--solver", default="exact",
                    help="exact (default: optimal over the stored graph), greedy-k, gpi, … "
                         "(the README's table of solvers)")

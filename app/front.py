@@ -26,7 +26,6 @@ from app.compose import (
 from app.config import Settings
 from app.errors import Invalid
 from app.graph import Graph
-from app.graph_stochastic import StochasticGraph
 from app.schemas import (
     FrontMetricsOut,
     FrontPointOut,
@@ -39,8 +38,8 @@ from app.schemas import (
 from app.solvers import SolverLimitError, SolverOptions
 from app.solvers.fronts.ccs import cached_ccs
 from app.solvers.fronts.metrics import front_metrics
-from app.solvers.fronts.pareto import Front, FrontPoint, pareto_front
-from app.solvers.fronts.stochastic_pareto import stochastic_pareto_front
+from app.solvers.fronts.pareto import Front, FrontPoint
+from app.solvers.fronts.utility import exact_front
 from app.store.subgraph import GraphCache
 
 MAX_OBJECTIVES = 8
@@ -77,11 +76,8 @@ def _compute(resolved: Resolved, loaded: LoadedGraph, request: FrontRequest, set
     objective = objective_of(resolved, [1.0] * len(request.terms), request.gamma)
     graph = loaded.graph
     if request.kind == "pareto":
-        if isinstance(graph, StochasticGraph):
-            front = stochastic_pareto_front(graph, objective, None, max_points=max_points)
-            return front, dict(front.stats)
-        front = pareto_front(graph, objective, max_points=max_points,
-                             max_vectors=settings.max_front_work)
+        front = exact_front(graph, objective, max_points=max_points,
+                            max_vectors=settings.max_front_work)
         return front, dict(front.stats)
     options = SolverOptions(deadline=time.monotonic() + settings.solver_timeout,
                             max_front_points=settings.max_front_points,

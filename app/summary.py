@@ -28,9 +28,10 @@ def _numeric(text: str) -> bool:
     return True
 
 
-def number(x: float) -> str:
-    """A return or weight as a person writes it: ``219``, ``-0.5``, ``1.2346e+07``."""
-    return f"{x:.6g}"
+def number(x: float | None) -> str:
+    """A return or weight as a person writes it: ``219``, ``-0.5``, ``1.2346e+07``; ``-`` for
+    none (a term's weight, a step's reward, under a non-linear objective)."""
+    return "-" if x is None else f"{x:.6g}"
 
 
 def _term_label(term: Mapping[str, Any]) -> str:
@@ -100,6 +101,18 @@ def grid_picture(env: Mapping[str, Any] | None, path: Sequence[Mapping[str, Any]
     return grid_text(size, [path[0]["state"], *(s["next_state"] for s in path)])
 
 
+def _objective(result: Mapping[str, Any]) -> str:
+    """A non-linear objective as the summary's head names it (``return`` is its value)."""
+    utility = result.get("utility")
+    if utility is not None:
+        what = utility["expression"] if utility["kind"] == "expression" else (
+            f"chebyshev w = {' '.join(map(number, utility['weights']))}, "
+            f"ref = {' '.join(map(number, utility['ref']))}")
+        return f"\nutility {what} (over {utility['front_points']} Pareto points)"
+    reward = result.get("reward")
+    return "" if reward is None else f"\nreward per step: {reward}"
+
+
 def compose_summary(result: Mapping[str, Any], env: Mapping[str, Any] | None = None,
                     max_steps: int = 50) -> str:
     """A ``POST /compose`` response as a person reads it: the return and each term's, the
@@ -108,7 +121,7 @@ def compose_summary(result: Mapping[str, Any], env: Mapping[str, Any] | None = N
     path = result["path"]
     policy = result.get("policy")
     head = f"{result['env']}: {result['solver']} from state {result['start']}, " \
-        f"γ = {number(result['gamma'])}, horizon {result['horizon']}"
+        f"γ = {number(result['gamma'])}, horizon {result['horizon']}" + _objective(result)
     if policy is None:
         lines = [
             head,

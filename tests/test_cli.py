@@ -68,17 +68,18 @@ def test_every_option_of_every_command_has_a_help_line() -> None:
 
 
 @pytest.mark.parametrize(("text", "term"), [
-    ("7", {"model": 7, "weight": 1.0}),
+    ("7", {"model": 7}),
     ("path@latest:2", {"model": "path@latest", "weight": 2.0}),
     ("7/time:-1", {"model": 7, "weight": -1.0, "component": "time"}),
-    ("explore@v1.2/treasure", {"model": "explore@v1.2", "weight": 1.0,
-                               "component": "treasure"}),
+    ("explore@v1.2/treasure", {"model": "explore@v1.2", "component": "treasure"}),
+    ("cost=explore@latest/time", {"model": "explore@latest", "component": "time",
+                                  "name": "cost"}),
 ])
 def test_a_term_may_name_a_component(text: str, term: dict[str, object]) -> None:
     assert cli._parse_term(text) == term
 
 
-@pytest.mark.parametrize("text", ["x", "7/", "7/time:w", "/time"])
+@pytest.mark.parametrize("text", ["x", "7/", "7/time:w", "/time", "=7"])
 def test_bad_terms_are_refused(text: str) -> None:
     with pytest.raises(argparse.ArgumentTypeError, match="COMPONENT"):
         cli._parse_term(text)

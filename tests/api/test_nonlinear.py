@@ -5,14 +5,19 @@ composes, and bad input as 422s naming the field."""
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
+from app.cli import main as cli
+from app.client import Client
 from app.expressions import parse
 from app.schemas import BatchComposeResponse, ComposeResponse
 from tests.api.test_compose import post
 from tests.api.test_compose_stochastic import stochastic  # noqa: F401 (a fixture)
 from tests.api.test_fronts_api import bad, dag, ok, post_problem  # noqa: F401 (dag: a fixture)
+from tests.helpers import unique_name
 from tests.randgraphs import Problem, all_paths
 from tests.solvers.fronts.brute import close, random_front_problem
 
@@ -216,3 +221,62 @@ def test_solvers_reading_only_rewards_accept_a_reward(client, dag, solver) -> No
     got = ok(client, "/compose", {"env": env, "terms": [{"model": a}, {"model": b}],
                                   "reward": "min(a, b)", "solver": solver})
     assert got["solver"] == solver and got["reached_goal"]
+
+
+DST_CONCAVE = "deep-sea-treasure-concave-v0"
+
+
+@pytest.fixture(scope="module")
+def dst_concave(server):
+    """DST concave imported by id and recorded by ``qstore record`` (random episodes)."""
+    with Client(server.base_url) as client:
+        name = unique_name("dst-concave")
+        client.request("POST", "/envs", json={"name": name, "kind": "mo-gymnasium",
+                                              "params": {"id": DST_CONCAVE}})
+        cli(["record", "--server", server.base_url, "--env", name, "--episodes", "5000",
+             "--seed", "0", "--policy", "random", "--no-progress"])
+        (model,) = client.iter_models(env=name)
+        return name, int(model["id"])
+
+
+def test_a_chebyshev_utility_reaches_every_pareto_point_of_dst_concave(
+        client, dst_concave) -> None:
+    env, model = dst_concave
+    terms = [{"model": model, "component": "treasure"}, {"model": model, "component": "time"}]
+    pareto = ok(client, "/front", {"env": env, "terms": terms, "kind": "pareto"})
+    convex = ok(client, "/front", {"env": env, "terms": terms, "kind": "convex"})
+    points = [tuple(pt["returns"]) for pt in pareto["points"]]
+    hull = [tuple(pt["returns"]) for pt in convex["points"]]
+    assert len(points) == 10 and len(hull) == 2
+    ref = np.max(points, axis=0) + 1
+    reached = []
+    for point in points:
+        w = 1 / (ref - np.asarray(point))  # the point's Chebyshev weights: w_i (z_i − p_i) equal
+        got = ok(client, "/compose", {"env": env, "terms": terms, "utility": {
+            "kind": "chebyshev", "weights": (w / w.sum()).tolist()}})
+        reached.append(tuple(t["return"] for t in got["term_returns"]))
+        assert close(reached[-1], point) and got["reached_goal"]
+    assert sorted(reached) == sorted(points)
+    # and a weighted sum reaches only the convex coverage set's two
+    sums = ok(client, "/compose", {"env": env, "terms": [{"model": model, "component": c}
+                                                         for c in ("treasure", "time")],
+                                   "weights": [[w, 1 - w] for w in np.linspace(0, 1, 101)]})
+    assert {tuple(r["term_returns"]) for r in sums["results"]} <= set(hull)
+
+
+def test_qstore_compose_takes_a_reward_and_utilities(client, server, dag, capsys) -> None:  # noqa: F811
+    env, a, b = dag
+    base = ["compose", "--server", server.base_url, "--env", env, "--term", str(a),
+            "--term", f"second={b}"]
+    cli([*base, "--reward", "min(a, second)", "--json"])
+    got = json.loads(capsys.readouterr().out)
+    want = ok(client, "/compose", {"env": env, "reward": "min(a, second)", "terms": [
+        {"model": a}, {"model": b, "name": "second"}]})
+    assert got["return"] == want["return"] and got["reward"] == "min(a, second)"
+    cli([*base, "--chebyshev", "1,1", "--ref", "10,10"])
+    out = capsys.readouterr().out
+    assert "utility chebyshev w = 1 1, ref = 10 10" in out and "Pareto points" in out
+    cli([*base, "--utility", "min(a, second)", "--monotone", "--json"])
+    assert json.loads(capsys.readouterr().out)["utility"]["kind"] == "expression"
+    with pytest.raises(SystemExit):
+        cli([*base, "--ref", "1,1"])
