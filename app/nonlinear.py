@@ -283,9 +283,53 @@ def _answer(request: ComposeRequest, resolved: Resolved, loaded: LoadedGraph,
     return BatchAnswer(answer.head.model_copy(update={"terms": terms}), answer.results)
 
 
+def _solve_rewards(request: ComposeRequest, resolved: Resolved, graph: AnyGraph,
+                   names: Sequence[str], expressions: Sequence[Expression],
+                   fields: Sequence[str], settings: Settings) -> list[Solution]:
+    """Each reward expression solved on the graph with it as one more term."""
+    m = len(names)
+    objective, options = build_objective(request, resolved, settings)
+    objective = replace(objective, weights=(0.0,) * m + (1.0,))
+
+    def reward_graph(j: int) -> AnyGraph:
+        return with_reward(graph, expression_rewards(graph, expressions[j], names, objective,
+                                                     fields[j]))
+
+    # every expression checked on every edge before any solve; a graph at a time (a batch's
+    # would not fit in memory at once)
+    for j in range(1, len(expressions)):
+        expression_rewards(graph, expressions[j], names, objective, fields[j])
+    _check_work(request.solver, reward_graph(0), objective, options, settings,
+                len(expressions))
+    note = "" if isinstance(graph, Graph) else STOCHASTIC_REWARD_NOTE
+    solutions = []
+    for j, expression in enumerate(expressions):
+        with refusals():
+            options.check_deadline(request.solver, f"after {j} of {len(expressions)} rewards")
+        sol = _without_reward(solve(request, reward_graph(j), objective, options))
+        solutions.append(replace(sol, guarantee=sol.guarantee
+                                 + REWARD_NOTE.format(text=expression.text) + note))
+    return solutions
+
+
+def _solve_utilities(request: ComposeRequest, resolved: Resolved, graph: AnyGraph,
+                     utilities: Sequence[Utility], texts: Sequence[str | None],
+                     fields: Sequence[str], settings: Settings) -> list[Answer]:
+    """Each utility maximised over the graph's exact Pareto front, computed once."""
+    objective = objective_of(resolved, [1.0] * graph.n_terms, request.gamma)
+    with refusals():
+        front = exact_front(graph, objective, max_points=settings.max_front_points,
+                            max_vectors=settings.max_front_work)
+    stats = {**front.stats, "method": "pareto-utility", "front_method": front.stats["method"],
+             "front_points": len(front.points)}
+    return [_maximise(graph, front, objective, u, text, f, stats)
+            for u, text, f in zip(utilities, texts, fields, strict=True)]
+
+
 def compose_nonlinear(session: Session, cache: GraphCache, request: ComposeRequest,
                       settings: Settings) -> ComposeResponse | BatchAnswer:
-    """A request whose objective is a ``reward`` expression or a ``utility``."""
+    """A request whose objective is a ``reward`` expression or a ``utility``: everything it
+    says checked, then its graph loaded and solved."""
     t0 = time.perf_counter()
     _check_mixing(request)
     _check_solver(request)
@@ -297,42 +341,28 @@ def compose_nonlinear(session: Session, cache: GraphCache, request: ComposeReque
     if field == "utility" and m > MAX_OBJECTIVES:
         raise Invalid(f"{m} terms: a utility is maximised over a front of at most "
                       f"{MAX_OBJECTIVES} objectives", field="terms", limit="front_objectives")
-    parsed = [_expression(text, f) if field == "reward" else _utility(text, f, m,
+    parsed = [_expression(item, f) if field == "reward" else _utility(item, f, m,
                                                                       request.monotone)
-              for text, f in zip(items, fields, strict=True)]
+              for item, f in zip(items, fields, strict=True)]
     resolved = resolve_terms(session, cache, request, settings)
     names = term_names(request, resolved)
     for p, f in zip(parsed, fields, strict=True):
         if isinstance(p, Expression):
             _bind(p, names, f)
     loaded = get_graph(session, cache, resolved, request.dynamics)
-    graph = loaded.graph
-    if field == "reward":
-        objective, options = build_objective(request, resolved, settings)
-        objective = replace(objective, weights=(0.0,) * m + (1.0,))
-        graphs = [with_reward(graph, expression_rewards(graph, p, names, objective, f))
-                  for p, f in zip(parsed, fields, strict=True) if isinstance(p, Expression)]
-        _check_work(request.solver, graphs[0], objective, options, settings, len(graphs))
-        t_solve = time.perf_counter()
-        solutions = []
-        for g, text in zip(graphs, items, strict=True):
-            sol = _without_reward(solve(request, g, objective, options))
-            note = REWARD_NOTE.format(text=text) + ("" if isinstance(graph, Graph)
-                                                    else STOCHASTIC_REWARD_NOTE)
-            solutions.append(replace(sol, guarantee=sol.guarantee + note))
-        return _answer(request, resolved, loaded, names, solutions, batch, t0,
-                       (time.perf_counter() - t_solve) * 1e3, [{"reward": t} for t in items])
-    objective = objective_of(resolved, [1.0] * m, request.gamma)
     t_solve = time.perf_counter()
-    with refusals():
-        front = exact_front(graph, objective, max_points=settings.max_front_points,
-                            max_vectors=settings.max_front_work)
-    stats = {**front.stats, "method": "pareto-utility", "front_method": front.stats["method"],
-             "front_points": len(front.points)}
-    answers = [_maximise(graph, front, objective,
-                         p if isinstance(p, Chebyshev) else ExpressionUtility(p, tuple(names)),
-                         text if isinstance(text, str) else None, f, stats)
-               for p, text, f in zip(parsed, items, fields, strict=True)]
-    return _answer(request, resolved, loaded, names, [a.solution for a in answers], batch, t0,
-                   (time.perf_counter() - t_solve) * 1e3, [{"utility": a.utility}
-                                                          for a in answers])
+    if field == "reward":
+        solutions = _solve_rewards(request, resolved, loaded.graph, names,
+                                   [p for p in parsed if isinstance(p, Expression)], fields,
+                                   settings)
+        extras: list[dict[str, Any]] = [{"reward": text} for text in items]
+    else:
+        answers = _solve_utilities(
+            request, resolved, loaded.graph,
+            [p if isinstance(p, Chebyshev) else ExpressionUtility(p, tuple(names))
+             for p in parsed],
+            [item if isinstance(item, str) else None for item in items], fields, settings)
+        solutions = [a.solution for a in answers]
+        extras = [{"utility": a.utility} for a in answers]
+    return _answer(request, resolved, loaded, names, solutions, batch, t0,
+                   (time.perf_counter() - t_solve) * 1e3, extras)
