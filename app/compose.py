@@ -292,7 +292,7 @@ def resolve_terms(
 def term_models(request: TermsRequest, resolved: Resolved) -> list[TermModel]:
     """Each term's model, as a batch or a front names them once."""
     return [TermModel(model=m.id, task=m.task, ref=t.model if isinstance(t.model, str) else None,
-                      component=t.component)
+                      component=t.component, name=t.name)
             for m, t in zip(resolved.models, request.terms, strict=True)]
 
 
@@ -599,7 +599,7 @@ def shape_response(
         return_=solution.ret,
         term_returns=[
             TermReturn(model=tm.model, task=tm.task, weight=w, return_=r, ref=tm.ref,
-                       component=tm.component)
+                       component=tm.component, name=tm.name)
             for tm, w, r in zip(term_models(request, resolved), term_weights(request),
                                 solution.term_returns, strict=True)
         ],

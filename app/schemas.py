@@ -448,6 +448,12 @@ class ComposeRequest(BaseModel):
                 {"env": "dst", "terms": [
                     {"model": "explore@latest", "component": "treasure", "weight": 0.7},
                     {"model": "explore@latest", "component": "time", "weight": 0.3}]},
+                {"env": "dst", "reward": "where(treasure > 0, treasure ** 2, time)",
+                 "terms": [{"model": "explore@latest", "component": "treasure"},
+                           {"model": "explore@latest", "component": "time"}]},
+                {"env": "dst", "utility": {"kind": "chebyshev", "weights": [0.25, 0.75]},
+                 "terms": [{"model": "explore@latest", "component": "treasure"},
+                           {"model": "explore@latest", "component": "time"}]},
             ]
         },
     )
@@ -540,7 +546,7 @@ class TermReturn(BaseModel):
     component: str | None = None
     """The component of a vector-reward model the term composed."""
     name: str | None = None
-    """The term's name in the request's expressions (given, or its default)."""
+    """The term's name: the request's, or under a ``reward`` or ``utility`` its default."""
 
 
 class GraphReport(BaseModel):
@@ -667,7 +673,7 @@ class TermModel(BaseModel):
     component: str | None = None
     """The component of a vector-reward model the term names."""
     name: str | None = None
-    """The term's name in the request's expressions."""
+    """The term's name: the request's, or under a ``reward`` or ``utility`` its default."""
 
 
 class BatchResult(BaseModel):

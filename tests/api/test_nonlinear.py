@@ -280,3 +280,16 @@ def test_qstore_compose_takes_a_reward_and_utilities(client, server, dag, capsys
     assert json.loads(capsys.readouterr().out)["utility"]["kind"] == "expression"
     with pytest.raises(SystemExit):
         cli([*base, "--ref", "1,1"])
+
+
+def test_a_weighted_compose_echoes_the_names_it_is_given(client, dag) -> None:  # noqa: F811
+    env, a, b = dag
+    terms = [{"model": a, "name": "first", "weight": 1.0}, {"model": b, "weight": 2.0}]
+    got = ok(client, "/compose", {"env": env, "terms": terms})
+    assert [(t["name"], t["weight"]) for t in got["term_returns"]] == [("first", 1.0),
+                                                                        (None, 2.0)]
+    batch = ok(client, "/compose", {"env": env, "terms": [{k: v for k, v in t.items()
+                                                           if k != "weight"} for t in terms],
+                                    "weights": [[1, 2]]})
+    assert [t["name"] for t in batch["terms"]] == ["first", None]
+    assert batch["results"][0]["term_returns"] == [t["return"] for t in got["term_returns"]]
