@@ -196,6 +196,10 @@ def test_bad_input_is_a_422_naming_the_field(client, server, dag) -> None:  # no
     for extra, field, words in cases:
         problem = bad(client, server, "/compose", 422, {**base, **extra}, field=field)
         assert words in problem["detail"], (extra, problem)
+    for field in ("reward", "utility"):
+        problem = bad(client, server, "/compose", 422,
+                      {**base, field: ["a"] * 10_001, "monotone": True}, limit="max_weights")
+        assert "10001 " in problem["detail"] and problem["field"] == field
     # a name matching no identifier, by the schema
     problem = bad(client, server, "/compose", 422,
                   {**base, "terms": [{"model": a, "name": "1x"}, {"model": b}], "reward": "b"})
