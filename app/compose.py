@@ -327,7 +327,7 @@ def resolve_terms(
 def term_models(request: TermsRequest, resolved: Resolved) -> list[TermModel]:
     """Each term's model, as a batch or a front names them once."""
     return [TermModel(model=m.id, task=m.task, ref=t.model if isinstance(t.model, str) else None,
-                      component=t.component)
+                      component=t.component, name=t.name)
             for m, t in zip(resolved.models, request.terms, strict=True)]
 
 
@@ -669,7 +669,7 @@ def shape_response(
         return_=solution.ret,
         term_returns=[
             TermReturn(model=tm.model, task=tm.task, weight=w, return_=r, ref=tm.ref,
-                       component=tm.component)
+                       component=tm.component, name=tm.name)
             for tm, w, r in zip(term_models(request, resolved), term_weights(request),
                                 solution.term_returns, strict=True)
         ],
@@ -752,7 +752,12 @@ def shape_batch_response(
 def compose(
     session: Session, cache: GraphCache, request: ComposeRequest, settings: Settings
 ) -> ComposeResponse | BatchAnswer:
-    """One weight vector (the terms' weights), or a batch (``weights``) on one graph."""
+    """One weight vector (the terms' weights), or a batch (``weights``) on one graph; a
+    ``reward`` expression or a ``utility`` by :mod:`app.nonlinear`."""
+    if request.reward is not None or request.utility is not None:
+        # imported here: app.nonlinear builds on this module's steps
+        from app.nonlinear import compose_nonlinear
+        return compose_nonlinear(session, cache, request, settings)
     t0 = time.perf_counter()
     resolved = resolve_terms(session, cache, request, settings)
     weights = batch_weights(request, settings)
