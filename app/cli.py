@@ -160,7 +160,8 @@ def _record(args: argparse.Namespace) -> None:
     try:
         config = RecordConfig(
             episodes=args.episodes, seed=args.seed, policy=args.policy, epsilon=args.epsilon,
-            alpha=args.alpha, gamma=args.gamma,
+            alpha=args.alpha, gamma=args.gamma, max_steps=args.max_steps,
+            min_visits=args.min_visits,
             weights=tuple(float(w) for w in args.weights.split(",")) if args.weights else None)
     except ValueError as exc:
         raise SystemExit(f"qstore record: {exc}") from exc
@@ -177,6 +178,12 @@ def _record(args: argparse.Namespace) -> None:
     print(f"model {model['id']} ({model['task']} v{model['version']}, {model['status']}): "
           f"{model['n_edges']} edges from {result.steps} steps of {result.episodes} "
           f"{args.policy} episodes; components: {components}")
+    if result.coverage is not None:
+        c = result.coverage
+        print(f"cover: {c.covered} of {c.pairs} pairs of {c.states} states at "
+              f"{c.min_visits} visit{'s' if c.min_visits > 1 else ''} in {result.steps} steps, "
+              f"{result.episodes} episodes: " + (
+                  "every reachable pair" if c.complete else f"stopped ({result.stopped})"))
 
 
 def _model_term(text: str) -> dict[str, float | int | str]:
@@ -392,7 +399,7 @@ def _reproduce(args: argparse.Namespace) -> None:
 
 
 BENCHES = ("all", "compose", "graph", "ingest", "latency", "vector", "front", "scale",
-           "partitions", "import", "stochastic")
+           "partitions", "import", "stochastic", "explore")
 """What ``qstore bench`` runs (kept here so ``--help`` needs no heavy import)."""
 
 
@@ -523,12 +530,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--env", required=True,
                    help="a registered env imported by id (kind gymnasium or mo-gymnasium) "
                         "or of a built-in kind (grid, with or without slip; query)")
-    p.add_argument("--episodes", type=int, default=5000, help="episodes to run (default 5000)")
+    p.add_argument("--episodes", type=int,
+                   help="episodes to run (default 5000; cover: no cap, it stops by itself)")
+    p.add_argument("--max-steps", type=int, help="a cap on env steps in all (default none)")
     p.add_argument("--seed", type=int, default=0, help="seed of the env and the policy")
-    p.add_argument("--policy", default="random", choices=["random", "epsilon-greedy"],
+    p.add_argument("--policy", default="random", choices=["random", "epsilon-greedy", "cover"],
                    help="random: uniform actions; epsilon-greedy: Q-learning on the weighted "
-                        "sum of the components, a uniform action with probability --epsilon")
+                        "sum of the components, a uniform action with probability --epsilon; "
+                        "cover: directed exploration, to every reachable (s, a) in the fewest "
+                        "steps (docs/explore.md)")
     p.add_argument("--task", default="explore", help="the model's task name (default explore)")
+    g = p.add_argument_group("cover")
+    g.add_argument("--min-visits", type=int,
+                   help="visits each (s, a) needs (default 1 on a deterministic env, "
+                        "app.cover.STOCHASTIC_MIN_VISITS on a stochastic one)")
     g = p.add_argument_group("epsilon-greedy")
     g.add_argument("--epsilon", type=float, default=0.1,
                    help="probability of a uniform action (default 0.1)")

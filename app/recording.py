@@ -35,6 +35,7 @@ import numpy as np
 from tqdm import tqdm
 
 from app.client import Client
+from app.cover import Coverage, CoverConfig, allowed_actions, explore
 from app.envs.codec import Codec, UnsupportedSpace, codec_for_space
 
 Reward = float | tuple[float, ...]
@@ -196,17 +197,25 @@ class RecordEdges(gymnasium.Wrapper[Any, Any, Any, Any]):
 # --- qstore record: run a policy in an env, record one model ---------------------------------
 
 
-POLICIES = ("random", "epsilon-greedy")
+POLICIES = ("random", "epsilon-greedy", "cover")
 """``qstore record --policy``."""
+EPISODES = 5_000
+"""``random`` and ``epsilon-greedy``'s episodes unless told (``cover`` stops by itself)."""
 
 
 @dataclass(frozen=True)
 class RecordConfig:
-    episodes: int = 5_000
+    episodes: int | None = None
+    """A cap on episodes; ``None``: :data:`EPISODES`, or for ``cover`` none."""
     seed: int = 0
     policy: str = "random"
     """``random``: uniform actions. ``epsilon-greedy``: Q-learning on ``Σ weights·reward``
-    (α, γ below), acting greedily but for a uniform action with probability ``epsilon``."""
+    (α, γ below), acting greedily but for a uniform action with probability ``epsilon``.
+    ``cover``: directed exploration to every reachable ``(s, a)`` (:mod:`app.cover`)."""
+    max_steps: int | None = None
+    """A cap on env steps in all."""
+    min_visits: int | None = None
+    """``cover``'s visit target per ``(s, a)`` (``None``: :class:`~app.cover.CoverConfig`'s)."""
     epsilon: float = 0.1
     alpha: float = 0.1
     gamma: float = 0.99
@@ -216,8 +225,23 @@ class RecordConfig:
     def __post_init__(self) -> None:
         if self.policy not in POLICIES:
             raise ValueError(f"policy must be one of {', '.join(POLICIES)}, not {self.policy!r}")
-        if self.episodes < 1:
+        if self.episodes is not None and self.episodes < 1:
             raise ValueError("episodes must be ≥ 1")
+        if self.max_steps is not None and self.max_steps < 1:
+            raise ValueError("max-steps must be ≥ 1")
+        if self.min_visits is not None and self.policy != "cover":
+            raise ValueError("min-visits is the visit target of --policy cover")
+        self.cover  # noqa: B018 - its own checks (min-visits ≥ 1)
+
+    @property
+    def cover(self) -> CoverConfig:
+        return CoverConfig(min_visits=self.min_visits)
+
+    @property
+    def episode_cap(self) -> int | None:
+        if self.episodes is not None or self.policy == "cover":
+            return self.episodes
+        return EPISODES
         if not 0.0 <= self.epsilon <= 1.0:
             raise ValueError("epsilon must be in [0, 1]")
 
@@ -229,6 +253,10 @@ class RecordResult:
     edges: int
     returns: list[Reward] = field(default_factory=list)
     """Each episode's undiscounted return (a vector for a vector reward)."""
+    coverage: Coverage | None = None
+    """``cover``'s: states, pairs, pairs at the target."""
+    stopped: str = ""
+    """Why the run ended: ``complete`` (cover), ``out of reach``, ``max-steps``, ``episodes``."""
 
 
 class _EpsilonGreedy:
@@ -260,35 +288,32 @@ class _EpsilonGreedy:
         values[a] += self.config.alpha * (target - values[a])
 
 
-def _allowed(info: dict[str, Any], n_actions: int) -> np.ndarray[Any, np.dtype[np.int64]]:
-    """The actions to choose from: those of the env's ``info["action_mask"]`` (Gymnasium's
-    convention; a built-in env's gives its available actions), else all of them."""
-    mask = info.get("action_mask")
-    if mask is not None:
-        allowed = np.flatnonzero(np.asarray(mask)[:n_actions])
-        if len(allowed):
-            return allowed
-    return np.arange(n_actions)
-
-
-def run_policy(env: RecordEdges, config: RecordConfig, max_steps: int | None = None,
+def run_policy(env: RecordEdges, config: RecordConfig, horizon: int | None = None,
                progress: bool = True, desc: str = "record") -> RecordResult:
-    """Run ``config.policy`` for ``config.episodes`` episodes in the recording env, each of at
-    most ``max_steps`` steps (the env's horizon; ``None``: until it terminates or truncates).
-    Both policies choose among the actions of the env's ``info["action_mask"]`` where it gives
-    one. Seeded: the first reset gets ``config.seed``, and so does the policy's generator."""
+    """Run ``config.policy`` in the recording env for its episodes (or steps), each of at
+    most ``horizon`` steps (``None``: until it terminates or truncates); ``cover`` until it has
+    every reachable pair. Every policy chooses among the actions of the env's
+    ``info["action_mask"]`` where it gives one. Seeded: the first reset gets ``config.seed``,
+    and so does the policy's generator."""
+    if config.policy == "cover":
+        return _run_cover(env, config, horizon, progress, desc)
     rng = np.random.default_rng(config.seed)
     n_actions = env.n_actions
     agent = _EpsilonGreedy(n_actions, config, rng) if config.policy == "epsilon-greedy" else None
     result = RecordResult(episodes=0, steps=0, edges=0)
-    bar = tqdm(total=config.episodes, desc=desc, unit="ep", disable=not progress)
-    for episode in range(config.episodes):
+    episodes = config.episode_cap or EPISODES
+    bar = tqdm(total=episodes, desc=desc, unit="ep", disable=not progress)
+    for episode in range(episodes):
+        if config.max_steps is not None and result.steps >= config.max_steps:
+            result.stopped = "max-steps"
+            break
         _, info = env.reset(seed=config.seed if episode == 0 else None)
         total: Any = 0.0
         steps, done = 0, False
-        while not done and (max_steps is None or steps < max_steps):
+        while not done and (horizon is None or steps < horizon) and (
+                config.max_steps is None or result.steps + steps < config.max_steps):
             s = env.state
-            allowed = _allowed(info, n_actions)
+            allowed = np.asarray(allowed_actions(info, n_actions))
             a = agent.act(s, allowed) if agent is not None else int(rng.choice(allowed))
             _, reward, terminated, truncated, info = env.step(a + env.action_start)
             if agent is not None:
@@ -300,11 +325,33 @@ def run_policy(env: RecordEdges, config: RecordConfig, max_steps: int | None = N
         result.episodes += 1
         result.returns.append(_reward(total))
         bar.update(1)
-        if episode % 50 == 0 or episode == config.episodes - 1:
+        if episode % 50 == 0 or episode == episodes - 1:
             bar.set_postfix(edges=len(env.edges), sent=env.sent)
     bar.close()
     result.edges = len(env.edges)
+    result.stopped = result.stopped or "episodes"
     return result
+
+
+def _run_cover(env: RecordEdges, config: RecordConfig, horizon: int | None, progress: bool,
+               desc: str) -> RecordResult:
+    """``cover`` (:func:`app.cover.explore`), its bar the pairs at the target of those known."""
+    bar = tqdm(total=0, desc=desc, unit="pair", disable=not progress)
+
+    def show(cover: Any, steps: int) -> None:
+        if steps % 200 == 0:
+            now = cover.coverage()
+            bar.total, bar.n = now.pairs, now.covered
+            bar.set_postfix(steps=steps, states=now.states, refresh=True)
+
+    run = explore(env, config.cover, seed=config.seed, horizon=horizon,
+                  episodes=config.episode_cap, max_steps=config.max_steps,
+                  on_step=show if progress else None)
+    bar.total, bar.n = run.coverage.pairs, run.coverage.covered
+    bar.close()
+    return RecordResult(episodes=run.episodes, steps=run.steps, edges=len(env.edges),
+                        returns=[_reward(r) for r in run.returns], coverage=run.coverage,
+                        stopped=run.stopped)
 
 
 def gym_env_of(env: dict[str, Any]) -> gymnasium.Env[Any, Any]:
@@ -353,12 +400,13 @@ def record(client: Client, env_name: str, config: RecordConfig, task: str = "exp
     gym_env = gym_env_of(env)
     learning = config.policy == "epsilon-greedy"
     model = client.create_model(env_name, ModelCreate(
-        task=task, algorithm="q-learning" if learning else "random",
+        task=task, algorithm=("q-learning" if learning
+                              else "cover" if config.policy == "cover" else "random"),
         gamma=config.gamma if learning else 1.0, alpha=config.alpha if learning else None,
-        episodes=config.episodes, seed=config.seed, components=env.get("reward_names")))
+        episodes=config.episode_cap, seed=config.seed, components=env.get("reward_names")))
     recorder = RecordEdges(gym_env, client, int(model["id"]), batch_edges=batch_edges)
     try:
-        result = run_policy(recorder, config, max_steps=int(env["horizon"]), progress=progress,
+        result = run_policy(recorder, config, horizon=int(env["horizon"]), progress=progress,
                             desc=f"{task} (model {model['id']})")
     finally:
         recorder.env.close()

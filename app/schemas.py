@@ -42,9 +42,9 @@ DynamicsSource = Literal["recorded", "true"]
 stochastic env); ``true``, the env's own model, for an env whose kind the server builds
 (FrozenLake's ``P``, a grid with ``slip``): each term composes the env's reward its component
 (else its model's task) names, and its model's edges are not read."""
-AlgorithmName = Literal["q-learning", "sarsa", "dqn", "random", "external"]
-"""``random``: uniform actions (``qstore record --policy random``); ``external``: trained
-elsewhere."""
+AlgorithmName = Literal["q-learning", "sarsa", "dqn", "random", "cover", "external"]
+"""``random``: uniform actions (``qstore record --policy random``); ``cover``: directed
+exploration (``qstore record --policy cover``); ``external``: trained elsewhere."""
 if TYPE_CHECKING:
     SolverName = str
 else:  # a Literal of the registry's names: the same 422 and OpenAPI enum as a written one

@@ -270,12 +270,13 @@ def _table(rows: list[dict[str, Any]]) -> str:
 
 
 BENCHES = ("all", "compose", "graph", "ingest", "latency", "vector", "front", "scale",
-           "partitions", "import", "stochastic")
+           "partitions", "import", "stochastic", "explore")
 """The same names as ``app.cli.BENCHES`` (a test keeps them equal)."""
 """What ``run_bench`` runs; ``graph`` and ``ingest`` include PostgreSQL when it is reachable
 (``QSTORE_BENCH_POSTGRES_URL``), ``latency`` and ``scale`` run on both databases, ``vector`` on
 SQLite and, when it is reachable, PostgreSQL, ``partitions`` on PostgreSQL. ``all`` is every
-one but ``scale`` (hours at its full sizes) and ``partitions``, which run only when named;
+one but ``scale`` (hours at its full sizes), ``partitions`` and ``explore`` (an hour: env
+steps to the exact front, :mod:`app.experiments.bench_explore`), which run only when named;
 ``import`` needs the extra ``gym`` (``all`` skips it without)."""
 
 
@@ -381,6 +382,12 @@ def run_bench(which: str, out_dir: str = "bench/results", quick: bool = False,
         print("stochastic vs deterministic compose on the same states ...", flush=True)
         results["stochastic"] = bench_stochastic(5_000 if quick else 20_000,
                                                  repeats=3 if quick else 7)
+    if which == "explore":
+        from app.experiments.bench_explore import bench_explore
+
+        print("env steps to the exact front: cover, random, Pareto Q-Learning ...", flush=True)
+        results["explore"], runs = bench_explore(quick, out / "explore.png")
+        (out / "explore_runs.json").write_text(json.dumps(runs) + "\n")
     for name, rows in results.items():
         (out / f"{name}.json").write_text(json.dumps(rows, indent=2) + "\n")
         print(f"\n## {name}\n\n{_table(rows)}")
