@@ -66,19 +66,21 @@ class Bench:
 
 
 ENVS = (
-    Bench("dst-convex", "mo-gymnasium", {"id": "deep-sea-treasure-v0"}, 100_000, (0.0, -25.0)),
-    Bench("dst-concave", "mo-gymnasium", {"id": "deep-sea-treasure-concave-v0"}, 100_000,
+    Bench("dst-convex", "mo-gymnasium", {"id": "deep-sea-treasure-v0"}, 60_000, (0.0, -25.0)),
+    Bench("dst-concave", "mo-gymnasium", {"id": "deep-sea-treasure-concave-v0"}, 60_000,
           (0.0, -25.0)),
     *(Bench(f"fruit-tree-{d}", "mo-gymnasium", {"id": "fruit-tree-v0", "kwargs": {"depth": d}},
-            50_000, (0.0,) * 6) for d in (5, 6, 7)),
-    Bench("resource-gathering", "mo-gymnasium", {"id": "resource-gathering-v0"}, 300_000,
-          seeds=3),
+            30_000, (0.0,) * 6) for d in (5, 6, 7)),
+    Bench("resource-gathering", "mo-gymnasium", {"id": "resource-gathering-v0"}, 200_000,
+          seeds=2),
     Bench("frozenlake-8x8-ice", "gymnasium",
-          {"id": "FrozenLake-v1", "kwargs": {"map_name": "8x8"}}, 800_000, seeds=3,
+          {"id": "FrozenLake-v1", "kwargs": {"map_name": "8x8"}}, 650_000, seeds=3,
           sweep=(30, 100)),
 )
 QUICK = ("dst-concave", "fruit-tree-5")
 QUICK_BUDGET = 3_000
+PQL_SEEDS = 3
+"""Pareto Q-Learning's seeds (its steps cost ~1–2 ms each here)."""
 
 
 class Reached(Exception):
@@ -290,7 +292,9 @@ def bench_explore(quick: bool = False, out_png: Path | None = None
                 if explorer == "pql" and (no_pql is not None or bench.ref_point is None):
                     continue
                 budget = min(bench.budget, QUICK_BUDGET) if quick else bench.budget
-                for seed in range(1 if quick else bench.seeds):
+                seeds = 1 if quick else min(bench.seeds, PQL_SEEDS if explorer == "pql"
+                                            else bench.seeds)
+                for seed in range(seeds):
                     runs.append(run_one(client, bench, registered, explorer, seed, budget))
                     _show(runs[-1])
             for m in () if quick else bench.sweep:
