@@ -304,15 +304,15 @@ class Cover:
         index = {s: i for i, s in enumerate(states)}
         keys = [(s, a, v) for (s, a), outs in self.outcomes.items() if s in self.allowed
                 for v in outs]
-        cols = [np.array([index[k[i]] for k in keys], dtype=np.int64) for i in (0, 1, 2)]
-        cols[1] = np.array([k[1] for k in keys], dtype=np.int64)
+        src, action, dst = (np.array([f(k) for k in keys], dtype=np.int64) for f in (
+            lambda k: index[k[0]], lambda k: k[1], lambda k: index[k[2]]))
         counts = np.array([self.outcomes[s, a][v] for s, a, v in keys], dtype=np.float64)
         rewards = np.array([np.atleast_1d(self.rewards[k]) for k in keys], dtype=np.float64)
         assert self.reset_state is not None and self.horizon is not None
         mdp = StochasticMDP.from_outcomes(
             name="cover", kind="empirical", n_states=len(states),
-            action_names=tuple(str(a) for a in range(self.n_actions)), src=cols[0],
-            action=cols[1], dst=cols[2], prob=counts,
+            action_names=tuple(str(a) for a in range(self.n_actions)), src=src,
+            action=action, dst=dst, prob=counts,
             rewards={str(i): rewards[:, i] for i in range(rewards.shape[1])},
             start=index[self.reset_state],
             goals=np.array([index[s] for s in sorted(self.terminal)], dtype=np.int64),

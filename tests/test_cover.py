@@ -127,3 +127,28 @@ def test_cover_refuses_an_env_it_cannot_step_and_stores_nothing(client, server, 
         cli(["record", "--server", server.base_url, "--env", name, "--policy", "cover",
              "--no-progress"])
     assert list(client.iter_models(env=name)) == []
+
+
+def test_the_refinement_samples_the_better_action_until_it_is_sure():
+    """A one-step stochastic env whose state ids are not 0…n (a codec's): action 1 pays 1 half
+    the time, action 0 a quarter. After the coverage target the optimism prefers action 1 (the
+    greedy policy's pair), and stops once that pair has ``refine_visits``."""
+    import numpy as np
+
+    from app.cover import Cover, CoverConfig
+
+    config = CoverConfig(min_visits=4, refine_visits=60, replan_every=1)
+    cover = Cover(stochastic=True, config=config, n_actions=2, horizon=1)
+    rng = np.random.default_rng(0)
+    start, win, lose = 7_000, 8_000, 9_000
+    taken: Counter[int] = Counter()
+    for _ in range(10_000):
+        cover.see(start, (0, 1), at_reset=True)
+        a = cover.act(start, 1)
+        if a is None:
+            break
+        taken[a] += 1
+        s2 = win if rng.random() < (0.5 if a == 1 else 0.25) else lose
+        cover.update(start, a, s2, float(s2 == win), terminated=True)
+    assert cover.refined and cover.remaining == 0
+    assert cover.visits[start, 1] >= 60 and taken[1] > taken[0] >= 4
