@@ -364,6 +364,7 @@ def plot(runs: list[dict[str, Any]], path: Path) -> None:
     fig, axes = plt.subplots(math.ceil(len(labels) / cols), cols, dpi=110,
                              figsize=(3.4 * cols, 2.8 * math.ceil(len(labels) / cols)),
                              squeeze=False)
+    labels_of: dict[str, int] = {}
     for ax, label in zip(axes.flat, labels, strict=False):
         mine = [r for r in runs if r["env"] == label]
         top = max(r["steps"] for r in mine)
@@ -371,18 +372,19 @@ def plot(runs: list[dict[str, Any]], path: Path) -> None:
         for explorer in dict.fromkeys(r["explorer"] for r in mine):
             curves = [r["curve"] for r in mine if r["explorer"] == explorer]
             mid, lo, hi = _median_curve(curves, grid)
-            (line,) = ax.plot(grid, mid, label=explorer)
-            ax.fill_between(grid, lo, hi, color=line.get_color(), alpha=0.2)
+            color = f"C{labels_of.setdefault(explorer, len(labels_of))}"  # one per explorer
+            ax.plot(grid, mid, label=explorer, color=color)
+            ax.fill_between(grid, lo, hi, color=color, alpha=0.2)
         ax.set_xscale("log")
         ax.set_title(label, fontsize=9)
         ax.grid(alpha=0.3)
         ax.set_ylim(0, 1.02)
+        ax.legend(fontsize=7)
     for ax in list(axes.flat)[len(labels):]:
         ax.axis("off")
-    axes.flat[0].legend(fontsize=8)
     fig.supxlabel("env steps")
-    fig.supylabel("share of the published front's HV (FrozenLake: of the optimum's value; "
-                  "resource-gathering: pairs at target)", fontsize=8)
+    fig.supylabel("score: HV share (FrozenLake: value share; RG: pairs at target)",
+                  fontsize=9)
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
