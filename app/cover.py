@@ -96,7 +96,7 @@ class CoverConfig:
 
 @dataclass
 class Coverage:
-    """Where a cover run stands (and, at its end, why it stopped)."""
+    """Where a cover run stands."""
 
     states: int
     """Non-terminal states seen."""
@@ -134,7 +134,7 @@ class Cover:
         self.episodes = 0
         self._refine: _Refine | None = None
         self.refined = False
-        """Every composed policy's likely choices are confident: nothing left to sample."""
+        """Every weighting's likely pairs have ``refine_visits``: nothing left to sample."""
         self._plan: deque[int] = deque()
         self._values: dict[int, float] | None = None
         """The stochastic planner's ``V``, ``None`` once a replan is due."""
