@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 import time
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
@@ -218,16 +219,19 @@ def _env(session: Session, cache: GraphCache, name: str) -> Env:
     return env
 
 
-def _check_component(i: int, term: Term, model: model_repo.ModelRef) -> None:
-    """A vector-reward model's term names one of its components; a one-reward model's none."""
+def _check_component(i: int, term: Term, model: model_repo.ModelRef) -> str | None:
+    """The component a term composes: the one it names of a vector-reward model's, that
+    model's only one if it has one (nothing to choose), none of a one-reward model."""
     field = f"terms.{i}.component"
     if model.components is None:
         if term.component is not None:
             raise Invalid(f"term {i}: model {model.id} has one reward (no components), so it "
                           f"has no component {term.component!r}: leave 'component' out",
                           field=field, term=i, model=model.id, component=term.component)
-        return
+        return None
     names = ", ".join(map(repr, model.components))
+    if term.component is None and len(model.components) == 1:
+        return model.components[0]
     if term.component is None:
         raise Invalid(f"term {i}: model {model.id} has components {names}: name the one to "
                       "compose with 'component'", field=field, term=i, model=model.id,
@@ -236,14 +240,15 @@ def _check_component(i: int, term: Term, model: model_repo.ModelRef) -> None:
         raise Invalid(f"term {i}: model {model.id} has no component {term.component!r} (it "
                       f"has {names})", field=field, term=i, model=model.id,
                       component=term.component, components=list(model.components))
+    return term.component
 
 
-def _ready_models(session: Session, env: Env, request: TermsRequest) -> list[model_repo.ModelRef]:
-    """Each term's model, sealed and of ``env``, with the component the term names if it
-    has components."""
+def _ready_models(session: Session, env: Env, request: TermsRequest
+                  ) -> tuple[list[model_repo.ModelRef], list[str | None]]:
+    """Each term's model, sealed and of ``env``, and the component it composes."""
     ids = _model_ids(session, env, request)
     found = model_repo.get_model_refs(session, ids)
-    models = []
+    models, components = [], []
     for i, model_id in enumerate(ids):
         model = found.get(model_id)
         if model is None:
@@ -256,9 +261,9 @@ def _ready_models(session: Session, env: Env, request: TermsRequest) -> list[mod
                 f"model {model.id} is still {model.status}: seal it before composing",
                 model=model.id,
             )
-        _check_component(i, request.terms[i], model)
+        components.append(_check_component(i, request.terms[i], model))
         models.append(model)
-    return models
+    return models, components
 
 
 def resolve_terms(
@@ -269,7 +274,7 @@ def resolve_terms(
     if not request.terms:
         raise Invalid("a compose needs at least one term", field="terms")
     _check_limits(request, settings)
-    models = _ready_models(session, env, request)
+    models, components = _ready_models(session, env, request)
     start = env.start if request.start is None else request.start
     if start >= env.n_states:
         raise Invalid(f"start {start} is out of range 0..{env.n_states - 1}", field="start")
@@ -285,23 +290,48 @@ def resolve_terms(
             f"horizon {horizon} exceeds this server's limit of {settings.max_horizon} steps",
             limit="max_horizon", field="horizon",
         )
-    return Resolved(env=env, models=models, components=[t.component for t in request.terms],
+    return Resolved(env=env, models=models, components=components,
                     start=start, goals=list(goals), horizon=horizon)
 
 
 def term_models(request: TermsRequest, resolved: Resolved) -> list[TermModel]:
     """Each term's model, as a batch or a front names them once."""
     return [TermModel(model=m.id, task=m.task, ref=t.model if isinstance(t.model, str) else None,
-                      component=t.component)
-            for m, t in zip(resolved.models, request.terms, strict=True)]
+                      component=c)
+            for m, t, c in zip(resolved.models, request.terms, resolved.components, strict=True)]
 
 
 TRUE_MODEL_REVISION = -1
 """The cache key's revision of a term composed on the env's own model, which never changes."""
 TRUE_MODEL_NOTE = ("; composed on the env's own model (dynamics: true): its transitions are the "
-                   "env's P, each (s, a)'s probabilities as exact integer counts, and its "
-                   "rewards the env's, so the values are exact for the env itself, and the "
-                   "counts said recorded (min_visits) are those integers: nothing was recorded")
+                   "env's P and its rewards the env's, so the values are exact for the env "
+                   "itself")
+_RECORDED_WORDING = (
+    ("the estimated model P̂ = n(s, a, s')/n(s, a), pooled over the terms' models, with each "
+     "term's reward its mean over the outcomes it recorded per (s, a)",
+     "the env's own model (its P and its rewards)"),
+    ("on the stored graph (P̂ of the edges every term recorded)", "on the env's own model"),
+    ("the estimated model P̂", "the env's own model"),
+    ("over the stored graph", "over the env's own model"),
+    ("scored on P̂", "scored on the env's P"),
+    (" to a goal, over the edges every term recorded, has", " to a goal has"),
+    (", over the edges every term recorded", ""),
+    (" whose every step (while steps remain) is an (s, a) every term recorded", ""),
+    (" whose every step, while steps remain, is an (s, a) every term recorded", ""),
+    (" whose every step while steps remain is an (s, a) every term recorded", ""),
+)
+"""What a solver's guarantee says of the recorded edges, and what it says on the env's own
+model instead: there nothing was recorded, and every (s, a) of the env is in the graph."""
+_LEAST_VISITED = re.compile(r"; its least-visited \(s, a\) was recorded [^;]*")
+
+
+def true_model_guarantee(guarantee: str) -> str:
+    """A guarantee as it holds for a compose or a front on the env's own model: the solver's
+    wording for recorded edges left out (and its least-visited count, which would be P's
+    integer counts, not visits), what the true model adds said instead."""
+    for recorded, true in _RECORDED_WORDING:
+        guarantee = guarantee.replace(recorded, true)
+    return _LEAST_VISITED.sub("", guarantee) + TRUE_MODEL_NOTE
 
 
 def true_graph(resolved: Resolved) -> AnyGraph:
@@ -693,10 +723,11 @@ def compose(
         t_solve = time.perf_counter()
         solutions = solve_batch(request, loaded.graph, weights, objective, options)
         if request.dynamics == "true":
-            solutions = [replace(s, guarantee=s.guarantee + TRUE_MODEL_NOTE) for s in solutions]
+            solutions = [replace(s, guarantee=true_model_guarantee(s.guarantee))
+                         for s in solutions]
         return shape_batch_response(request, resolved, loaded, weights, solutions, t0,
                                     (time.perf_counter() - t_solve) * 1000.0)
     solution = solve(request, loaded.graph, objective, options)
     if request.dynamics == "true":
-        solution = replace(solution, guarantee=solution.guarantee + TRUE_MODEL_NOTE)
+        solution = replace(solution, guarantee=true_model_guarantee(solution.guarantee))
     return shape_response(request, resolved, loaded, solution, t0)

@@ -11,7 +11,6 @@ import numpy as np
 from sqlalchemy.orm import Session
 
 from app.compose import (
-    TRUE_MODEL_NOTE,
     LoadedGraph,
     Resolved,
     full_guarantee,
@@ -22,6 +21,7 @@ from app.compose import (
     refusals,
     resolve_terms,
     term_models,
+    true_model_guarantee,
 )
 from app.config import Settings
 from app.errors import Invalid
@@ -114,6 +114,11 @@ def _point(resolved: Resolved, loaded: LoadedGraph, point: FrontPoint) -> FrontP
         weight=None if point.weight is None else list(point.weight), policy=policy)
 
 
+def _guarantee(request: FrontRequest, loaded: LoadedGraph, guarantee: str) -> str:
+    full = full_guarantee(loaded.graph, guarantee, "exact")
+    return true_model_guarantee(full) if request.dynamics == "true" else full
+
+
 def front(
     session: Session, cache: GraphCache, request: FrontRequest, settings: Settings
 ) -> FrontResponse:
@@ -132,8 +137,7 @@ def front(
         env=resolved.env.name, kind=request.kind, start=resolved.start, gamma=request.gamma,
         horizon=resolved.horizon, terms=term_models(request, resolved),
         points=[_point(resolved, loaded, p) for p in result.points],
-        guarantee=full_guarantee(loaded.graph, result.guarantee, "exact")
-        + (TRUE_MODEL_NOTE if request.dynamics == "true" else ""),
+        guarantee=_guarantee(request, loaded, result.guarantee),
         metrics=FrontMetricsOut(hypervolume=metrics.hypervolume,
                                 ref_point=list(metrics.ref_point), eum=metrics.eum,
                                 eum_weights=metrics.eum_weights, sparsity=metrics.sparsity,

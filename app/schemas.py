@@ -383,7 +383,7 @@ class Term(BaseModel):
     """A model id, or ``task@alias`` within the compose's env (``path@latest``)."""
     component: Name | None = None
     """The reward component of a vector-reward model this term composes (required for such
-    a model, refused for a one-reward model)."""
+    a model unless it has only one, refused for a one-reward model)."""
     weight: Finite | None = None
     """Its weight in ``Σ w_i r_i`` (default 1). Left out when the request gives ``weights``
     (a batch) and in ``POST /front``, whose terms are objectives."""
@@ -773,5 +773,5 @@ class FrontResponse(BaseModel):
 class Health(BaseModel):
     model_config = _examples({"status": "ok", "database": "sqlite"})
 
-    status: Literal["ok"]
+    status: Literal["ok", "warming"]
     database: str

@@ -312,6 +312,48 @@ class _Stepper:
         return obs, np.atleast_1d(np.asarray(reward, dtype=np.float64)).ravel(), bool(terminated)
 
 
+RANDOMNESS_PROBES = 4
+"""Seeds an env of an unknown family is reset and stepped with, to tell randomness from a
+state qstore cannot save: the same actions give the same outcomes under every seed, or not."""
+PROBE_STEPS = 20
+
+
+def _trajectory(env: Any, seed: int, n_actions: int, action_start: int) -> list[tuple[Any, ...]]:
+    """From ``reset(seed)``, the observations, rewards and ends of a fixed action sequence."""
+    obs, _ = env.reset(seed=seed)
+    seen: list[tuple[Any, ...]] = [(_key(obs),)]
+    for t in range(PROBE_STEPS):
+        obs, reward, terminated, truncated, _ = env.step(action_start + t % n_actions)
+        seen.append((_key(obs), np.asarray(reward, dtype=np.float64).tobytes(), terminated))
+        if terminated or truncated:
+            break
+    return seen
+
+
+def _refuse_unknown(env: Any, env_id: str, cls: str, codec: Codec, n_actions: int,
+                    action_start: int, start: int) -> None:
+    """An env with no P table and no family qstore can step from a saved state: refused, and
+    where the obstacle is its randomness, told so with what to do instead."""
+    runs = [_trajectory(env, seed, n_actions, action_start) for seed in range(RANDOMNESS_PROBES)]
+    if any(run != runs[0] for run in runs[1:]):
+        where = "reset" if any(run[0] != runs[0][0] for run in runs[1:]) else "stepped"
+        limit = env.spec.max_episode_steps if env.spec is not None else None
+        register = {"n_states": codec.size, "n_actions": n_actions,
+                    **({"start": start} if where == "stepped" else {}),
+                    **({"horizon": int(limit)} if limit else {}), "dynamics": "stochastic"}
+        raise StochasticEnv(
+            f"{env_id} ({cls}) is random when {where}: the same actions from reset under "
+            f"{RANDOMNESS_PROBES} seeds gave different outcomes, and it has no P table to read "
+            "their probabilities from. Register it by hand with its shape and dynamics "
+            "\"stochastic\" (POST /envs with the problem's 'register' member, adding its goals) "
+            "and record it (qstore record, or RecordEdges in your own loop)",
+            field="params.id", register=register)
+    raise UnsupportedEnv(
+        f"{env_id} ({cls}) has no P table and qstore does not know how to save and restore "
+        f"its state to enumerate it; it knows {', '.join(sorted(FAMILIES))}",
+        field="params.id")
+
+
 def _seeding() -> Any:
     from gymnasium.utils import seeding
 
@@ -491,10 +533,7 @@ def _import(env: Any, env_id: str, kwargs: dict[str, Any], seed: int, max_states
         names = _reward_names(width, family, scalar)
         action_names = family.action_names
     else:
-        raise UnsupportedEnv(
-            f"{env_id} ({cls}) has no P table and qstore does not know how to save and restore "
-            f"its state to enumerate it; it knows {', '.join(sorted(FAMILIES))}",
-            field="params.id")
+        _refuse_unknown(env, env_id, cls, codec, n_actions, action_start, start)
     goal_ids = np.asarray(sorted(goals), dtype=np.int64)
     limit = env.spec.max_episode_steps if env.spec is not None else None
     horizon = int(limit) if limit else max(reached, 1)

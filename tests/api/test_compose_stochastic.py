@@ -9,6 +9,7 @@ import math
 import numpy as np
 import pytest
 
+from app.compose import TRUE_MODEL_NOTE
 from tests.helpers import assert_problem, ndjson, post_edges
 from tests.stochastic_mdps import Problem, evaluate, kept_model, random_problem, reference
 
@@ -295,7 +296,8 @@ def test_compose_on_the_envs_true_dynamics(client, new_name) -> None:
         assert response.status_code == 200, response.text
         body = response.json()
         assert abs(body["expected_return"] - best) <= 1e-9 * max(1.0, abs(best))
-        assert body["guarantee"].endswith("are those integers: nothing was recorded")
+        assert body["guarantee"].endswith(TRUE_MODEL_NOTE)
+        assert "recorded" not in body["guarantee"] and "least-visited" not in body["guarantee"]
         table = expected.policy_table(body["policy"], mdp.n_states, 30)
         assert abs(expected.policy_value(mdp, reward, table, 30, gamma) - best) <= 1e-9 * max(
             1.0, abs(best))

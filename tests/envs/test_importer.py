@@ -268,8 +268,20 @@ def test_unsupported_envs_are_named():
         import_env("CartPole-v1")
     with pytest.raises(UnsupportedEnv, match="Dict"):
         import_env("breakable-bottles-v0", mo=True)
-    with pytest.raises(UnsupportedEnv, match="BlackjackEnv"):
-        import_env("Blackjack-v1")
+
+
+@pytest.mark.parametrize(("env_id", "mo", "where"), [("Blackjack-v1", False, "reset"),
+                                                     ("fishwood-v0", True, "stepped")])
+def test_an_env_random_when_stepped_is_told_to_be_recorded(env_id: str, mo: bool,
+                                                           where: str) -> None:
+    with pytest.raises(StochasticEnv) as exc:
+        import_env(env_id, mo=mo)
+    message = str(exc.value)
+    assert f"is random when {where}" in message
+    assert "dynamics \"stochastic\"" in message and "qstore record" in message
+    register = exc.value.extra["register"]
+    assert register["dynamics"] == "stochastic"
+    assert ("start" in register) == (where == "stepped")
 
 
 def test_unknown_ids_list_close_matches():
