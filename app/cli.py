@@ -1,4 +1,5 @@
-"""qstore: serve, env add, train, record, compose, front, models, edges, demo, reproduce, bench."""
+"""qstore: serve, env add | list | show, train, record, compose, front, models, edges, demo,
+reproduce, bench."""
 
 from __future__ import annotations
 
@@ -113,7 +114,7 @@ def _train(args: argparse.Namespace) -> None:
             client, mdp, args.task, config, StreamConfig(batch_edges=args.batch_edges),
             progress=not args.no_progress,
         )
-    print(json.dumps(model, indent=2))
+    _print_model(args, model)
 
 
 def _train_dqn(args: argparse.Namespace, mdp: EnvModel) -> None:
@@ -149,7 +150,18 @@ def _train_dqn(args: argparse.Namespace, mdp: EnvModel) -> None:
             client, mdp, args.task, config, StreamConfig(batch_edges=args.batch_edges),
             progress=not args.no_progress, edges=args.dqn_edges, curve_dir=args.curve,
         )
-    print(json.dumps(model, indent=2))
+    _print_model(args, model)
+
+
+def _print_model(args: argparse.Namespace, model: dict[str, Any], how: str = "") -> None:
+    """A model the command stored: one line (``how``: what made its edges), or the server's
+    JSON under ``--json``."""
+    if args.json:
+        print(json.dumps(model, indent=2))
+        return
+    components = ", ".join(model.get("components") or []) or "one reward"
+    print(f"model {model['id']} ({model['task']} v{model['version']}, {model['status']}): "
+          f"{model['n_edges']} edges{how}; components: {components}")
 
 
 def _record(args: argparse.Namespace) -> None:
@@ -173,10 +185,8 @@ def _record(args: argparse.Namespace) -> None:
             raise SystemExit(f"qstore record: {exc}") from exc
 
     model, result = _api_call(args, run)
-    components = ", ".join(model.get("components") or []) or "one reward"
-    print(f"model {model['id']} ({model['task']} v{model['version']}, {model['status']}): "
-          f"{model['n_edges']} edges from {result.steps} steps of {result.episodes} "
-          f"{args.policy} episodes; components: {components}")
+    _print_model(args, model, f" from {result.steps} steps of {result.episodes} {args.policy} "
+                              "episodes")
 
 
 def _model_term(text: str) -> dict[str, float | int | str]:
@@ -220,7 +230,8 @@ def _compose(args: argparse.Namespace) -> None:
     if args.json:
         print(json.dumps(result, indent=2))
     else:
-        print(compose_summary(result, env, max_steps=args.steps))
+        print(compose_summary(result, env, max_steps=args.steps, steps_left=args.steps_left,
+                              dynamics=args.dynamics or "recorded"))
 
 
 def _parse_model(text: str) -> dict[str, float | int | str]:
@@ -246,6 +257,9 @@ def _front(args: argparse.Namespace) -> None:
         if getattr(args, name) is not None:
             body[name] = getattr(args, name)
     result = _api_call(args, lambda client: client.front(body))
+    if args.json:
+        print(json.dumps(result, indent=2))
+        return
     names = [(t["ref"] or f"{t['task']} ({t['model']})")
              + (f"/{t['component']}" if t.get("component") else "") for t in result["terms"]]
     convex = result["kind"] == "convex"
@@ -278,14 +292,20 @@ def print_table(headers: Sequence[str], rows: Sequence[Sequence[object]]) -> Non
 
 
 def _api_call(args: argparse.Namespace, call: Callable[[Client], T]) -> T:
-    """Run ``call(client)``; a problem from the server goes to stderr as JSON, exit 1."""
+    """Run ``call(client)``; a problem from the server goes to stderr, exit 1: as one
+    paragraph, or as the server's JSON under ``--json``."""
     from app.client import ApiError, Client
+    from app.summary import problem_text
 
     with Client(args.server, token=args.token) as client:
         try:
             return call(client)
         except ApiError as exc:
-            print(json.dumps(exc.problem, indent=2), file=sys.stderr)
+            if getattr(args, "json", False):
+                print(json.dumps(exc.problem, indent=2), file=sys.stderr)
+            else:
+                command = " ".join(filter(None, (args.command, getattr(args, "env_command", None))))
+                print(f"qstore {command}: {problem_text(exc.problem)}", file=sys.stderr)
             raise SystemExit(1) from exc
 
 
@@ -296,12 +316,13 @@ def _models(args: argparse.Namespace) -> None:
         found = client.iter_models(env=args.env, task=args.task, status=args.status)
         return list(islice(found, args.limit))
 
+    from app.summary import model_rows
+
     models = _api_call(args, fetch)
-    print_table(
-        ["id", "env", "task", "version", "status", "algorithm", "gamma", "edges", "aliases"],
-        [[m["id"], m["env"], m["task"], m["version"], m["status"], m["algorithm"], m["gamma"],
-          m["n_edges"], ",".join(m.get("aliases", []))] for m in models],
-    )
+    if args.json:
+        print(json.dumps(models, indent=2))
+        return
+    print_table(*model_rows(models, with_env=True))
 
 
 def _edges(args: argparse.Namespace) -> None:
@@ -319,6 +340,9 @@ def _edges(args: argparse.Namespace) -> None:
         return None if v is None else f"{v:.6g}"
 
     edges = _api_call(args, fetch)
+    if args.json:
+        print(json.dumps(edges, indent=2))
+        return
     print_table(["src", "action", "dst", "q", "reward", "visits"],
                 [[e["src"], e["action"], e["dst"], number(e["q"]), number(e["reward"]),
                   e["visits"]] for e in edges])
@@ -336,8 +360,55 @@ def _env_add(args: argparse.Namespace) -> None:
     if args.horizon is not None:
         body["horizon"] = args.horizon
     env = _api_call(args, lambda client: client.request("POST", "/envs", json=body))
-    print(json.dumps(env, indent=2))
+    if args.json:
+        print(json.dumps(env, indent=2))
+        return
+    from app.summary import env_summary
 
+    print(env_summary(env, []))
+
+
+def _env_list(args: argparse.Namespace) -> None:
+    """``qstore env list``: every env, with how many models each has."""
+    from collections import Counter
+
+    from app.summary import env_rows
+
+    def fetch(client: Client) -> tuple[list[dict[str, Any]], Counter[str]]:
+        envs = client.request("GET", "/envs")
+        return envs, (Counter() if args.json else Counter(m["env"] for m in client.iter_models()))
+
+    envs, models = _api_call(args, fetch)
+    if args.json:
+        print(json.dumps(envs, indent=2))
+    else:
+        print_table(*env_rows(envs, models))
+
+
+def _env_show(args: argparse.Namespace) -> None:
+    """``qstore env show NAME``: the env's summary and its models."""
+    from app.summary import env_summary
+
+    def fetch(client: Client) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+        env = client.get_env(args.name)
+        return env, ([] if args.json else list(client.iter_models(env=args.name)))
+
+    env, models = _api_call(args, fetch)
+    print(json.dumps(env, indent=2) if args.json else env_summary(env, models))
+
+
+def _reader_args(p: argparse.ArgumentParser, func: Callable[[argparse.Namespace], None]
+                 ) -> None:
+    """What a command that only reads a server takes besides its own options."""
+    _server_arg(p)
+    _json_arg(p)
+    _token_arg(p, write=False)
+    p.set_defaults(func=func)
+
+
+def _json_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--json", action="store_true",
+                   help="print the server's JSON answer as is (a refusal too, on stderr)")
 
 def _token_arg(p: argparse.ArgumentParser, write: bool) -> None:
     env_names = ["QSTORE_API_TOKEN"] if write else ["QSTORE_READ_TOKEN", "QSTORE_API_TOKEN"]
@@ -460,9 +531,16 @@ def build_parser() -> argparse.ArgumentParser:
                    help="uvicorn's log level (default info)")
     p.set_defaults(func=_serve)
 
-    p = sub.add_parser("env", help="register envs on a server")
-    env_sub = p.add_subparsers(dest="env_command", required=True, metavar="add",
-                               help="add: register an env the server builds from its kind")
+    p = sub.add_parser("env", help="register, list and show a server's envs")
+    env_sub = p.add_subparsers(dest="env_command", required=True, metavar="add | list | show",
+                               help="add: register an env the server builds from its kind; "
+                                    "list: every env as a table; show: one env and its models")
+    e = env_sub.add_parser("list", help="every env of a server, as a table")
+    _reader_args(e, _env_list)
+    e = env_sub.add_parser("show", help="an env's summary: its shape, goals, reward "
+                           "components, dynamics and models")
+    e.add_argument("name", metavar="NAME", help="the env's name in the store")
+    _reader_args(e, _env_show)
     e = env_sub.add_parser("add", help="register an env the server builds from its kind: "
                            "qstore env add dst mo-gymnasium:deep-sea-treasure-v0")
     e.add_argument("name", metavar="NAME", help="the env's name in the store")
@@ -476,6 +554,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "('{\"is_slippery\": false}')")
     e.add_argument("--horizon", type=int, help="default: the env's registered time limit")
     _server_arg(e)
+    _json_arg(e)
     _token_arg(e, write=True)
     e.set_defaults(func=_env_add)
 
@@ -514,6 +593,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="export every available (s, a), or only those the replay buffer holds")
     d.add_argument("--curve", metavar="DIR",
                    help="write the learning curve there (CSV and PNG)")
+    _json_arg(p)
     _token_arg(p, write=True)
     p.set_defaults(func=_train)
 
@@ -539,6 +619,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--batch-edges", type=int, default=5000,
                    help="send the changed edges once this many have changed (default 5000)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _json_arg(p)
     _token_arg(p, write=True)
     p.set_defaults(func=_record)
 
@@ -549,18 +630,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--term", type=_parse_term, action="append", required=True,
                    metavar="MODEL[/COMPONENT][:WEIGHT]",
                    help="a model id or TASK@ALIAS (path@latest), /COMPONENT for one reward of "
-                        "a vector-reward model (explore@latest/time), with an optional weight "
-                        "(default 1)")
+                        "a vector-reward model (explore@latest/time; none where it has only "
+                        "one), with an optional weight (default 1)")
     p.add_argument("--solver", default="exact",
                    help="exact (default: optimal over the stored graph), greedy-k, gpi, … "
                         "(the README's table of solvers)")
     _objective_args(p)
     p.add_argument("--seed", type=int,
                    help="a stochastic env: the seed of the rollout shown as the path (default 0)")
-    p.add_argument("--json", action="store_true",
-                   help="print the server's JSON response instead of the summary")
+    _json_arg(p)
     p.add_argument("--steps", type=int, default=50, metavar="N",
-                   help="path steps the summary lists (default 50; 0: all)")
+                   help="path steps (and policy rows) the summary lists (default 50; 0: all)")
+    p.add_argument("--steps-left", action="store_true",
+                   help="a stochastic env: also list the policy's rows for few steps left")
     _token_arg(p, write=False)
     p.set_defaults(func=_compose)
 
@@ -578,6 +660,7 @@ def build_parser() -> argparse.ArgumentParser:
     _objective_args(p)
     p.add_argument("--max-points", type=int, help="refuse (422) a larger front")
     p.add_argument("--plot", metavar="PNG", help="draw the front there (the CCS marked)")
+    _json_arg(p)
     _token_arg(p, write=False)
     p.set_defaults(func=_front)
 
@@ -587,6 +670,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--task", help="only this task's models")
     p.add_argument("--status", choices=["training", "ready"], help="only models in this state")
     p.add_argument("--limit", type=int, default=1000, help="at most this many (default 1000)")
+    _json_arg(p)
     _token_arg(p, write=False)
     p.set_defaults(func=_models)
 
@@ -596,6 +680,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--src", type=int, help="only edges from this state")
     p.add_argument("--dst", type=int, help="only edges into this state")
     p.add_argument("--limit", type=int, default=100, help="at most this many (default 100)")
+    _json_arg(p)
     _token_arg(p, write=False)
     p.set_defaults(func=_edges)
 

@@ -1,10 +1,16 @@
-"""What the command line prints for a person: tables, and a compose response as a summary."""
+"""What the command line prints for a person: tables, an env and a compose response as
+summaries, a refusal as a paragraph."""
 
 from __future__ import annotations
 
 import json
-from collections.abc import Mapping, Sequence
+import textwrap
+from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
+
+SHOWN = 6
+"""Goals, action names and the like listed before the rest is counted."""
+PROBLEM_BODY = frozenset({"type", "title", "status", "detail", "instance", "errors"})
 
 
 def table(headers: Sequence[str], rows: Sequence[Sequence[object]]) -> str:
@@ -71,19 +77,24 @@ def path_rows(path: Sequence[Mapping[str, Any]], max_steps: int
 
 def policy_rows(policy: Sequence[Mapping[str, Any]], max_rows: int
                 ) -> tuple[list[str], list[list[object]]]:
-    """A stochastic answer's policy as a table, its first ``max_rows`` rows (0: all)."""
+    """A stochastic answer's policy as a table, its first ``max_rows`` rows (0: all); a
+    column of steps left only where a row has them."""
     observed = any(r.get("observation") not in (None, r["state"]) for r in policy)
-    headers = ["state", "steps left", "action", *(["observation"] if observed else [])]
+    timed = any(r["steps_left"] is not None for r in policy)
+    headers = ["state", *(["steps left"] if timed else []), "action",
+               *(["observation"] if observed else [])]
     shown = policy if max_rows <= 0 else policy[:max_rows]
     rows: list[list[object]] = []
     for r in shown:
-        row: list[object] = [r["state"], "-" if r["steps_left"] is None else r["steps_left"],
-                             r.get("action_name") or str(r["action"])]
+        row: list[object] = [r["state"]]
+        if timed:
+            row.append("-" if r["steps_left"] is None else r["steps_left"])
+        row.append(r.get("action_name") or str(r["action"]))
         if observed:
             row.append("" if r.get("observation") is None else _observation(r))
         rows.append(row)
     if len(shown) < len(policy):
-        rows.append(["…", "", f"{len(policy) - len(shown)} more rows",
+        rows.append(["…", *([""] if timed else []), f"{len(policy) - len(shown)} more rows",
                      *([""] if observed else [])])
     return headers, rows
 
@@ -100,18 +111,73 @@ def grid_picture(env: Mapping[str, Any] | None, path: Sequence[Mapping[str, Any]
     return grid_text(size, [path[0]["state"], *(s["next_state"] for s in path)])
 
 
+def ranges(ids: Iterable[int]) -> str:
+    """Sorted ids as a person writes them: ``0–5, 8, 10–12``."""
+    runs: list[list[int]] = []
+    for i in sorted(set(ids)):
+        if runs and i == runs[-1][1] + 1:
+            runs[-1][1] = i
+        else:
+            runs.append([i, i])
+    return ", ".join(str(a) if a == b else f"{a}–{b}" for a, b in runs)
+
+
+def abbreviated(items: Sequence[object], shown: int = SHOWN) -> str:
+    """The first ``shown`` items, and how many more: ``11, 22, 33, … (10 in all)``."""
+    head = ", ".join(map(str, items[:shown]))
+    return head if len(items) <= shown else f"{head}, … ({len(items)} in all)"
+
+
+def _stochastic_lines(result: Mapping[str, Any], path: Sequence[Mapping[str, Any]],
+                      max_steps: int, steps_left: bool, true_model: bool) -> list[str]:
+    """A stochastic answer: its expectations, the policy (stationary first), one rollout."""
+    policy = result["policy"]
+    visits = "" if true_model else \
+        f"   least-visited (s, a) used: {result['min_visits']} visits"
+    lines = [
+        f"expected return {number(result['expected_return'])}   goal within the horizon: "
+        f"{100 * result['goal_probability']:.3g} %{visits}",
+        f"guarantee: {result['guarantee']}",
+        "",
+        table(["term", "weight", "expected", "rollout"],
+              [[_term_label(t), number(t["weight"]), number(e), number(t["return"])]
+               for t, e in zip(result["term_returns"], result["expected_returns"],
+                               strict=True)]),
+    ]
+    stationary = [r for r in policy if r["steps_left"] is None]
+    timed = [r for r in policy if r["steps_left"] is not None]
+    lines += ["", f"policy: the action of each of {len(stationary)} states (with any number "
+                  "of steps left" + (", but those listed below)" if timed else ")"),
+              table(*policy_rows(stationary, max_steps))]
+    if timed and steps_left:
+        lines += ["", f"and with few steps left ({len(timed)} rows):",
+                  table(*policy_rows(timed, 0))]
+    elif timed:
+        lines += [f"states {ranges(r['state'] for r in timed)} act differently in the last "
+                  f"{max(r['steps_left'] for r in timed)} steps: --steps-left shows them"]
+    model = "the env's own model" if true_model else "the recorded model"
+    lines += ["", f"one rollout of it: {len(path)} steps, reached goal: "
+                  f"{'yes' if result['reached_goal'] else 'no'}; its rewards are each step's "
+                  f"expected reward under {model} "
+                  f"(sum {number(result['return'])}), not what one episode pays"]
+    return lines
+
+
 def compose_summary(result: Mapping[str, Any], env: Mapping[str, Any] | None = None,
-                    max_steps: int = 50) -> str:
+                    max_steps: int = 50, steps_left: bool = False,
+                    dynamics: str = "recorded") -> str:
     """A ``POST /compose`` response as a person reads it: the return and each term's, the
     guarantee, the path by action names (and observations), the grid for a grid env, and
-    what the solver ran on. ``env`` is ``GET /envs/{name}``'s answer."""
+    what the solver ran on. ``env`` is ``GET /envs/{name}``'s answer; ``dynamics`` the
+    request's (on the env's own model nothing was recorded, and nothing is said to be);
+    ``steps_left`` lists a stochastic policy's rows for few steps left."""
     path = result["path"]
     policy = result.get("policy")
-    head = f"{result['env']}: {result['solver']} from state {result['start']}, " \
-        f"γ = {number(result['gamma'])}, horizon {result['horizon']}"
+    true_model = dynamics == "true"
+    lines = [f"{result['env']}: {result['solver']} from state {result['start']}, "
+             f"γ = {number(result['gamma'])}, horizon {result['horizon']}"]
     if policy is None:
-        lines = [
-            head,
+        lines += [
             f"return {number(result['return'])}   reached goal: "
             f"{'yes' if result['reached_goal'] else 'no'}   ({len(path)} steps)",
             f"guarantee: {result['guarantee']}",
@@ -121,35 +187,96 @@ def compose_summary(result: Mapping[str, Any], env: Mapping[str, Any] | None = N
                    for t in result["term_returns"]]),
         ]
     else:
-        lines = [
-            head,
-            f"expected return {number(result['expected_return'])}   goal within the horizon: "
-            f"{100 * result['goal_probability']:.3g} %   least-visited (s, a) used: "
-            f"{result['min_visits']} visits",
-            f"guarantee: {result['guarantee']}",
-            "",
-            table(["term", "weight", "expected", "rollout"],
-                  [[_term_label(t), number(t["weight"]), number(e), number(t["return"])]
-                   for t, e in zip(result["term_returns"], result["expected_returns"],
-                                   strict=True)]),
-        ]
+        lines += _stochastic_lines(result, path, max_steps, steps_left, true_model)
     source = result.get("source")
     if source:
         lines.append(f"policy followed: model {source['model']} ({source['task']}), "
                      f"term {source['term'] + 1}")
-    if policy is not None:
-        lines += ["", f"policy: {len(policy)} rows (steps left '-': any not listed)",
-                  table(*policy_rows(policy, max_steps)),
-                  "", f"one rollout of it: return {number(result['return'])}, reached goal: "
-                      f"{'yes' if result['reached_goal'] else 'no'} ({len(path)} steps)"]
     if path:
-        lines += ["", table(*path_rows(path, max_steps))]
+        headers, rows = path_rows(path, max_steps)
+        if policy is not None:
+            headers[headers.index("reward")] = "expected reward"
+        lines += ["", table(headers, rows)]
     picture = grid_picture(env, path)
     if picture is not None:
         lines += ["", picture]
     stats = result["stats"]
-    lines += ["", f"graph: {stats['states']} states, {stats['edges']} edges every term "
-                  f"recorded, {stats['left_out']} left out, {stats['conflicts']} conflicts; "
+    over = "of the env's own model" if true_model else "every term recorded"
+    lines += ["", f"graph: {stats['states']} states, {stats['edges']} edges {over}, "
+                  f"{stats['left_out']} left out, {stats['conflicts']} conflicts; "
                   f"{stats['total_ms']:.3g} ms "
                   f"({'cached graph' if stats['cache_hit'] else 'graph loaded'})"]
     return "\n".join(lines)
+
+
+def env_rows(envs: Sequence[Mapping[str, Any]], models: Mapping[str, int]
+             ) -> tuple[list[str], list[list[object]]]:
+    """``GET /envs`` as a table: one row an env, with how many models it has."""
+    return (["name", "kind", "id", "states", "actions", "dynamics", "components", "models"],
+            [[e["name"], e.get("kind") or "by hand", (e.get("params") or {}).get("id", ""),
+              e["n_states"], e["n_actions"], e["dynamics"],
+              ",".join(e.get("reward_names") or []), models.get(e["name"], 0)] for e in envs])
+
+
+def model_rows(models: Sequence[Mapping[str, Any]], with_env: bool = False
+               ) -> tuple[list[str], list[list[object]]]:
+    """Models as a table of what tells them apart (and their env's name)."""
+    return (["id", *(["env"] if with_env else []), "task", "version", "status", "algorithm",
+             "gamma", "edges", "components", "aliases"],
+            [[m["id"], *([m["env"]] if with_env else []), m["task"], m["version"], m["status"],
+              m["algorithm"], m["gamma"], m["n_edges"], ",".join(m.get("components") or []),
+              ",".join(m.get("aliases", []))] for m in models])
+
+
+def env_summary(env: Mapping[str, Any], models: Sequence[Mapping[str, Any]]) -> str:
+    """``GET /envs/{name}`` as a person reads it: where it comes from, its shape, its goals
+    (the first few), its reward components, and its models as a table."""
+    params = env.get("params") or {}
+    source = env.get("kind") or "registered by hand"
+    if params.get("id"):
+        source += f" {params['id']}"
+    if params.get("kwargs"):
+        source += " " + json.dumps(params["kwargs"], separators=(",", ":"))
+    elif env.get("kind") in ("grid", "query"):
+        source += " " + json.dumps({k: v for k, v in params.items() if v is not None},
+                                   separators=(",", ":"))
+    reached = params.get("reachable_states")
+    states = f"{env['n_states']} states" + (f" ({reached} reachable)" if reached else "")
+    actions = f"{env['n_actions']} actions"
+    if env.get("action_names"):
+        actions += f": {abbreviated(env['action_names'])}"
+    goals = env["goals"]
+    lines = [f"{env['name']}: {source}",
+             f"{states}; {actions}; dynamics {env['dynamics']}",
+             f"start {env['start']}; horizon {env['horizon']}; "
+             f"{len(goals)} goal{'' if len(goals) == 1 else 's'}"
+             + (f": {abbreviated(goals)}" if goals else ""),
+             "reward components: " + (", ".join(env.get("reward_names") or [])
+                                      or "none named (a model's task is its reward)")]
+    if models:
+        lines += ["", f"{len(models)} model{'' if len(models) == 1 else 's'}:",
+                  table(*model_rows(models))]
+    else:
+        lines.append("models: none yet (qstore record --env NAME, or qstore train)")
+    return "\n".join(lines)
+
+
+def problem_text(problem: Mapping[str, Any], width: int = 100) -> str:
+    """A refusal as one paragraph: its title and status, its detail, the other field errors
+    and the members it names (``field``, ``limit``, …)."""
+    status = problem.get("status")
+    text = f"{problem.get('title') or 'Refused'}{f' ({status})' if status else ''}: " \
+        f"{problem.get('detail') or ''}".rstrip(": ")
+    more = [f"{e.get('field')}: {e.get('message')}" for e in (problem.get("errors") or [])[1:]]
+    if more:
+        text += "; also " + "; ".join(more)
+    named = {k: v for k, v in problem.items() if k not in PROBLEM_BODY}
+    if named:
+        text += " [" + "; ".join(f"{k}: {_member(v)}" for k, v in named.items()) + "]"
+    return textwrap.fill(text, width=width, break_on_hyphens=False)
+
+
+def _member(value: object) -> str:
+    if isinstance(value, list) and all(isinstance(v, str | int | float) for v in value):
+        return ", ".join(map(str, value))
+    return str(value) if isinstance(value, str) else json.dumps(value, separators=(",", ":"))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 from collections.abc import Iterator
 
 import pytest
@@ -132,3 +133,72 @@ def test_train_refuses_a_slip_it_cannot_train_before_any_request(extra, message)
         cli.main(["train", "--server", "http://127.0.0.1:9", "--size", "4", "--task", "path",
                   *extra])
     assert str(stopped.value.code).startswith(message)
+
+
+def test_env_add_show_and_list_read_as_summaries_and_tables(server, new_name, capsys) -> None:
+    """Fruit-tree at depth 7 (128 goals, six fruits): ``env add`` prints its summary in at most
+    40 lines, ``env show`` the same with its models, ``env list`` a row; ``--json`` the
+    server's answers as they are."""
+    pytest.importorskip("mo_gymnasium", reason="the extra 'gym' is not installed")
+    name = new_name("fruit7")
+    base = ["--server", server.base_url]
+    cli.main(["env", "add", name, "mo-gymnasium:fruit-tree-v0", "--kwargs", '{"depth": 7}',
+              *base])
+    added = capsys.readouterr().out
+    cli.main(["env", "show", name, *base, "--json"])
+    env = json.loads(capsys.readouterr().out)
+    lines = added.splitlines()
+    assert len(lines) <= 40
+    assert lines[0] == f"{name}: mo-gymnasium fruit-tree-v0 " + '{"depth":7}'
+    assert f"{len(env['goals'])} goals: {', '.join(map(str, env['goals'][:6]))}, … " \
+           f"({len(env['goals'])} in all)" in added and len(env["goals"]) == 128
+    assert f"reward components: {', '.join(env['reward_names'])}" in added
+    assert f"dynamics {env['dynamics']}" in added and "models: none yet" in added
+    cli.main(["record", "--env", name, "--episodes", "20", "--no-progress", *base, "--json"])
+    model = json.loads(capsys.readouterr().out)
+    cli.main(["env", "show", name, *base])
+    shown = capsys.readouterr().out.splitlines()
+    assert shown[:4] == lines[:4]
+    header = next(i for i, line in enumerate(shown) if line.startswith("id "))
+    assert shown[header - 1] == "1 model:"
+    (row,) = (line.split() for line in shown[header + 2:])
+    assert row[0] == str(model["id"]) and row[1:4] == ["explore", "1", "ready"]
+    assert row[-2] == ",".join(env["reward_names"])
+    cli.main(["env", "list", *base])
+    listed = capsys.readouterr().out.splitlines()
+    assert listed[0].split() == ["name", "kind", "id", "states", "actions", "dynamics",
+                                 "components", "models"]
+    mine = next(line.split() for line in listed if line.split()[:1] == [name])
+    assert mine == [name, "mo-gymnasium", "fruit-tree-v0", str(env["n_states"]),
+                    str(env["n_actions"]), env["dynamics"], ",".join(env["reward_names"]), "1"]
+    cli.main(["env", "list", *base, "--json"])
+    assert env in json.loads(capsys.readouterr().out)
+
+
+def test_a_term_of_a_one_reward_model_needs_no_component(server, new_name, capsys) -> None:
+    """A recorded FrozenLake (one reward, ``reward``): ``--term explore@latest`` composes it,
+    in the CLI as in the API, and a front's term too; a vector-reward model still needs one."""
+    pytest.importorskip("gymnasium", reason="the extra 'gym' is not installed")
+    from app.client import Client
+
+    name = new_name("lake")
+    base = ["--server", server.base_url]
+    cli.main(["env", "add", name, "gymnasium:FrozenLake-v1", "--kwargs",
+              '{"is_slippery": false}', *base, "--json"])
+    capsys.readouterr()
+    cli.main(["record", "--env", name, "--episodes", "2000", "--no-progress", *base, "--json"])
+    model = json.loads(capsys.readouterr().out)
+    assert model["components"] == ["reward"]
+    cli.main(["compose", "--env", name, "--term", "explore@latest", *base, "--json"])
+    result = json.loads(capsys.readouterr().out)
+    assert (result["return"], result["reached_goal"]) == (1.0, True)
+    assert result["term_returns"][0]["component"] == "reward"
+    with Client(server.base_url) as client:
+        named = client.compose({"env": name, "terms": [
+            {"model": model["id"], "component": "reward", "weight": 1.0}]})
+        front = client.front({"env": name, "kind": "pareto", "terms": [
+            {"model": model["id"]}, {"model": "explore@latest"}]})
+    assert named["path"] == result["path"]
+    assert [t["component"] for t in front["terms"]] == ["reward", "reward"]
+    cli.main(["compose", "--env", name, "--term", "explore@latest", *base])
+    assert capsys.readouterr().out.splitlines()[1].startswith("return 1   reached goal: yes")

@@ -264,7 +264,7 @@ def test_qstore_record_refuses_what_it_cannot_run(client, server, lake, capsys):
     with pytest.raises(SystemExit) as exit_:
         cli(["record", "--server", server.base_url, "--env", "no-such-env"])
     assert exit_.value.code == 1
-    assert '"status": 404' in capsys.readouterr().err
+    assert "Not found (404)" in capsys.readouterr().err
     assert list(client.iter_models(env=lake)) == []
 
 

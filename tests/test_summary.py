@@ -9,7 +9,7 @@ import pytest
 from app.cli import main as cli
 from app.rl.agents import TabularConfig
 from app.rl.grid import grid_name, make_grid
-from app.summary import compose_summary, path_rows
+from app.summary import compose_summary, path_rows, problem_text
 
 
 @pytest.fixture(scope="module")
@@ -54,12 +54,34 @@ def test_compose_prints_returns_path_and_grid(server, grid_models, capsys):
     assert "edges every term recorded" in lines[-1]
 
 
-def test_a_problem_goes_to_stderr_as_json(server, capsys):
+def test_a_problem_goes_to_stderr_as_a_paragraph_and_as_json_under_json(server, capsys):
+    args = ["compose", "--server", server.base_url, "--env", "no-such-env", "--term", "1"]
     with pytest.raises(SystemExit) as exit_:
-        cli(["compose", "--server", server.base_url, "--env", "no-such-env", "--term", "1"])
+        cli([*args, "--json"])
     assert exit_.value.code == 1
     captured = capsys.readouterr()
-    assert json.loads(captured.err)["status"] == 404 and captured.out == ""
+    problem = json.loads(captured.err)
+    assert problem["status"] == 404 and captured.out == ""
+    with pytest.raises(SystemExit) as exit_:
+        cli(args)
+    assert exit_.value.code == 1
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    assert captured.err.strip() == (f"qstore compose: {problem['title']} (404): "
+                                    f"{problem['detail']} [env: no-such-env]")
+
+
+def test_a_refusal_names_its_fields_and_every_field_error():
+    problem = {"type": "about:blank", "title": "Unprocessable content", "status": 422,
+               "detail": "terms.0.weight: Input should be a valid number", "instance": "/compose",
+               "errors": [{"field": "terms.0.weight", "message": "Input should be a valid number"},
+                          {"field": "solver", "message": "Input should be 'exact'"}],
+               "limit": "max_horizon", "components": ["treasure", "time"]}
+    text = problem_text(problem, width=1000)
+    assert text == ("Unprocessable content (422): terms.0.weight: Input should be a valid number; "
+                    "also solver: Input should be 'exact' [limit: max_horizon; components: "
+                    "treasure, time]")
+    assert all(len(line) <= 60 for line in problem_text(problem, width=60).splitlines())
 
 
 def _step(t: int, **extra: object) -> dict[str, object]:
@@ -113,12 +135,48 @@ def test_a_stochastic_answer_prints_its_expectations_policy_and_rollout(client, 
     lines = text.splitlines()
     assert lines[1].startswith(f"expected return {result['expected_return']:.6g}")
     assert f"{result['min_visits']} visits" in lines[1]
-    assert f"policy: {len(result['policy'])} rows" in text
-    assert "one rollout of it: return" in text
+    stationary = [r for r in result["policy"] if r["steps_left"] is None]
+    assert f"policy: the action of each of {len(stationary)} states" in text
+    assert f"one rollout of it: {len(result['path'])} steps" in text
+    assert "expected reward under the recorded model" in text
     header = next(line for line in lines if line.startswith("term"))
     assert header.split()[:4] == ["term", "weight", "expected", "rollout"]
-    if len(result["policy"]) > 3:
-        assert f"{len(result['policy']) - 3} more rows" in text
+    assert "expected reward" in next(line for line in lines if line.startswith("t "))
+    if len(stationary) > 3:
+        assert f"{len(stationary) - 3} more rows" in text
+    # on the env's own model nothing was recorded: no visit counts
+    assert "visits" not in compose_summary(result, max_steps=3, dynamics="true")
+
+
+def _policy_answer(policy: list[dict[str, object]]) -> dict[str, object]:
+    return {"env": "lake", "solver": "exact", "start": 0, "gamma": 1.0, "horizon": 20,
+            "path": [_step(0)], "return": 0.5, "reached_goal": True, "guarantee": "g",
+            "expected_return": 0.7, "expected_returns": [0.7], "goal_probability": 0.9,
+            "min_visits": 4, "policy": policy,
+            "term_returns": [{"model": 1, "task": "explore", "component": "reward",
+                              "weight": 1.0, "return": 0.5, "ref": "explore@latest"}],
+            "stats": {"states": 4, "edges": 9, "left_out": 0, "conflicts": 0,
+                      "total_ms": 1.0, "cache_hit": False}}
+
+
+def test_the_stationary_policy_comes_first_and_the_steps_left_rows_are_summarised():
+    row = {"action": 0, "action_name": "left", "observation": None}
+    policy = [{**row, "state": s, "steps_left": None} for s in range(4)]
+    policy += [{**row, "state": s, "steps_left": k, "action": 2, "action_name": "right"}
+               for s in (0, 1, 3) for k in (1, 2, 5)]
+    policy.sort(key=lambda r: (r["state"], -1 if r["steps_left"] is None else r["steps_left"]))
+    text = compose_summary(_policy_answer(policy))
+    lines = text.splitlines()
+    first = lines.index(next(line for line in lines if line.startswith("policy:")))
+    assert lines[first + 1].split() == ["state", "action"]  # no steps-left column
+    assert [line.split() for line in lines[first + 3:first + 7]] == [
+        [str(s), "left"] for s in range(4)]
+    assert lines[first + 7] == ("states 0–1, 3 act differently in the last 5 steps: "
+                                "--steps-left shows them")
+    assert "right" not in text
+    listed = compose_summary(_policy_answer(policy), steps_left=True)
+    assert "and with few steps left (9 rows):" in listed
+    assert sum(line.split()[-1:] == ["right"] for line in listed.splitlines()) == 9
 
 
 def test_compose_and_front_on_the_envs_true_dynamics_from_the_command_line(
@@ -143,7 +201,7 @@ def test_compose_and_front_on_the_envs_true_dynamics_from_the_command_line(
     true = build("grid", params).outcomes
     best = optimal(true, true.composed_reward({"path": 1.0, "gold": 2.0})).value
     assert result["expected_return"] == pytest.approx(best, abs=1e-9)
-    assert "nothing was recorded" in result["guarantee"]
+    assert "recorded" not in result["guarantee"]
     rollouts = set()
     for seed in range(8):
         cli([*args, "--json", "--seed", str(seed)])
@@ -153,7 +211,7 @@ def test_compose_and_front_on_the_envs_true_dynamics_from_the_command_line(
     assert capsys.readouterr().out.splitlines()[1].startswith(
         f"expected return {result['expected_return']:.6g}")
     with pytest.raises(SystemExit):  # recorded (the default): the models stored nothing
-        cli(args[:-2])
+        cli([*args[:-2], "--json"])
     assert json.loads(capsys.readouterr().err)["reason"] == "no-path"
     cli(["front", "--server", server.base_url, "--env", env, "--term", "path@latest",
          "--term", "gold@latest", "--kind", "convex", "--dynamics", "true"])

@@ -233,7 +233,7 @@ def test_cli_models_and_edges(client, server, env, models, capsys):
     with pytest.raises(SystemExit) as info:
         cli(["edges", "987654", "--server", server.base_url])
     assert info.value.code == 1
-    assert '"status": 404' in capsys.readouterr().err
+    assert "Not found (404)" in capsys.readouterr().err
 
 
 # -- values reach the database as parameters, never as SQL -------------------------------------
