@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import logging
+import threading
+import time
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
 from fastapi import FastAPI
 from fastapi_offline import FastAPIOffline
-from starlette.concurrency import run_in_threadpool
 
 from app import memory, offload
 from app.api import aliases, compose, docs, envs, fronts, health, models, problems
@@ -18,14 +20,34 @@ from app.graph_stochastic import warm_up as warm_up_stochastic_graph
 from app.solvers import warm_up
 from app.store.db import make_engine, session_factory
 from app.store.subgraph import GraphCache
+from app.ui import routes as ui
+
+# uvicorn's own logger: its handler prints at the server's --log-level, beside "Started server"
+log = logging.getLogger("uvicorn.error")
+
+
+def _warm_up(done: threading.Event) -> None:
+    """Compile the build's and the solvers' kernels, so that a compose does not pay for it.
+    On a fresh kernel cache this takes most of a minute: it runs beside the server, and a
+    compose that comes first compiles what it needs itself (numba's lock makes the two wait for
+    each other, never compile one kernel twice)."""
+    began = time.monotonic()
+    log.info("qstore: compiling the kernels in the background (up to a minute on a fresh "
+             "cache); /ready reports \"warming\" until they are done")
+    try:
+        warm_up_graph()
+        warm_up_stochastic_graph()
+        warm_up()
+    finally:
+        done.set()
+    log.info("qstore: kernels ready after %.1f s", time.monotonic() - began)
 
 
 @asynccontextmanager
 async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-    # the first compose should not pay for compiling the build's and the solvers' kernels
-    await run_in_threadpool(warm_up_graph)
-    await run_in_threadpool(warm_up_stochastic_graph)
-    await run_in_threadpool(warm_up)
+    # a daemon: a server stopped while compiling does not wait for the compiler
+    threading.Thread(target=_warm_up, args=(app.state.warm,), name="qstore-warm-up",
+                     daemon=True).start()
     yield
     offload.shutdown()
     app.state.compose_pool.shutdown(wait=True, cancel_futures=True)
@@ -43,6 +65,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         summary="Store trained RL models as a graph; compose new tasks without training.",
     )
     app.state.settings = settings
+    app.state.warm = threading.Event()
     # before the compose threads start: each keeps the malloc arena it first allocates from
     memory.keep_freed_memory(settings.malloc_keep_mb * MiB)
     app.state.engine = make_engine(settings.database_url, settings.db_pool_size,
@@ -53,8 +76,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                                                      settings.malloc_idle_s,
                                                      thread_name_prefix="qstore-compose")
     problems.install(app)
-    for module in (health, envs, models, aliases, compose, fronts):
+    for module in (health, envs, models, aliases, compose, fronts, ui):
         app.include_router(module.router)
+    ui.install(app)
     docs.install(app)
     app.add_middleware(Guard, settings=settings)
     return app

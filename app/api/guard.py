@@ -8,8 +8,9 @@ Access (``QSTORE_API_TOKEN``, ``QSTORE_READ_TOKEN``):
   less guarded than a read);
 - a read needs the read token or the API token when the read token is set, and is open
   otherwise;
-- ``/health``, ``/ready`` and the API's own docs (with their scripts) are always open
-  (liveness probes).
+- ``/health``, ``/ready``, the API's own docs (with their scripts) and the console's pages
+  under ``/ui`` are always open (liveness probes; the pages hold no data, their script reads
+  the API with the token the user gives it).
 
 Tokens are compared in constant time (:func:`hmac.compare_digest`). A refusal is a 401
 problem with ``WWW-Authenticate: Bearer``, sent before the body is read.
@@ -48,6 +49,8 @@ OPEN_PATHS = frozenset({"/health", "/ready", "/openapi.json", "/docs", "/docs/oa
                         "/redoc"})
 DOCS_ASSETS = "/docs/assets"
 """Where the docs pages' scripts and styles are served (open like the pages)."""
+UI_PATH = "/ui"
+"""The console's pages and their static files (:mod:`app.ui`)."""
 _INGEST = re.compile(r"^/models/[^/]+/edges/?$")
 _QTABLE = re.compile(r"^/models/[^/]+/qtable/?$")
 
@@ -115,7 +118,8 @@ class Guard:
         """A 401 for a request without the token it needs, else ``None``."""
         method, path = scope["method"], scope["path"]
         api, read = self.settings.api_token, self.settings.read_token
-        docs = path in OPEN_PATHS or path.startswith(f"{DOCS_ASSETS}/")
+        docs = (path in OPEN_PATHS or path.startswith(f"{DOCS_ASSETS}/") or path == UI_PATH
+                or path.startswith(f"{UI_PATH}/"))
         if docs or (api is None and read is None):
             return None
         write = method in WRITE_METHODS and (method, path.rstrip("/")) not in READ_ONLY_WRITES

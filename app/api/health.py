@@ -2,7 +2,7 @@ from __future__ import annotations
 
 import logging
 
-from fastapi import APIRouter
+from fastapi import APIRouter, Request
 from sqlalchemy import text
 from sqlalchemy.exc import DBAPIError
 
@@ -21,9 +21,11 @@ def health(session: SessionDep) -> Health:
 
 
 @router.get("/ready")
-def ready(session: SessionDep) -> Health:
+def ready(session: SessionDep, request: Request) -> Health:
     """Readiness: the database answers a query; a 503 problem (with ``Retry-After``) when it
-    does not, whatever the reason, so that a probe or a load balancer holds traffic back."""
+    does not, whatever the reason, so that a probe or a load balancer holds traffic back.
+    ``status`` is ``warming`` while the kernels compile in the background after a start: the
+    server answers every request meanwhile, a compose only slower."""
     try:
         session.execute(text("SELECT 1"))
     except DBAPIError as exc:
@@ -31,4 +33,5 @@ def ready(session: SessionDep) -> Health:
         error = Unavailable("the database does not answer a query; retry shortly")
         error.headers = {"Retry-After": "1"}
         raise error from exc
-    return Health(status="ok", database=session.get_bind().dialect.name)
+    warm = request.app.state.warm.is_set()
+    return Health(status="ok" if warm else "warming", database=session.get_bind().dialect.name)

@@ -53,6 +53,22 @@ def grid(http: httpx.Client, size: int = 5) -> TabularMDP:
     return mdp
 
 
+def sealed_true_model(http: httpx.Client, mdp: TabularMDP, task: str) -> int:
+    """A sealed model of ``task`` holding every transition of ``mdp`` with its true reward
+    (as a worker that visited each once would record them); its id."""
+    from tests.helpers import ndjson, post_edges
+
+    model = int(new_model(http, mdp.name, task, gamma=1.0)["id"])
+    src, action = (mdp.next_state >= 0).nonzero()
+    reward = mdp.rewards[task]
+    body = ndjson({"src": int(s), "action": int(a), "dst": int(mdp.next_state[s, a]), "q": 0.0,
+                   "reward": float(reward[s, a]), "visits": 1}
+                  for s, a in zip(src, action, strict=True))
+    assert post_edges(http, model, body).status_code == 200
+    assert http.post(f"/models/{model}/seal").status_code == 200
+    return model
+
+
 def optimal_q(mdp: TabularMDP, reward: np.ndarray, gamma: float) -> np.ndarray:
     """Q* of a right/down grid (a DAG whose moves go to higher states) by one backward pass,
     goals and dead ends bootstrapping 0 as the store's reward recovery does."""

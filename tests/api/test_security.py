@@ -116,11 +116,11 @@ def test_the_client_and_worker_send_the_token(guarded, monkeypatch, capsys):
     with pytest.raises(ApiError) as info:
         cli(["train", *grid])
     assert info.value.status == 401
-    cli(["train", *grid, "--token", "write-secret"])
+    cli(["train", *grid, "--token", "write-secret", "--json"])
     trained = capsys.readouterr().out
     assert '"status": "ready"' in trained
     monkeypatch.setenv("QSTORE_API_TOKEN", "write-secret")
-    cli(["train", *grid])  # the token from the environment
+    cli(["train", *grid, "--json"])  # the token from the environment
     assert '"status": "ready"' in capsys.readouterr().out
 
 
@@ -137,9 +137,10 @@ def test_reads_need_the_read_or_api_token_when_set(private):
         assert httpx.get(f"{base}/envs", headers=auth(token)).status_code == 200
         assert_problem(httpx.post(f"{base}/compose", headers=auth(token),
                                   json={"env": "x", "terms": [{"model": 1}]}), 404)
-    # liveness and the docs stay open
+    # liveness, the docs and the console's pages (which hold no data) stay open
     for path in ("/health", "/ready", "/openapi.json", "/docs", "/redoc",
-                 "/docs/assets/swagger-ui-bundle.js", "/docs/assets/redoc.standalone.js"):
+                 "/docs/assets/swagger-ui-bundle.js", "/docs/assets/redoc.standalone.js",
+                 "/ui", "/ui/envs/x", "/ui/envs/x/front", "/ui/static/console.js"):
         assert httpx.get(base + path).status_code == 200, path
 
 
@@ -156,8 +157,11 @@ def test_the_read_token_does_not_write(private):
 
 def test_cli_reads_with_the_read_token(private, monkeypatch, capsys):
     with pytest.raises(SystemExit):
-        cli(["models", "--server", private.base_url])
+        cli(["models", "--server", private.base_url, "--json"])
     assert '"status": 401' in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        cli(["models", "--server", private.base_url])
+    assert capsys.readouterr().err.startswith("qstore models: Unauthorized (401): a read needs")
     cli(["models", "--server", private.base_url, "--token", READ])
     assert capsys.readouterr().out.startswith("id")
     monkeypatch.setenv("QSTORE_READ_TOKEN", READ)
@@ -165,7 +169,7 @@ def test_cli_reads_with_the_read_token(private, monkeypatch, capsys):
     assert capsys.readouterr().out.startswith("id")
     with pytest.raises(SystemExit):
         cli(["compose", "--server", private.base_url, "--env", "x", "--term", "path@latest"])
-    assert '"status": 404' in capsys.readouterr().err  # through the guard, to the env
+    assert "Not found (404)" in capsys.readouterr().err  # through the guard, to the env
 
 
 def test_a_read_token_alone_guards_writes_too(databases):

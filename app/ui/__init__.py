@@ -1,0 +1,1 @@
+"""The console: HTML pages at ``/ui`` that read the REST API from the browser."""
