@@ -172,12 +172,15 @@ def path_moves(answer: dict[str, Any]) -> str:
     return " ".join(s["action_name"] or str(s["action"]) for s in answer["path"])
 
 
-def wait_until_up(base_url: str, timeout: float = 30.0) -> None:
-    """Poll ``/health`` until the server answers."""
+def wait_until_up(base_url: str, timeout: float = 30.0, warm: bool = False) -> None:
+    """Poll ``/health`` until the server answers; with ``warm``, ``/ready`` until its kernels
+    are compiled too (``status`` no longer ``warming``)."""
     deadline = time.monotonic() + timeout
+    path = "/ready" if warm else "/health"
     while True:
         try:
-            if httpx.get(f"{base_url.rstrip('/')}/health", timeout=2.0).status_code == 200:
+            response = httpx.get(f"{base_url.rstrip('/')}{path}", timeout=2.0)
+            if response.status_code == 200 and response.json()["status"] == "ok":
                 return
         except httpx.TransportError:
             pass

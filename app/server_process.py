@@ -35,8 +35,9 @@ def running_server(
     url = f"http://127.0.0.1:{port}"
     try:
         # a first start in a fresh checkout compiles every solver's numba kernels (cached
-        # after): well under a minute on a quiet machine, longer on a loaded one
-        wait_until_up(url, timeout=180.0)
+        # after): well under a minute on a quiet machine, longer on a loaded one. Those who
+        # start a server here measure it or test it warm, as before the warm-up ran beside it
+        wait_until_up(url, timeout=180.0, warm=True)
         yield url
     finally:
         proc.terminate()

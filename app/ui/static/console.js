@@ -347,10 +347,11 @@ function policyView(policy) {
     table(head(true), rows(timed, true))) : null);
 }
 
-function pathTable(path, id) {
+function pathTable(path, id, rewardLabel) {
   const observed = path.some((s) => s.observation !== null && s.observation !== undefined
     && s.observation !== s.state);
-  return table(["t", "state", "action", "next", "reward", ...(observed ? ["observation"] : [])],
+  return table(["t", "state", "action", "next", rewardLabel,
+    ...(observed ? ["observation"] : [])],
     path.map((s, t) => [t, s.state, s.action_name || String(s.action), s.next_state, s.reward,
       ...(observed ? [obsText(s.observation)] : [])]), { id });
 }
@@ -379,7 +380,7 @@ function composeResult(env, r) {
   out.push(h("h2", {}, stochastic ? `one rollout: ${r.path.length} steps, rewards expected `
     + "under the recorded model" : `the path: ${r.path.length} steps`));
   out.push(h("div", { class: "row" }, h("div", { class: "scroll" }, pathTable(r.path,
-    "path-table")), picture));
+    "path-table", stochastic ? "expected reward" : "reward")), picture));
   const s = r.stats;
   out.push(h("p", { class: "muted" }, `graph: ${s.states} states, ${s.edges} edges; `
     + `${fmt(s.total_ms)} ms (${s.cache_hit ? "cached graph" : "graph loaded"})`));
@@ -497,7 +498,7 @@ function scatter(points, names, pick) {
 }
 
 function parallel(points, names, pick) {
-  const k = names.length, W = Math.max(560, 120 * k), H = 400, T = 24, B = 40, L = 50, R = 50;
+  const k = names.length, W = Math.max(560, 130 * k), H = 400, T = 24, B = 40, L = 50, R = 90;
   const X = scale(0, k - 1, L, W - R);
   const svg = h("svg:svg", { width: W, height: H, viewBox: `0 0 ${W} ${H}`, id: "front-plot",
     role: "img", "aria-label": "the front in parallel coordinates" });
@@ -505,7 +506,8 @@ function parallel(points, names, pick) {
     const vs = points.map((p) => p.returns[j]);
     const lo = Math.min(...vs), hi = Math.max(...vs);
     svg.append(h("svg:line", { class: "axis", x1: X(j), x2: X(j), y1: T, y2: H - B }),
-      h("svg:text", { x: X(j) - 20, y: H - B + 18, text: n }),
+      // the component (or the task) names an axis; the table beside names it whole
+      h("svg:text", { x: X(j) - 20, y: H - B + 18, text: n.split(" / ").pop() }),
       h("svg:text", { x: X(j) + 4, y: T - 6, text: fmt(hi) }),
       h("svg:text", { x: X(j) + 4, y: H - B - 4, text: fmt(lo) }));
     return scale(lo, hi, H - B, T);
