@@ -3,6 +3,7 @@
 
 const TOKEN_KEY = "qstore-read-token";
 const SVG = "http://www.w3.org/2000/svg";
+const NO_MODEL = "No ready model on this env yet: qstore record or qstore train makes one.";
 
 // ---- small helpers ------------------------------------------------------------------------
 
@@ -413,7 +414,7 @@ async function composePage() {
       + "Σ wᵢ·rᵢ over what the models stored."),
     ready.length ? table(["", "term", "weight", ""], rows.map((r) => r.row),
       { class: "terms", id: "terms" })
-      : h("p", {}, "No ready model on this env yet."),
+      : h("p", {}, NO_MODEL),
     h("div", { class: "controls" }, h("label", {}, "solver ", solver),
       h("label", {}, "γ ", gamma), h("label", {}, "dynamics ", dynamics),
       h("button", { class: "primary", id: "compose-button", type: "button", onclick: run },
@@ -586,7 +587,8 @@ async function frontPage() {
   };
   fill(main(),
     h("h1", {}, `${name}: front`),
-    table(["", "objective"], boxes.map((b) => b.row), { class: "terms", id: "terms" }),
+    ready.length ? table(["", "objective"], boxes.map((b) => b.row),
+      { class: "terms", id: "terms" }) : h("p", {}, NO_MODEL),
     h("div", { class: "controls" }, h("label", {}, "kind ", kind), h("label", {}, "γ ", gamma),
       h("label", {}, "dynamics ", dynamics),
       h("button", { class: "primary", id: "front-button", type: "button", onclick: run },
