@@ -4,6 +4,7 @@ with the browser's token, so the pages themselves are open like ``/docs``."""
 
 from __future__ import annotations
 
+import html
 from functools import cache
 from importlib.resources import files
 
@@ -24,8 +25,9 @@ def _shell() -> str:
 
 
 def _page(page: str, title: str) -> HTMLResponse:
-    html = _shell().replace("__PAGE__", page).replace("__TITLE__", title)
-    return HTMLResponse(html, headers={"Cache-Control": "no-cache"})
+    # the title holds the env's name from the URL: escaped, it cannot open a tag
+    text = _shell().replace("__PAGE__", page).replace("__TITLE__", html.escape(title))
+    return HTMLResponse(text, headers={"Cache-Control": "no-cache"})
 
 
 @router.get("")

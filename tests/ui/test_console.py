@@ -179,3 +179,11 @@ def test_a_page_asks_for_the_read_token_and_uses_it(databases, page) -> None:
         # the page itself is open, as /docs is: it holds no data
         assert json.loads(page.evaluate(
             "fetch('/envs').then(r => r.status).then(String)")) == 401
+
+
+def test_a_name_in_the_url_is_text_in_the_page(server, page) -> None:
+    name = "<img src=x onerror=alert(1)>"
+    load(page, f"{server.base_url}/ui/envs/{quote(name)}")
+    assert page.title() == f"qstore · {name}"
+    assert page.locator("main img").count() == 0 and page.locator("head img").count() == 0
+    assert "Not found (404)" in page.locator(".problem").inner_text()
