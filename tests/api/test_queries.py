@@ -213,7 +213,7 @@ def test_cli_models_and_edges(client, server, env, models, capsys):
     cli(["models", "--server", server.base_url, "--env", env])
     out = capsys.readouterr().out.splitlines()
     assert out[0].split() == ["id", "env", "task", "version", "status", "algorithm", "gamma",
-                              "edges", "aliases"]
+                              "edges", "components", "aliases"]
     assert set(out[1]) <= {"-", " "}
     rows = [line.split() for line in out[2:]]
     assert [(int(r[0]), r[2], r[4]) for r in rows] == [(a, "a", "ready"), (b, "b", "training")]
