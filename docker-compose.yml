@@ -1,5 +1,6 @@
 # PostgreSQL + the API + one training worker. `docker compose up` brings up the store,
-# migrates it, serves on :8000 and streams a worker's `path` model into it.
+# migrates it, serves on :8000 and streams a worker's `path` model into it. How a crash is
+# contained and the limits an operator sets: docs/operating.md.
 services:
   postgres:
     image: postgres:15
@@ -7,6 +8,7 @@ services:
       POSTGRES_USER: qstore
       POSTGRES_PASSWORD: qstore
       POSTGRES_DB: qstore
+    restart: unless-stopped
     volumes:
       - pgdata:/var/lib/postgresql/data
     healthcheck:
@@ -18,8 +20,12 @@ services:
     build: .
     environment:
       QSTORE_DATABASE_URL: postgresql+psycopg://qstore:qstore@postgres:5432/qstore
-    # two API processes on one port; the schema is upgraded once, before they start
+    # two API processes on one port; the schema is upgraded once, before they start. The
+    # supervisor replaces a worker that dies; the container restarts if the supervisor does.
     command: ["qstore", "serve", "--host", "0.0.0.0", "--port", "8000", "--workers", "2"]
+    restart: unless-stopped
+    ulimits:
+      nofile: {soft: 65536, hard: 65536}   # QSTORE_MAX_CONNECTIONS defaults to this less 256
     ports:
       - "8000:8000"
     depends_on:

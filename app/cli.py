@@ -23,16 +23,23 @@ def _serve(args: argparse.Namespace) -> None:
 
     from app.api.http_protocol import PROTOCOL
     from app.config import get_settings
+    from app.inflight import Supervisor
     from app.store.db import upgrade
 
     if args.database_url:
         os.environ["QSTORE_DATABASE_URL"] = args.database_url
     get_settings.cache_clear()
     upgrade(get_settings().database_url)
-    uvicorn.run(
+    # ws="none": the service has no WebSocket route, and an upgrade request is answered as
+    # HTTP, a problem (the Guard), instead of by a WebSocket library's text/plain 403
+    config = uvicorn.Config(
         "app.main:create_app", factory=True, host=args.host, port=args.port,
-        log_level=args.log_level, workers=args.workers, http=PROTOCOL,
+        log_level=args.log_level, workers=args.workers, http=PROTOCOL, ws="none",
     )
+    if config.workers > 1:
+        Supervisor(config, sockets=[config.bind_socket()]).run()
+    else:
+        uvicorn.Server(config).run()
 
 
 def _features(text: str | None) -> list[str] | None:
@@ -454,7 +461,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
     p.add_argument("--port", type=int, default=8000, help="port to listen on (default 8000)")
     p.add_argument("--workers", type=int, default=1,
-                   help="uvicorn worker processes on the one port (default 1)")
+                   help="worker processes on the one port (default 1); with 2 or more, one "
+                   "that dies is replaced and the requests it had in flight logged")
     p.add_argument("--log-level", default="info",
                    choices=["critical", "error", "warning", "info", "debug", "trace"],
                    help="uvicorn's log level (default info)")

@@ -51,6 +51,25 @@ class Settings(BaseSettings):
     db_pool_timeout: float = Field(default=10.0, gt=0)
     """Seconds a request waits for a free connection before it is answered 503 with
     ``Retry-After``."""
+    ready_timeout: float = Field(default=2.0, gt=0)
+    """Seconds ``GET /ready`` waits for the database to answer its query (on a connection of
+    its own, outside the pool) before it answers 503."""
+
+    # -- connections ---------------------------------------------------------------------------
+    header_timeout: float = Field(default=10.0, gt=0)
+    """Seconds a request's head (request line and headers) has to arrive whole, from the
+    connection's start or the head's first byte; then the connection is closed (408)."""
+    max_header_bytes: int = Field(default=64 * 1024, ge=1024)
+    """Bytes of a request's head, counted as they arrive (431)."""
+    max_header_line_bytes: int = Field(default=16 * 1024, ge=256)
+    """Bytes of one header line (431) or of the request's target, its URL (414)."""
+    max_connections: int = Field(default=0, ge=0)
+    """Connections a process keeps open; past it, new connections close the longest-open idle
+    ones, and while none is idle get 503s (``/health`` and ``/ready`` stay answered).
+    ``0``: the process's soft limit on open files (``ulimit -n``) less 256."""
+    write_timeout: float = Field(default=30.0, gt=0)
+    """Seconds a client may read nothing of a response the server is sending before the
+    connection is dropped and the response's memory freed."""
 
     # -- security ------------------------------------------------------------------------------
     api_token: SecretStr | None = None

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
@@ -15,6 +16,7 @@ from app.api.guard import DOCS_ASSETS, Guard
 from app.config import MiB, Settings, get_settings
 from app.graph import warm_up as warm_up_graph
 from app.graph_stochastic import warm_up as warm_up_stochastic_graph
+from app.inflight import NOTES_DIR, NoteRequests
 from app.solvers import warm_up
 from app.store.db import make_engine, session_factory
 from app.store.subgraph import GraphCache
@@ -28,6 +30,7 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     await run_in_threadpool(warm_up)
     yield
     offload.shutdown()
+    app.state.probe.close()
     app.state.compose_pool.shutdown(wait=True, cancel_futures=True)
     app.state.engine.dispose()
 
@@ -48,6 +51,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.engine = make_engine(settings.database_url, settings.db_pool_size,
                                    settings.db_max_overflow, settings.db_pool_timeout)
     app.state.sessions = session_factory(app.state.engine)
+    app.state.probe = health.Probe(settings)
     app.state.cache = GraphCache(settings.cache_max_edges)
     app.state.compose_pool = memory.GiveBackWhenIdle(settings.compose_workers,
                                                      settings.malloc_idle_s,
@@ -57,4 +61,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.include_router(module.router)
     docs.install(app)
     app.add_middleware(Guard, settings=settings)
+    notes = os.environ.get(NOTES_DIR)
+    if notes:  # a worker of `qstore serve --workers N`
+        app.add_middleware(NoteRequests, directory=notes)
     return app

@@ -13,6 +13,7 @@ import time
 import uuid
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import httpx
@@ -129,13 +130,15 @@ class ServerProcess:
     on the same database and port (``app.server_process.running_server`` only runs one)."""
 
     def __init__(self, database_url: str, port: int | None = None, workers: int = 1,
-                 env: Mapping[str, str] | None = None) -> None:
+                 env: Mapping[str, str] | None = None, log: Path | None = None) -> None:
         from app.server_process import free_port
 
         self.database_url = database_url
         self.port = port or free_port()
         self.workers = workers
         self.env = dict(env or {})
+        self.log = log
+        """Where the server's stderr goes (its log); nowhere when ``None``."""
         self.proc: subprocess.Popen[bytes] | None = None
 
     @property
@@ -149,9 +152,11 @@ class ServerProcess:
                "--host", "127.0.0.1", "--port", str(self.port), "--log-level", "warning",
                "--workers", str(self.workers)]
         # its own process group: uvicorn's worker processes go down with it
-        self.proc = subprocess.Popen(cmd, env={**os.environ, **self.env},
-                                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                                     start_new_session=True)
+        with contextlib.ExitStack() as files:
+            err = files.enter_context(open(self.log, "ab")) if self.log else subprocess.DEVNULL
+            self.proc = subprocess.Popen(cmd, env={**os.environ, **self.env},
+                                         stdout=subprocess.DEVNULL, stderr=err,
+                                         start_new_session=True)
         try:
             wait_until_up(self.base_url, timeout=timeout)
         except BaseException:

@@ -11,12 +11,14 @@ import pytest
 from app.cli import build_parser
 from app.config import Settings
 
-README = (Path(__file__).resolve().parent.parent / "README.md").read_text(encoding="utf-8")
+ROOT = Path(__file__).resolve().parent.parent
+README = (ROOT / "README.md").read_text(encoding="utf-8")
+OPERATING = (ROOT / "docs" / "operating.md").read_text(encoding="utf-8")
 
 
-def table_rows(heading: str) -> list[list[str]]:
-    """The body rows of the first table after ``heading``, split into cells."""
-    section = README[README.index(heading):]
+def table_rows(heading: str, text: str = README) -> list[list[str]]:
+    """The body rows of the first table after ``heading`` in ``text``, split into cells."""
+    section = text[text.index(heading):]
     start = section.index("\n| ")
     lines = []
     for line in section[start + 1:].splitlines():
@@ -57,7 +59,8 @@ def env_names(cell: str) -> list[str]:
 
 def test_the_configuration_table_is_the_settings_class():
     documented: dict[str, str] = {}
-    for names, defaults, _ in table_rows("## Configuration"):
+    rows = table_rows("## Configuration") + table_rows("## Settings", OPERATING)
+    for names, defaults, _ in rows:
         values = re.findall(r"`([^`]+)`", defaults) or [defaults]
         assert len(values) == len(env_names(names)), (names, defaults)
         documented.update(zip(env_names(names), values, strict=True))

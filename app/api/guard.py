@@ -138,7 +138,7 @@ class Guard:
         if scope["type"] != "http":
             await self.app(scope, receive, send)
             return
-        refusal = self._refusal(scope) or _nul_refusal(scope)
+        refusal = self._refusal(scope) or _nul_refusal(scope) or _upgrade_refusal(scope)
         if refusal is not None:
             await refusal(scope, receive, send)
             return
@@ -189,6 +189,18 @@ def _nul_refusal(scope: Scope) -> JSONResponse | None:
     return problem_response(scope, 422, "Unprocessable content",
                             f"the {where} holds a NUL character (%00): no name or value has one",
                             field=where)
+
+
+def _upgrade_refusal(scope: Scope) -> JSONResponse | None:
+    """A 400 for a WebSocket upgrade: the service has no WebSocket endpoint (uvicorn runs
+    without a WebSocket protocol, so the request arrives here as plain HTTP)."""
+    for name, value in scope.get("headers", ()):
+        if name == b"upgrade" and b"websocket" in value.lower():
+            return problem_response(scope, 400, "Bad request",
+                                    "this service has no WebSocket endpoint; send the request "
+                                    "as plain HTTP, without Upgrade", field="upgrade",
+                                    headers={"Connection": "close"})
+    return None
 
 
 def _content_length(scope: Scope) -> int | None:

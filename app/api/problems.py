@@ -57,13 +57,23 @@ def allowed_methods(request: Request) -> str | None:
     return ", ".join(sorted(found)) if found else None
 
 
-_RETRYABLE_SQLSTATES = frozenset({"40001", "40P01", "57P01", "08006", "08003", "08000"})
-"""PostgreSQL's serialization failure, deadlock, admin shutdown and lost connections."""
+_RETRYABLE_SQLSTATES = frozenset({"40001", "40P01", "57P01", "57P03", "53300", "08006", "08003",
+                                  "08000"})
+"""PostgreSQL's serialization failure, deadlock, admin shutdown, not yet accepting
+connections, too many connections, and lost connections."""
+
+
+_RETRYABLE_MESSAGES = ("database is locked", "too many clients", "too many connections",
+                       "connection slots are reserved", "the database system is starting up",
+                       "the database system is shutting down")
+"""SQLite's busy timeout, and PostgreSQL refusing a new connection (no slot left: SQLSTATE
+53300, or starting or stopping: 57P03), which psycopg reports without a SQLSTATE."""
 
 
 def _transient(exc: OperationalError) -> bool:
     """An error after which nothing was written and the same request may be sent again."""
-    if exc.connection_invalidated or "database is locked" in str(exc.orig):
+    message = str(exc.orig)
+    if exc.connection_invalidated or any(m in message for m in _RETRYABLE_MESSAGES):
         return True
     return getattr(exc.orig, "sqlstate", None) in _RETRYABLE_SQLSTATES
 
@@ -130,8 +140,8 @@ def install(app: FastAPI) -> None:
     async def _database(request: Request, exc: OperationalError) -> JSONResponse:
         if _transient(exc):
             # SQLite's busy timeout ran out behind another writer, PostgreSQL chose this
-            # transaction as a deadlock victim or lost its connection: nothing was written,
-            # and the same request can simply be sent again.
+            # transaction as a deadlock victim, lost its connection or had no slot for a new
+            # one: nothing was written, and the same request can simply be sent again.
             response = problem(request, 503, "Service unavailable",
                                "the store is busy or briefly unreachable; retry shortly")
             response.headers["Retry-After"] = "1"

@@ -257,7 +257,7 @@ def parse_lines(
     for raw, line in zip(lines, numbers, strict=True):
         try:
             obj = json.loads(raw)
-        except ValueError as exc:
+        except (ValueError, RecursionError) as exc:  # a line nested deeper than the stack
             raise BadLine(line, f"not valid JSON ({exc.args[0] if exc.args else exc})") from exc
         _check_line(obj, line, bounds)
         q, r = obj.get("q"), obj.get("reward")

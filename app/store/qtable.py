@@ -20,7 +20,10 @@ from __future__ import annotations
 
 import io
 import json
+import struct
+import tokenize
 import zipfile
+import zlib
 from collections.abc import Mapping
 from dataclasses import dataclass
 from itertools import chain
@@ -44,6 +47,22 @@ NPY_TYPES = frozenset({"application/x-npy", "application/octet-stream", "applica
                        "application/zip"})
 MEDIA_TYPES = ("application/octet-stream", "application/x-npy", "application/x-npz",
                "application/json")
+UNREADABLE: tuple[type[Exception], ...] = (
+    ValueError, OSError, EOFError, zipfile.BadZipFile, SyntaxError, tokenize.TokenError,
+    RuntimeError, zlib.error, struct.error, OverflowError, KeyError)
+"""What reading a mangled ``.npy``/``.npz`` can raise: numpy parses the header dict with
+:mod:`ast` (``SyntaxError``, ``tokenize.TokenError`` for an unclosed one), :mod:`zipfile`
+refuses compression methods, encryption and versions it does not know
+(``NotImplementedError`` and ``RuntimeError``, which also holds ``RecursionError``), a
+corrupt deflate stream is a ``zlib.error``. Every one of them is the body's fault."""
+
+
+def _why(exc: Exception) -> str:
+    """A reader's error as a sentence (the tokenizer's carries a position tuple beside it)."""
+    first = exc.args[0] if exc.args else None
+    return str(first) if isinstance(first, str) else f"{type(exc).__name__}: {exc}"
+
+
 _NUMERIC = "iuf"
 _INTEGER = "iu"
 
@@ -104,8 +123,8 @@ def _check_header(fp: BinaryIO, name: str, shape: tuple[int, int]) -> np.dtype[A
             got, _, dtype = npy_format.read_array_header_1_0(fp)
         else:
             got, _, dtype = npy_format.read_array_header_2_0(fp)
-    except (ValueError, OSError, EOFError) as exc:
-        raise BadTable(f"{name} is not a readable .npy array ({exc})", field=name) from exc
+    except UNREADABLE as exc:
+        raise BadTable(f"{name} is not a readable .npy array ({_why(exc)})", field=name) from exc
     if tuple(got) != shape:
         raise BadTable(f"{name} has shape {tuple(got)}; the env needs {shape} "
                        "(n_states × n_actions)", field=name)
@@ -152,8 +171,8 @@ def read_numpy(body: bytes, shape: tuple[int, int]) -> dict[str, NDArray[Any]]:
                                field=twice[0].removesuffix(".npy"))
             for member in members:
                 _check_member(archive, member, shape)
-    except (zipfile.BadZipFile, OSError, EOFError, ValueError) as exc:
-        raise BadTable(f"the body is not a readable .npz file ({exc})") from exc
+    except UNREADABLE as exc:
+        raise BadTable(f"the body is not a readable .npz file ({_why(exc)})") from exc
     loaded = _load(body)
     if not isinstance(loaded, Mapping):  # pragma: no cover - a zip is always an NpzFile
         raise BadTable("the body is not a .npz file")
@@ -166,8 +185,8 @@ def _load(body: bytes) -> Any:
         if isinstance(loaded, np.lib.npyio.NpzFile):
             return {name: loaded[name] for name in loaded.files}
         return loaded
-    except (ValueError, OSError, EOFError, zipfile.BadZipFile) as exc:
-        raise BadTable(f"the body is not a readable .npy/.npz file ({exc})") from exc
+    except UNREADABLE as exc:
+        raise BadTable(f"the body is not a readable .npy/.npz file ({_why(exc)})") from exc
 
 
 _JSON_NUMBERS = frozenset({int, float})

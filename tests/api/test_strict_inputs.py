@@ -144,9 +144,8 @@ def _raw(base_url: str, request: bytes) -> bytes:
     # Content-Length beside Transfer-Encoding: request smuggling, refused by the parser
     b"POST /envs HTTP/1.1\r\nHost: x\r\nContent-Length: 4\r\nTransfer-Encoding: chunked\r\n"
     b"\r\n0\r\n\r\n",
-    b"GET /envs?" + b"q=" + b"a" * 100_000 + b" HTTP/1.1\r\nHost: x\r\n\r\n",
     b"GET /envs HTTP/1.1\r\nHost: x\r\nBad Header\r\n\r\n",
-], ids=["content-length-and-chunked", "100-kB-query", "malformed-header"])
+], ids=["content-length-and-chunked", "malformed-header"])
 def test_uvicorns_own_400_is_a_problem(server, request_bytes):
     reply = _raw(server.base_url, request_bytes)
     head, _, body = reply.partition(b"\r\n\r\n")
