@@ -156,12 +156,15 @@ class BoundedHttpToolsProtocol(HttpToolsProtocol):
         return self.cycle is not None and not self.cycle.response_complete
 
     def _make_room(self) -> None:
-        over = len(self.connections) - self.limits.max_connections
+        if len(self.connections) <= self.limits.max_connections:
+            return
+        # those closed before are still in the set until the loop has run their close
+        live = [c for c in self.connections if not c.transport.is_closing()]
+        over = len(live) - self.limits.max_connections
         if over <= 0:
             return
-        idle = [c for c in self.connections if c is not self
-                and isinstance(c, BoundedHttpToolsProtocol) and not c.in_flight()
-                and not c.transport.is_closing()]
+        idle = [c for c in live if c is not self
+                and isinstance(c, BoundedHttpToolsProtocol) and not c.in_flight()]
         for victim in heapq.nsmallest(over, idle, key=lambda c: c.opened):
             victim.transport.close()
         if len(idle) < over:

@@ -151,7 +151,7 @@ def test_a_64_mb_header_is_refused_without_the_server_growing(server):
                 peak = max(peak, rss_mb(pid))
         sock.setblocking(True)
         reply = reply_to(sock)
-    assert problem_of(reply, 431)["limit"] in ("max_header_bytes", "max_header_line_bytes")
+    assert problem_of(reply, 431)["limit"] == "max_header_bytes"  # counted before it ends
     assert max(peak, rss_mb(pid)) - before < 100
     assert httpx.get(f"{server.base_url}/health").status_code == 200
 
