@@ -51,6 +51,10 @@ class Settings(BaseSettings):
     db_pool_timeout: float = Field(default=10.0, gt=0)
     """Seconds a request waits for a free connection before it is answered 503 with
     ``Retry-After``."""
+    worker_threads: int = Field(default=40, ge=1)
+    """Threads that run the sync routes (database reads and writes) at once; more requests
+    wait their turn. Each one busy is one more contender for the GIL the event loop (and so
+    ``/health``) needs: fewer answer the probes sooner under a load of large reads."""
     ready_timeout: float = Field(default=2.0, gt=0)
     """Seconds ``GET /ready`` waits for the database to answer its query (on a connection of
     its own, outside the pool) before it answers 503."""

@@ -6,6 +6,7 @@ import os
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
+from anyio import to_thread
 from fastapi import FastAPI
 from fastapi_offline import FastAPIOffline
 from starlette.concurrency import run_in_threadpool
@@ -28,6 +29,8 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     await run_in_threadpool(warm_up_graph)
     await run_in_threadpool(warm_up_stochastic_graph)
     await run_in_threadpool(warm_up)
+    # the threads sync routes run in: each one more contender for the GIL the event loop needs
+    to_thread.current_default_thread_limiter().total_tokens = app.state.settings.worker_threads
     yield
     offload.shutdown()
     app.state.probe.close()
