@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import logging
+import os
 import threading
 import time
 from collections.abc import AsyncIterator
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import asynccontextmanager
 
+from anyio import to_thread
 from fastapi import FastAPI
 from fastapi_offline import FastAPIOffline
 
@@ -19,6 +21,7 @@ from app.config import MiB, Settings, get_settings
 from app.envs.true_model import warm_up as warm_up_true_model
 from app.graph import warm_up as warm_up_graph
 from app.graph_stochastic import warm_up as warm_up_stochastic_graph
+from app.inflight import NOTES_DIR, NoteRequests
 from app.solvers import warm_up
 from app.store.db import make_engine, session_factory
 from app.store.subgraph import GraphCache
@@ -51,8 +54,11 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     # a daemon: a server stopped while compiling does not wait for the compiler
     threading.Thread(target=_warm_up, args=(app.state.warm,), name="qstore-warm-up",
                      daemon=True).start()
+    # the threads sync routes run in: each one more contender for the GIL the event loop needs
+    to_thread.current_default_thread_limiter().total_tokens = app.state.settings.worker_threads
     yield
     offload.shutdown()
+    app.state.probe.close()
     app.state.compose_pool.shutdown(wait=True, cancel_futures=True)
     app.state.env_build_pool.shutdown(wait=True, cancel_futures=True)
     app.state.engine.dispose()
@@ -75,6 +81,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.engine = make_engine(settings.database_url, settings.db_pool_size,
                                    settings.db_max_overflow, settings.db_pool_timeout)
     app.state.sessions = session_factory(app.state.engine)
+    app.state.probe = health.Probe(settings)
     app.state.cache = GraphCache(settings.cache_max_edges)
     app.state.compose_pool = memory.GiveBackWhenIdle(settings.compose_workers,
                                                      settings.malloc_idle_s,
@@ -87,4 +94,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     ui.install(app)
     docs.install(app)
     app.add_middleware(Guard, settings=settings)
+    notes = os.environ.get(NOTES_DIR)
+    if notes:  # a worker of `qstore serve --workers N`
+        app.add_middleware(NoteRequests, directory=notes)
     return app
