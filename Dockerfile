@@ -1,4 +1,4 @@
-# qstore API (and worker) image. The same commands run without Docker: see README "Production".
+# qstore API (and worker) image. The same commands run without Docker: see docs/guides/postgresql.md.
 FROM python:3.11-slim
 
 ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1

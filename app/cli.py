@@ -553,7 +553,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "(default 1)")
     p.add_argument("--solver", default="exact",
                    help="exact (default: optimal over the stored graph), greedy-k, gpi, … "
-                        "(the README's table of solvers)")
+                        "(docs/reference/solvers.md)")
     _objective_args(p)
     p.add_argument("--seed", type=int,
                    help="a stochastic env: the seed of the rollout shown as the path (default 0)")
