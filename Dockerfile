@@ -6,6 +6,7 @@ WORKDIR /srv/qstore
 
 COPY pyproject.toml README.md alembic.ini ./
 COPY app ./app
+COPY qstore_lab ./qstore_lab
 COPY migrations ./migrations
 RUN pip install --no-cache-dir -e ".[postgres]"
 

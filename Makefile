@@ -23,8 +23,8 @@ demo: $(STAMP)
 	$(BIN)/qstore demo
 
 lint: $(STAMP)
-	$(BIN)/ruff check app tests migrations
-	$(BIN)/mypy app
+	$(BIN)/ruff check app qstore_lab tests migrations
+	$(BIN)/mypy app qstore_lab
 
 # two workers: most tests wait on a live server or a database, so two halve the wall time on
 # a 2-core machine (404 s → 197 s); test-all stays serial for the timing-sensitive slow suite

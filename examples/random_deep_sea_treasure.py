@@ -15,9 +15,9 @@ import argparse
 
 import mo_gymnasium
 
-from app.client import Client, path_moves
-from app.recording import RecordEdges
 from app.schemas import EnvCreate, ModelCreate
+from app.sdk.client import Client, path_moves
+from app.sdk.recording import RecordEdges
 
 ENV_ID = "deep-sea-treasure-v0"
 

@@ -15,9 +15,9 @@ import gymnasium
 import torch
 from stable_baselines3 import DQN
 
-from app.client import Client, path_moves
-from app.recording import RecordEdges
 from app.schemas import EnvCreate, ModelCreate
+from app.sdk.client import Client, path_moves
+from app.sdk.recording import RecordEdges
 
 ENV_ID = "CliffWalking-v1"
 MAX_STEPS = 200

@@ -31,9 +31,8 @@ import sys
 from datetime import UTC, datetime
 from pathlib import Path
 
-DEFAULT_OUT = Path(__file__).resolve().parent.parent / "app" / "rl" / "data" / (
-    "reviews_camera.jsonl.gz"
-)
+DEFAULT_OUT = (Path(__file__).resolve().parent.parent / "app" / "envs" / "kinds" / "query" / "data"
+               / "reviews_camera.jsonl.gz")
 DEFAULT_SEED = 2024
 
 # --- what each feature sounds like ----------------------------------------------------------

@@ -18,8 +18,8 @@ from collections.abc import Callable, Iterator
 
 import pytest
 
-from app.client import Client
-from app.server_process import running_server
+from app.sdk.client import Client
+from app.sdk.server_process import running_server
 from tests.databases import (
     KINDS,
     Databases,

@@ -16,7 +16,7 @@ from pathlib import Path
 
 from sqlalchemy.engine import make_url
 
-from app.experiments.bench_postgres import drop_database
+from qstore_lab.bench_postgres import drop_database
 from tests.helpers import libpq_url
 
 DEFAULT_POSTGRES = "postgresql+psycopg://qstore:qstore@127.0.0.1:5432/postgres"

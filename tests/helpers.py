@@ -126,11 +126,11 @@ def eventually(check: Callable[[], bool], timeout: float = 3.0, every: float = 0
 
 class ServerProcess:
     """One ``qstore serve`` child process that a test may stop, ``kill -9`` and start again
-    on the same database and port (``app.server_process.running_server`` only runs one)."""
+    on the same database and port (``app.sdk.server_process.running_server`` only runs one)."""
 
     def __init__(self, database_url: str, port: int | None = None, workers: int = 1,
                  env: Mapping[str, str] | None = None) -> None:
-        from app.server_process import free_port
+        from app.sdk.server_process import free_port
 
         self.database_url = database_url
         self.port = port or free_port()
@@ -143,9 +143,9 @@ class ServerProcess:
         return f"http://127.0.0.1:{self.port}"
 
     def start(self, timeout: float = 90.0) -> ServerProcess:
-        from app.client import wait_until_up
+        from app.sdk.client import wait_until_up
 
-        cmd = [sys.executable, "-m", "app.cli", "serve", "--database-url", self.database_url,
+        cmd = [sys.executable, "-m", "app.cli.main", "serve", "--database-url", self.database_url,
                "--host", "127.0.0.1", "--port", str(self.port), "--log-level", "warning",
                "--workers", str(self.workers)]
         # its own process group: uvicorn's worker processes go down with it

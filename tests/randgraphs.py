@@ -15,7 +15,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from hypothesis import strategies as st
 
-from app.graph import Graph, ModelEdges, TermMeta, build_graph
+from app.core.graph import Graph, ModelEdges, TermMeta, build_graph
 from app.solvers import NoPathError, Objective, Solution, SolverOptions
 
 Key = tuple[int, int]

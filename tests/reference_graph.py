@@ -1,5 +1,5 @@
 """The graph build as it was before the linear-time one (np.unique frontiers, a sort per term):
-the reference the new :func:`app.graph.build_graph` is property-tested against."""
+the reference the new :func:`app.core.graph.build_graph` is property-tested against."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from dataclasses import replace
 import numpy as np
 from numpy.typing import NDArray
 
-from app.graph import Graph, GraphStats, IntArray, ModelEdges, recover_rewards
+from app.core.graph import Graph, GraphStats, IntArray, ModelEdges, recover_rewards
 
 
 def reference_build_graph(

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from app.graph import ModelEdges
+from app.core.graph import ModelEdges
 
 SA = tuple[int, int]
 

@@ -7,9 +7,9 @@ from collections.abc import Iterator
 
 import pytest
 
-from app import cli
-from app.client import ApiError
-from app.experiments import bench
+from app.cli import main as cli
+from app.sdk.client import ApiError
+from qstore_lab import bench
 
 
 def test_bench_names_match_what_bench_runs() -> None:
@@ -26,9 +26,9 @@ def test_every_verb_has_help(capsys: pytest.CaptureFixture[str]) -> None:
 
 
 def test_seal_retried_after_it_took_effect_returns_the_model(client, new_name) -> None:
+    from app.envs.kinds.grid.model import make_grid
     from app.rl.agents import TabularConfig
-    from app.rl.grid import make_grid
-    from app.worker import train_and_stream
+    from app.sdk.worker import train_and_stream
 
     model = train_and_stream(client, make_grid(3), "path", TabularConfig(episodes=5),
                              progress=False)
@@ -93,9 +93,9 @@ def test_a_front_term_may_name_a_component() -> None:
 
 
 def test_a_server_that_cannot_be_reached_is_one_line_not_a_traceback(monkeypatch) -> None:
-    import app.client
+    import app.sdk.client
 
-    monkeypatch.setattr(app.client.time, "sleep", lambda seconds: None)  # the retries' backoff
+    monkeypatch.setattr(app.sdk.client.time, "sleep", lambda seconds: None)  # the retries' backoff
     with pytest.raises(SystemExit) as stopped:
         cli.main(["models", "--server", "http://127.0.0.1:9"])  # the discard port: refused
     assert str(stopped.value.code).startswith(
@@ -107,7 +107,7 @@ def test_a_reader_that_goes_away_ends_the_command_quietly() -> None:
     import subprocess
     import sys
 
-    script = ("from app import cli\n"
+    script = ("from app.cli import main as cli\n"
               "cli._models = lambda args: [print('row', i) for i in range(200_000)]\n"
               "cli.main(['models'])\n")
     proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE,
@@ -126,7 +126,7 @@ def test_a_reader_that_goes_away_ends_the_command_quietly() -> None:
     (["--slip", "1.5"], "qstore train: bad grid: slip must be in [0, 1)"),
 ])
 def test_train_refuses_a_slip_it_cannot_train_before_any_request(extra, message) -> None:
-    from app import cli
+    from app.cli import main as cli
 
     with pytest.raises(SystemExit) as stopped:  # the discard port: a request would fail
         cli.main(["train", "--server", "http://127.0.0.1:9", "--size", "4", "--task", "path",

@@ -10,8 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from app.cli import build_parser
-from app.config import Settings
+from app.cli.main import build_parser
+from app.service.config import Settings
 
 ROOT = Path(__file__).resolve().parent.parent
 README = (ROOT / "README.md").read_text(encoding="utf-8")
@@ -96,7 +96,7 @@ def documented_routes() -> dict[tuple[str, str], set[str]]:
 
 @pytest.fixture(scope="module")
 def openapi(tmp_path_factory) -> dict:
-    from app.main import create_app
+    from app.service.main import create_app
 
     url = f"sqlite:///{tmp_path_factory.mktemp('docs') / 'qstore.db'}"  # never opened
     return create_app(Settings(database_url=url)).openapi()
@@ -121,7 +121,7 @@ def test_every_field_the_rest_table_names_is_one_the_schemas_have(openapi):
 
 
 def test_the_benchmarks_line_names_every_benchmark():
-    from app.cli import BENCHES
+    from app.cli.main import BENCHES
 
     listed = re.search(r"`qstore bench \[([a-z|]+)\]", doc("benchmarks.md"))
     assert listed is not None

@@ -12,7 +12,7 @@ EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 
 
 def needs_import_by_id() -> None:
-    pytest.importorskip("app.envs.importer",
+    pytest.importorskip("app.envs.kinds.farama.importer",
                         reason="the importer of envs by id is not on this branch")
 
 

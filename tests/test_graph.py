@@ -10,7 +10,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from app.graph import ModelEdges, build_graph, recover_rewards
+from app.core.graph import ModelEdges, build_graph, recover_rewards
 from tests.randgraphs import Problem, make_problem, model_edges, problems, reachable
 
 FAST = settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])

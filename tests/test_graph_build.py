@@ -12,8 +12,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from app import graph_kernels as gk
-from app.graph import Graph, ModelEdges, build_graph
+from app.core import graph_kernels as gk
+from app.core.graph import Graph, ModelEdges, build_graph
 from tests.randgraphs import Problem, problems
 from tests.reference_graph import reference_build_graph
 

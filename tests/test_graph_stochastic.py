@@ -7,8 +7,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from app.graph import Graph, ModelEdges, TermMeta, build_graph
-from app.graph_stochastic import (
+from app.core.graph import Graph, ModelEdges, TermMeta, build_graph
+from app.core.graph_stochastic import (
     RewardsNeededError,
     StochasticGraph,
     build_any_graph,

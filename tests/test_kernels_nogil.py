@@ -10,7 +10,7 @@ from numba.core.registry import CPUDispatcher
 
 import app
 
-COMPOSE_PATH = ("app.graph_kernels", "app.graph_stochastic_kernels", "app.solvers.exact",
+COMPOSE_PATH = ("app.core.graph_kernels", "app.core.graph_stochastic_kernels", "app.solvers.exact",
                 "app.solvers.common", "app.solvers.nonzero_discount", "app.solvers.stochastic")
 """Modules with a compose's kernels (the builds, the solvers): the walk has to find kernels
 in each, or it looks in the wrong place."""
@@ -19,7 +19,7 @@ in each, or it looks in the wrong place."""
 def kernels() -> dict[str, CPUDispatcher]:
     found: dict[str, CPUDispatcher] = {}
     for info in pkgutil.walk_packages(app.__path__, "app."):
-        if info.name.startswith("app.experiments"):
+        if info.name.startswith("qstore_lab"):
             continue  # benches and reproductions: no request runs them
         try:
             module = importlib.import_module(info.name)

@@ -1,4 +1,4 @@
-"""The service's allocator keeps what a compose frees for the next one (``app.memory``): a
+"""The service's allocator keeps what a compose frees for the next one (``app.service.memory``): a
 build after the first faults no fresh page in, where glibc's defaults fault most of them in
 again each time; its compose pool gives the memory back once it has been idle."""
 
@@ -14,15 +14,15 @@ from collections.abc import Callable
 
 import pytest
 
-from app.memory import GiveBackWhenIdle, give_back, keep_freed_memory
+from app.service.memory import GiveBackWhenIdle, give_back, keep_freed_memory
 
 BUILDS = """
 import json, resource, sys, threading
 import numpy as np
-from app.memory import give_back, keep_freed_memory
+from app.service.memory import give_back, keep_freed_memory
 took = keep_freed_memory(256 * 2**20) if sys.argv[1] == "tuned" else False
-from app.experiments.bench_scale import grid, term
-from app.graph import build_graph
+from qstore_lab.bench_scale import grid, term
+from app.core.graph import build_graph
 g = grid("dag", 300_000)
 terms = [term(g, seed).model_edges(1.0) for seed in (1, 2)]
 faults = []
@@ -69,7 +69,7 @@ def test_give_back_trims_the_heap() -> None:
 IDLE = """
 import json, os, sys, time
 import numpy as np
-from app.memory import GiveBackWhenIdle, keep_freed_memory
+from app.service.memory import GiveBackWhenIdle, keep_freed_memory
 def rss():
     return int(open("/proc/self/statm").read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
 idle, wait, keep_mb = float(sys.argv[1]), float(sys.argv[2]), int(sys.argv[3])

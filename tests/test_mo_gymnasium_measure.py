@@ -16,10 +16,11 @@ import numpy as np
 import pytest
 
 mo_gymnasium = pytest.importorskip("mo_gymnasium", reason="the extra 'gym' is not installed")
-pytest.importorskip("app.envs.importer", reason="the importer of envs by id is not on this branch")
+pytest.importorskip("app.envs.kinds.farama.importer",
+                    reason="the importer of envs by id is not on this branch")
 
-from app.cli import main as cli  # noqa: E402
-from app.client import Client  # noqa: E402
+from app.cli.main import main as cli  # noqa: E402
+from app.sdk.client import Client  # noqa: E402
 
 ENVS = [
     ("deep-sea-treasure-v0", {}), ("deep-sea-treasure-concave-v0", {}),

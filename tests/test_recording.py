@@ -9,8 +9,9 @@ import pytest
 
 gymnasium = pytest.importorskip("gymnasium", reason="the extra 'gym' is not installed")
 
-from app.client import Client  # noqa: E402
-from app.recording import (  # noqa: E402
+from app.schemas import EnvCreate, ModelCreate  # noqa: E402
+from app.sdk.client import Client  # noqa: E402
+from app.sdk.recording import (  # noqa: E402
     InconsistentReward,
     NondeterministicEnv,
     RecordConfig,
@@ -18,7 +19,6 @@ from app.recording import (  # noqa: E402
     record,
     run_policy,
 )
-from app.schemas import EnvCreate, ModelCreate  # noqa: E402
 
 HOLES = (5, 7, 11, 12)
 
@@ -223,9 +223,9 @@ def test_epsilon_greedy_learns_its_scalarization(client, lake):
 def test_qstore_record_makes_one_vector_model_of_an_imported_env(client, server, new_name,
                                                                  capsys):
     pytest.importorskip("mo_gymnasium", reason="the extra 'gym' is not installed")
-    pytest.importorskip("app.envs.importer",
+    pytest.importorskip("app.envs.kinds.farama.importer",
                         reason="the importer of envs by id is not on this branch")
-    from app.cli import main as cli
+    from app.cli.main import main as cli
 
     name = new_name("fruit")
     client.request("POST", "/envs", json={"name": name, "kind": "mo-gymnasium",
@@ -253,7 +253,7 @@ def test_qstore_record_makes_one_vector_model_of_an_imported_env(client, server,
 
 
 def test_qstore_record_refuses_what_it_cannot_run(client, server, lake, capsys):
-    from app.cli import main as cli
+    from app.cli.main import main as cli
 
     with pytest.raises(SystemExit, match=r"qstore record: env \S+ is of kind none \(registered "
                                          r"by hand\)"):
@@ -276,7 +276,7 @@ def test_qstore_record_on_a_built_in_slip_grid(client, server, new_name, capsys)
     """A built-in kind steps the model the server builds: every outcome with its count, each
     reward the vector of the env's tasks, no unavailable action (the env's action mask); the
     counts estimate P, and the compose on them is near the true optimum on the true P."""
-    from app.cli import main as cli
+    from app.cli.main import main as cli
     from app.envs.registry import build
     from app.rl.expected import optimal, policy_table, policy_value
     from tests.test_stochastic_measure import empirical
@@ -324,7 +324,7 @@ def test_the_wrapper_on_a_built_in_env_records_no_unavailable_action(client, new
     """An agent's own loop inside :class:`RecordEdges` over a built-in grid: an unavailable
     action is the env's no-op (``info["invalid"]``), recorded as nothing; the slip grid's
     successors are all kept, and a deterministic grid (slip 0) records as one."""
-    from app.recording import gym_env_of
+    from app.sdk.recording import gym_env_of
 
     for slip in (0.2, 0.0):
         name = new_name("grid")

@@ -18,11 +18,11 @@ import pytest
 
 pytest.importorskip("gymnasium", reason="the extra 'gym' is not installed")
 
-from app.cli import main as cli
-from app.client import Client
+from app.cli.main import main as cli
+from app.core.mdp import StochasticMDP
 from app.envs.registry import build
 from app.rl.expected import optimal, policy_table, policy_value
-from app.rl.mdp import StochasticMDP
+from app.sdk.client import Client
 
 LAKES = {"4x4": (30, 3000), "8x8": (100, 5000)}
 """Map → (few, many) episodes recorded."""

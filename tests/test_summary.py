@@ -6,17 +6,17 @@ import json
 
 import pytest
 
-from app.cli import main as cli
+from app.cli.main import main as cli
+from app.cli.summary import compose_summary, path_rows
+from app.envs.kinds.grid.model import grid_name, make_grid
 from app.rl.agents import TabularConfig
-from app.rl.grid import grid_name, make_grid
-from app.summary import compose_summary, path_rows
 
 
 @pytest.fixture(scope="module")
 def grid_models(server) -> tuple[str, int]:
     """A 5×5 grid's env name and its path model (its gold model is ``gold@latest``)."""
-    from app.client import Client
-    from app.worker import train_and_stream
+    from app.sdk.client import Client
+    from app.sdk.worker import train_and_stream
 
     mdp = make_grid(5)
     with Client(server.base_url) as client:

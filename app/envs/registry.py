@@ -1,7 +1,7 @@
 """The env registry: one place per env kind (Gymnasium's ``register``/``make`` is the model).
 
 An env kind (``grid``, ``query``, ``gymnasium``, ``mo-gymnasium``) is an :class:`EnvKind`: a
-frozen params dataclass, how to build the env's full model (:class:`~app.rl.mdp.TabularMDP`,
+frozen params dataclass, how to build the env's full model (:class:`~app.core.mdp.TabularMDP`,
 whose ``goals``, ``horizon`` and reward tables are the kind's defaults and reward
 components) and the codec between its observations and qstore's state ids. Each kind is one
 module of :mod:`app.envs.kinds`, which registers itself when imported; :func:`get_kind` imports
@@ -27,8 +27,8 @@ from typing import Any, ClassVar, Generic, Literal, TypeVar
 
 from pydantic import TypeAdapter, ValidationError
 
+from app.core.mdp import EnvModel, FloatArray, StochasticMDP, TabularMDP
 from app.envs.codec import Codec
-from app.rl.mdp import EnvModel, FloatArray, StochasticMDP, TabularMDP
 
 
 class EnvBuildError(ValueError):

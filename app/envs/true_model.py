@@ -17,9 +17,9 @@ from fractions import Fraction
 
 import numpy as np
 
+from app.core.graph import ModelEdges, TermMeta
+from app.core.mdp import IntArray, StochasticMDP
 from app.envs.registry import BuiltEnv
-from app.graph import ModelEdges, TermMeta
-from app.rl.mdp import IntArray, StochasticMDP
 
 MAX_DENOMINATOR = 1_000_000
 

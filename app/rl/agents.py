@@ -4,7 +4,7 @@ Q-learning: ``Q(s,a) ← Q(s,a) + α[r + γ max_a' Q(s',a') − Q(s,a)]``.
 SARSA:      ``Q(s,a) ← Q(s,a) + α[r + γ Q(s',a') − Q(s,a)]``, ``a'`` the action it takes next.
 Nothing is bootstrapped past a goal. Exploration is ε-greedy over the available actions, ε
 decaying per episode, greedy ties broken at random (with Q starting at 0, always taking the
-first action would make "greedy" mean "right"). On a :class:`~app.rl.mdp.StochasticMDP` each
+first action would make "greedy" mean "right"). On a :class:`~app.core.mdp.StochasticMDP` each
 step draws its outcome from ``P(· | s, a)`` with the same seeded generator, and the reward is
 the outcome's (``reward`` is then ``[n_out]``).
 """
@@ -18,7 +18,7 @@ from typing import Literal
 
 import numpy as np
 
-from app.rl.mdp import EnvModel, FloatArray, IntArray, StochasticMDP, TabularMDP
+from app.core.mdp import EnvModel, FloatArray, IntArray, StochasticMDP, TabularMDP
 from app.rl.recorder import EdgeRecorder
 
 Algorithm = Literal["q-learning", "sarsa"]
@@ -118,7 +118,7 @@ def train_tabular(
     if isinstance(mdp, StochasticMDP):
         if recorder is not None:
             raise ValueError("the edge recorder keeps one successor per (s, a): record a "
-                             "stochastic env with app.recording.RecordEdges")
+                             "stochastic env with app.sdk.recording.RecordEdges")
         move = _sampler(mdp, reward, rng, outcome_counts)
     else:
         if outcome_counts is not None:

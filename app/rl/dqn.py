@@ -1,10 +1,10 @@
-"""DQN (deep RL) on any :class:`~app.rl.mdp.TabularMDP`, through stable-baselines3.
+"""DQN (deep RL) on any :class:`~app.core.mdp.TabularMDP`, through stable-baselines3.
 
 Needs the extra ``deep`` (``pip install -e ".[deep]"``: ``torch==2.13.0``, a CPU build,
 ``stable-baselines3``, ``gymnasium``); nothing else in qstore imports this module eagerly.
 
 **The env** is :class:`app.rl.gym_env.TabularEnv`, the one Gymnasium env over a
-:class:`~app.rl.mdp.TabularMDP` (its docstring: observations, unavailable actions, reward
+:class:`~app.core.mdp.TabularMDP` (its docstring: observations, unavailable actions, reward
 scaling).
 
 **A trained DQN as a model** (:func:`dqn_edges`): its Q-network is evaluated on every state,
@@ -38,9 +38,9 @@ from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.utils import set_random_seed
 from tqdm import tqdm
 
+from app.core.mdp import FloatArray, IntArray, TabularMDP
 from app.rl.evaluate import Rollout, greedy_rollout
 from app.rl.gym_env import OBSERVATIONS, Observation, TabularEnv, state_embedding
-from app.rl.mdp import FloatArray, IntArray, TabularMDP
 from app.rl.recorder import EdgeBatch
 
 EdgeSet = Literal["available", "visited"]
@@ -369,7 +369,7 @@ def write_curve(curve: LearningCurve, out_dir: str | Path, name: str, title: str
                 references: Mapping[str, float] | None = None) -> tuple[Path, Path]:
     """The learning curve as ``<name>.csv`` and ``<name>.png`` (episode returns, their moving
     mean, the greedy policy's return; ``references``: horizontal lines, e.g. the optimum)."""
-    from app.charts import new_chart, save_line_chart
+    from app.plots.charts import new_chart, save_line_chart
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

@@ -10,9 +10,9 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import NDArray
 
-from app.graph import Graph, ModelEdges, build_graph
+from app.core.graph import Graph, ModelEdges, build_graph
+from app.core.mdp import FloatArray, TabularMDP
 from app.rl.agents import TabularConfig, train_tabular
-from app.rl.mdp import FloatArray, TabularMDP
 
 if TYPE_CHECKING:
     from app.solvers.common import Solution

@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from app.rl.mdp import FloatArray, IntArray, StochasticMDP
+from app.core.mdp import FloatArray, IntArray, StochasticMDP
 
 
 def backup(mdp: StochasticMDP, reward: FloatArray, values: FloatArray, gamma: float

@@ -1,7 +1,7 @@
 """The one Gymnasium env over an env's full model: :class:`TabularEnv`.
 
-One task (a reward table) of a :class:`~app.rl.mdp.TabularMDP` or a
-:class:`~app.rl.mdp.StochasticMDP` as a real ``gymnasium.Env`` with a ``Discrete`` action
+One task (a reward table) of a :class:`~app.core.mdp.TabularMDP` or a
+:class:`~app.core.mdp.StochasticMDP` as a real ``gymnasium.Env`` with a ``Discrete`` action
 space, for stable-baselines3 (``app.rl.dqn``) or any Gymnasium agent. Needs gymnasium (the
 extras ``deep`` or ``gym``); the tabular agents (``app.rl.agents``) step the MDP's tables
 themselves and need none of it.
@@ -26,7 +26,7 @@ themselves and need none of it.
 - *Unavailable actions* (``next_state == -1``). DQN in stable-baselines3 has no action mask,
   so an unavailable action is a no-op: the state stays, the step counts toward the horizon,
   and it earns ``invalid_reward`` (in the network's units, see below), with ``info["invalid"]``
-  set (no transition of the env: :class:`~app.recording.RecordEdges` records none). The
+  set (no transition of the env: :class:`~app.sdk.recording.RecordEdges` records none). The
   network thus learns that it is worse than staying put would be; nothing of it is ever
   exported: the edges, the greedy policy and every evaluation take the argmax over the
   *available* actions only. Every ``reset`` and ``step`` gives the new state's available
@@ -48,7 +48,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from app.rl.mdp import EnvModel, FloatArray, IntArray, StochasticMDP
+from app.core.mdp import EnvModel, FloatArray, IntArray, StochasticMDP
 
 Observation = Literal["onehot", "embedding"]
 OBSERVATIONS: tuple[Observation, ...] = ("onehot", "embedding")

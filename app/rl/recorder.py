@@ -14,8 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from app.graph import ModelEdges, TermMeta
-from app.rl.mdp import FloatArray, IntArray, StochasticMDP
+from app.core.graph import ModelEdges, TermMeta
+from app.core.mdp import FloatArray, IntArray, StochasticMDP
 
 
 @dataclass(frozen=True)

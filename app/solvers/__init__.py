@@ -1,4 +1,4 @@
-"""Solvers: pure functions from a :class:`~app.graph.Graph` and an objective to a path.
+"""Solvers: pure functions from a :class:`~app.core.graph.Graph` and an objective to a path.
 
 What the service knows of each is its entry in :mod:`app.solvers.registry`."""
 

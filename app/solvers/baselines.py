@@ -29,11 +29,11 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.typing import NDArray
 
-from app.graph import FloatArray, Graph, IntArray, _gather
-from app.graph_stochastic import StochasticGraph
+from app.core.graph import FloatArray, Graph, IntArray, _gather
+from app.core.graph_stochastic import StochasticGraph
+from app.core.mdp import EnvModel, TabularMDP
 from app.rl.agents import ALGORITHMS, Algorithm, TabularConfig, train_tabular
 from app.rl.evaluate import greedy_rollout
-from app.rl.mdp import EnvModel, TabularMDP
 from app.solvers.common import (
     Objective,
     Solution,

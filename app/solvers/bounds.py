@@ -73,8 +73,8 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-from app.graph import AnyInt, FloatArray, Graph, IntArray
-from app.rl.mdp import TabularMDP
+from app.core.graph import AnyInt, FloatArray, Graph, IntArray
+from app.core.mdp import TabularMDP
 
 BoolArray = NDArray[np.bool_]
 

@@ -10,9 +10,9 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-from app.graph import FloatArray, Graph, IntArray, LocalIds
-from app.graph_stochastic import AnyGraph
-from app.rl.mdp import EnvModel
+from app.core.graph import FloatArray, Graph, IntArray, LocalIds
+from app.core.graph_stochastic import AnyGraph
+from app.core.mdp import EnvModel
 
 
 class NoPathError(ValueError):
@@ -71,7 +71,7 @@ class SolverOptions:
     """Enumerating solvers: the most paths they may enumerate before refusing."""
     env: EnvModel | None = None
     """The env's full model when it is built in (training from scratch needs a simulator): a
-    stochastic env's is a :class:`~app.rl.mdp.StochasticMDP`."""
+    stochastic env's is a :class:`~app.core.mdp.StochasticMDP`."""
     max_front_points: int = 10_000
     """Front solvers (and ``ccs``): the most points a front may have before refusing."""
     max_oracle_calls: int = 100_000

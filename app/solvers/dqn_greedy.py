@@ -30,7 +30,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-from app.graph import Graph
+from app.core.graph import Graph
 from app.solvers.common import Objective, Solution, SolverOptions
 from app.solvers.greedy_k import greedy_k
 

@@ -26,7 +26,7 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-from app.graph import AnyInt, FloatArray, Graph, IntArray
+from app.core.graph import AnyInt, FloatArray, Graph, IntArray
 from app.solvers.common import (
     NoPathError,
     Objective,
@@ -82,7 +82,7 @@ def _dag_choices(
     indptr: IntArray, dst: AnyInt, rc: FloatArray, goal: BoolArray, gamma: float,
     choice_like: AnyInt,
 ) -> tuple[list[AnyInt], FloatArray]:
-    """One backward pass: on a DAG, :func:`app.graph.build_graph` numbers states so that every
+    """One backward pass: on a DAG, :func:`app.core.graph.build_graph` numbers states so that every
     edge goes to a lower id, so ascending ids is a reverse topological order. Returns the one
     row of best edges (V does not depend on the steps left) and V."""
     n = len(indptr) - 1

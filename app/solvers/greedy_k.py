@@ -27,7 +27,7 @@ from dataclasses import replace
 import numpy as np
 from numpy.typing import NDArray
 
-from app.graph import FloatArray, Graph, IntArray, _longest_from
+from app.core.graph import FloatArray, Graph, IntArray, _longest_from
 from app.solvers.common import (
     NoPathError,
     Objective,

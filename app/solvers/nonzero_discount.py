@@ -35,8 +35,8 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-from app.graph import AnyInt, FloatArray, Graph, IntArray
-from app.rl.mdp import TabularMDP
+from app.core.graph import AnyInt, FloatArray, Graph, IntArray
+from app.core.mdp import TabularMDP
 from app.solvers.bounds import (
     TermBounds,
     composed_bounds,

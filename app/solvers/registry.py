@@ -16,8 +16,8 @@ from pydantic import ConfigDict, TypeAdapter, with_config
 # pydantic validates only typing_extensions' TypedDict before Python 3.12
 from typing_extensions import NotRequired, TypedDict  # noqa: UP035
 
-from app.graph import FloatArray, Graph
-from app.graph_stochastic import AnyGraph, StochasticGraph
+from app.core.graph import FloatArray, Graph
+from app.core.graph_stochastic import AnyGraph, StochasticGraph
 from app.solvers.baselines import gpi, scratch, transfer
 from app.solvers.common import Objective, Solution, SolverLimitError, SolverOptions
 from app.solvers.dqn_greedy import dqn_greedy

@@ -3,7 +3,7 @@
 The objective on a stochastic model is the expected ``Σ_t γ^t r_c(s_t, a_t, s_{t+1})`` of an
 episode from the start that ends on entering a goal (goals are absorbing) or after ``horizon``
 steps, under ``P̂(s' | s, a) = n(s, a, s') / n(s, a)`` with each term's reward its mean
-``R̂_i(s, a)`` (:mod:`app.graph_stochastic`), whose expected composed reward is ``R̂_c(s, a) =
+``R̂_i(s, a)`` (:mod:`app.core.graph_stochastic`), whose expected composed reward is ``R̂_c(s, a) =
 Σ_i w_i R̂_i(s, a)``: the estimated model ``(P̂, R̂)``. Reaching a goal is not required: under
 slip no policy may be sure to; the answer reports the probability that it does.
 
@@ -35,8 +35,8 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-from app.graph import FloatArray, IntArray
-from app.graph_stochastic import StochasticGraph
+from app.core.graph import FloatArray, IntArray
+from app.core.graph_stochastic import StochasticGraph
 from app.solvers.common import (
     NoPathError,
     Objective,

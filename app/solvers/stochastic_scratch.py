@@ -2,7 +2,7 @@
 then its greedy policy, scored on P̂ like every other solver's.
 
 The simulator is the env's own stochastic model (``SolverOptions.env``, a
-:class:`~app.rl.mdp.StochasticMDP`) when the env is built in and carries every term's reward —
+:class:`~app.core.mdp.StochasticMDP`) when the env is built in and carries every term's reward —
 the paper's OriginalImpl in the real env, each step's outcome drawn from the env's ``P`` —,
 else the estimated model P̂ of the graph itself. Its policy is the greedy action of the trained
 Q at every state of the graph, among the actions the graph kept there (an action no source
@@ -16,10 +16,10 @@ import time
 
 import numpy as np
 
-from app.graph import FloatArray, IntArray
-from app.graph_stochastic import StochasticGraph
+from app.core.graph import FloatArray, IntArray
+from app.core.graph_stochastic import StochasticGraph
+from app.core.mdp import StochasticMDP
 from app.rl.agents import train_tabular
-from app.rl.mdp import StochasticMDP
 from app.solvers.baselines import MAX_TRAIN_STEPS, SCRATCH_GUARANTEE, training_config
 from app.solvers.common import Objective, Solution, SolverLimitError, SolverOptions
 from app.solvers.common import composed_rewards as composed

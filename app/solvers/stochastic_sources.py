@@ -22,8 +22,8 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-from app.graph import FloatArray, IntArray
-from app.graph_stochastic import StochasticGraph
+from app.core.graph import FloatArray, IntArray
+from app.core.graph_stochastic import StochasticGraph
 from app.solvers.common import NoPathError, Objective, Solution, SolverOptions, composed_rewards
 from app.solvers.greedy_k import greedy_choices, top_k_choices
 from app.solvers.stochastic import (

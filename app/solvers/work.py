@@ -16,7 +16,7 @@ Each solver's entry in :mod:`app.solvers.registry` names its estimate.
 
 from __future__ import annotations
 
-from app.graph import Graph
+from app.core.graph import Graph
 from app.solvers.baselines import training_config
 from app.solvers.common import Objective, SolverOptions
 

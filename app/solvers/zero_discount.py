@@ -20,7 +20,7 @@ import time
 
 import numpy as np
 
-from app.graph import Graph
+from app.core.graph import Graph
 from app.solvers.common import (
     NoPathError,
     Objective,

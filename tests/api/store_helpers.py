@@ -11,10 +11,10 @@ from typing import Any
 import httpx
 import numpy as np
 
-from app.rl.grid import make_grid
-from app.rl.mdp import TabularMDP
-from app.server_process import running_server
-from app.worker import env_create
+from app.core.mdp import TabularMDP
+from app.envs.kinds.grid.model import make_grid
+from app.sdk.server_process import running_server
+from app.sdk.worker import env_create
 from tests.databases import Databases
 from tests.helpers import Server, unique_name
 

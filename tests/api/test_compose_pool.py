@@ -11,10 +11,10 @@ from typing import Any
 import httpx
 from fastapi.testclient import TestClient
 
-from app.api import compose as compose_route
-from app.config import Settings
-from app.main import create_app
-from app.store.db import upgrade
+from app.service.api import compose as compose_route
+from app.service.config import Settings
+from app.service.main import create_app
+from app.service.store.db import upgrade
 from tests.helpers import ndjson, post_edges
 
 W = 40

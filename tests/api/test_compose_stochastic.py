@@ -155,8 +155,8 @@ def test_scratch_trains_on_p_hat_without_a_built_in_env(client, stochastic) -> N
 def test_scratch_trains_in_a_slip_grids_own_model(client, new_name) -> None:
     """A grid with slip: scratch's episodes draw each outcome from the env's P, and its
     policy, scored on the env's true model (``dynamics: "true"``), is within exact's."""
+    from app.envs.kinds.grid.model import make_grid, slippery
     from app.rl import expected
-    from app.rl.grid import make_grid, slippery
 
     env = new_name("slipscratch")
     response = client.http.post("/envs", json={
@@ -279,8 +279,8 @@ def slip_grid_terms(client, env: str, params: dict, tasks: tuple[str, ...]) -> l
 
 
 def test_compose_on_the_envs_true_dynamics(client, new_name) -> None:
+    from app.envs.kinds.grid.model import make_grid, slippery
     from app.rl import expected
-    from app.rl.grid import make_grid, slippery
 
     env = new_name("slipgrid")
     ids = slip_grid_terms(client, env, {"size": 4, "moves": 4, "slip": 0.2}, ("path", "gold"))
@@ -373,8 +373,8 @@ def stationary_front(mdp, names: tuple[str, ...], horizon: int) -> list[tuple[fl
 
 
 def test_fronts_on_the_envs_true_dynamics(client, new_name) -> None:
+    from app.envs.kinds.grid.model import make_grid, slippery
     from app.rl import expected
-    from app.rl.grid import make_grid, slippery
 
     params = {"size": 4, "moves": 2, "slip": 0.2, "hazard_seed": 3, "hazard_density": 0.3}
     env = new_name("slipfront")

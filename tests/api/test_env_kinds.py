@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from app.envs import registry
-from app.server_process import running_server
+from app.sdk.server_process import running_server
 from tests.api.store_helpers import npy, put_table
 from tests.helpers import (
     assert_problem,
@@ -230,7 +230,7 @@ def test_qstore_env_add(server):
 
     name = unique_name("cli-dst")
     done = subprocess.run(
-        [sys.executable, "-m", "app.cli", "env", "add", name,
+        [sys.executable, "-m", "app.cli.main", "env", "add", name,
          "mo-gymnasium:deep-sea-treasure-concave-v0", "--server", server.base_url],
         capture_output=True, text=True, timeout=120, check=False)
     assert done.returncode == 0, done.stderr
@@ -238,7 +238,8 @@ def test_qstore_env_add(server):
     assert (env["name"], env["kind"], env["reward_names"]) == (
         name, "mo-gymnasium", ["treasure", "time"])
     bad = subprocess.run(
-        [sys.executable, "-m", "app.cli", "env", "add", unique_name("x"), "gymnasium:FrozenLake-v1",
+        [sys.executable, "-m", "app.cli.main", "env", "add", unique_name("x"),
+         "gymnasium:FrozenLake-v1",
          "--kwargs", '{"is_slipery": true}', "--server", server.base_url],
         capture_output=True, text=True, timeout=120, check=False)
     assert bad.returncode == 1

@@ -7,9 +7,9 @@ from datetime import datetime, timedelta
 import pytest
 from fastapi.testclient import TestClient
 
-from app.client import ApiError
-from app.config import Settings
-from app.main import create_app
+from app.sdk.client import ApiError
+from app.service.config import Settings
+from app.service.main import create_app
 from tests.helpers import assert_problem, kind_of, ndjson, post_edges, stored_counts
 
 

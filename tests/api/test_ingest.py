@@ -11,7 +11,7 @@ from urllib.parse import urlsplit
 import httpx
 import pytest
 
-from app.server_process import running_server
+from app.sdk.server_process import running_server
 from tests.helpers import (
     NDJSON,
     Server,

@@ -9,7 +9,7 @@ from collections.abc import Iterator
 import httpx
 import pytest
 
-from app.client import Client
+from app.sdk.client import Client
 from tests.api.store_helpers import new_model, register, server_with
 from tests.helpers import NDJSON, Server, assert_problem, ndjson, stored_counts, unique_name
 

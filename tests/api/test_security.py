@@ -8,8 +8,8 @@ from collections.abc import Iterator
 import httpx
 import pytest
 
-from app.cli import main as cli
-from app.client import ApiError, Client
+from app.cli.main import main as cli
+from app.sdk.client import ApiError, Client
 from tests.api.store_helpers import server_with
 from tests.helpers import Server, assert_problem, ndjson, stored_counts, unique_name
 

@@ -14,9 +14,9 @@ import httpx
 import pytest
 from fastapi.testclient import TestClient
 
-from app.config import Settings
-from app.main import create_app
-from app.store.db import upgrade
+from app.service.config import Settings
+from app.service.main import create_app
+from app.service.store.db import upgrade
 from tests.api.store_helpers import new_model, register, server_with
 from tests.helpers import NDJSON, assert_problem, eventually, ndjson, post_edges, stored_edges
 

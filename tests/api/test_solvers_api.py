@@ -9,11 +9,11 @@ from typing import Any
 
 import pytest
 
-from app.client import Client
+from app.envs.kinds.grid.model import make_grid
 from app.rl.agents import TabularConfig
-from app.rl.grid import make_grid
+from app.sdk.client import Client
+from app.sdk.worker import train_and_stream
 from app.solvers import SOLVERS
-from app.worker import train_and_stream
 from tests.helpers import Server, assert_problem, unique_name
 
 SIZE = 4

@@ -9,7 +9,7 @@ import struct
 import numpy as np
 import pytest
 
-from app.cli import main as cli
+from app.cli.main import main as cli
 from tests.helpers import assert_problem, ndjson, post_edges, query, stored_counts
 
 N_STATES, N_ACTIONS = 10, 3
@@ -408,7 +408,7 @@ def test_the_stored_rewards_are_k_float64_in_order(client, server, vector):
 def test_a_vector_request_over_many_batches_is_all_or_nothing(databases):
     """Staged three lines at a time: a bad line in a later batch undoes the earlier ones, and
     a good request keeps each key's last line."""
-    from app.client import Client
+    from app.sdk.client import Client
     from tests.api.store_helpers import server_with
 
     with server_with(databases, ingest_batch_lines=3) as server, \

@@ -13,11 +13,11 @@ import itertools
 import numpy as np
 import pytest
 
+from app.core.mdp import StochasticMDP, TabularMDP
 from app.envs import registry
-from app.envs.importer import StochasticEnv, UnsupportedEnv, import_env
+from app.envs.kinds.farama.importer import StochasticEnv, UnsupportedEnv, import_env
 from app.rl.evaluate import full_graph
 from app.rl.expected import optimal
-from app.rl.mdp import StochasticMDP, TabularMDP
 from app.solvers import Objective, exact
 
 gymnasium = pytest.importorskip("gymnasium")

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from app.core.mdp import StochasticMDP
 from app.envs.registry import build
 from app.envs.true_model import integer_counts, true_edges
-from app.rl.mdp import StochasticMDP
 
 
 def _ratios_are_the_model(mdp: StochasticMDP, counts: np.ndarray) -> None:

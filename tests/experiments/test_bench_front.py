@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import pytest
 
-from app.experiments import bench_front
+from qstore_lab import bench_front
 
 
 def test_the_batch_and_the_singles_agree() -> None:
@@ -20,7 +20,7 @@ def test_pql_against_the_exact_fronts_of_what_it_recorded() -> None:
     # morl-baselines' Pareto Q-Learning (the extra 'pql', morl-baselines --no-deps) trains
     # inside the recording wrapper; POST /front then solves the edges it recorded
     pytest.importorskip("morl_baselines", reason="morl-baselines is not installed")
-    from app.experiments.bench_pql import bench_pql, missing_pql
+    from qstore_lab.bench_pql import bench_pql, missing_pql
 
     assert missing_pql() is None
     row = bench_pql(budget=30_000)

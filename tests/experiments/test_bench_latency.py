@@ -6,10 +6,10 @@ from __future__ import annotations
 
 import pytest
 
-from app.client import ApiError, Client
-from app.config import Settings
-from app.experiments import bench_latency
-from app.server_process import running_server
+from app.sdk.client import ApiError, Client
+from app.sdk.server_process import running_server
+from app.service.config import Settings
+from qstore_lab import bench_latency
 
 
 def test_health_is_probed_during_a_compose_and_the_horizon_is_the_largest_accepted() -> None:

@@ -7,8 +7,8 @@ from __future__ import annotations
 import pytest
 from sqlalchemy import text
 
-from app.experiments import bench_partitions
-from app.store.db import make_engine
+from app.service.store.db import make_engine
+from qstore_lab import bench_partitions
 
 
 def partitions(url: str) -> int:

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from app.experiments import bench_postgres
-from app.experiments.bench import _grid_edges
+from qstore_lab import bench_postgres
+from qstore_lab.bench import _grid_edges
 
 
 def test_staging_by_copy_and_by_executemany_both_run(databases) -> None:

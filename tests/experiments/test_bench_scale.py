@@ -9,9 +9,9 @@ import math
 import numpy as np
 import pytest
 
-from app.experiments import bench_scale
-from app.graph import build_graph
+from app.core.graph import build_graph
 from app.solvers import Objective, exact
+from qstore_lab import bench_scale
 
 
 def in_memory_return(shape: str, edges: int) -> float:

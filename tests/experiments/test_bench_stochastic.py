@@ -7,12 +7,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from app.experiments.bench_stochastic import N_ACTIONS, _terms, bench_stochastic
-from app.graph import build_graph
-from app.graph_stochastic import build_stochastic_graph
+from app.core.graph import build_graph
+from app.core.graph_stochastic import build_stochastic_graph
 from app.solvers.common import Objective
 from app.solvers.exact import exact
 from app.solvers.stochastic import exact_stochastic
+from qstore_lab.bench_stochastic import N_ACTIONS, _terms, bench_stochastic
 
 
 def test_the_models_share_their_state_actions_and_the_recorded_successor() -> None:

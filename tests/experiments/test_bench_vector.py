@@ -5,10 +5,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from app.client import Client
-from app.experiments import bench_vector
-from app.rl.grid import make_grid
-from app.worker import env_create
+from app.envs.kinds.grid.model import make_grid
+from app.sdk.client import Client
+from app.sdk.worker import env_create
+from qstore_lab import bench_vector
 from tests.api.store_helpers import server_with
 from tests.helpers import is_sqlite, sqlite_path
 

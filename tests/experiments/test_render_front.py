@@ -6,7 +6,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pytest
 
-from app.experiments import render_front
+from app.plots import render_front
 
 
 @pytest.mark.parametrize("m", [2, 3, 5])

@@ -15,10 +15,10 @@ from pathlib import Path
 
 import pytest
 
-from app.experiments import reproduce_dqn
-from app.experiments.reproduce import run_reproduce
-from app.experiments.reproduce_dqn import available
-from app.rl.embeddings import CACHE_DIR_ENV
+from app.envs.kinds.query.embeddings import CACHE_DIR_ENV
+from qstore_lab import reproduce_dqn
+from qstore_lab.reproduce import run_reproduce
+from qstore_lab.reproduce_dqn import available
 
 QSTORE = Path(sys.executable).with_name("qstore")
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"

@@ -8,10 +8,10 @@ from typing import Any
 
 import httpx
 
-from app.client import Client
+from app.core.mdp import TabularMDP
 from app.rl.agents import TabularConfig, train_tabular
-from app.rl.mdp import TabularMDP
 from app.rl.recorder import EdgeRecorder
+from app.sdk.client import Client
 
 
 def recorded_stream(

@@ -12,11 +12,11 @@ from typing import Any
 
 import pytest
 
-from app.client import Client
+from app.envs.kinds.grid.model import make_grid
 from app.rl.agents import TabularConfig
-from app.rl.grid import make_grid
-from app.server_process import running_server
-from app.worker import StreamConfig, train_and_stream
+from app.sdk.client import Client
+from app.sdk.server_process import running_server
+from app.sdk.worker import StreamConfig, train_and_stream
 from tests.helpers import stored_counts, stored_edges
 from tests.reliability.streams import StatusLog, final_edges
 

@@ -14,10 +14,10 @@ from collections.abc import Iterator
 import httpx
 import pytest
 
-from app.client import Client
+from app.envs.kinds.grid.model import make_grid
 from app.rl.agents import TabularConfig
-from app.rl.grid import make_grid
-from app.worker import env_create
+from app.sdk.client import Client
+from app.sdk.worker import env_create
 from tests.helpers import NDJSON, ServerProcess, fold_bodies, stored_edges
 from tests.reliability.streams import recorded_stream
 

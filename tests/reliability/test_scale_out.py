@@ -11,11 +11,11 @@ from typing import Any
 import pytest
 from alembic.script import ScriptDirectory
 
-from app.client import Client
+from app.envs.kinds.grid.model import make_grid
 from app.rl.agents import TabularConfig
-from app.rl.grid import make_grid
-from app.store.db import alembic_config
-from app.worker import StreamConfig, env_create, train_and_stream
+from app.sdk.client import Client
+from app.sdk.worker import StreamConfig, env_create, train_and_stream
+from app.service.store.db import alembic_config
 from tests.helpers import ServerProcess, query
 from tests.reliability.streams import final_edges, recorded_stream
 

@@ -31,8 +31,8 @@ from schemathesis.specs.openapi.checks import (
     status_code_conformance,
 )
 
-from app.client import Client
-from app.server_process import running_server
+from app.sdk.client import Client
+from app.sdk.server_process import running_server
 from tests.reliability import st_hooks  # registers the serializers too
 
 pytestmark = pytest.mark.slow

@@ -7,11 +7,11 @@ from typing import Any
 import numpy as np
 import pytest
 
+from app.core.mdp import TabularMDP
+from app.envs.kinds.grid.model import make_grid
 from app.rl import agents as agents_module
 from app.rl.agents import Algorithm, TabularConfig, train_tabular
 from app.rl.evaluate import greedy_rollout, path_return, train_from_scratch, true_optimum
-from app.rl.grid import make_grid
-from app.rl.mdp import TabularMDP
 from app.rl.recorder import EdgeRecorder
 
 PATH_GOLD = {"path": 1.0, "gold": 1.0}

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from app.rl.corpus import (
+from app.envs.kinds.query.corpus import (
     Corpus,
     CorpusError,
     Review,

@@ -25,7 +25,10 @@ pytest.importorskip("gymnasium")
 
 from gymnasium import spaces
 
-from app.client import Client
+from app.core.mdp import TabularMDP
+from app.envs.kinds.grid.model import make_grid
+from app.envs.kinds.query.embeddings import CACHE_DIR_ENV
+from app.envs.kinds.query.model import build_query
 from app.rl.dqn import (
     DQNConfig,
     dqn_edges,
@@ -35,12 +38,9 @@ from app.rl.dqn import (
     train_dqn,
     write_curve,
 )
-from app.rl.embeddings import CACHE_DIR_ENV
 from app.rl.evaluate import true_optimum
-from app.rl.grid import make_grid
 from app.rl.gym_env import TabularEnv
-from app.rl.mdp import TabularMDP
-from app.rl.query import build_query
+from app.sdk.client import Client
 from tests.helpers import stored_edges, unique_name
 
 QSTORE = Path(sys.executable).with_name("qstore")
@@ -282,7 +282,7 @@ def test_cli_trains_streams_and_seals_a_dqn_model(server, tmp_path):
 
 def test_cli_dqn_models_compose_with_the_dqn_guarantee(server, client):
     mdp = replace(make_grid(4), name=unique_name("grid4dqn"))
-    from app.worker import StreamConfig, train_dqn_and_stream
+    from app.sdk.worker import StreamConfig, train_dqn_and_stream
 
     models = [
         train_dqn_and_stream(client, mdp, task, replace(SHORT, seed=seed),

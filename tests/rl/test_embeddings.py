@@ -6,9 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from app.rl import embeddings as E
-from app.rl.corpus import Corpus, load_corpus
-from app.rl.query import DEFAULT_FEATURES
+from app.envs.kinds.query import embeddings as E
+from app.envs.kinds.query.corpus import Corpus, load_corpus
+from app.envs.kinds.query.model import DEFAULT_FEATURES
 
 TEXTS = [*DEFAULT_FEATURES, "Camera Wide Lens", "zzz unknownword"]
 

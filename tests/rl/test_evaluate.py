@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from app.envs.kinds.grid.model import make_grid
 from app.rl.evaluate import full_graph, greedy_rollout, path_return, true_optimum
-from app.rl.grid import make_grid
 
 PATH_GOLD = {"path": 1.0, "gold": 1.0}
 

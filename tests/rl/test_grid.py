@@ -11,8 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from app.rl.evaluate import full_graph, path_return, true_optimum
-from app.rl.grid import (
+from app.envs.kinds.grid.model import (
     HAZARD_PENALTY,
     MAX_SIZE_FOUR_MOVES,
     TARGET_BONUS,
@@ -21,6 +20,7 @@ from app.rl.grid import (
     grid_name,
     make_grid,
 )
+from app.rl.evaluate import full_graph, path_return, true_optimum
 from app.solvers.common import NoPathError
 
 PATH_GOLD = {"path": 1.0, "gold": 1.0}

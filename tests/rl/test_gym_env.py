@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from app.rl.grid import TARGET_BONUS, make_grid
+from app.envs.kinds.grid.model import TARGET_BONUS, make_grid
 
 pytest.importorskip("gymnasium")
 

@@ -19,13 +19,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from app.client import Client
-from app.graph import ModelEdges, build_graph
-from app.rl.agents import TabularConfig, train_tabular
-from app.rl.corpus import Corpus, load_corpus
-from app.rl.embeddings import CACHE_DIR_ENV, embed
-from app.rl.evaluate import full_graph, path_return, train_from_scratch, true_optimum
-from app.rl.query import (
+from app.core.graph import ModelEdges, build_graph
+from app.envs.kinds.query.corpus import Corpus, load_corpus
+from app.envs.kinds.query.embeddings import CACHE_DIR_ENV, embed
+from app.envs.kinds.query.model import (
     COVERAGE_THRESHOLD,
     DEFAULT_FEATURES,
     GOAL_BONUS,
@@ -35,7 +32,10 @@ from app.rl.query import (
     features_for,
     query_from_params,
 )
+from app.rl.agents import TabularConfig, train_tabular
+from app.rl.evaluate import full_graph, path_return, train_from_scratch, true_optimum
 from app.rl.recorder import EdgeRecorder
+from app.sdk.client import Client
 from app.solvers.common import Objective
 from app.solvers.exact import exact
 from tests.helpers import stored_edges
@@ -385,7 +385,7 @@ def test_cli_rejects_bad_query_settings(cache):
 
 def test_the_query_demo(tmp_path, cache, monkeypatch, capsys):
     """``qstore demo --env query``: serves, trains, composes over HTTP, prints the refinement."""
-    from app.experiments.demo import run_query_demo
+    from qstore_lab.demo import run_query_demo
 
     monkeypatch.setenv(CACHE_DIR_ENV, str(cache))
     run_query_demo(out_dir=str(tmp_path), episodes=400)

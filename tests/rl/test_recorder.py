@@ -11,9 +11,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from app.envs.kinds.grid.model import make_grid
 from app.rl import agents as agents_module
 from app.rl.agents import TabularConfig, train_tabular
-from app.rl.grid import make_grid
 from app.rl.recorder import EdgeBatch, EdgeRecorder
 
 PATH_GOLD = {"path": 1.0, "gold": 1.0}

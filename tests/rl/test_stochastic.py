@@ -8,11 +8,11 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from app.core.mdp import StochasticMDP
+from app.envs.kinds.grid.model import make_grid, slippery
 from app.envs.registry import build
 from app.rl.evaluate import true_optimum
 from app.rl.expected import evaluate, optimal, policy_table, policy_value
-from app.rl.grid import make_grid, slippery
-from app.rl.mdp import StochasticMDP
 
 PATH_GOLD = {"path": 1.0, "gold": 1.0}
 

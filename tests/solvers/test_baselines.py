@@ -15,9 +15,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from app.graph import ModelEdges, TermMeta, build_graph
+from app.core.graph import ModelEdges, TermMeta, build_graph
+from app.envs.kinds.grid.model import make_grid
 from app.rl.agents import TabularConfig, train_tabular
-from app.rl.grid import make_grid
 from app.rl.recorder import EdgeRecorder
 from app.solvers import (
     SOLVERS,

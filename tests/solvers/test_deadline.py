@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from numba import NumbaWarning, njit
 
-from app.graph import ModelEdges, build_graph
+from app.core.graph import ModelEdges, build_graph
 from app.solvers import SOLVERS
 from app.solvers.clock import monotonic
 from app.solvers.common import Objective, SolverLimitError, SolverOptions, SolverTimeout

@@ -16,7 +16,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from app.graph import TermMeta, build_graph
+from app.core.graph import TermMeta, build_graph
 from app.schemas import SolverName
 from app.solvers import (
     SOLVERS,

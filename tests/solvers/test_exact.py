@@ -16,9 +16,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from app.graph import ModelEdges, build_graph
+from app.core.graph import ModelEdges, build_graph
+from app.envs.kinds.grid.model import make_grid
 from app.rl.evaluate import full_graph, path_return, true_optimum
-from app.rl.grid import make_grid
 from app.solvers import SOLVERS, NoPathError, Objective, SolverLimitError, exact
 from tests.randgraphs import (
     Problem,

@@ -6,9 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from app.graph import build_graph
+from app.core.graph import build_graph
+from app.envs.kinds.grid.model import make_grid
 from app.rl.evaluate import full_graph
-from app.rl.grid import make_grid
 from app.solvers import NoPathError, Objective, SolverLimitError, SolverOptions, exact
 from app.solvers.exact import exact_many
 from tests.randgraphs import random_problem

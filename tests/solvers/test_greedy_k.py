@@ -15,10 +15,10 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from app.graph import build_graph
+from app.core.graph import build_graph
+from app.envs.kinds.grid.model import make_grid
 from app.rl.agents import TabularConfig, train_tabular
 from app.rl.evaluate import full_graph
-from app.rl.grid import make_grid
 from app.rl.recorder import EdgeRecorder
 from app.solvers import SOLVERS, NoPathError, Objective, SolverOptions, exact, greedy_k
 from app.solvers.greedy_k import top_k_mask

@@ -19,11 +19,11 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from app.graph import Graph, ModelEdges, TermMeta, build_graph
+from app.core.graph import Graph, ModelEdges, TermMeta, build_graph
+from app.core.mdp import TabularMDP
+from app.envs.kinds.grid.model import make_grid
 from app.rl.agents import TabularConfig, train_tabular
 from app.rl.evaluate import full_graph
-from app.rl.grid import make_grid
-from app.rl.mdp import TabularMDP
 from app.rl.recorder import EdgeRecorder
 from app.solvers.bounds import env_facts, learned_fraction, visit_bounds
 from app.solvers.common import NoPathError, Objective, SolverLimitError, SolverOptions

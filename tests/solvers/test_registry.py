@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from app.graph import build_graph
+from app.core.graph import build_graph
+from app.envs.kinds.grid.model import make_grid
 from app.rl.evaluate import full_graph
-from app.rl.grid import make_grid
 from app.schemas import ComposeRequest, SolverName
 from app.solvers import NoPathError, Objective, SolverLimitError, SolverOptions
 from app.solvers.registry import NEEDS_ENV, READS_REWARDS_ONLY, REGISTRY, REPRODUCED, SOLVERS
@@ -84,7 +84,7 @@ def test_a_stat_off_the_declared_type_is_caught() -> None:
 @pytest.mark.parametrize("name", sorted(REGISTRY))
 def test_on_a_stochastic_model_a_solver_answers_a_policy_or_refuses_saying_why(
         name: str) -> None:
-    from app.graph_stochastic import build_stochastic_graph
+    from app.core.graph_stochastic import build_stochastic_graph
     from tests.stochastic_mdps import random_problem as random_stochastic
 
     spec = REGISTRY[name]

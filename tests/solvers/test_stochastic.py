@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from app.graph_stochastic import build_stochastic_graph
+from app.core.graph_stochastic import build_stochastic_graph
+from app.core.mdp import StochasticMDP
+from app.envs.kinds.grid.model import make_grid, slippery
 from app.rl import expected
-from app.rl.grid import make_grid, slippery
-from app.rl.mdp import StochasticMDP
 from app.solvers.common import NoPathError, Objective, Policy, SolverOptions
 from app.solvers.stochastic import exact_stochastic, exact_stochastic_many
 from app.solvers.stochastic_sources import (

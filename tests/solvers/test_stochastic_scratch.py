@@ -8,9 +8,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from app.core.graph_stochastic import build_stochastic_graph
 from app.envs.registry import build
 from app.envs.true_model import true_edges
-from app.graph_stochastic import build_stochastic_graph
 from app.rl.expected import optimal, policy_table, policy_value
 from app.solvers.common import Objective, SolverOptions
 from app.solvers.registry import REGISTRY

@@ -11,12 +11,12 @@ from dataclasses import replace
 import numpy as np
 from numba.core.registry import CPUDispatcher
 
-from app.graph import ModelEdges, TermMeta, build_graph
-from app.graph import warm_up as warm_up_graph
-from app.graph_stochastic import warm_up as warm_up_stochastic_graph
+from app.core.graph import ModelEdges, TermMeta, build_graph
+from app.core.graph import warm_up as warm_up_graph
+from app.core.graph_stochastic import warm_up as warm_up_stochastic_graph
+from app.service.store import snapshots
 from app.solvers import SOLVERS, Objective, SolverOptions, warm_up
 from app.solvers.common import NoPathError, SolverLimitError
-from app.store import snapshots
 
 WIDTH = 5
 TRAINS_A_POLICY = ("scratch", "dqn-greedy")  # training: no graph kernels of their own
@@ -94,7 +94,7 @@ def test_after_the_warm_up_a_compose_compiles_nothing() -> None:
 
 
 def test_after_the_warm_up_a_stochastic_compose_compiles_nothing() -> None:
-    from app.graph_stochastic import build_stochastic_graph
+    from app.core.graph_stochastic import build_stochastic_graph
     from app.solvers.fronts.stochastic_pareto import stochastic_pareto_front
     from app.solvers.registry import REGISTRY
     from tests.stochastic_mdps import random_problem

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from app.graph import TermMeta, build_graph
+from app.core.graph import TermMeta, build_graph
 from app.solvers import Objective, SolverOptions
 from app.solvers.registry import REGISTRY
 from tests.randgraphs import model_edges

@@ -9,7 +9,7 @@ import pytest
 from sqlalchemy import Engine
 from sqlalchemy.orm import Session
 
-from app.store.db import make_engine, upgrade
+from app.service.store.db import make_engine, upgrade
 
 
 @pytest.fixture(scope="module")

@@ -13,8 +13,8 @@ from alembic import command
 from sqlalchemy import Connection, Engine, inspect, text
 from sqlalchemy.exc import IntegrityError
 
-from app.store import snapshots
-from app.store.db import alembic_config, make_engine
+from app.service.store import snapshots
+from app.service.store.db import alembic_config, make_engine
 from tests.databases import Databases
 
 EDGE_ROWS = "SELECT model_id, src, action, dst, q, reward, visits FROM edges"

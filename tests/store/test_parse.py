@@ -10,7 +10,7 @@ import struct
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from app.store.ingest import MAX_FLOAT_INT, MAX_INT64, BadLine, Bounds, parse_lines
+from app.service.store.ingest import MAX_FLOAT_INT, MAX_INT64, BadLine, Bounds, parse_lines
 
 BOUNDS = Bounds(n_states=1000, n_actions=4)
 numbers = st.one_of(

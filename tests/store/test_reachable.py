@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 from sqlalchemy.orm import Session
 
-from app.store import edges as edge_repo
-from app.store import envs as env_repo
-from app.store import models as model_repo
-from app.store.db import session_factory, write_session
+from app.service.store import edges as edge_repo
+from app.service.store import envs as env_repo
+from app.service.store import models as model_repo
+from app.service.store.db import session_factory, write_session
 
 
 def test_postgresql_is_15_or_newer(engine):

@@ -11,13 +11,13 @@ import pytest
 from alembic.script import ScriptDirectory
 from sqlalchemy import inspect, text
 
-from app.errors import Conflict
-from app.store import edges as edge_repo
-from app.store import envs as env_repo
-from app.store import models as model_repo
-from app.store import staging
-from app.store.db import alembic_config, upgrade
-from app.store.tables import Env, Model
+from app.service.errors import Conflict
+from app.service.store import edges as edge_repo
+from app.service.store import envs as env_repo
+from app.service.store import models as model_repo
+from app.service.store import staging
+from app.service.store.db import alembic_config, upgrade
+from app.service.store.tables import Env, Model
 
 
 @pytest.fixture

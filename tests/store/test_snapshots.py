@@ -13,13 +13,13 @@ import pytest
 from sqlalchemy import Engine, text
 from sqlalchemy.orm import Session
 
-from app.graph import ModelEdges, build_graph
-from app.store import edges as edge_repo
-from app.store import envs as env_repo
-from app.store import models as model_repo
-from app.store import snapshots
-from app.store.subgraph import GraphCache, load_graph
-from app.store.tables import Env
+from app.core.graph import ModelEdges, build_graph
+from app.service.store import edges as edge_repo
+from app.service.store import envs as env_repo
+from app.service.store import models as model_repo
+from app.service.store import snapshots
+from app.service.store.subgraph import GraphCache, load_graph
+from app.service.store.tables import Env
 from tests.test_graph_build import assert_same_graph
 
 BIG = 2**40 + 3

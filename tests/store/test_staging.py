@@ -13,12 +13,12 @@ import pytest
 from sqlalchemy import Connection, Engine, text
 from sqlalchemy.orm import Session
 
-from app.store import edges as edge_repo
-from app.store import envs as env_repo
-from app.store import models as model_repo
-from app.store import staging
-from app.store.db import make_engine, session_factory, upgrade, write_session
-from app.store.tables import Env, Model
+from app.service.store import edges as edge_repo
+from app.service.store import envs as env_repo
+from app.service.store import models as model_repo
+from app.service.store import staging
+from app.service.store.db import make_engine, session_factory, upgrade, write_session
+from app.service.store.tables import Env, Model
 
 
 @pytest.fixture(scope="module")

@@ -12,15 +12,15 @@ import pytest
 from sqlalchemy import Engine, event
 from sqlalchemy.orm import Session
 
-from app.graph import ModelEdges
-from app.graph_stochastic import StochasticGraph
-from app.store import edges as edge_repo
-from app.store import envs as env_repo
-from app.store import models as model_repo
-from app.store import snapshots, staging
-from app.store.ingest import BadLine, ingest
-from app.store.subgraph import load_graph, load_terms
-from app.store.tables import Env
+from app.core.graph import ModelEdges
+from app.core.graph_stochastic import StochasticGraph
+from app.service.store import edges as edge_repo
+from app.service.store import envs as env_repo
+from app.service.store import models as model_repo
+from app.service.store import snapshots, staging
+from app.service.store.ingest import BadLine, ingest
+from app.service.store.subgraph import load_graph, load_terms
+from app.service.store.tables import Env
 
 N_STATES = 8
 # (src, action, dst, reward, visits): 0 slips to 1, 2 or 3 under action 0; 4 and 5 are reached

@@ -6,12 +6,12 @@ from __future__ import annotations
 import numpy as np
 from sqlalchemy.orm import Session
 
-from app.store import edges as edge_repo
-from app.store import envs as env_repo
-from app.store import models as model_repo
-from app.store import staging
-from app.store.ingest import Bounds, parse_lines
-from app.store.subgraph import cache_key, load_graph
+from app.service.store import edges as edge_repo
+from app.service.store import envs as env_repo
+from app.service.store import models as model_repo
+from app.service.store import staging
+from app.service.store.ingest import Bounds, parse_lines
+from app.service.store.subgraph import cache_key, load_graph
 
 NAMES = ("treasure", "time")
 # a chain 0 → 1 → 2 → 3 (goal) with a shortcut 1 → 3, and an edge 5 → 6 off the chain

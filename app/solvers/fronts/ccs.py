@@ -19,8 +19,8 @@ from collections import OrderedDict
 
 import numpy as np
 
-from app.graph import FloatArray, Graph
-from app.graph_stochastic import AnyGraph
+from app.core.graph import FloatArray, Graph
+from app.core.graph_stochastic import AnyGraph
 from app.solvers.common import Objective, Solution, SolverLimitError, SolverOptions, score_path
 from app.solvers.exact import GUARANTEE as EXACT_GUARANTEE
 from app.solvers.fronts import convex, pareto

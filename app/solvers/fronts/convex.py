@@ -28,8 +28,8 @@ import numpy as np
 from numba import njit
 from scipy.spatial import HalfspaceIntersection, QhullError
 
-from app.graph import FloatArray, Graph, IntArray
-from app.graph_stochastic import AnyGraph
+from app.core.graph import FloatArray, Graph, IntArray
+from app.core.graph_stochastic import AnyGraph
 from app.solvers.common import Objective, Policy, SolverLimitError, SolverOptions
 from app.solvers.exact import exact_many
 from app.solvers.fronts.pareto import REL_TOL, BoolArray, Front, FrontPoint

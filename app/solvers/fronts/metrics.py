@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from app.graph import FloatArray
+from app.core.graph import FloatArray
 
 WEIGHTS_FILE = Path(__file__).resolve().parent / "data" / "eum_weights.json"
 

@@ -32,7 +32,7 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-from app.graph import AnyInt, FloatArray, Graph, IntArray
+from app.core.graph import AnyInt, FloatArray, Graph, IntArray
 from app.solvers.common import NoPathError, Objective, Policy, SolverLimitError
 
 BoolArray = NDArray[np.bool_]

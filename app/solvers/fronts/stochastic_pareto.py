@@ -26,8 +26,8 @@ import time
 
 import numpy as np
 
-from app.graph import IntArray
-from app.graph_stochastic import StochasticGraph
+from app.core.graph import IntArray
+from app.core.graph_stochastic import StochasticGraph
 from app.solvers.common import NoPathError, Objective, SolverLimitError, SolverOptions
 from app.solvers.fronts.pareto import REL_TOL, Front, FrontPoint
 from app.solvers.stochastic import answer, follow

@@ -8,7 +8,7 @@ import gc
 import numpy as np
 import pytest
 
-from app.graph import build_graph
+from app.core.graph import build_graph
 from app.solvers import NoPathError, Objective, SolverLimitError, exact
 from app.solvers.fronts.ccs import CACHE, ccs, ccs_many
 from tests.solvers.fronts.brute import close, random_front_problem

@@ -14,7 +14,7 @@ from app.solvers.fronts.pareto import pareto_front
 from tests.solvers.fronts.brute import convex_subset, same_sets
 
 mo_gymnasium = pytest.importorskip("mo_gymnasium", reason="the extra 'gym' is not installed")
-importer = pytest.importorskip("app.envs.importer")
+importer = pytest.importorskip("app.envs.kinds.farama.importer")
 
 
 def fronts(env_id: str, gamma: float, **kwargs):

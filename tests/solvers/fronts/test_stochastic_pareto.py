@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from app.graph_stochastic import build_stochastic_graph
+from app.core.graph_stochastic import build_stochastic_graph
 from app.solvers.common import Objective
 from app.solvers.fronts.convex import convex_front
 from app.solvers.fronts.stochastic_pareto import stochastic_pareto_front

@@ -1,0 +1,1 @@
+"""qstore, the command line: its parser and commands, and what it prints for a person."""

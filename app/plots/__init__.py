@@ -1,0 +1,1 @@
+"""Pictures of runs: line charts, the grid with a path drawn, fronts."""

@@ -1,0 +1,2 @@
+"""The client side: the HTTP client, RecordEdges and the worker; they
+talk to the service over HTTP."""

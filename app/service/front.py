@@ -1,0 +1,144 @@
+"""The front service: validate a ``POST /front`` against the store, get its graph (as compose
+does, on the recorded edges or the env's own model), compute the Pareto front or the convex
+coverage set, and measure it."""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+from sqlalchemy.orm import Session
+
+from app.core.graph import Graph
+from app.core.graph_stochastic import StochasticGraph
+from app.schemas import (
+    FrontMetricsOut,
+    FrontPointOut,
+    FrontRequest,
+    FrontResponse,
+    FrontStats,
+    FrontStep,
+    PolicyStep,
+)
+from app.service.compose import (
+    TRUE_MODEL_NOTE,
+    LoadedGraph,
+    Resolved,
+    full_guarantee,
+    get_graph,
+    graph_report,
+    objective_of,
+    policy_rows,
+    refusals,
+    resolve_terms,
+    term_models,
+)
+from app.service.config import Settings
+from app.service.errors import Invalid
+from app.service.store.subgraph import GraphCache
+from app.solvers import SolverLimitError, SolverOptions
+from app.solvers.fronts.ccs import cached_ccs
+from app.solvers.fronts.metrics import front_metrics
+from app.solvers.fronts.pareto import Front, FrontPoint, pareto_front
+from app.solvers.fronts.stochastic_pareto import stochastic_pareto_front
+
+MAX_OBJECTIVES = 8
+"""The most terms of a front: OLS's corner weights grow fast with the dimension, and EUM's
+weights are shipped for 2–8 objectives."""
+
+
+def _check(request: FrontRequest, settings: Settings) -> int:
+    """The request's own rules; returns its ``max_points``."""
+    m = len(request.terms)
+    if m < 2:
+        raise Invalid(f"a front needs at least 2 objectives, one a term; got {m} term"
+                      f"{'' if m == 1 else 's'}", field="terms")
+    if m > MAX_OBJECTIVES:
+        raise Invalid(f"{m} terms: a front has at most {MAX_OBJECTIVES} objectives",
+                      field="terms", limit="front_objectives")
+    weighted = [i for i, t in enumerate(request.terms) if t.weight is not None]
+    if weighted:
+        raise Invalid(f"term {weighted[0]} has a weight: a front's terms are objectives, "
+                      "without weights", field=f"terms.{weighted[0]}.weight", term=weighted[0])
+    if request.ref_point is not None and len(request.ref_point) != m:
+        raise Invalid(f"ref_point has {len(request.ref_point)} values for {m} terms",
+                      field="ref_point")
+    max_points = request.max_points or settings.max_front_points
+    if max_points > settings.max_front_points:
+        raise Invalid(f"max_points = {max_points} exceeds this server's limit of "
+                      f"{settings.max_front_points}", limit="max_front_points",
+                      field="max_points")
+    return max_points
+
+
+def _compute(resolved: Resolved, loaded: LoadedGraph, request: FrontRequest, settings: Settings,
+             max_points: int) -> tuple[Front, dict[str, Any]]:
+    objective = objective_of(resolved, [1.0] * len(request.terms), request.gamma)
+    graph = loaded.graph
+    if request.kind == "pareto":
+        if isinstance(graph, StochasticGraph):
+            front = stochastic_pareto_front(graph, objective, None, max_points=max_points)
+            return front, dict(front.stats)
+        front = pareto_front(graph, objective, max_points=max_points,
+                             max_vectors=settings.max_front_work)
+        return front, dict(front.stats)
+    options = SolverOptions(deadline=time.monotonic() + settings.solver_timeout,
+                            max_front_points=settings.max_front_points,
+                            max_oracle_calls=settings.max_oracle_calls)
+    front, cached = cached_ccs(graph, objective, options)
+    if len(front.points) > max_points:
+        raise SolverLimitError(f"the convex coverage set has {len(front.points)} points, more "
+                               f"than max_points = {max_points}", limit="max_points")
+    return front, {**front.stats, "ccs_cached": cached}
+
+
+def _point(resolved: Resolved, loaded: LoadedGraph, point: FrontPoint) -> FrontPointOut:
+    """A front's point, its path as steps; a stochastic model's path is one rollout of the
+    point's policy (its edges are outcomes)."""
+    graph, names = loaded.graph, resolved.env.action_names
+    e = point.edges
+    edge = e if isinstance(graph, Graph) else graph.choice_of(e)
+    src = graph.states[graph.src_of(edge)].tolist() if len(e) else []
+    rewards = graph.reward[:, edge].T.tolist()  # a stochastic model's: its (s, a)'s expected
+    steps = [
+        FrontStep.model_construct(state=s, action=a, action_name=names[a] if names else None,
+                                  next_state=d, rewards=r)
+        for s, a, d, r in zip(src, graph.action[edge].tolist(),
+                              graph.states[graph.dst[e]].tolist(), rewards, strict=True)
+    ]
+    policy = None if point.policy is None else [
+        PolicyStep.model_construct(**row) for row in policy_rows(resolved.env, point.policy)]
+    return FrontPointOut.model_construct(
+        returns=list(point.returns), path=steps,
+        weight=None if point.weight is None else list(point.weight), policy=policy)
+
+
+def front(
+    session: Session, cache: GraphCache, request: FrontRequest, settings: Settings
+) -> FrontResponse:
+    t0 = time.perf_counter()
+    max_points = _check(request, settings)
+    resolved = resolve_terms(session, cache, request, settings)
+    loaded = get_graph(session, cache, resolved, request.dynamics)
+    t_solve = time.perf_counter()
+    with refusals():
+        result, stats = _compute(resolved, loaded, request, settings, max_points)
+    values = np.array([p.returns for p in result.points], dtype=np.float64)
+    ref = None if request.ref_point is None else np.asarray(request.ref_point, dtype=np.float64)
+    metrics = front_metrics(values, ref)
+    solve_ms = (time.perf_counter() - t_solve) * 1000.0
+    return FrontResponse(
+        env=resolved.env.name, kind=request.kind, start=resolved.start, gamma=request.gamma,
+        horizon=resolved.horizon, terms=term_models(request, resolved),
+        points=[_point(resolved, loaded, p) for p in result.points],
+        guarantee=full_guarantee(loaded.graph, result.guarantee, "exact")
+        + (TRUE_MODEL_NOTE if request.dynamics == "true" else ""),
+        metrics=FrontMetricsOut(hypervolume=metrics.hypervolume,
+                                ref_point=list(metrics.ref_point), eum=metrics.eum,
+                                eum_weights=metrics.eum_weights, sparsity=metrics.sparsity,
+                                note=metrics.note),
+        stats=FrontStats(**graph_report(loaded, t0, solve_ms),
+                         method=str(stats.get("method") or ""), points=len(result.points),
+                         solver_stats=stats),
+    )
