@@ -10,8 +10,8 @@ import pytest
 
 from app.cli.main import main as cli
 from app.sdk.client import ApiError, Client
-from tests.api.store_helpers import server_with
 from tests.helpers import Server, assert_problem, ndjson, stored_counts, unique_name
+from tests.service.api.store_helpers import server_with
 
 READ = "read-secret"
 

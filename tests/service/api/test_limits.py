@@ -10,8 +10,8 @@ import httpx
 import pytest
 
 from app.sdk.client import Client
-from tests.api.store_helpers import new_model, register, server_with
 from tests.helpers import NDJSON, Server, assert_problem, ndjson, stored_counts, unique_name
+from tests.service.api.store_helpers import new_model, register, server_with
 
 CAPS = {"max_json_bytes": 2000, "max_body_bytes": 2000, "max_edges_per_request": 40,
         "max_qtable_bytes": 1500, "max_terms": 2, "max_k": 3, "max_candidates": 50,

@@ -409,7 +409,7 @@ def test_a_vector_request_over_many_batches_is_all_or_nothing(databases):
     """Staged three lines at a time: a bad line in a later batch undoes the earlier ones, and
     a good request keeps each key's last line."""
     from app.sdk.client import Client
-    from tests.api.store_helpers import server_with
+    from tests.service.api.store_helpers import server_with
 
     with server_with(databases, ingest_batch_lines=3) as server, \
             Client(server.base_url, retries=0) as client:

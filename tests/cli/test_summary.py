@@ -100,7 +100,7 @@ def test_summary_names_components_and_the_transfer_source():
 
 def test_a_stochastic_answer_prints_its_expectations_policy_and_rollout(client, new_name):
     """Over a live server: a stochastic env's compose, summarised."""
-    from tests.api.test_compose_stochastic import a_problem, post_terms, register
+    from tests.service.api.test_compose_stochastic import a_problem, post_terms, register
 
     problem, weights = a_problem()
     env = new_name("slipsum")

@@ -10,7 +10,6 @@ import pytest
 
 from app.envs import registry
 from app.sdk.server_process import running_server
-from tests.api.store_helpers import npy, put_table
 from tests.helpers import (
     assert_problem,
     ndjson,
@@ -19,6 +18,7 @@ from tests.helpers import (
     stored_edges,
     unique_name,
 )
+from tests.service.api.store_helpers import npy, put_table
 
 gymnasium = pytest.importorskip("gymnasium")
 mo_gymnasium = pytest.importorskip("mo_gymnasium")

@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import pytest
 
-from tests.api.store_helpers import new_model, register
 from tests.helpers import assert_problem, ndjson, post_edges, query, stored_counts
+from tests.service.api.store_helpers import new_model, register
 
 # A DAG 0 -> {1, 2} -> 3 (goal). Rewards of a "good" and a "bad" version of one task.
 EDGES = [(0, 0, 1), (0, 1, 2), (1, 0, 3), (2, 0, 3)]

@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import pytest
 
-from tests.api.store_helpers import new_model, register
 from tests.helpers import ndjson, post_edges, stored_edges
+from tests.service.api.store_helpers import new_model, register
 
 TOP = 2**63 - 1
 

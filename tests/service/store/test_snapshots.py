@@ -20,7 +20,7 @@ from app.service.store import models as model_repo
 from app.service.store import snapshots
 from app.service.store.subgraph import GraphCache, load_graph
 from app.service.store.tables import Env
-from tests.test_graph_build import assert_same_graph
+from tests.core.test_graph_build import assert_same_graph
 
 BIG = 2**40 + 3
 EDGES = [  # (src, action, dst, q, reward, visits), in key order

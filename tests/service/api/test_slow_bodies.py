@@ -17,8 +17,8 @@ from fastapi.testclient import TestClient
 from app.service.config import Settings
 from app.service.main import create_app
 from app.service.store.db import upgrade
-from tests.api.store_helpers import new_model, register, server_with
 from tests.helpers import NDJSON, assert_problem, eventually, ndjson, post_edges, stored_edges
+from tests.service.api.store_helpers import new_model, register, server_with
 
 SLOW_CLIENTS = 24
 """As many as the server's pool holds (8 + 16 overflow): each would have held one."""

@@ -9,9 +9,9 @@ import pytest
 
 from app.envs import registry
 from app.schemas import BatchComposeResponse, FrontResponse
-from tests.api.test_compose import DAG, post, register
 from tests.helpers import assert_problem, stored_counts
 from tests.randgraphs import Problem, all_paths
+from tests.service.api.test_compose import DAG, post, register
 from tests.solvers.fronts.brute import (
     close,
     convex_subset,

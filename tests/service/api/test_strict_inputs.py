@@ -11,8 +11,8 @@ from urllib.parse import urlsplit
 
 import pytest
 
-from tests.api.store_helpers import new_model, register
 from tests.helpers import PROBLEM, assert_problem, stored_counts
+from tests.service.api.store_helpers import new_model, register
 
 
 def test_a_unicode_name_is_refused_before_anything_is_stored(client, server):

@@ -20,7 +20,7 @@ from app.envs.kinds.query.corpus import (
     write_reviews,
 )
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 SCRIPT = ROOT / "scripts" / "make_review_corpus.py"
 
 GOOD = {

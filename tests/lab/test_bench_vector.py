@@ -9,8 +9,8 @@ from app.envs.kinds.grid.model import make_grid
 from app.sdk.client import Client
 from app.sdk.worker import env_create
 from qstore_lab import bench_vector
-from tests.api.store_helpers import server_with
 from tests.helpers import is_sqlite, sqlite_path
+from tests.service.api.store_helpers import server_with
 
 
 def test_one_vector_model_is_smaller_than_k_scalar_models(databases):

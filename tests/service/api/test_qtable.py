@@ -6,8 +6,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tests.api.store_helpers import grid, new_model, npy, npz, optimal_q, put_table, register
 from tests.helpers import assert_problem, stored_counts, stored_edges
+from tests.service.api.store_helpers import (
+    grid,
+    new_model,
+    npy,
+    npz,
+    optimal_q,
+    put_table,
+    register,
+)
 
 # A 4-state, 2-action env that is not built in: 3 is the goal, action 1 of state 1 and both
 # of state 3 are not available.

@@ -7,8 +7,8 @@ from __future__ import annotations
 import pytest
 
 from app.cli.main import main as cli
-from tests.api.store_helpers import new_model, register
 from tests.helpers import assert_problem, ndjson, post_edges
+from tests.service.api.store_helpers import new_model, register
 
 # a: 0 -(0)-> 1 -(0)-> 3, 0 -(1)-> 2 -(1)-> 3 ; b: 0 -(0)-> 1, 1 -(1)-> 2, 2 -(1)-> 3
 A = [(0, 0, 1, 1.5, 1.0, 3), (0, 1, 2, 0.5, None, 1), (1, 0, 3, 2.0, 2.0, 4),

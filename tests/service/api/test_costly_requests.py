@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 from numpy.lib import format as npy_format
 
-from tests.api.store_helpers import new_model, npz, put_table, register
 from tests.helpers import ServerProcess, assert_problem, ndjson, post_edges
+from tests.service.api.store_helpers import new_model, npz, put_table, register
 
 MB = 2**20
 MAX_GROWTH = 100 * MB
