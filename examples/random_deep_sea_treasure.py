@@ -15,7 +15,8 @@ import argparse
 
 import mo_gymnasium
 
-from app.schemas import EnvCreate, ModelCreate
+from app.contract.envs import EnvCreate
+from app.contract.models import ModelCreate
 from app.sdk.client import Client, path_moves
 from app.sdk.recording import RecordEdges
 

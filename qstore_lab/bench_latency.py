@@ -85,7 +85,7 @@ def load(base_url: str, body: dict[str, Any], clients: int, requests_each: int) 
 def store_grid(client: Client, size: int) -> dict[str, Any]:
     """The grid env and its sealed ``path`` and ``gold`` models (every edge, true rewards);
     the compose body of ``path + gold``."""
-    from app.schemas import ModelCreate
+    from app.contract.models import ModelCreate
     from qstore_lab.bench_postgres import bodies_of, grid_edges
 
     mdp = make_grid(size)
@@ -107,7 +107,8 @@ def store_heavy(client: Client, edges: int) -> dict[str, Any]:
     edges) within ``QSTORE_MAX_SOLVE_WORK``, its table of best edges ((horizon + 1) × states) within
     ``MAX_VALUE_TABLE``, and the horizon itself within ``QSTORE_MAX_HORIZON`` (which binds on a
     small graph, as ``--quick``'s)."""
-    from app.schemas import EnvCreate, ModelCreate
+    from app.contract.envs import EnvCreate
+    from app.contract.models import ModelCreate
     from app.service.config import Settings
     from app.solvers.exact import MAX_VALUE_TABLE
     from qstore_lab.bench_scale import grid, term

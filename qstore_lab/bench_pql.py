@@ -71,8 +71,8 @@ def bench_pql(env_id: str = "deep-sea-treasure-concave-v0", kwargs: dict[str, An
     kwargs = dict(kwargs or {})
     from morl_baselines.multi_policy.pareto_q_learning.pql import PQL
 
+    from app.contract.models import ModelCreate
     from app.envs.kinds.farama.importer import make_env
-    from app.schemas import ModelCreate
     from app.sdk.recording import RecordEdges, gym_env_of
 
     ref = np.asarray(ref_point, dtype=np.float64)

@@ -48,11 +48,11 @@ from sqlalchemy.orm import Session
 from app.core.graph import ModelEdges, build_graph
 from app.core.graph import warm_up as warm_up_graph
 from app.rl.recorder import EdgeBatch
-from app.schemas import ComposeRequest
 from app.sdk.server_process import running_server
 from app.service.compose import compose
 from app.service.config import MiB, Settings
 from app.service.memory import GiveBackWhenIdle, keep_freed_memory
+from app.service.schemas import ComposeRequest
 from app.service.store import edges as edge_repo
 from app.service.store import envs as env_repo
 from app.service.store import models as model_repo

@@ -23,8 +23,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from app.contract.models import ModelCreate
 from app.envs.kinds.grid.model import make_grid
-from app.schemas import ModelCreate
 from app.sdk.client import Client
 from app.sdk.server_process import running_server
 from app.sdk.worker import env_create

@@ -146,7 +146,7 @@ def test_resource_gathering_is_recorded_with_its_enemies_odds(server):
 
 def sealed_model(client: Client, env: str, task: str, line: str) -> int:
     """A model of ``task`` with one edge, sealed: what a term names."""
-    from app.schemas import ModelCreate
+    from app.contract.models import ModelCreate
 
     model = int(client.create_model(env, ModelCreate(task=task, algorithm="external",
                                                      gamma=1.0))["id"])

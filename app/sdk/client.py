@@ -9,7 +9,8 @@ from typing import Any
 import httpx
 import orjson
 
-from app.schemas import EnvCreate, ModelCreate
+from app.contract.envs import EnvCreate
+from app.contract.models import ModelCreate
 
 RETRY_STATUSES = frozenset({502, 503, 504})
 

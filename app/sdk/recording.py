@@ -347,7 +347,7 @@ def record(client: Client, env_name: str, config: RecordConfig, task: str = "exp
            ) -> tuple[dict[str, Any], RecordResult]:
     """``qstore record``: one model of ``env_name`` with the env's reward components, recorded
     while ``config.policy`` runs in the env; returns the sealed model and what the run saw."""
-    from app.schemas import ModelCreate
+    from app.contract.models import ModelCreate
 
     env = client.get_env(env_name)
     gym_env = gym_env_of(env)

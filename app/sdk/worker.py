@@ -15,10 +15,11 @@ from typing import TYPE_CHECKING, Any
 
 from tqdm import tqdm
 
+from app.contract.envs import EnvCreate
+from app.contract.models import ModelCreate
 from app.core.mdp import EnvModel, FloatArray, StochasticMDP, TabularMDP
 from app.rl.agents import TabularConfig, train_tabular
 from app.rl.recorder import EdgeBatch, EdgeRecorder, OutcomeRecorder
-from app.schemas import EnvCreate, ModelCreate
 from app.sdk.client import Client
 
 if TYPE_CHECKING:

@@ -13,17 +13,9 @@ import numpy as np
 import orjson
 from sqlalchemy.orm import Session
 
-from app.core.graph import FloatArray, MissingQError
-from app.core.graph_stochastic import AnyGraph, RewardsNeededError, StochasticGraph, build_any_graph
-from app.core.mdp import EnvModel, TabularMDP
-from app.envs import registry
-from app.envs.codec import Codec
-from app.envs.registry import BuiltEnv
-from app.envs.true_model import true_edges
-from app.schemas import (
+from app.contract.compose import (
     BatchComposeResponse,
     BatchStats,
-    ComposeRequest,
     ComposeResponse,
     ComposeStats,
     PathStep,
@@ -33,8 +25,16 @@ from app.schemas import (
     TermReturn,
     TransferSource,
 )
+from app.core.graph import FloatArray, MissingQError
+from app.core.graph_stochastic import AnyGraph, RewardsNeededError, StochasticGraph, build_any_graph
+from app.core.mdp import EnvModel, TabularMDP
+from app.envs import registry
+from app.envs.codec import Codec
+from app.envs.registry import BuiltEnv
+from app.envs.true_model import true_edges
 from app.service.config import Settings
 from app.service.errors import Conflict, Invalid, NotFound
+from app.service.schemas import ComposeRequest
 from app.service.store import aliases as alias_repo
 from app.service.store import envs as env_repo
 from app.service.store import models as model_repo
@@ -466,7 +466,7 @@ def env_codec(env: Env) -> Codec | None:
 
 
 def _steps(env: Env, solution: Solution) -> list[dict[str, Any]]:
-    """The path's steps as :class:`~app.schemas.PathStep` fields, each state's observation
+    """The path's steps as :class:`~app.contract.PathStep` fields, each state's observation
     decoded by the env's codec (only the path's states are)."""
     names = env.action_names
     codec = env_codec(env)
@@ -524,7 +524,7 @@ def _path(env: Env, solution: Solution) -> list[PathStep]:
 
 
 def policy_rows(env: Env, policy: Policy) -> list[dict[str, Any]]:
-    """A policy's rows as :class:`~app.schemas.PolicyStep` fields (observations by the env's
+    """A policy's rows as :class:`~app.contract.PolicyStep` fields (observations by the env's
     codec)."""
     names = env.action_names
     codec = env_codec(env)
@@ -538,7 +538,7 @@ def policy_rows(env: Env, policy: Policy) -> list[dict[str, Any]]:
 
 
 def policy_fields(env: Env, solution: Solution) -> dict[str, Any]:
-    """A stochastic answer's policy fields of :class:`~app.schemas.ComposeResponse` (and of a
+    """A stochastic answer's policy fields of :class:`~app.contract.ComposeResponse` (and of a
     batch's results), as plain data; ``{}`` for a path."""
     policy = solution.policy
     if policy is None:
@@ -549,7 +549,7 @@ def policy_fields(env: Env, solution: Solution) -> dict[str, Any]:
 
 
 def graph_report(loaded: LoadedGraph, t0: float, solve_ms: float) -> dict[str, Any]:
-    """The :class:`~app.schemas.GraphReport` fields; ``t0`` is when the request began."""
+    """The :class:`~app.contract.GraphReport` fields; ``t0`` is when the request began."""
     graph = loaded.graph
     gstats = graph.stats
     return {
@@ -630,14 +630,14 @@ def _policy_models(env: Env, solution: Solution) -> dict[str, Any]:
 
 @dataclass(frozen=True)
 class BatchAnswer:
-    """A batch compose's :class:`~app.schemas.BatchComposeResponse`: its results stay plain
+    """A batch compose's :class:`~app.contract.BatchComposeResponse`: its results stay plain
     dicts (a thousand vectors are tens of thousands of path steps, and a model per step would
     cost more than the solves) and go out by orjson; the envelope is a checked model."""
 
     head: BatchComposeResponse
     """Everything but ``results`` (empty there)."""
     results: list[dict[str, Any]]
-    """:class:`~app.schemas.BatchResult` fields, by alias; each ``path`` already JSON."""
+    """:class:`~app.contract.BatchResult` fields, by alias; each ``path`` already JSON."""
 
     def to_json(self) -> bytes:
         body = self.head.model_dump(mode="json", by_alias=True)

@@ -10,17 +10,17 @@ from typing import Any
 import numpy as np
 from sqlalchemy.orm import Session
 
-from app.core.graph import Graph
-from app.core.graph_stochastic import StochasticGraph
-from app.schemas import (
+from app.contract.compose import PolicyStep
+from app.contract.fronts import (
     FrontMetricsOut,
     FrontPointOut,
     FrontRequest,
     FrontResponse,
     FrontStats,
     FrontStep,
-    PolicyStep,
 )
+from app.core.graph import Graph
+from app.core.graph_stochastic import StochasticGraph
 from app.service.compose import (
     TRUE_MODEL_NOTE,
     LoadedGraph,

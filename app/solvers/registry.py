@@ -1,7 +1,7 @@
 """One entry per solver: everything the rest of qstore needs to know of it.
 
-``solver`` in ``POST /compose`` (:data:`app.schemas.SolverName`), which solvers get the env's
-full model, the guarantee's note for DQN models, the solvers ``qstore reproduce`` compares and
+``solver`` in ``POST /compose`` (:data:`app.service.schemas.SolverName`), which solvers get the
+env's full model, the guarantee's note for DQN models, the solvers ``qstore reproduce`` compares and
 the kernels compiled at start-up all derive from :data:`REGISTRY`: adding a solver is its
 module and one entry here.
 """

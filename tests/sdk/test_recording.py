@@ -9,7 +9,8 @@ import pytest
 
 gymnasium = pytest.importorskip("gymnasium", reason="the extra 'gym' is not installed")
 
-from app.schemas import EnvCreate, ModelCreate  # noqa: E402
+from app.contract.envs import EnvCreate  # noqa: E402
+from app.contract.models import ModelCreate  # noqa: E402
 from app.sdk.client import Client  # noqa: E402
 from app.sdk.recording import (  # noqa: E402
     InconsistentReward,

@@ -10,13 +10,13 @@ from pathlib import Path
 
 import pytest
 
+from app.contract.models import ModelCreate
 from app.core.mdp import StochasticMDP
 from app.envs.kinds.grid.model import make_grid, slippery
 from app.rl import expected
 from app.rl.agents import TabularConfig, train_tabular
 from app.rl.evaluate import true_optimum
 from app.rl.recorder import EdgeBatch, EdgeRecorder, OutcomeRecorder
-from app.schemas import ModelCreate
 from app.sdk.client import Client
 from app.sdk.worker import StreamConfig, env_create, train_and_stream
 from tests.helpers import stored_edges

@@ -8,7 +8,6 @@ missing the optimum (claiming nothing).
 
 from __future__ import annotations
 
-import typing
 from dataclasses import replace
 
 import numpy as np
@@ -17,7 +16,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from app.core.graph import TermMeta, build_graph
-from app.schemas import SolverName
+from app.service.schemas import ComposeRequest
 from app.solvers import (
     SOLVERS,
     Objective,
@@ -93,8 +92,9 @@ def test_it_can_miss_the_optimum_and_claims_nothing() -> None:
 
 def test_registry_and_schema() -> None:
     assert SOLVERS["dqn-greedy"] is dqn_greedy
-    assert "dqn-greedy" in typing.get_args(SolverName)
-    assert set(typing.get_args(SolverName)) == set(SOLVERS)
+    solvers = ComposeRequest.model_json_schema()["properties"]["solver"]["enum"]
+    assert "dqn-greedy" in solvers
+    assert set(solvers) == set(SOLVERS)
 
 
 # --- the compose guarantee's note ------------------------------------------------------------

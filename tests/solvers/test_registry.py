@@ -3,8 +3,6 @@ solver's stats against the TypedDict its entry declares."""
 
 from __future__ import annotations
 
-import typing
-
 import numpy as np
 import pytest
 from pydantic import ValidationError
@@ -12,18 +10,22 @@ from pydantic import ValidationError
 from app.core.graph import build_graph
 from app.envs.kinds.grid.model import make_grid
 from app.rl.evaluate import full_graph
-from app.schemas import ComposeRequest, SolverName
+from app.service.schemas import ComposeRequest
 from app.solvers import NoPathError, Objective, SolverLimitError, SolverOptions
 from app.solvers.registry import NEEDS_ENV, READS_REWARDS_ONLY, REGISTRY, REPRODUCED, SOLVERS
 from tests.randgraphs import random_problem
 
 
 def test_the_api_names_are_the_registry() -> None:
-    assert typing.get_args(SolverName) == tuple(REGISTRY)
     for name in REGISTRY:
         assert ComposeRequest(env="e", terms=[], solver=name).solver == name
-    with pytest.raises(ValidationError):
+    with pytest.raises(ValidationError) as refused:
         ComposeRequest(env="e", terms=[], solver="no-such-solver")
+    # the 422 a Literal of the registry's names gives, naming them in order
+    (error,) = refused.value.errors()
+    assert error["type"] == "literal_error"
+    assert error["msg"] == "Input should be " + ", ".join(
+        repr(n) for n in list(REGISTRY)[:-1]) + f" or {list(REGISTRY)[-1]!r}"
     assert all(SOLVERS[name] is spec.solve for name, spec in REGISTRY.items())
     assert {"scratch", "ex-nonzero-discount"} == NEEDS_ENV
     assert {"exact", "ex-nonzero-discount", "scratch", "ccs"} == READS_REWARDS_ONLY

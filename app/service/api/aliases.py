@@ -6,7 +6,9 @@ from typing import Annotated
 
 from fastapi import APIRouter, Path, Response, status
 
-from app.schemas import ALIAS_PATTERN, AliasOut, ModelOut
+from app.contract.aliases import AliasOut
+from app.contract.common import ALIAS_PATTERN
+from app.contract.models import ModelOut
 from app.service.api.deps import SessionDep, WriteSessionDep
 from app.service.api.docs import problems
 from app.service.api.envs import require_env

@@ -4,17 +4,17 @@ import asyncio
 
 from fastapi import APIRouter, Response
 
-from app.schemas import (
+from app.contract.compose import (
     BATCH_RESPONSE_EXAMPLE,
     COMPOSE_RESPONSE_EXAMPLE,
     BatchComposeResponse,
-    ComposeRequest,
     ComposeResponse,
 )
 from app.service.api.deps import CacheDep, ComposePoolDep, SessionFactoryDep, SettingsDep
 from app.service.api.docs import problems
 from app.service.compose import BatchAnswer
 from app.service.compose import compose as run_compose
+from app.service.schemas import ComposeRequest
 
 router = APIRouter(tags=["compose"])
 

@@ -7,7 +7,7 @@ import binascii
 import json
 from typing import Any
 
-from app.schemas import MAX_INT64
+from app.contract.common import MAX_INT64
 from app.service.errors import Invalid
 
 

@@ -14,7 +14,8 @@ from typing import Any
 from fastapi import FastAPI
 from fastapi.openapi.utils import get_openapi
 
-from app.schemas import Problem, QTableJson
+from app.contract.common import Problem
+from app.contract.models import QTableJson
 from app.service.api.guard import OPEN_PATHS, PROBLEM
 
 PROBLEM_REF = {"$ref": "#/components/schemas/Problem"}

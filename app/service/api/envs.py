@@ -8,11 +8,9 @@ from fastapi import APIRouter, Query, Request, Response, status
 from pydantic import Field, ValidationError
 from sqlalchemy.orm import Session, sessionmaker
 
-from app.envs import registry
-from app.schemas import (
+from app.contract.common import MAX_INT32, MAX_INT64
+from app.contract.envs import (
     ENV_EXAMPLE,
-    MAX_INT32,
-    MAX_INT64,
     EnvCreate,
     EnvOut,
     Subgraph,
@@ -21,6 +19,7 @@ from app.schemas import (
     SubgraphModel,
     SubgraphNode,
 )
+from app.envs import registry
 from app.service.api.deps import SessionDep, SettingsDep
 from app.service.api.docs import example_content, problems
 from app.service.errors import Invalid, NotFound

@@ -2,7 +2,7 @@ from __future__ import annotations
 
 from fastapi import APIRouter, Response
 
-from app.schemas import FrontRequest, FrontResponse
+from app.contract.fronts import FrontRequest, FrontResponse
 from app.service.api.deps import CacheDep, SessionDep, SettingsDep
 from app.service.api.docs import problems
 from app.service.front import front as run_front

@@ -6,7 +6,7 @@ from fastapi import APIRouter
 from sqlalchemy import text
 from sqlalchemy.exc import DBAPIError
 
-from app.schemas import Health
+from app.contract.common import Health
 from app.service.api.deps import SessionDep
 from app.service.errors import Unavailable
 

@@ -6,9 +6,8 @@ from fastapi import APIRouter, Path, Query, Request, Response, status
 from sqlalchemy.orm import Session, sessionmaker
 from starlette.concurrency import run_in_threadpool
 
-from app.schemas import (
-    MAX_INT32,
-    MAX_INT64,
+from app.contract.common import MAX_INT32, MAX_INT64
+from app.contract.models import (
     EdgeOut,
     EdgePage,
     IngestResult,

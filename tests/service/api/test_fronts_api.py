@@ -7,8 +7,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from app.contract.compose import BatchComposeResponse
+from app.contract.fronts import FrontResponse
 from app.envs import registry
-from app.schemas import BatchComposeResponse, FrontResponse
 from tests.helpers import assert_problem, stored_counts
 from tests.randgraphs import Problem, all_paths
 from tests.service.api.test_compose import DAG, post, register

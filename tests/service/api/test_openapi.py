@@ -7,23 +7,12 @@ from typing import Any
 
 import pytest
 
-from app.schemas import (
-    COMPOSE_RESPONSE_EXAMPLE,
-    AliasOut,
-    BatchComposeResponse,
-    ComposeRequest,
-    ComposeResponse,
-    EdgePage,
-    EnvCreate,
-    EnvOut,
-    FrontRequest,
-    FrontResponse,
-    ModelCreate,
-    ModelOut,
-    ModelPage,
-    QTableJson,
-    Subgraph,
-)
+from app.contract.aliases import AliasOut
+from app.contract.compose import COMPOSE_RESPONSE_EXAMPLE, BatchComposeResponse, ComposeResponse
+from app.contract.envs import EnvCreate, EnvOut, Subgraph
+from app.contract.fronts import FrontRequest, FrontResponse
+from app.contract.models import EdgePage, ModelCreate, ModelOut, ModelPage, QTableJson
+from app.service.schemas import ComposeRequest
 
 ROUTES = {
     ("get", "/health"), ("get", "/ready"), ("post", "/envs"), ("get", "/envs"),
