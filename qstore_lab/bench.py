@@ -1,5 +1,6 @@
 """``qstore bench``: compose against training from scratch, graph loading and the solver at
-10^6 edges per model, and ingest over HTTP — each against its own baseline in the same run.
+10^6 edges per model, and ingest over HTTP — each against its own baseline in the same run —;
+and the helpers the other benchmarks share (:mod:`qstore_lab.run` runs them all).
 
 Every figure is a median of repeats, and every target is a ratio measured in one run, so
 that a shared, noisy machine moves both sides alike. Results go to ``OUT/<bench>.json`` and
@@ -8,7 +9,6 @@ are printed as a table.
 
 from __future__ import annotations
 
-import json
 import sqlite3
 import statistics
 import tempfile
@@ -258,7 +258,7 @@ def bench_ingest(size: int, repeats: int = 3, batch: int = 20_000) -> dict[str, 
     }
 
 
-def _table(rows: list[dict[str, Any]]) -> str:
+def markdown_table(rows: list[dict[str, Any]]) -> str:
     keys = list(rows[0])
     def fmt(v: Any) -> str:
         if isinstance(v, float):
@@ -267,121 +267,3 @@ def _table(rows: list[dict[str, Any]]) -> str:
     lines = ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
     lines += ["| " + " | ".join(fmt(r[k]) for k in keys) + " |" for r in rows]
     return "\n".join(lines)
-
-
-BENCHES = ("all", "compose", "graph", "ingest", "latency", "vector", "front", "scale",
-           "partitions", "import", "stochastic")
-"""The same names as ``app.cli.main.BENCHES`` (a test keeps them equal)."""
-"""What ``run_bench`` runs; ``graph`` and ``ingest`` include PostgreSQL when it is reachable
-(``QSTORE_BENCH_POSTGRES_URL``), ``latency`` and ``scale`` run on both databases, ``vector`` on
-SQLite and, when it is reachable, PostgreSQL, ``partitions`` on PostgreSQL. ``all`` is every
-one but ``scale`` (hours at its full sizes) and ``partitions``, which run only when named;
-``import`` needs the extra ``gym`` (``all`` skips it without)."""
-
-
-def run_bench(which: str, out_dir: str = "bench/results", quick: bool = False,
-              pql: bool = False, scale: dict[str, str | None] | None = None) -> None:
-    """``pql``: with ``front``, also against morl-baselines' Pareto Q-Learning. ``scale``:
-    ``scale``'s ``sizes``, ``shapes`` and ``databases``, each a comma-separated list or
-    ``None`` for its default."""
-    if which != "scale" and scale and any(scale.values()):
-        raise SystemExit("--sizes, --shapes and --databases go with qstore bench scale")
-    from qstore_lab import bench_front, bench_latency, bench_postgres, bench_vector
-
-    if pql:
-        from qstore_lab.bench_pql import missing_pql
-
-        if which not in ("front", "all"):
-            raise SystemExit("--pql goes with qstore bench front")
-        problem = missing_pql()
-        if problem is not None:
-            raise SystemExit(f"{problem}: qstore bench front --pql needs it")
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    results: dict[str, list[dict[str, Any]]] = {}
-    postgres_problem = bench_postgres.unreachable()
-    if postgres_problem is not None and which in ("all", "graph", "ingest", "vector"):
-        print(f"{postgres_problem}: the PostgreSQL benchmarks are skipped", flush=True)
-    if which in ("all", "compose"):
-        print("compose vs training from scratch ...", flush=True)
-        results["compose"] = bench_compose([4, 8] if quick else [4, 8, 16, 32])
-    if which in ("all", "graph"):
-        print("graph load and solve at 10^6 edges per model ...", flush=True)
-        results["graph"] = [bench_graph(60 if quick else 707)]
-        if postgres_problem is None:
-            print("graph load from PostgreSQL vs raw psycopg fetch ...", flush=True)
-            results["graph_postgres"] = [bench_postgres.bench_graph_postgres(
-                60 if quick else 707)]
-    if which in ("all", "ingest"):
-        print("ingest over HTTP vs raw executemany ...", flush=True)
-        results["ingest"] = [bench_ingest(60 if quick else 400)]
-        print("8 concurrent workers into SQLite ...", flush=True)
-        results["ingest_sqlite_concurrent"] = [bench_postgres.bench_ingest_sqlite_concurrent(
-            60 if quick else 400)]
-        if postgres_problem is None:
-            print("ingest over HTTP into PostgreSQL vs raw psycopg COPY ...", flush=True)
-            results["ingest_postgres"] = [bench_postgres.bench_ingest_postgres(
-                60 if quick else 400, repeats=1 if quick else 3)]
-    if which == "scale":
-        from qstore_lab.bench_scale import run_bench_scale
-
-        run_bench_scale(quick, out_dir, **(scale or {}))
-        return
-    if which == "partitions":
-        from qstore_lab.bench_partitions import bench_partitions
-
-        if postgres_problem is not None:
-            raise SystemExit(f"{postgres_problem}: qstore bench partitions needs PostgreSQL")
-        results["partitions"] = bench_partitions(10_000 if quick else 1_000_000,
-                                                 rounds=1 if quick else 2)
-    if which in ("all", "import"):
-        from qstore_lab.bench_import import bench_import, missing_extra
-
-        if missing_extra() is not None and which == "all":
-            print(f"{missing_extra()}: the import benchmark is skipped", flush=True)
-        else:
-            print("importing Gymnasium / MO-Gymnasium envs (states enumerated per second) ...",
-                  flush=True)
-            results["import"] = bench_import(quick)
-    if which in ("all", "latency"):
-        print("compose latency under load ...", flush=True)
-        results["latency"] = bench_latency.bench_latency(
-            sizes=(8, 40) if quick else (8, 317),
-            requests={8: 400, 40: 200} if quick else None)
-        print("GET /health during a compose at QSTORE_MAX_SOLVE_WORK, and two at once ...",
-              flush=True)
-        results["health_during_compose"] = bench_latency.bench_health(
-            2_000 if quick else bench_latency.HEAVY_EDGES)
-    if which in ("all", "vector"):
-        print("bytes per edge: one k-component model vs k one-reward models ...", flush=True)
-        results["vector"] = bench_vector.bench_vector(40 if quick else 300,
-                                                      postgres=postgres_problem is None)
-    if which in ("all", "front"):
-        print("fronts of MO-Gymnasium envs in-process ...", flush=True)
-        missing = bench_front.missing_extra()
-        if missing is None:
-            results["front"] = bench_front.bench_fronts(repeats=3 if quick else 7)
-        else:
-            print(f"{missing}: the MO-Gymnasium fronts are skipped", flush=True)
-        print("1 000 weight vectors: one batch compose vs single composes over HTTP ...",
-              flush=True)
-        results["front_batch"] = [bench_front.bench_batch(vectors=200 if quick else 1000,
-                                                          repeats=3 if quick else 7)]
-        if pql:
-            from qstore_lab.bench_pql import ENVS, bench_pql
-
-            print("Pareto Q-Learning (morl-baselines) vs the exact fronts of what it recorded "
-                  "...", flush=True)
-            results["front_pql"] = [bench_pql(env_id, kwargs, ref,
-                                              budget=50_000 if quick else 200_000)
-                                    for env_id, kwargs, ref in ENVS]
-    if which in ("all", "stochastic"):
-        from qstore_lab.bench_stochastic import bench_stochastic
-
-        print("stochastic vs deterministic compose on the same states ...", flush=True)
-        results["stochastic"] = bench_stochastic(5_000 if quick else 20_000,
-                                                 repeats=3 if quick else 7)
-    for name, rows in results.items():
-        (out / f"{name}.json").write_text(json.dumps(rows, indent=2) + "\n")
-        print(f"\n## {name}\n\n{_table(rows)}")
-    print(f"\nresults in {out}/")

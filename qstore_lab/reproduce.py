@@ -1,6 +1,7 @@
 """``qstore reproduce``: the paper's experiments (§5) on Grid World, as CSV files and plots
 (Query Refinement: :mod:`qstore_lab.reproduce_query`; DQN:
-:mod:`qstore_lab.reproduce_dqn`; :func:`run_reproduce` runs all three).
+:mod:`qstore_lab.reproduce_dqn`; :func:`qstore_lab.run.run_reproduce` runs all three), and
+the helpers the other parts share.
 
 Every run trains the source models with the paper's hyperparameters (recording their edges as
 a worker would), builds the graph, runs every solver on it, and trains from scratch on the
@@ -323,45 +324,6 @@ def line_plot(path: Path, rows: list[Row], x: str, y: str, group: str, title: st
     if logx:
         ax.set_xscale("log")
     save_line_chart(fig, ax, path, x, ylabel, title)
-
-
-PARTS = ("grid", "query", "dqn", "stochastic")
-"""What ``qstore reproduce`` runs: Grid World (RQ1–RQ4, this module), Query Refinement
-(RQ1–RQ3, :mod:`qstore_lab.reproduce_query`), DQN (Figs. 7, 11,
-:mod:`qstore_lab.reproduce_dqn`, only with the extra ``deep``) and stochastic envs
-(regret on the true ``P``, :mod:`qstore_lab.reproduce_stochastic`; FrozenLake needs the
-extra ``gym``)."""
-DQN_SKIPPED = ("DQN experiments skipped: stable-baselines3 is not installed "
-               "(pip install -e \".[deep]\")")
-
-
-def run_reproduce(out_dir: str, quick: bool = False, parts: Sequence[str] = PARTS) -> Path:
-    """Run ``parts`` into ``out_dir``: CSVs, PNGs and ``summary.md`` (also printed)."""
-    unknown = sorted(set(parts) - set(PARTS))
-    if unknown:
-        raise ValueError(f"unknown parts {', '.join(unknown)}; choose from {', '.join(PARTS)}")
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    summary = run_grid(out, quick) if "grid" in parts else "# qstore reproduce: summary\n"
-    if "query" in parts:
-        from qstore_lab.reproduce_query import run_query
-
-        summary += run_query(out, quick)
-    if "dqn" in parts:
-        from qstore_lab import reproduce_dqn
-
-        if reproduce_dqn.available():
-            summary += reproduce_dqn.run_dqn(out, quick)
-        else:
-            print(DQN_SKIPPED)
-            summary += f"\n# Deep RL\n\n{DQN_SKIPPED}.\n"
-    if "stochastic" in parts:
-        from qstore_lab.reproduce_stochastic import run_stochastic
-
-        summary += run_stochastic(out, quick)
-    (out / "summary.md").write_text(summary)
-    print(summary)
-    return out
 
 
 def run_grid(out: Path, quick: bool = False) -> str:

@@ -145,7 +145,7 @@ class ServerProcess:
     def start(self, timeout: float = 90.0) -> ServerProcess:
         from app.sdk.client import wait_until_up
 
-        cmd = [sys.executable, "-m", "app.cli.main", "serve", "--database-url", self.database_url,
+        cmd = [sys.executable, "-m", "app.cli", "serve", "--database-url", self.database_url,
                "--host", "127.0.0.1", "--port", str(self.port), "--log-level", "warning",
                "--workers", str(self.workers)]
         # its own process group: uvicorn's worker processes go down with it

@@ -27,7 +27,7 @@ def running_server(
     """Start a server on ``database_url`` (``workers`` processes); yields its base URL, stops
     it on exit."""
     port = port or free_port()
-    cmd = [sys.executable, "-m", "app.cli.main", "serve", "--database-url", database_url,
+    cmd = [sys.executable, "-m", "app.cli", "serve", "--database-url", database_url,
            "--host", "127.0.0.1", "--port", str(port), "--log-level", "warning",
            "--workers", str(workers)]
     out = subprocess.DEVNULL if quiet else None

@@ -7,13 +7,13 @@ from collections.abc import Iterator
 
 import pytest
 
-from app.cli import main as cli
+from app.cli import commands as cli
 from app.sdk.client import ApiError
-from qstore_lab import bench
+from qstore_lab import run
 
 
 def test_bench_names_match_what_bench_runs() -> None:
-    assert cli.BENCHES == bench.BENCHES
+    assert cli.BENCHES == run.BENCHES
 
 
 def test_every_verb_has_help(capsys: pytest.CaptureFixture[str]) -> None:
@@ -107,7 +107,7 @@ def test_a_reader_that_goes_away_ends_the_command_quietly() -> None:
     import subprocess
     import sys
 
-    script = ("from app.cli import main as cli\n"
+    script = ("from app.cli import commands as cli\n"
               "cli._models = lambda args: [print('row', i) for i in range(200_000)]\n"
               "cli.main(['models'])\n")
     proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE,
@@ -126,7 +126,7 @@ def test_a_reader_that_goes_away_ends_the_command_quietly() -> None:
     (["--slip", "1.5"], "qstore train: bad grid: slip must be in [0, 1)"),
 ])
 def test_train_refuses_a_slip_it_cannot_train_before_any_request(extra, message) -> None:
-    from app.cli import main as cli
+    from app.cli import commands as cli
 
     with pytest.raises(SystemExit) as stopped:  # the discard port: a request would fail
         cli.main(["train", "--server", "http://127.0.0.1:9", "--size", "4", "--task", "path",

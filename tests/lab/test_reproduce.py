@@ -17,8 +17,8 @@ import pytest
 
 from app.envs.kinds.query.embeddings import CACHE_DIR_ENV
 from qstore_lab import reproduce_dqn
-from qstore_lab.reproduce import run_reproduce
 from qstore_lab.reproduce_dqn import available
+from qstore_lab.run import run_reproduce
 
 QSTORE = Path(sys.executable).with_name("qstore")
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"

@@ -230,7 +230,7 @@ def test_qstore_env_add(server):
 
     name = unique_name("cli-dst")
     done = subprocess.run(
-        [sys.executable, "-m", "app.cli.main", "env", "add", name,
+        [sys.executable, "-m", "app.cli", "env", "add", name,
          "mo-gymnasium:deep-sea-treasure-concave-v0", "--server", server.base_url],
         capture_output=True, text=True, timeout=120, check=False)
     assert done.returncode == 0, done.stderr
@@ -238,7 +238,7 @@ def test_qstore_env_add(server):
     assert (env["name"], env["kind"], env["reward_names"]) == (
         name, "mo-gymnasium", ["treasure", "time"])
     bad = subprocess.run(
-        [sys.executable, "-m", "app.cli.main", "env", "add", unique_name("x"),
+        [sys.executable, "-m", "app.cli", "env", "add", unique_name("x"),
          "gymnasium:FrozenLake-v1",
          "--kwargs", '{"is_slipery": true}', "--server", server.base_url],
         capture_output=True, text=True, timeout=120, check=False)

@@ -382,7 +382,7 @@ def _demo(args: argparse.Namespace) -> None:
 
 
 def _reproduce(args: argparse.Namespace) -> None:
-    from qstore_lab.reproduce import run_reproduce
+    from qstore_lab.run import run_reproduce
 
     parts = [p.strip() for p in args.parts.split(",") if p.strip()]
     try:
@@ -397,7 +397,7 @@ BENCHES = ("all", "compose", "graph", "ingest", "latency", "vector", "front", "s
 
 
 def _bench(args: argparse.Namespace) -> None:
-    from qstore_lab.bench import run_bench
+    from qstore_lab.run import run_bench
 
     run_bench(args.which, out_dir=args.out, quick=args.quick, pql=args.pql,
               scale={"sizes": args.sizes, "shapes": args.shapes, "databases": args.databases})
