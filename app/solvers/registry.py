@@ -238,7 +238,8 @@ class SolverSpec:
             raise SolverLimitError(
                 f"solver {self.name!r} does not compose a stochastic model: "
                 f"{self.deterministic_only}; use one of "
-                f"{', '.join(repr(n) for n in STOCHASTIC)}", limit="stochastic")
+                f"{', '.join(repr(n) for n, s in REGISTRY.items() if s.supports_stochastic)}",
+                limit="stochastic")
         return self.stochastic(graph, objective, options)
 
     def estimate(self, graph: AnyGraph, objective: Objective, options: SolverOptions) -> int:
@@ -307,6 +308,18 @@ REGISTRY: dict[str, SolverSpec] = {spec.name: spec for spec in (
 )}
 """Every solver by its API name."""
 
+
+
+def register(spec: SolverSpec) -> SolverSpec:
+    """Add a solver whose module lives outside this file (a plugin's, a test's): from then on
+    ``POST /compose`` accepts its name and the OpenAPI document lists it. The tuples below are
+    of the built-in solvers."""
+    if spec.name in REGISTRY:
+        raise ValueError(f"a solver {spec.name!r} is already registered")
+    REGISTRY[spec.name] = spec
+    return spec
+
+
 STOCHASTIC = tuple(name for name, spec in REGISTRY.items() if spec.supports_stochastic)
 """The solvers that compose a stochastic model."""
 
@@ -355,7 +368,7 @@ def dqn_note(graph: AnyGraph, solver: str) -> str:
     if recovered:
         return (f"; no optimality is claimed: {which}, with rewards recovered from {its} q, "
                 "a Q-network's estimate")
-    if solver in READS_REWARDS_ONLY:
+    if not REGISTRY[solver].reads_q:
         return (f"; {which}: {solver} reads only the stored rewards (the env's, recorded in "
                 "training), never the network's q, so the statement above holds over the "
                 "stored graph; no optimality is claimed for solvers that read a DQN model's q")
@@ -375,5 +388,6 @@ __all__ = [
     "Solver",
     "SolverSpec",
     "dqn_note",
+    "register",
     "warm_up",
 ]
