@@ -1,17 +1,19 @@
 #!/usr/bin/env python3
 """Write qstore's small review corpus: camera and electronics reviews in the Amazon format.
 
-The Query Refinement env (``app/rl/query.py``) needs reviews in the Amazon-reviews JSON-lines
-format (``reviewerID``, ``asin``, ``reviewerName``, ``helpful``, ``reviewText``, ``overall``,
-``summary``, ``unixReviewTime``, ``reviewTime``). This script writes one offline: no network,
-no language model, only templated sentences that mention the paper's features (Camera, Wide
-Lens, Shutter, Digital, ISO, Lightweight, Affordable) and four more (Battery, Zoom, Autofocus,
-Video) in varied wording, for eight fictional cameras and eight other electronics.
+The Query Refinement env (``app/envs/kinds/query/model.py``) needs reviews in the Amazon-reviews
+JSON-lines format (``reviewerID``, ``asin``, ``reviewerName``, ``helpful``, ``reviewText``,
+``overall``, ``summary``, ``unixReviewTime``, ``reviewTime``). This script writes one offline:
+no network, no language model, only templated sentences that mention the paper's features
+(Camera, Wide Lens, Shutter, Digital, ISO, Lightweight, Affordable) and four more
+(Battery, Zoom, Autofocus, Video) in varied wording, for eight fictional cameras
+and eight other electronics.
 
 Deterministic: the same ``--seed`` writes the same bytes (the gzip header carries no time), so
 the shipped file can be checked against a fresh run::
 
-    python scripts/make_review_corpus.py            # writes app/rl/data/reviews_camera.jsonl.gz
+    # writes app/envs/kinds/query/data/reviews_camera.jsonl.gz
+    python scripts/make_review_corpus.py
     python scripts/make_review_corpus.py --out reviews.jsonl   # plain JSON lines
 
 Each product has a profile: the features its reviews praise (each review mentions a random

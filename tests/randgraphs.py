@@ -1,4 +1,4 @@
-"""Random small stored graphs for property tests of app/graph.py and the solvers.
+"""Random small stored graphs for property tests of app/core/graph.py and the solvers.
 
 A problem is a deterministic base model ``(src, action) -> dst`` over at most 7 states and 3
 actions (self-loops and cycles allowed, or a DAG), and 1–3 terms, each recording a subset of

@@ -1,1 +1,2 @@
-"""The RL core: environments, tabular agents, the edge recorder, evaluation. No service code."""
+"""Training: the tabular agents, DQN, the edge recorder, one Gymnasium env over any model,
+evaluation and expected returns. No service code."""

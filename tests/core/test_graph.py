@@ -1,4 +1,4 @@
-"""The in-memory compose graph (app/graph.py): the join of terms, reachability, levels, and
+"""The in-memory compose graph (app/core/graph.py): the join of terms, reachability, levels, and
 rewards recovered from the Bellman residual."""
 
 from __future__ import annotations

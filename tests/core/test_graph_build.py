@@ -1,5 +1,5 @@
-"""The linear-time build (app/graph.py, app/graph_kernels.py) against the build it replaced
-(tests/reference_graph.py): the same graph, array for array, on random graphs with cycles,
+"""The linear-time build (app/core/graph.py, app/core/graph_kernels.py) against the build it
+replaced (tests/reference_graph.py): the same graph, array for array, on random graphs with cycles,
 conflicting destinations, left-out and unreachable edges, sorted or shuffled terms, dense or
 sparse state ids."""
 

@@ -1,4 +1,4 @@
-"""The stochastic graph build (app/graph_stochastic.py) against its rules written plainly."""
+"""The stochastic graph build (app/core/graph_stochastic.py) against its rules written plainly."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""``qstore bench stochastic`` (app/experiments/bench_stochastic.py) compares what it says it
+"""``qstore bench stochastic`` (qstore_lab/bench_stochastic.py) compares what it says it
 compares: two models on the same ``(s, a)``, the stochastic one ``b`` distinct successors each,
 the deterministic successor among them with its reward; both solvers run the same passes, over
 ``b``× the outcomes. No times are asserted (the targets live in docs/benchmarks.md)."""

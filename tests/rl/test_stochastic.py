@@ -1,5 +1,5 @@
-"""StochasticMDP (app/rl/mdp.py), the slippery grid (app/rl/grid.py), expected returns on a known
-model (app/rl/expected.py) and the one Gymnasium env over a stochastic model."""
+"""StochasticMDP (app/core/mdp.py), the slippery grid (app/envs/kinds/grid/model.py), expected
+returns on a known model (app/rl/expected.py) and the one Gymnasium env over a stochastic model."""
 
 from __future__ import annotations
 

@@ -1,4 +1,5 @@
-"""The review corpus loader (app/rl/corpus.py) and the shipped corpus's generator script."""
+"""The review corpus loader (app/envs/kinds/query/corpus.py) and the shipped corpus's generator
+script."""
 
 from __future__ import annotations
 

@@ -1,5 +1,5 @@
-"""Embeddings (app/rl/embeddings.py): TF-IDF by default, deterministic, cached on disk and in
-the process; the optional MiniLM backend when its extra is installed."""
+"""Embeddings (app/envs/kinds/query/embeddings.py): TF-IDF by default, deterministic, cached on
+disk and in the process; the optional MiniLM backend when its extra is installed."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Grid World (app/rl/grid.py).
+"""Grid World (app/envs/kinds/grid/model.py).
 
 Expected numbers come from the documented definitions only: ``path`` pays
 ``dis(s) − dis(s')`` and 100 on entering the target, ``gold`` +1 per gold not yet collected and

@@ -1,5 +1,5 @@
-"""Query Refinement (app/rl/query.py): states, the documented action rules, rewards recomputed
-here from the embeddings, goals, DAG-ness; composing trained models; the CLI worker.
+"""Query Refinement (app/envs/kinds/query/model.py): states, the documented action rules, rewards
+recomputed here from the embeddings, goals, DAG-ness; composing trained models; the CLI worker.
 
 Expected values come from the module's documented definitions, recomputed in this file:
 a state is a bitmask over the features; the chosen review is the argmax of the cosine between
@@ -317,7 +317,7 @@ def test_any_corpus_file_and_target(tmp_path, cache):
 
 # The paper's ε decay (0.99 an episode) leaves each source with ~75% of the edges in reach and
 # the pair sharing ~60%, and a composition can only use edges both recorded; a slower decay
-# explores them (see app/experiments/demo.py).
+# explores them (see qstore_lab/demo.py).
 CONFIG = {"episodes": 1000, "epsilon_decay": 0.998}
 
 

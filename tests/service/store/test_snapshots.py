@@ -1,4 +1,5 @@
-"""Sealed models' snapshots (app/store/snapshots.py), on SQLite and PostgreSQL: exact columns in
+"""Sealed models' snapshots (app/service/store/snapshots.py), on SQLite and PostgreSQL: exact
+columns in
 the smallest dtypes, chunks, and a snapshot that is stale or damaged is rebuilt, never served."""
 
 from __future__ import annotations

@@ -1,5 +1,5 @@
-"""The fronts on MO-Gymnasium's own envs, imported by id (app/envs/importer.py, the extra
-``gym``) and solved on their full models: the Pareto front equals the env's published
+"""The fronts on MO-Gymnasium's own envs, imported by id (app/envs/kinds/farama/importer.py, the
+extra ``gym``) and solved on their full models: the Pareto front equals the env's published
 ``pareto_front(γ)``, the CCS its convex-hull subset."""
 
 from __future__ import annotations

@@ -15,9 +15,9 @@ Compression is told by the file's first bytes (gzip's magic ``1f 8b``), not by i
 Reading streams: :func:`iter_reviews` holds one line at a time. A malformed record raises
 :class:`CorpusError` naming the file and the line.
 
-The project ships a small corpus, ``app/rl/data/reviews_camera.jsonl.gz`` (package data,
-found through :mod:`importlib.resources`, so it resolves in an editable install and in a
-wheel alike), written by ``scripts/make_review_corpus.py``.
+The project ships a small corpus, ``app/envs/kinds/query/data/reviews_camera.jsonl.gz``
+(package data, found through :mod:`importlib.resources`, so it resolves in an editable install and
+in a wheel alike), written by ``scripts/make_review_corpus.py``.
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ from pathlib import Path
 from typing import IO, Any, cast
 
 DEFAULT_CORPUS = "reviews_camera.jsonl.gz"
-"""The shipped corpus, under ``app/rl/data/``."""
+"""The shipped corpus, under ``app/envs/kinds/query/data/``."""
 GZIP_MAGIC = b"\x1f\x8b"
 
 _ALIASES = {  # the 2023 dump's names -> the classic ones
