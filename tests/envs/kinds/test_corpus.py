@@ -152,7 +152,7 @@ def test_unreadable_files(write, tmp_path):
 
 def test_the_shipped_corpus_resolves_from_the_package():
     path = default_corpus_path()
-    assert path.is_file() and path.parts[-3:] == ("rl", "data", "reviews_camera.jsonl.gz")
+    assert path.is_file() and path.parts[-3:] == ("query", "data", "reviews_camera.jsonl.gz")
     corpus = load_corpus()
     assert corpus.source == "package:reviews_camera.jsonl.gz"
     assert 200 <= len(corpus) <= 500
