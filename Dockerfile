@@ -1,4 +1,4 @@
-# qstore API (and worker) image. The same commands run without Docker: see README "Production".
+# qstore API (and worker) image. The same commands run without Docker: see docs/guides/postgresql.md.
 FROM python:3.11-slim
 
 ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1
@@ -6,6 +6,7 @@ WORKDIR /srv/qstore
 
 COPY pyproject.toml README.md alembic.ini ./
 COPY app ./app
+COPY qstore_lab ./qstore_lab
 COPY migrations ./migrations
 RUN pip install --no-cache-dir -e ".[postgres]"
 

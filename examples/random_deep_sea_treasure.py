@@ -15,9 +15,10 @@ import argparse
 
 import mo_gymnasium
 
-from app.client import Client, path_moves
-from app.recording import RecordEdges
-from app.schemas import EnvCreate, ModelCreate
+from app.contract.envs import EnvCreate
+from app.contract.models import ModelCreate
+from app.sdk.client import Client, path_moves
+from app.sdk.recording import RecordEdges
 
 ENV_ID = "deep-sea-treasure-v0"
 

@@ -18,11 +18,11 @@ import pytest
 
 pytest.importorskip("gymnasium", reason="the extra 'gym' is not installed")
 
-from app.cli import main as cli
-from app.client import Client
+from app.cli.commands import main as cli
+from app.core.mdp import StochasticMDP
 from app.envs.registry import build
 from app.rl.expected import optimal, policy_table, policy_value
-from app.rl.mdp import StochasticMDP
+from app.sdk.client import Client
 
 LAKES = {"4x4": (30, 3000), "8x8": (100, 5000)}
 """Map → (few, many) episodes recorded."""
@@ -146,7 +146,7 @@ def test_resource_gathering_is_recorded_with_its_enemies_odds(server):
 
 def sealed_model(client: Client, env: str, task: str, line: str) -> int:
     """A model of ``task`` with one edge, sealed: what a term names."""
-    from app.schemas import ModelCreate
+    from app.contract.models import ModelCreate
 
     model = int(client.create_model(env, ModelCreate(task=task, algorithm="external",
                                                      gamma=1.0))["id"])

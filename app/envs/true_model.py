@@ -18,10 +18,10 @@ from fractions import Fraction
 
 import numpy as np
 
-from app import graph_kernels as gk
+from app.core import graph_kernels as gk
+from app.core.graph import ModelEdges, TermMeta
+from app.core.mdp import IntArray, StochasticMDP
 from app.envs.registry import BuiltEnv
-from app.graph import ModelEdges, TermMeta
-from app.rl.mdp import IntArray, StochasticMDP
 
 MAX_DENOMINATOR = 1_000_000
 

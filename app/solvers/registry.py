@@ -1,7 +1,7 @@
 """One entry per solver: everything the rest of qstore needs to know of it.
 
-``solver`` in ``POST /compose`` (:data:`app.schemas.SolverName`), which solvers get the env's
-full model, the guarantee's note for DQN models, the solvers ``qstore reproduce`` compares and
+``solver`` in ``POST /compose`` (:data:`app.service.schemas.SolverName`), which solvers get the
+env's full model, the guarantee's note for DQN models, the solvers ``qstore reproduce`` compares and
 the kernels compiled at start-up all derive from :data:`REGISTRY`: adding a solver is its
 module and one entry here.
 """
@@ -16,8 +16,8 @@ from pydantic import ConfigDict, TypeAdapter, with_config
 # pydantic validates only typing_extensions' TypedDict before Python 3.12
 from typing_extensions import NotRequired, TypedDict  # noqa: UP035
 
-from app.graph import FloatArray, Graph
-from app.graph_stochastic import AnyGraph, StochasticGraph
+from app.core.graph import FloatArray, Graph
+from app.core.graph_stochastic import AnyGraph, StochasticGraph
 from app.solvers.baselines import gpi, scratch, transfer
 from app.solvers.common import Objective, Solution, SolverLimitError, SolverOptions
 from app.solvers.dqn_greedy import dqn_greedy
@@ -238,7 +238,8 @@ class SolverSpec:
             raise SolverLimitError(
                 f"solver {self.name!r} does not compose a stochastic model: "
                 f"{self.deterministic_only}; use one of "
-                f"{', '.join(repr(n) for n in STOCHASTIC)}", limit="stochastic")
+                f"{', '.join(repr(n) for n, s in REGISTRY.items() if s.supports_stochastic)}",
+                limit="stochastic")
         return self.stochastic(graph, objective, options)
 
     def estimate(self, graph: AnyGraph, objective: Objective, options: SolverOptions) -> int:
@@ -307,6 +308,18 @@ REGISTRY: dict[str, SolverSpec] = {spec.name: spec for spec in (
 )}
 """Every solver by its API name."""
 
+
+
+def register(spec: SolverSpec) -> SolverSpec:
+    """Add a solver whose module lives outside this file (a plugin's, a test's): from then on
+    ``POST /compose`` accepts its name and the OpenAPI document lists it. The tuples below are
+    of the built-in solvers."""
+    if spec.name in REGISTRY:
+        raise ValueError(f"a solver {spec.name!r} is already registered")
+    REGISTRY[spec.name] = spec
+    return spec
+
+
 STOCHASTIC = tuple(name for name, spec in REGISTRY.items() if spec.supports_stochastic)
 """The solvers that compose a stochastic model."""
 
@@ -355,7 +368,7 @@ def dqn_note(graph: AnyGraph, solver: str) -> str:
     if recovered:
         return (f"; no optimality is claimed: {which}, with rewards recovered from {its} q, "
                 "a Q-network's estimate")
-    if solver in READS_REWARDS_ONLY:
+    if not REGISTRY[solver].reads_q:
         return (f"; {which}: {solver} reads only the stored rewards (the env's, recorded in "
                 "training), never the network's q, so the statement above holds over the "
                 "stored graph; no optimality is claimed for solvers that read a DQN model's q")
@@ -375,5 +388,6 @@ __all__ = [
     "Solver",
     "SolverSpec",
     "dqn_note",
+    "register",
     "warm_up",
 ]

@@ -12,7 +12,7 @@ from fastapi import APIRouter, FastAPI
 from fastapi.responses import HTMLResponse
 from fastapi.staticfiles import StaticFiles
 
-from app.api.guard import UI_PATH
+from app.service.api.guard import UI_PATH
 
 STATIC = files("app.ui") / "static"
 

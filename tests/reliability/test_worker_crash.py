@@ -13,7 +13,7 @@ from pathlib import Path
 import httpx
 import pytest
 
-from app.inflight import read_notes
+from app.service.inflight import read_notes
 from tests.helpers import ServerProcess, eventually
 
 pytestmark = pytest.mark.slow

@@ -10,8 +10,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from app.expressions import parse
-from app.nonlinear import expression_rewards, with_reward
+from app.core.expressions import parse
+from app.service.nonlinear import expression_rewards, with_reward
 from app.solvers.exact import exact
 from app.solvers.fronts.utility import Chebyshev, ExpressionUtility, exact_front, maximise
 from app.solvers.nonzero_discount import ex_nonzero_discount

@@ -17,9 +17,9 @@ from urllib.parse import quote
 import numpy as np
 import pytest
 
-from app.cli import main as cli
-from app.client import Client
-from tests.api.store_helpers import grid, sealed_true_model, server_with
+from app.cli.commands import main as cli
+from app.sdk.client import Client
+from tests.service.api.store_helpers import grid, sealed_true_model, server_with
 
 SCREENSHOTS = os.environ.get("QSTORE_UI_SCREENSHOTS")
 """A directory to save a PNG of each page in (to look at them; unset: none saved)."""

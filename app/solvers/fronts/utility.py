@@ -10,7 +10,7 @@ optimum.
 
 Two kinds: Chebyshev (Tchebycheff) ``u = −max_i w_i · (z_i − R_i)`` with ``w ≥ 0``, monotone
 by construction, which reaches every Pareto point where its weights are right, concave parts
-of a front included; and an expression of :mod:`app.expressions` over the terms' names, which
+of a front included; and an expression of :mod:`app.core.expressions` over the terms' names, which
 the caller declares monotone and :func:`check_monotone` checks on the box the front spans.
 """
 
@@ -20,9 +20,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from app.expressions import Expression, FloatArray
-from app.graph import Graph
-from app.graph_stochastic import AnyGraph
+from app.core.expressions import Expression, FloatArray
+from app.core.graph import Graph
+from app.core.graph_stochastic import AnyGraph
 from app.solvers.common import Objective, SolverOptions
 from app.solvers.fronts.pareto import REL_TOL, Front, pareto_front
 from app.solvers.fronts.stochastic_pareto import stochastic_pareto_front

@@ -1,5 +1,5 @@
-"""The fronts on MO-Gymnasium's own envs, imported by id (app/envs/importer.py, the extra
-``gym``) and solved on their full models: the Pareto front equals the env's published
+"""The fronts on MO-Gymnasium's own envs, imported by id (app/envs/kinds/farama/importer.py, the
+extra ``gym``) and solved on their full models: the Pareto front equals the env's published
 ``pareto_front(γ)``, the CCS its convex-hull subset."""
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from app.solvers.fronts.pareto import pareto_front
 from tests.solvers.fronts.brute import convex_subset, same_sets
 
 mo_gymnasium = pytest.importorskip("mo_gymnasium", reason="the extra 'gym' is not installed")
-importer = pytest.importorskip("app.envs.importer")
+importer = pytest.importorskip("app.envs.kinds.farama.importer")
 
 
 def fronts(env_id: str, gamma: float, **kwargs):
