@@ -84,7 +84,8 @@ def _pareto(
     reverse topological order); else the (state, steps left) recursion."""
     m, _ = reward.shape
     n = indptr.shape[0] - 1
-    cap = 1024
+    # every goal's {0} is stored before the pass: the store starts with room for all of them
+    cap = max(1024, int(np.count_nonzero(goal)))
     values = np.empty((cap, m))
     edge = np.empty(cap, dtype=np.int64)
     child = np.empty(cap, dtype=np.int64)
