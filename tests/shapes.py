@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterator
 from dataclasses import dataclass, replace
+from functools import cached_property
 from typing import Any
 
 import httpx
@@ -54,6 +55,11 @@ class Shape:
 
     def at(self, base: int) -> Shape:
         return replace(self, base=base)
+
+    @cached_property
+    def by_key(self) -> dict[tuple[int, int], tuple[int, tuple[float, ...]]]:
+        """``(src, action) -> (dst, rewards)``, in local ids."""
+        return {(s, a): (d, r) for (s, a, d), r in zip(self.edges, self.rewards, strict=True)}
 
     def out(self) -> dict[int, list[tuple[int, int, tuple[float, ...]]]]:
         """``src -> [(action, dst, rewards)]``, in local ids."""
@@ -115,7 +121,7 @@ def chain(rng: np.random.Generator, m: int, length: int = 10_000) -> Shape:
                   rng.integers(-3, 4, (length, m)))
 
 
-def cyclic_chain(rng: np.random.Generator, m: int, length: int = 300) -> Shape:
+def cyclic_chain(rng: np.random.Generator, m: int, length: int = 40) -> Shape:
     """A chain with a step back and a self-loop at every state: cycles everywhere, so the
     kernels' (state, steps left) passes run; the horizon leaves room for detours."""
     edges, rewards = [], []
@@ -138,8 +144,10 @@ def random_dag(rng: np.random.Generator, m: int, n: int = 12, n_actions: int = 3
 # -- posting one ----------------------------------------------------------------------------
 
 
-def post_shape(http: httpx.Client, shape: Shape, vector: bool) -> list[dict[str, Any]]:
-    """Register the env and its models (sealed); the terms, one an objective. ``vector``:
+def post_shape(http: httpx.Client, shape: Shape, vector: bool
+               ) -> tuple[str, list[dict[str, Any]]]:
+    """Register the env and its models (sealed); the env's name and the terms, one an
+    objective. ``vector``:
     one model of ``m`` components (its edges carry no q), else ``m`` models of one reward
     each, with q (the reward: any q will do for the solvers that read it)."""
     env = unique_name(shape.name)
@@ -167,14 +175,10 @@ def post_shape(http: httpx.Client, shape: Shape, vector: bool) -> list[dict[str,
         names = [f"c{i}" for i in range(shape.m)]
         model_id = model(names, ({"src": b + s, "action": a, "dst": b + d, "reward": list(r)}
                                  for (s, a, d), r in steps))
-        return [{"model": model_id, "component": c} for c in names]
-    return [{"model": model(None, ({"src": b + s, "action": a, "dst": b + d, "reward": r[i],
+        return env, [{"model": model_id, "component": c} for c in names]
+    return env, [{"model": model(None, ({"src": b + s, "action": a, "dst": b + d, "reward": r[i],
                                     "q": r[i]} for (s, a, d), r in steps))}
             for i in range(shape.m)]
-
-
-def env_of(http: httpx.Client, terms: list[dict[str, Any]]) -> str:
-    return str(http.get(f"/models/{terms[0]['model']}").json()["env"])
 
 
 # -- oracles ------------------------------------------------------------------------------------
@@ -239,7 +243,9 @@ def non_dominated(vectors: list[tuple[float, ...]]) -> set[tuple[float, ...]]:
     keep = np.ones(len(v), dtype=bool)
     for lo in range(0, len(v), 512):
         block = v[lo:lo + 512]
-        ge = (v[None, :, :] >= block[:, None, :]).all(axis=2)
+        ge = np.ones((len(block), len(v)), dtype=bool)  # ge[i, j]: v[j] ≥ block[i]
+        for k in range(v.shape[1]):
+            ge &= v[None, :, k] >= block[:, None, k]
         ge[np.arange(len(block)), np.arange(lo, lo + len(block))] = False
         keep[lo:lo + 512] = ~ge.any(axis=1)
     return {tuple(x) for x in v[keep].tolist()}
