@@ -240,9 +240,11 @@ def _plan(graph: Graph, objective: Objective) -> tuple[str, int]:
         # allocates its path up front, and a horizon of 10^10 is a valid request.
         return "dag", min(h, graph.max_depth)
     if (h + 1) * graph.n_states > MAX_VALUE_TABLE:
+        why = ("on a graph with cycles" if graph.levels is None
+               else "on a DAG with a path longer than the horizon")
         raise SolverLimitError(
             f"horizon {h} × {graph.n_states} states exceeds the exact solver's table of "
-            f"best edges a step ({MAX_VALUE_TABLE} entries) on a graph with cycles; lower the "
+            f"best edges a step ({MAX_VALUE_TABLE} entries), which it keeps {why}; lower the "
             "horizon",
             limit="horizon",
         )

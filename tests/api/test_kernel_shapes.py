@@ -227,8 +227,12 @@ def test_large_shapes_answer_the_oracles(http, name, data, seed, vector) -> None
 def test_a_chain_one_step_longer_than_the_horizon_is_a_422(http) -> None:
     shape = chain(np.random.default_rng(0), 1)
     env, terms = post_shape(http, shape, vector=True)
+    # 9 999 steps left × 10⁴ states is past exact's table of best edges; 100 is no path
+    r = http.post("/compose", json={"env": env, "terms": terms, "horizon": shape.horizon - 1})
+    assert r.status_code == 422 and "a DAG with a path longer than the horizon" in r.text
+    assert http.post("/compose", json={"env": env, "terms": terms, "horizon": 100}
+                     ).json()["reason"] == "no-path"
     for horizon in (shape.horizon - 1, 100):
-        assert answer(http, "/compose", {"env": env, "terms": terms, "horizon": horizon}) is None
         assert answer(http, "/front", {"env": env, "terms": terms * 2, "kind": "pareto",
                                        "horizon": horizon}) is None
 
