@@ -9,7 +9,7 @@ EXTRAS ?= dev,postgres
 comma := ,
 STAMP := $(VENV)/.installed-$(shell cksum pyproject.toml | cut -d' ' -f1)-$(subst $(comma),-,$(EXTRAS))
 
-.PHONY: demo test test-all lint bench bench-quick serve clean
+.PHONY: demo test test-all test-boundscheck lint bench bench-quick serve clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -34,6 +34,19 @@ test: lint
 # the reliability suite too (kill -9, concurrent workers, scale-out, Schemathesis): what CI runs
 test-all: lint
 	QSTORE_TEST_SLOW=1 $(BIN)/pytest -q
+
+# the kernels' tests with numba's bounds checks compiled in, into a cache of their own (the
+# default cache would hand back kernels compiled without them): an index out of bounds is then
+# an IndexError (a failed test, a 500), not silent memory corruption. CI runs it after test-all.
+BOUNDSCHECK_TESTS := tests/solvers tests/test_graph.py tests/test_graph_build.py \
+	tests/test_graph_stochastic.py tests/test_kernels_nogil.py tests/api/test_compose.py \
+	tests/api/test_compose_stochastic.py tests/api/test_fronts_api.py \
+	tests/api/test_kernel_shapes.py tests/api/test_boundscheck_server.py
+test-boundscheck: $(STAMP)
+	@cache="$$(mktemp -d)"; \
+	echo "test-boundscheck: NUMBA_BOUNDSCHECK=1 NUMBA_CACHE_DIR=$$cache pytest -q -n 2 $(BOUNDSCHECK_TESTS)"; \
+	NUMBA_BOUNDSCHECK=1 NUMBA_CACHE_DIR="$$cache" $(BIN)/pytest -q -n 2 $(BOUNDSCHECK_TESTS); \
+	status=$$?; rm -rf "$$cache"; exit $$status
 
 bench: $(STAMP)
 	$(BIN)/qstore bench all --out bench/results
