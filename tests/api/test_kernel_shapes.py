@@ -260,7 +260,10 @@ def test_ten_thousand_weight_vectors_in_one_batch(http) -> None:
 # -- small random graphs: every solver against brute force ------------------------------------
 
 
-def post_problem(http: httpx.Client, p: Problem, base: int) -> tuple[str, list[int]]:
+def post_problem(http: httpx.Client, p: Problem, base: int, rewards: bool = True
+                 ) -> tuple[str, list[int]]:
+    """The problem's env and one model a term; ``rewards=False``: q only (the term's reward
+    as q), so that the server recovers rewards from q and bounds them from the visits."""
     env = unique_name("rand")
     labels = [*p.states, *p.goals]
     r = http.post("/envs", json={"name": env, "n_states": base + max(labels) + 1,
@@ -272,8 +275,8 @@ def post_problem(http: httpx.Client, p: Problem, base: int) -> tuple[str, list[i
         created = http.post(f"/envs/{env}/models",
                             json={"task": "t", "algorithm": "external", "gamma": 0.9})
         model = int(created.json()["id"])
-        lines = ({"src": base + s, "action": a, "dst": base + p.base[s, a], "reward": r,
-                  "q": r} for (s, a), r in sorted(edges.items()))
+        lines = ({"src": base + s, "action": a, "dst": base + p.base[s, a], "q": r,
+                  **({"reward": r} if rewards else {})} for (s, a), r in sorted(edges.items()))
         assert post_edges(http, model, ndjson(lines)).status_code == 200
         assert http.post(f"/models/{model}/seal").status_code == 200
         ids.append(model)
@@ -318,6 +321,24 @@ def test_random_graphs_every_entry_point_agrees_with_brute_force(http, p, high) 
         assert front is not None
         assert same_sets([pt["returns"] for pt in front["points"]],
                          subset([r for _, r in paths])), kind
+
+
+@examples(3)
+@given(p=problems(dag=True), high=st.booleans())
+def test_rewards_recovered_from_q_every_solver_at_most_exact(http, p, high) -> None:
+    # ex-nonzero-discount then bounds the rewards from q and the visits (MinItr/MaxItr):
+    # stats.solver_stats.bounds "inferred-from-q" on most draws
+    assume(p.horizon >= 1)
+    env, ids = post_problem(http, p, top_base(1000, p.n_actions) if high else 0, rewards=False)
+    body = {"env": env, "gamma": p.gamma,
+            "terms": [{"model": i, "weight": w} for i, w in zip(ids, p.weights, strict=True)]}
+    exact = answer(http, "/compose", body)
+    for solver in DETERMINISTIC_SOLVERS[1:]:
+        got = answer(http, "/compose", {**body, "solver": solver})
+        if got is None or not got["reached_goal"]:
+            continue
+        assert exact is not None
+        assert got["return"] <= exact["return"] + 1e-9 * max(1.0, abs(exact["return"]))
 
 
 # -- stochastic models ----------------------------------------------------------------------
