@@ -38,9 +38,10 @@ test-all: lint
 # the kernels' tests with numba's bounds checks compiled in, into a cache of their own (the
 # default cache would hand back kernels compiled without them): an index out of bounds is then
 # an IndexError (a failed test, a 500), not silent memory corruption. CI runs it after test-all.
+# (tests/api/test_kernel_shapes.py drives the stochastic solvers through the API: the rest of
+# the API tests run unchecked, in test-all, to keep this run within about five minutes)
 BOUNDSCHECK_TESTS := tests/solvers tests/test_graph.py tests/test_graph_build.py \
-	tests/test_graph_stochastic.py tests/test_kernels_nogil.py tests/api/test_compose.py \
-	tests/api/test_compose_stochastic.py tests/api/test_fronts_api.py \
+	tests/test_graph_stochastic.py tests/api/test_compose.py tests/api/test_fronts_api.py \
 	tests/api/test_kernel_shapes.py tests/api/test_boundscheck_server.py
 test-boundscheck: $(STAMP)
 	@cache="$$(mktemp -d)"; \
