@@ -240,9 +240,11 @@ def table_limit(n_states: int, max_depth: int | None, horizon: int) -> SolverLim
     if max_depth is not None and max_depth <= horizon:
         return None
     if (horizon + 1) * n_states > MAX_VALUE_TABLE:
+        why = ("on a graph with cycles" if max_depth is None
+               else "on a DAG with a path longer than the horizon")
         return SolverLimitError(
             f"horizon {horizon} × {n_states} states exceeds the exact solver's table of "
-            f"best edges a step ({MAX_VALUE_TABLE} entries) on a graph with cycles; lower the "
+            f"best edges a step ({MAX_VALUE_TABLE} entries), which it keeps {why}; lower the "
             "horizon",
             limit="horizon",
         )
@@ -257,7 +259,8 @@ def _plan(graph: Graph, objective: Objective) -> tuple[str, int]:
         # the DAG bounds the walk; V does not depend on the steps left. Not ``h``: the walk
         # allocates its path up front, and a horizon of 10^10 is a valid request.
         return "dag", min(h, graph.max_depth)
-    refused = table_limit(graph.n_states, None, h)
+    refused = table_limit(graph.n_states,
+                          graph.max_depth if graph.levels is not None else None, h)
     if refused is not None:
         raise refused
     return "backward-induction", -1
