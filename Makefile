@@ -27,13 +27,16 @@ lint: $(STAMP)
 	$(BIN)/mypy app qstore_lab
 
 # two workers: most tests wait on a live server or a database, so two halve the wall time on
-# a 2-core machine (404 s → 197 s); test-all stays serial for the timing-sensitive slow suite
+# a 2-core machine (404 s → 197 s); the slow suite runs alone, serially (its timing matters)
 test: lint
 	$(BIN)/pytest -q -n 2
 
-# the reliability suite too (kill -9, concurrent workers, scale-out, Schemathesis): what CI runs
+# the reliability suite too (kill -9, concurrent workers, scale-out, Schemathesis, the first
+# start on a fresh kernel cache): what CI runs — the rest on two workers as `test` does, then
+# the slow tests by themselves
 test-all: lint
-	QSTORE_TEST_SLOW=1 $(BIN)/pytest -q
+	$(BIN)/pytest -q -n 2 -m "not slow"
+	QSTORE_TEST_SLOW=1 $(BIN)/pytest -q -m slow
 
 # the kernels' tests with numba's bounds checks compiled in, into a cache of their own (the
 # default cache would hand back kernels compiled without them): an index out of bounds is then

@@ -145,7 +145,10 @@ class ServerProcess:
     def base_url(self) -> str:
         return f"http://127.0.0.1:{self.port}"
 
-    def start(self, timeout: float = 90.0) -> ServerProcess:
+    def start(self, timeout: float = 180.0) -> ServerProcess:
+        """Start it and wait until its kernels are compiled (``/ready`` says ``ok``), as a
+        test that measures its memory or its latency needs: the compile runs in the
+        background after a start (:func:`app.service.main.lifespan`)."""
         from app.sdk.client import wait_until_up
 
         cmd = [sys.executable, "-m", "app.cli", "serve", "--database-url", self.database_url,
@@ -158,7 +161,7 @@ class ServerProcess:
                                          stdout=subprocess.DEVNULL, stderr=err,
                                          start_new_session=True)
         try:
-            wait_until_up(self.base_url, timeout=timeout)
+            wait_until_up(self.base_url, timeout=timeout, warm=True)
         except BaseException:
             self.kill()
             raise

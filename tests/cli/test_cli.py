@@ -8,7 +8,7 @@ from collections.abc import Iterator
 
 import pytest
 
-from app.cli.commands import commands as cli
+from app.cli import commands as cli
 from app.sdk.client import ApiError
 from qstore_lab import run
 
@@ -109,7 +109,7 @@ def test_a_reader_that_goes_away_ends_the_command_quietly() -> None:
     import subprocess
     import sys
 
-    script = ("from app.cli.commands import commands as cli\n"
+    script = ("from app.cli import commands as cli\n"
               "cli._models = lambda args: [print('row', i) for i in range(200_000)]\n"
               "cli.main(['models'])\n")
     proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE,
@@ -128,7 +128,7 @@ def test_a_reader_that_goes_away_ends_the_command_quietly() -> None:
     (["--slip", "1.5"], "qstore train: bad grid: slip must be in [0, 1)"),
 ])
 def test_train_refuses_a_slip_it_cannot_train_before_any_request(extra, message) -> None:
-    from app.cli.commands import commands as cli
+    from app.cli import commands as cli
 
     with pytest.raises(SystemExit) as stopped:  # the discard port: a request would fail
         cli.main(["train", "--server", "http://127.0.0.1:9", "--size", "4", "--task", "path",

@@ -253,7 +253,7 @@ def test_the_learning_curve_files(tmp_path, gold):
 
 def test_cli_trains_streams_and_seals_a_dqn_model(server, tmp_path):
     completed = subprocess.run(
-        [str(QSTORE), "train", "--algorithm", "dqn", "--env", "grid", "--size", "4",
+        [str(QSTORE), "train", "--json", "--algorithm", "dqn", "--env", "grid", "--size", "4",
          "--server", server.base_url, "--task", "gold", "--timesteps", "2000",
          "--curve", str(tmp_path), "--no-progress"],
         capture_output=True, text=True, timeout=180, check=False,

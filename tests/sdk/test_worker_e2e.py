@@ -146,8 +146,8 @@ def test_a_worker_on_a_slip_grid_streams_every_outcome_with_its_count(server):
 
 def test_cli_worker(server):
     completed = subprocess.run(
-        [str(QSTORE), "train", "--server", server.base_url, "--size", "4", "--task", "path",
-         "--episodes", "50", "--no-progress"],
+        [str(QSTORE), "train", "--json", "--server", server.base_url, "--size", "4", "--task",
+         "path", "--episodes", "50", "--no-progress"],
         capture_output=True, text=True, timeout=120, check=False,
     )
     assert completed.returncode == 0, completed.stderr
@@ -163,8 +163,8 @@ def test_cli_worker(server):
 
 def test_cli_worker_on_a_slip_grid_composes_on_both_dynamics(server):
     completed = subprocess.run(
-        [str(QSTORE), "train", "--server", server.base_url, "--size", "4", "--slip", "0.2",
-         "--task", "path", "--algorithm", "sarsa", "--episodes", "200", "--no-progress"],
+        [str(QSTORE), "train", "--json", "--server", server.base_url, "--size", "4", "--slip",
+         "0.2", "--task", "path", "--algorithm", "sarsa", "--episodes", "200", "--no-progress"],
         capture_output=True, text=True, timeout=120, check=False,
     )
     assert completed.returncode == 0, completed.stderr

@@ -351,7 +351,7 @@ def test_composing_trained_models_beats_training_from_scratch(cache, kwargs):
 
 def test_cli_worker_on_query(server, cache):
     completed = subprocess.run(
-        [str(QSTORE), "train", "--env", "query", "--server", server.base_url, "--task",
+        [str(QSTORE), "train", "--json", "--env", "query", "--server", server.base_url, "--task",
          "coverage", "--episodes", "60", "--no-progress"],
         capture_output=True, text=True, timeout=120, check=False,
         env={**os.environ, CACHE_DIR_ENV: str(cache)},
