@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from app.graph import ModelEdges, build_graph
+from app.core.graph import ModelEdges, build_graph
 
 from app.solvers import NoPathError, Objective, SolverLimitError
 from app.solvers.fronts.pareto import pareto_front
