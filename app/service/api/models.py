@@ -20,6 +20,7 @@ from app.service.api import cursors
 from app.service.api.deps import CacheDep, EngineDep, SessionDep, SettingsDep, WriteSessionDep
 from app.service.api.docs import problems
 from app.service.api.envs import require_env
+from app.service.api.render import json_bytes
 from app.service.api.spool import spool
 from app.service.compose import simulator
 from app.service.config import Settings
@@ -217,7 +218,7 @@ def seal(
     return full_model_out(session, model, env)
 
 
-@router.get("/models", responses=problems(422))
+@router.get("/models", response_model=ModelPage, responses=problems(422))
 def list_models(
     session: SessionDep,
     settings: SettingsDep,
@@ -226,7 +227,7 @@ def list_models(
     status: Literal["training", "ready"] | None = None,
     limit: Annotated[int, Query(ge=1)] = 100,
     cursor: Annotated[str | None, Query(max_length=200)] = None,
-) -> ModelPage:
+) -> Response:
     """Models by id, filtered; a page at a time (pass ``next_cursor`` back as ``cursor``)."""
     _page_limit(limit, settings)
     after = None if cursor is None else cursors.decode(cursor, "m", 1)[0]
@@ -238,8 +239,9 @@ def list_models(
     counts = model_repo.edge_counts(session, [m for m, _ in rows])
     aliases = alias_repo.aliases_of(session, ids) if ids else {}
     items = [model_out(m, e, counts[m.id], aliases[m.id]) for m, e in rows]
-    return ModelPage(items=items,
-                     next_cursor=cursors.encode("m", [ids[-1]]) if more else None)
+    session.close()  # back to the pool before the page is sent (see list_edges)
+    return json_bytes(ModelPage(items=items,
+                                next_cursor=cursors.encode("m", [ids[-1]]) if more else None))
 
 
 @router.get("/models/{model_id}", responses=problems(404, 422))
@@ -260,7 +262,7 @@ def delete_model(model_id: ModelId, session: WriteSessionDep, cache: CacheDep) -
     return Response(status_code=status.HTTP_204_NO_CONTENT)
 
 
-@router.get("/models/{model_id}/edges", responses=problems(404, 422))
+@router.get("/models/{model_id}/edges", response_model=EdgePage, responses=problems(404, 422))
 def list_edges(
     model_id: ModelId,
     session: SessionDep,
@@ -269,7 +271,7 @@ def list_edges(
     dst: StateQuery = None,
     limit: Annotated[int, Query(ge=1)] = 1000,
     cursor: Annotated[str | None, Query(max_length=200)] = None,
-) -> EdgePage:
+) -> Response:
     """A model's edges in ``(src, action, dst)`` order, filtered by ``src`` and/or ``dst``; a
     page at a time."""
     _page_limit(limit, settings)
@@ -279,9 +281,13 @@ def list_edges(
                                 after=None if after is None else (after[0], after[1], after[2]),
                                 limit=limit + 1)
     more = len(rows) > limit
+    # The connection goes back to the pool now, not after the answer is sent: FastAPI ends
+    # the session only once a slow client has read the whole page, and 64 such readers
+    # would hold every pooled connection (503 db_pool_timeout) while threads sit idle.
+    session.close()
     items = [EdgeOut(src=s, action=a, dst=d, q=q, reward=r, visits=v)
              for s, a, d, q, r, v in rows[:limit]]
     last = items[-1] if more else None
-    return EdgePage(model=model_id, items=items,
-                    next_cursor=None if last is None else cursors.encode(
-                        "e", [last.src, last.action, last.dst]))
+    return json_bytes(EdgePage(model=model_id, items=items,
+                               next_cursor=None if last is None else cursors.encode(
+                                   "e", [last.src, last.action, last.dst])))
