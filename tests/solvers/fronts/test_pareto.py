@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from app.core.graph import ModelEdges, build_graph
 
+from app.core.graph import ModelEdges, build_graph
 from app.solvers import NoPathError, Objective, SolverLimitError
 from app.solvers.fronts.pareto import pareto_front
 from tests.randgraphs import all_paths, graph_and_objective
