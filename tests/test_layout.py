@@ -4,6 +4,7 @@ and an env kind added from outside the package (``tests/toys.py``) composable ov
 from __future__ import annotations
 
 import ast
+import importlib.util
 import json
 import os
 import subprocess
@@ -121,8 +122,10 @@ def test_imports_point_one_way():
 def test_the_client_side_loads_no_numba_and_no_solver():
     # the recorder's cover policy plans on its estimated MDP (app.core.mdp: numpy tables);
     # the graph builds and their compiled kernels stay on the server
+    # the recorder wraps a Gymnasium env: without the extra 'gym' the rest is still checked
+    recorder = ", app.sdk.recording" if importlib.util.find_spec("gymnasium") else ""
     script = ("import sys\n"
-              "import app.sdk.client, app.sdk.recording, app.contract.compose, "
+              f"import app.sdk.client{recorder}, app.contract.compose, "
               "app.contract.envs, app.contract.models, app.contract.aliases, "
               "app.contract.fronts\n"
               "print(sorted(m for m in sys.modules if m.split('.')[0] == 'numba' "

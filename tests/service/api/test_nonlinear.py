@@ -233,6 +233,7 @@ DST_CONCAVE = "deep-sea-treasure-concave-v0"
 @pytest.fixture(scope="module")
 def dst_concave(server):
     """DST concave imported by id and recorded by ``qstore record`` (random episodes)."""
+    pytest.importorskip("mo_gymnasium", reason="the extra 'gym' is not installed")
     with Client(server.base_url) as client:
         name = unique_name("dst-concave")
         client.request("POST", "/envs", json={"name": name, "kind": "mo-gymnasium",
