@@ -128,29 +128,33 @@ def test_kill_9_at_random_moments_while_a_worker_streams(server, stream):
     with Client(server.base_url) as client:
         model = new_model(client)
 
+    # Kill moments are picked along the stream, not along the clock, and the worker waits at
+    # each until the killer is ready: a clock-timed or polled kill can come after the worker
+    # has finished (CI once saw the last one miss, the restart before it having been slow).
+    targets = sorted(rng.sample(range(5, len(bodies) - 5, 5), KILLS))
+    reached = {t: threading.Event() for t in targets}
+    go = {t: threading.Event() for t in targets}
+
     def worker() -> None:
         try:
             with Client(server.base_url, retries=14, backoff=0.05) as client:
                 for i, body in enumerate(bodies):
+                    if i in reached:
+                        reached[i].set()
+                        go[i].wait(180)
                     client.post_edges(model, body)
                     acknowledged.append(i)
                     time.sleep(0.01)
         except BaseException as exc:  # reported below
             errors.append(exc)
 
-    # Kill moments are picked along the stream, not along the clock: on a fast machine a
-    # clock-timed kill can come after the worker has finished, and then nothing is tested.
-    targets = sorted(rng.sample(range(5, len(bodies) - 5, 5), KILLS))
     thread = threading.Thread(target=worker, daemon=True)
     thread.start()
     states = []
     for target in targets:
-        deadline = time.monotonic() + 120
-        while len(acknowledged) < target and thread.is_alive() and time.monotonic() < deadline:
-            time.sleep(0.002)
-        time.sleep(rng.uniform(0.0, 0.02))  # anywhere inside the next request
-        if not thread.is_alive():
-            break
+        assert reached[target].wait(180), (target, errors)
+        go[target].set()
+        time.sleep(rng.uniform(0.0, 0.02))  # anywhere inside the request or just after it
         server.kill()
         time.sleep(0.5)  # whatever answer was on the wire has arrived
         n = len(acknowledged)
