@@ -8,60 +8,19 @@ import json
 import threading
 import time
 import zipfile
-from collections.abc import Iterator
-from pathlib import Path
 
 import httpx
 import numpy as np
 import pytest
 from numpy.lib import format as npy_format
 
-from tests.helpers import ServerProcess, assert_problem, ndjson, post_edges
+from tests.helpers import assert_problem, ndjson, post_edges
+from tests.service.api.live import MB, live_server_fixtures, peak
 from tests.service.api.store_helpers import new_model, npz, put_table, register
 
-MB = 2**20
 MAX_GROWTH = 100 * MB
 
-
-@pytest.fixture(scope="module")
-def server(databases) -> Iterator[ServerProcess]:
-    with ServerProcess(databases.new("costly")) as srv:
-        yield srv
-
-
-@pytest.fixture
-def http(server) -> Iterator[httpx.Client]:
-    with httpx.Client(base_url=server.base_url, timeout=60) as client:
-        yield client
-
-
-def _status(pid: int, key: str) -> int:
-    for row in Path(f"/proc/{pid}/status").read_text().splitlines():
-        if row.startswith(key + ":"):
-            return int(row.split()[1]) * 1024
-    raise KeyError(key)
-
-
-class PeakMemory:
-    """The growth of a process's peak resident set over a block (its high-water mark is
-    reset first, so a transient allocation counts as much as a lasting one)."""
-
-    def __init__(self, pid: int) -> None:
-        self.pid = pid
-        self.growth = 0
-
-    def __enter__(self) -> PeakMemory:
-        Path(f"/proc/{self.pid}/clear_refs").write_text("5")  # resets VmHWM to VmRSS
-        self.before = _status(self.pid, "VmRSS")
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.growth = _status(self.pid, "VmHWM") - self.before
-
-
-def peak(server: ServerProcess) -> PeakMemory:
-    assert server.proc is not None
-    return PeakMemory(server.proc.pid)
+server, http = live_server_fixtures("costly")
 
 
 def test_reward_recovery_grows_with_the_edges_not_the_largest_id(server, http):

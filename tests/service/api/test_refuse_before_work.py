@@ -9,14 +9,13 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Iterator
 
 import httpx
 import pytest
 
-from tests.helpers import ServerProcess, assert_problem, unique_name
+from tests.helpers import assert_problem, unique_name
+from tests.service.api.live import MB, live_server_fixtures, peak
 from tests.service.api.store_helpers import new_model, register
-from tests.service.api.test_costly_requests import MB, peak
 
 # four moves on a 12-grid: a state is a cell and the golds collected, 147 456 of them (142 336
 # reached from the start), with cycles; the exact solver's table holds 5·10⁷ entries, so
@@ -25,16 +24,7 @@ GRID = {"size": 12, "moves": 4}
 REACHED = 142_336
 
 
-@pytest.fixture(scope="module")
-def server(databases) -> Iterator[ServerProcess]:
-    with ServerProcess(databases.new("before")) as srv:
-        yield srv
-
-
-@pytest.fixture
-def http(server) -> Iterator[httpx.Client]:
-    with httpx.Client(base_url=server.base_url, timeout=120) as client:
-        yield client
+server, http = live_server_fixtures("before", timeout=120)
 
 
 def compose(http: httpx.Client, env: str, model: int, horizon: int, **extra: object

@@ -3,15 +3,11 @@ made, without the server's process growing by the cap (measured on the live proc
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-
-import httpx
 import numpy as np
-import pytest
 
-from tests.helpers import ServerProcess, assert_problem, unique_name
+from tests.helpers import assert_problem, unique_name
+from tests.service.api.live import MB, live_server_fixtures, peak
 from tests.service.api.store_helpers import new_model
-from tests.service.api.test_costly_requests import MB, peak
 
 CAP = 16 * MB
 SIZE = 200
@@ -19,17 +15,8 @@ SIZE = 200
 vectors × its 79 600 edges are within QSTORE_MAX_SOLVE_WORK."""
 
 
-@pytest.fixture(scope="module")
-def server(databases) -> Iterator[ServerProcess]:
-    with ServerProcess(databases.new("answers"),
-                       env={"QSTORE_MAX_RESPONSE_BYTES": str(CAP)}) as srv:
-        yield srv
-
-
-@pytest.fixture
-def http(server) -> Iterator[httpx.Client]:
-    with httpx.Client(base_url=server.base_url, timeout=300) as client:
-        yield client
+server, http = live_server_fixtures("answers", timeout=300,
+                                    env={"QSTORE_MAX_RESPONSE_BYTES": str(CAP)})
 
 
 def test_a_batch_past_the_response_cap_is_refused_before_it_is_made(server, http):
