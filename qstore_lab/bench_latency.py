@@ -110,7 +110,7 @@ def store_heavy(client: Client, edges: int) -> dict[str, Any]:
     from app.contract.envs import EnvCreate
     from app.contract.models import ModelCreate
     from app.service.config import Settings
-    from app.solvers.exact import MAX_VALUE_TABLE
+    from app.solvers.policy_table import MAX_VALUE_TABLE
     from qstore_lab.bench_scale import grid, term
 
     g = grid("cycles", edges)

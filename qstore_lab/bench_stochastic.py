@@ -24,10 +24,8 @@ from app.core.graph import ModelEdges, TermMeta, build_graph
 from app.core.graph_stochastic import build_stochastic_graph
 from app.core.graph_stochastic import warm_up as warm_up_stochastic_graph
 from app.solvers.common import Objective
-from app.solvers.exact import exact
+from app.solvers.exact import exact, exact_stochastic
 from app.solvers.exact import warm_up as warm_up_exact
-from app.solvers.stochastic import exact_stochastic
-from app.solvers.stochastic import warm_up as warm_up_stochastic
 
 N_ACTIONS = 4
 
@@ -96,8 +94,7 @@ def _interleaved_ms(first: Any, second: Any, repeats: int) -> tuple[float, float
 def bench_stochastic(n: int = 20_000, successors: tuple[int, ...] = (1, 2, 4, 8),
                      horizon: int = 100, repeats: int = 5) -> list[dict[str, Any]]:
     """One row per ``b``: the deterministic and stochastic compose times and their ratio."""
-    warm_up_exact()
-    warm_up_stochastic()
+    warm_up_exact()  # both dynamics
     warm_up_stochastic_graph()
     rows = []
     for b in successors:

@@ -204,3 +204,27 @@ def test_the_toys_are_not_registered_in_this_process():
     from app.solvers.registry import REGISTRY
 
     assert "greedy-step" not in REGISTRY and "toy-chain" not in kind_names()
+
+
+def test_each_built_in_solver_is_one_module_with_both_dynamics_and_its_spec():
+    import importlib
+
+    from app.solvers.registry import BUILT_IN, REGISTRY
+
+    assert [spec.name for spec in BUILT_IN] == list(REGISTRY)[:len(BUILT_IN)]
+    homes = {}
+    for spec in BUILT_IN:
+        home = spec.stochastic.__module__ if spec.stochastic else spec.solve.__module__
+        if spec.name == "ccs":  # its OLS and cache are the fronts' (POST /front shares them)
+            assert spec.solve.__module__ == "app.solvers.fronts.ccs"
+            home = "app.solvers.ccs"
+        assert home.startswith("app.solvers."), spec.name
+        assert importlib.import_module(home).SPEC is spec, spec.name
+        if spec.name != "ccs":
+            assert spec.solve.__module__ == home, spec.name
+        homes[spec.name] = home
+    assert len(set(homes.values())) == len(BUILT_IN)  # one module a solver
+    graph = import_graph()
+    # the registry reaches each solver through its SPEC alone; no solver module imports it
+    assert set(homes.values()) <= graph["app.solvers.registry"]
+    assert not any("app.solvers.registry" in graph[home] for home in homes.values())

@@ -53,7 +53,7 @@ from app.solvers import (
     dqn_note,
 )
 from app.solvers.common import Policy
-from app.solvers.exact import table_limit
+from app.solvers.registry import READS_REWARDS_ONLY, SOLVER_NAMES
 from app.solvers.work import dp_work, dynamic_programming
 
 log = logging.getLogger(__name__)
@@ -169,7 +169,7 @@ def _refuse_work(solver: str, work: int, n_edges: int, horizon: int, settings: S
             f"solver {solver!r} is estimated at {work} steps of work on this graph "
             f"({n_edges} edges, horizon {horizon}), over this server's limit "
             f"of {settings.max_solve_work} (QSTORE_MAX_SOLVE_WORK): lower the horizon"
-            + (" or max_candidates" if solver == "ex-nonzero-discount" else ""),
+            + (f" or {knob}" if (knob := REGISTRY[solver].work_knob) else ""),
             limit="max_solve_work", estimate=work,
         )
 
@@ -178,19 +178,20 @@ def check_true_shape(solver: str, resolved: Resolved, built: BuiltEnv, settings:
                      solves: int = 1) -> None:
     """The caps a compose on the env's own model can be refused by, checked on the shape of
     its graph (:func:`~app.envs.true_model.reached_shape`, one compiled pass) before the
-    graph is built: the exact solver's table and the dynamic programming's work, on a
-    deterministic env (a stochastic one's table depends on when its values converge)."""
+    graph is built: the solver's own cap on the shape (exact's table of best edges) and the
+    dynamic programming's work, on a deterministic env (a stochastic one's table depends on
+    when its values converge)."""
     if built.stochastic:
         return
     spec = REGISTRY[solver]
-    if spec.name != "exact" and spec.work is not dynamic_programming:
+    if spec.shape_limit is None and spec.work is not dynamic_programming:
         return
     shape = reached_shape(built, resolved.start)
     log.info("env %s's own model from state %d: %d states, %d edges, %s", resolved.env.name,
              resolved.start, shape.states, shape.edges,
              "with cycles" if shape.max_depth is None else f"longest path {shape.max_depth}")
-    if spec.name == "exact":
-        refused = table_limit(shape.states, shape.max_depth, resolved.horizon)
+    if spec.shape_limit is not None:
+        refused = spec.shape_limit(shape.states, shape.max_depth, resolved.horizon)
         if refused is not None:
             raise Invalid(str(refused), limit=refused.limit)
     if spec.work is dynamic_programming:
@@ -494,6 +495,11 @@ def refusals() -> Iterator[None]:
         raise Invalid(str(exc), limit=exc.limit) from exc
 
 
+_REWARDS_ONLY = " or ".join(repr(n) for n in [n for n in SOLVER_NAMES
+                                                if n in READS_REWARDS_ONLY][:2])
+"""The first two built-in solvers that read no q, in the registry's order."""
+
+
 def _require_q(graph: AnyGraph, solver: str) -> None:
     """A solver that reads q needs it on every edge it runs on, for every term."""
     for i, missing in enumerate(graph.missing_q()):
@@ -502,7 +508,7 @@ def _require_q(graph: AnyGraph, solver: str) -> None:
             raise Invalid(
                 f"term {i}: solver {solver!r} reads q, and model {model} stores no q on "
                 f"{missing} of the {graph.n_edges} edges it would run on: compose it with a "
-                "solver that reads only rewards, such as 'exact' or 'ex-nonzero-discount'",
+                f"solver that reads only rewards, such as {_REWARDS_ONLY}",
                 term=i, model=model, field="solver")
 
 

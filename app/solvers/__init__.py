@@ -1,8 +1,9 @@
-"""Solvers: pure functions from a :class:`~app.core.graph.Graph` and an objective to a path.
+"""Solvers: pure functions from a :class:`~app.core.graph.Graph` and an objective to a path (on
+a stochastic model, to a policy).
 
-What the service knows of each is its entry in :mod:`app.solvers.registry`."""
+Each solver is one module here, ending with its ``SPEC``: what the service knows of it, which
+:mod:`app.solvers.registry` registers."""
 
-from app.solvers.baselines import gpi, scratch, transfer
 from app.solvers.common import (
     NoPathError,
     Objective,
@@ -13,9 +14,12 @@ from app.solvers.common import (
 )
 from app.solvers.dqn_greedy import dqn_greedy
 from app.solvers.exact import exact
+from app.solvers.gpi import gpi
 from app.solvers.greedy_k import greedy_k
 from app.solvers.nonzero_discount import ex_nonzero_discount
 from app.solvers.registry import REGISTRY, SOLVERS, Solver, SolverSpec, dqn_note, warm_up
+from app.solvers.scratch import scratch
+from app.solvers.transfer import transfer
 from app.solvers.zero_discount import ex_zero_discount
 
 __all__ = [

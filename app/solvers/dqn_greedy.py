@@ -32,7 +32,9 @@ from dataclasses import replace
 
 from app.core.graph import Graph
 from app.solvers.common import Objective, Solution, SolverOptions
-from app.solvers.greedy_k import greedy_k
+from app.solvers.exact import warm_up as warm_up_exact
+from app.solvers.greedy_k import GreedyKStats, greedy_k
+from app.solvers.spec import ONE_SUCCESSOR, SolverSpec
 
 NAME = "dqn-greedy"
 GUARANTEE = (
@@ -51,4 +53,11 @@ def dqn_greedy(
     return replace(solution, solver=NAME, guarantee=GUARANTEE.format(m=graph.n_terms))
 
 
-__all__ = ["GUARANTEE", "NAME", "dqn_greedy"]
+# compared by the DQN part of ``qstore reproduce``, on DQN models; it runs exact's kernels
+SPEC = SolverSpec(NAME, dqn_greedy, reads_q=True, needs_env=False, stats=GreedyKStats,
+                  warm_up=warm_up_exact,
+                  deterministic_only=f"{ONE_SUCCESSOR} (the paper's DQN Greedy expands each "
+                                     "source's greedy action to the one state it leads to)")
+
+
+__all__ = ["GUARANTEE", "NAME", "SPEC", "dqn_greedy"]

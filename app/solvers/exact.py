@@ -15,6 +15,20 @@ solved exactly, not bounded:
 Goals are absorbing (``V = 0``); a state from which no goal can be reached has ``V = −∞``.
 Ties go to the lowest edge index (lowest action). The loops are compiled with numba: the
 same code in numpy pays a fixed cost per level or per step that dominates small graphs.
+
+On a stochastic model (:func:`exact_stochastic`): finite-horizon dynamic programming on the
+estimated P̂ (the objective is :mod:`app.solvers.policy_table`'s). Backward induction on
+``V_k``, the best expected return with ``k`` steps left: ``V_0 = 0``; at a goal ``V_k = 0``;
+else ``V_k(s) = max_a Σ_s' P̂(s'|s,a)·(R̂_c(s, a) + γ·V_{k−1}(s'))`` over the state's kept
+``(s, a)`` (``R̂_c = Σ_i w_i R̂_i`` composed once per ``(s, a)``, not per outcome). A non-goal
+state with no kept ``(s, a)`` (nothing recorded past it) is worth ``−∞`` while steps remain,
+and so is every ``(s, a)`` with such a successor: the policies compared are exactly those whose
+every step, while steps remain, is one every term recorded, and their values are exact for
+(P̂, R̂). The induction stops at the first ``k`` with ``V_k = V_{k−1}`` (every later step's
+greedy action is then that of step ``k``); on a DAG whose longest trajectory from the start is
+shorter than the horizon, one backward pass in topological order is exact and the policy does
+not depend on the steps left. The policy is then answered as every stochastic one is
+(:func:`~app.solvers.policy_table.answer`).
 """
 
 from __future__ import annotations
@@ -25,22 +39,37 @@ import time
 import numpy as np
 from numba import njit
 from numpy.typing import NDArray
+from pydantic import ConfigDict, with_config
+
+# pydantic validates only typing_extensions' TypedDict before Python 3.12
+from typing_extensions import TypedDict
 
 from app.core.graph import AnyInt, FloatArray, Graph, IntArray
+from app.core.graph_stochastic import StochasticGraph
+from app.solvers import policy_table
 from app.solvers.common import (
     NoPathError,
     Objective,
     Solution,
     SolverLimitError,
     SolverOptions,
+    composed_rewards,
     score_steps,
 )
+from app.solvers.policy_table import (
+    MAX_VALUE_TABLE,
+    PolicyStats,
+    answer,
+    choice_value,
+    grow_rows,
+    max_rows,
+    one_pass,
+    rows_limit,
+    warm_up_model,
+)
+from app.solvers.spec import SolverSpec
 
 BoolArray = NDArray[np.bool_]
-
-MAX_VALUE_TABLE = 50_000_000
-"""Backward induction keeps, for every k ≤ H, each state's best edge with k steps left, to walk
-the path forward (one byte an entry where no state has over 256 edges): cap ``H × |S|``."""
 
 GUARANTEE = (
     "optimal over the stored graph: no path of at most {h} steps from the start to a goal, "
@@ -217,20 +246,6 @@ def _choice_like(graph: Graph) -> AnyInt:
     return np.empty(0, dtype=CHOICE_DTYPES[wide])
 
 
-def warm_up() -> None:
-    """Compile (or load from numba's cache) the kernels, so no request pays for it."""
-    indptr = np.array([0, 0, 1], dtype=np.int64)
-    dst, reward = np.array([0], dtype=np.int32), np.array([[1.0]])  # a build's dst
-    goal = np.array([True, False])
-    for budget, like in itertools.product((1, -1), CHOICE_DTYPES):
-        choice_like = np.empty(0, dtype=like)
-        _solve_into(indptr, dst, reward, np.ones(1), goal, 1.0, 2, 1, budget, np.empty(1),
-                    choice_like)
-        flat, offsets, _, _ = _solve_many(indptr, dst, reward, np.ones((2, 1)), goal, 1.0, 2, 1,
-                                          budget, choice_like)
-    score_steps(flat, offsets, reward, np.ones((2, 1)), 1.0)
-
-
 def table_limit(n_states: int, max_depth: int | None, horizon: int) -> SolverLimitError | None:
     """Why backward induction cannot run on a graph of ``n_states`` whose longest path is
     ``max_depth`` (``None``: it has a cycle) within ``horizon``, or ``None`` if it can: one
@@ -346,3 +361,154 @@ def exact_many(
         )
         for j, (a, b) in enumerate(itertools.pairwise(bounds))
     ]
+
+
+# --- on a stochastic model ---------------------------------------------------------------
+
+STOCHASTIC_GUARANTEE = (
+    "optimal for the estimated model P̂ = n(s, a, s')/n(s, a), pooled over the terms' models, "
+    "with each term's reward its mean over the outcomes it recorded per (s, a): "
+    "no policy whose every step (while steps remain) is an (s, a) every term recorded has a "
+    "higher expected composed return over at most {h} steps from the start; its least-visited "
+    "(s, a) was recorded {v}"
+)
+
+
+@njit(nogil=True, cache=True)
+def _greedy(s: int, indptr: IntArray, outptr: IntArray, dst: IntArray, prob: FloatArray,
+            rc: FloatArray, gamma: float, v: FloatArray) -> tuple[int, float]:
+    """The best choice at ``s`` and its value; ties to the lowest action."""
+    best_c, best_q = -1, -np.inf
+    for c in range(indptr[s], indptr[s + 1]):
+        q = choice_value(c, outptr, dst, prob, rc, gamma, v)
+        if q > best_q:
+            best_c, best_q = c, q
+    return best_c, best_q
+
+
+@njit(nogil=True, cache=True)
+def _optimal(
+    indptr: IntArray, outptr: IntArray, dst: IntArray, prob: FloatArray, rc: FloatArray,
+    goal: BoolArray, gamma: float, horizon: int, start: int, topo: IntArray, max_rows: int,
+) -> tuple[int, IntArray, float, int]:
+    """``(status, table, V_H(start), passes)``: ``table[k − 1, s]`` is the choice with ``k``
+    steps left (``k ≥ len(table)``: the last row), ``-1`` where none is finite. ``topo`` of
+    every state: the one DAG pass; empty: backward induction. Status 2: more than
+    ``max_rows`` rows would be needed."""
+    n = len(indptr) - 1
+    if n > 0 and len(topo) == n:
+        v = np.full(n, -np.inf)
+        table = np.full((1, n), -1, dtype=np.int64)
+        for s in topo:
+            if goal[s]:
+                v[s] = 0.0
+            else:
+                table[0, s], v[s] = _greedy(s, indptr, outptr, dst, prob, rc, gamma, v)
+        return 0, table, v[start], 1
+    prev = np.zeros(n)  # V_0: the episode is over, worth 0 wherever it is
+    cur = np.empty(n)
+    table = np.full((min(horizon, 64, max_rows), n), -1, dtype=np.int64)
+    rows = 0
+    for k in range(1, horizon + 1):
+        if k > max_rows:
+            return 2, table[:0], -np.inf, k - 1
+        table = grow_rows(table, k, min(horizon, max_rows))
+        changed = False
+        for s in range(n):
+            if goal[s]:
+                c, v_s = -1, 0.0
+            else:
+                c, v_s = _greedy(s, indptr, outptr, dst, prob, rc, gamma, prev)
+            table[k - 1, s] = c
+            cur[s] = v_s
+            changed |= v_s != prev[s]
+        prev, cur = cur, prev
+        rows = k
+        if not changed:
+            break
+    return 0, table[:rows], prev[start] if n else 0.0, rows
+
+
+def exact_stochastic(graph: StochasticGraph, objective: Objective,
+                     options: SolverOptions | None = None) -> Solution:
+    """The optimal policy for P̂; raises :class:`NoPathError` if every policy's value is
+    unknown (each enters, with steps left, a state nothing was recorded past)."""
+    t0 = time.perf_counter()
+    rc = composed_rewards(graph, objective)
+    goal = objective.goal_mask(graph)
+    h, gamma = int(objective.horizon), float(objective.gamma)
+    dag = one_pass(graph, h)
+    topo = graph.topo if dag and graph.topo is not None else np.zeros(0, dtype=np.int64)
+    cap = max_rows(graph)
+    status, table, value, passes = _optimal(graph.indptr, graph.outptr, graph.dst, graph.prob,
+                                            rc, goal, gamma, h, graph.start, topo, cap)
+    if status == 2:
+        raise rows_limit(graph, h, cap)
+    if value == -np.inf:
+        raise NoPathError(
+            f"no policy from the start stays, for {h} steps or until a goal, on the "
+            f"{graph.n_choices} (s, a) every term recorded: each "
+            "enters a state nothing was recorded past while steps remain")
+    return answer(graph, objective, options, table, rc, goal, solver="exact",
+                  guarantee=STOCHASTIC_GUARANTEE,
+                  stats={"method": "dag" if dag else "backward-induction",
+                         "iterations": int(passes), "steps_left_rows": len(table)},
+                  t0=t0)
+
+
+def exact_stochastic_many(graph: StochasticGraph, weights: FloatArray, objective: Objective,
+                          options: SolverOptions | None = None) -> list[Solution]:
+    """:func:`exact_stochastic` for every row of ``weights``."""
+    out = []
+    w = np.atleast_2d(np.asarray(weights, dtype=np.float64))
+    for j, row in enumerate(w):
+        if options is not None and j:
+            options.check_deadline("exact", f"after {j} of {len(w)} weight vectors")
+        out.append(exact_stochastic(
+            graph, Objective(tuple(row.tolist()), objective.goals, objective.horizon,
+                             objective.gamma), options))
+    return out
+
+
+_STRICT = ConfigDict(extra="forbid")
+
+
+@with_config(_STRICT)
+class ExactStats(TypedDict):
+    method: str
+    """``dag`` or ``backward-induction``."""
+    iterations: int
+    """Backward passes over the graph."""
+    solve_ms: float
+
+
+@with_config(_STRICT)
+class ExactStochasticStats(PolicyStats):
+    iterations: int
+    steps_left_rows: int
+    """The steps-left rows of its policy table (the last serves every steps left beyond)."""
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) the kernels of both dynamics, so no request pays
+    for it."""
+    indptr = np.array([0, 0, 1], dtype=np.int64)
+    dst, reward = np.array([0], dtype=np.int32), np.array([[1.0]])  # a build's dst
+    goal = np.array([True, False])
+    for budget, like in itertools.product((1, -1), CHOICE_DTYPES):
+        choice_like = np.empty(0, dtype=like)
+        _solve_into(indptr, dst, reward, np.ones(1), goal, 1.0, 2, 1, budget, np.empty(1),
+                    choice_like)
+        flat, offsets, _, _ = _solve_many(indptr, dst, reward, np.ones((2, 1)), goal, 1.0, 2, 1,
+                                          budget, choice_like)
+    score_steps(flat, offsets, reward, np.ones((2, 1)), 1.0)
+    # on a stochastic model: one DP pass over a DAG, backward induction over a cycle
+    m_indptr, outptr, m_dst, prob, rc, m_goal, topos = warm_up_model()
+    for topo in topos:
+        _optimal(m_indptr, outptr, m_dst, prob, rc, m_goal, 0.9, 3, 0, topo, 100)
+    policy_table.warm_up()
+
+
+SPEC = SolverSpec("exact", exact, reads_q=False, needs_env=False, stats=ExactStats,
+                  warm_up=warm_up, shape_limit=table_limit, reproduce=True, batch=exact_many,
+                  stochastic=exact_stochastic, stochastic_stats=ExactStochasticStats)

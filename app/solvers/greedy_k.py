@@ -17,6 +17,10 @@ it raises :class:`~app.solvers.common.NoPathError`.
 The paper's public code reads the Q-values *at the start state* only, so the actions it keeps
 at every state it expands are the start state's top-k — a bug: a term's preferred actions
 differ from state to state. Here each state's top-k is read from that state's own Q-values.
+
+On a stochastic model (:func:`greedy_k_stochastic`) the same restriction keeps, at each state,
+the choices among each term's top-k by its own Q, and :func:`~app.solvers.exact.exact_stochastic`
+answers the best policy over them.
 """
 
 from __future__ import annotations
@@ -26,8 +30,13 @@ from dataclasses import replace
 
 import numpy as np
 from numpy.typing import NDArray
+from pydantic import ConfigDict, with_config
+
+# pydantic validates only typing_extensions' TypedDict before Python 3.12
+from typing_extensions import TypedDict
 
 from app.core.graph import FloatArray, Graph, IntArray, _longest_from
+from app.core.graph_stochastic import StochasticGraph
 from app.solvers.common import (
     NoPathError,
     Objective,
@@ -36,7 +45,9 @@ from app.solvers.common import (
     composed_rewards,
     score_path,
 )
-from app.solvers.exact import exact
+from app.solvers.exact import ExactStochasticStats, exact, exact_stochastic
+from app.solvers.exact import warm_up as warm_up_exact
+from app.solvers.spec import SolverSpec
 
 BoolArray = NDArray[np.bool_]
 
@@ -174,5 +185,74 @@ def greedy_k(graph: Graph, objective: Objective, options: SolverOptions | None =
     )
 
 
-__all__ = ["greedy_k", "restrict", "top_k_mask"]
+# --- on a stochastic model ---------------------------------------------------------------
 
+STOCHASTIC_GUARANTEE = (
+    "optimal for the estimated model P̂ over the top-{k} actions of each term's Q at every "
+    "state (equals exact when k ≥ the number of actions, {n}); horizon {{h}}; its "
+    "least-visited (s, a) was recorded {{v}}"
+)
+
+
+def greedy_k_stochastic(graph: StochasticGraph, objective: Objective,
+                        options: SolverOptions | None = None) -> Solution:
+    """``exact`` over the choices among each term's top-k by its own Q at every state."""
+    t0 = time.perf_counter()
+    k = 1 if options is None or options.k is None else int(options.k)
+    if k < 1:
+        raise ValueError(f"greedy-k needs k ≥ 1, got {k}")
+    composed_rewards(graph, objective)
+    keep = top_k_choices(graph.indptr, graph.q, k)
+    sub = graph.restrict(keep)
+    try:
+        inner = exact_stochastic(sub, objective, options)
+    except NoPathError as exc:
+        raise NoPathError(f"greedy-k with k = {k}: {exc}"
+                          + ("" if k >= graph.n_actions else "; a larger k keeps more")) from exc
+    kept_out = np.flatnonzero(np.repeat(keep, np.diff(graph.outptr)))
+    guarantee = STOCHASTIC_GUARANTEE.format(k=k, n=graph.n_actions).format(
+        h=int(objective.horizon),
+        v="no" if inner.policy is None or inner.policy.min_visits is None
+        else inner.policy.min_visits)
+    return Solution(
+        edges=kept_out[inner.edges], states=inner.states, actions=inner.actions,
+        step_rewards=inner.step_rewards, ret=inner.ret, term_returns=inner.term_returns,
+        reached_goal=inner.reached_goal, solver="greedy-k", guarantee=guarantee,
+        stats={**inner.stats, "k": k, "edges_kept": int(sub.n_choices),
+               "edges_total": int(graph.n_choices),
+               "kept_pct": 100.0 * sub.n_choices / graph.n_choices if graph.n_choices
+               else 100.0, "solve_ms": (time.perf_counter() - t0) * 1000.0},
+        policy=inner.policy,
+    )
+
+
+@with_config(ConfigDict(extra="forbid"))
+class GreedyKStats(TypedDict):
+    k: int
+    edges_kept: int
+    edges_total: int
+    kept_pct: float
+    candidates: int | float | None
+    method: str | None
+    iterations: int | None
+    solve_ms: float
+
+
+@with_config(ConfigDict(extra="forbid"))
+class GreedyKStochasticStats(ExactStochasticStats):
+    """``exact``'s on the kept choices, and what was kept."""
+
+    k: int
+    edges_kept: int
+    """The (s, a) kept."""
+    edges_total: int
+    kept_pct: float
+
+
+# it runs exact's kernels, on either dynamics
+SPEC = SolverSpec("greedy-k", greedy_k, reads_q=True, needs_env=False, stats=GreedyKStats,
+                  warm_up=warm_up_exact, reproduce=True, stochastic=greedy_k_stochastic,
+                  stochastic_stats=GreedyKStochasticStats)
+
+
+__all__ = ["SPEC", "GreedyKStats", "greedy_k", "greedy_k_stochastic", "restrict", "top_k_mask"]

@@ -34,6 +34,10 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 from numpy.typing import NDArray
+from pydantic import ConfigDict, with_config
+
+# pydantic validates only typing_extensions' TypedDict before Python 3.12
+from typing_extensions import NotRequired, TypedDict  # noqa: UP035
 
 from app.core.graph import AnyInt, FloatArray, Graph, IntArray
 from app.core.mdp import TabularMDP
@@ -56,6 +60,8 @@ from app.solvers.common import (
     composed_rewards,
     score_path,
 )
+from app.solvers.spec import ONE_SUCCESSOR, SolverSpec
+from app.solvers.work import dynamic_programming, path_length
 
 BoolArray = NDArray[np.bool_]
 
@@ -420,3 +426,34 @@ def warm_up() -> None:
     _enumerate(indptr, dst, rc, goal, 1.0, 1, keep, counts, 1, False)
     _enumerate(indptr, dst, rc, goal, 1.0, 1, keep, counts, 1, False, 1.0)
     assert math.isfinite(float(counts[0, 1]))
+
+
+def enumeration(graph: Graph, objective: Objective, options: SolverOptions) -> int:
+    """Its work estimate: the bounds' dynamic programming, then up to ``max_candidates`` paths
+    walked."""
+    return (dynamic_programming(graph, objective, options)
+            + options.max_candidates * path_length(graph, int(objective.horizon)))
+
+
+@with_config(ConfigDict(extra="forbid"))
+class NonzeroDiscountStats(TypedDict):
+    method: str
+    candidates: int
+    paths_total: int | float
+    pruned_pct: float
+    pruned_edges: int
+    bounds: str
+    """``stored-rewards`` or ``inferred-from-q``."""
+    horizon_binds: bool
+    bounded_edges_pct: NotRequired[float]
+    """With bounds inferred from q: the share of edges whose reward bounds are finite."""
+    solve_ms: float
+
+
+# it tightens its visit-count bounds with the env's transitions
+SPEC = SolverSpec(NAME, ex_nonzero_discount, reads_q=False, needs_env=True,
+                  stats=NonzeroDiscountStats, warm_up=warm_up, reproduce=True, work=enumeration,
+                  work_knob="max_candidates",
+                  deterministic_only=f"{ONE_SUCCESSOR} (paper Alg. 3–6: BackTrackDAG bounds and "
+                                     "ForwardLookUp enumerate paths, and a policy under slip is "
+                                     "not a path)")

@@ -2,23 +2,22 @@
 
 A compose checks the estimate against ``QSTORE_MAX_SOLVE_WORK`` and refuses past it, instead of
 holding a core for minutes. Units are edge relaxations (or enumeration / training steps), each
-an upper bound of what the solver may do, from the graph's shape and the request alone:
-
-- dynamic programming over the graph (``exact``, ``greedy-k``, ``dqn-greedy``, ``gpi``,
-  ``transfer``, ``ex-zero-discount``): ``|E|`` on a DAG whose longest path fits the horizon
-  (one backward pass), else ``horizon × |E|`` (backward induction);
-
-Each solver's entry in :mod:`app.solvers.registry` names its estimate.
-- ``ex-nonzero-discount``: that for its bounds, plus its enumeration budget ``max_candidates``
-  × the longest a path may be;
-- ``scratch``: ``episodes × steps``, the steps of an episode capped by the horizon.
+an upper bound of what the solver may do, from the graph's shape and the request alone. Each
+solver's ``SPEC`` names its estimate (:attr:`~app.solvers.spec.SolverSpec.work`); the default,
+here, is dynamic programming over the graph (``exact``, ``greedy-k``, ``dqn-greedy``, ``gpi``,
+``transfer``, ``ex-zero-discount``): ``|E|`` on a DAG whose longest path fits the horizon (one
+backward pass), else ``horizon × |E|`` (backward induction). A solver that works otherwise
+keeps its estimate in its module: ``ex-nonzero-discount``'s adds its enumeration budget,
+``scratch``'s counts training steps. On a stochastic model every solver's is
+:func:`stochastic_dp`.
 """
 
 from __future__ import annotations
 
 from app.core.graph import Graph
-from app.solvers.baselines import training_config
+from app.core.graph_stochastic import StochasticGraph
 from app.solvers.common import Objective, SolverOptions
+from app.solvers.policy_table import one_pass
 
 
 def dp_work(n_edges: int, max_depth: int | None, horizon: int) -> int:
@@ -35,19 +34,14 @@ def dynamic_programming(graph: Graph, objective: Objective, _options: SolverOpti
     return dp_work(graph.n_edges, graph.max_depth, int(objective.horizon))
 
 
-def _path_length(graph: Graph, horizon: int) -> int:
+def path_length(graph: Graph, horizon: int) -> int:
+    """The most steps a path of the graph may take within ``horizon``."""
     return max(1, horizon if graph.max_depth is None else min(horizon, graph.max_depth))
 
 
-def enumeration(graph: Graph, objective: Objective, options: SolverOptions) -> int:
-    """The bounds' dynamic programming, then up to ``max_candidates`` paths walked."""
-    return (dynamic_programming(graph, objective, options)
-            + options.max_candidates * _path_length(graph, int(objective.horizon)))
-
-
-def training(graph: Graph, objective: Objective, options: SolverOptions) -> int:
-    """Episodes × steps; in the env's own model when it has one, episodes run to its
-    horizon."""
-    steps = (_path_length(graph, int(objective.horizon)) if options.env is None
-             else max(options.env.horizon, 1))
-    return max(training_config(graph).episodes, 1) * steps
+def stochastic_dp(graph: StochasticGraph, objective: Objective, terms: int) -> int:
+    """Outcomes × steps × (the DP, the forward pass and ``terms`` value columns)."""
+    h = int(objective.horizon)
+    steps = min(h, graph.max_depth + 1) if one_pass(graph, h) and graph.max_depth is not None \
+        else h
+    return max(graph.n_edges, 1) * max(steps, 1) * (terms + 2)

@@ -19,6 +19,10 @@ from __future__ import annotations
 import time
 
 import numpy as np
+from pydantic import ConfigDict, with_config
+
+# pydantic validates only typing_extensions' TypedDict before Python 3.12
+from typing_extensions import TypedDict
 
 from app.core.graph import Graph
 from app.solvers.common import (
@@ -30,6 +34,7 @@ from app.solvers.common import (
     score_path,
 )
 from app.solvers.nonzero_discount import count_paths
+from app.solvers.spec import ONE_SUCCESSOR, SolverSpec
 
 NAME = "ex-zero-discount"
 
@@ -117,3 +122,22 @@ def ex_zero_discount(
     stats["solve_ms"] = (time.perf_counter() - t0) * 1000.0
     return score_path(graph, path, objective, solver=NAME, guarantee=guarantee, stats=stats,
                       goal=goal)
+
+
+@with_config(ConfigDict(extra="forbid"))
+class ZeroDiscountStats(TypedDict):
+    method: str
+    candidates: int
+    paths_total: int | float | None
+    """Start-to-goal paths of the graph (a float past 2^53, ``None`` with cycles)."""
+    pruned_pct: float | None
+    stopped: str
+    """Why the greedy walk ended: ``goal``, ``horizon``, ``dead-end`` or ``cycle``."""
+    optimal_conditions: bool
+    solve_ms: float
+
+
+SPEC = SolverSpec(NAME, ex_zero_discount, reads_q=True, needs_env=False, stats=ZeroDiscountStats,
+                  reproduce=True,
+                  deterministic_only=f"{ONE_SUCCESSOR} (paper Alg. 2: a greedy walk on Σ w_i Q_i "
+                                     "follows the one state each action leads to)")

@@ -11,7 +11,8 @@ from numba.core.registry import CPUDispatcher
 import app
 
 COMPOSE_PATH = ("app.core.graph_kernels", "app.core.graph_stochastic_kernels", "app.solvers.exact",
-                "app.solvers.common", "app.solvers.nonzero_discount", "app.solvers.stochastic")
+                "app.solvers.common", "app.solvers.nonzero_discount", "app.solvers.policy_table",
+                "app.solvers.gpi")
 """Modules with a compose's kernels (the builds, the solvers): the walk has to find kernels
 in each, or it looks in the wrong place."""
 

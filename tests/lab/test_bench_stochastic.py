@@ -10,8 +10,7 @@ import numpy as np
 from app.core.graph import build_graph
 from app.core.graph_stochastic import build_stochastic_graph
 from app.solvers.common import Objective
-from app.solvers.exact import exact
-from app.solvers.stochastic import exact_stochastic
+from app.solvers.exact import exact, exact_stochastic
 from qstore_lab.bench_stochastic import N_ACTIONS, _terms, bench_stochastic
 
 

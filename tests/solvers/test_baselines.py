@@ -1,4 +1,5 @@
-"""The baselines (app/solvers/baselines.py): transfer, GPI, training from scratch.
+"""The baselines every composer is measured against (app/solvers/transfer.py, gpi.py,
+scratch.py): transfer, GPI, training from scratch.
 
 transfer is checked against plain-Python rollouts of each source's greedy policy; GPI against
 the GPI theorem (never worse than any source policy; never better than exact); scratch for
@@ -30,13 +31,9 @@ from app.solvers import (
     scratch,
     transfer,
 )
-from app.solvers.baselines import (
-    NEVER,
-    evaluate_policy,
-    greedy_policies,
-    source_rollouts,
-    training_config,
-)
+from app.solvers.gpi import NEVER, evaluate_policy
+from app.solvers.scratch import training_config
+from app.solvers.transfer import greedy_policies, source_rollouts
 from tests import randgraphs
 from tests.randgraphs import Problem, model_edges, problems
 

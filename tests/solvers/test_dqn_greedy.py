@@ -26,8 +26,8 @@ from app.solvers import (
     exact,
     greedy_k,
 )
-from app.solvers.baselines import source_rollouts
 from app.solvers.registry import READS_REWARDS_ONLY
+from app.solvers.transfer import source_rollouts
 from tests.helpers import unique_name
 from tests.randgraphs import Problem, model_edges, outcome, problems, with_q
 

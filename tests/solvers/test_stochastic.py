@@ -12,12 +12,10 @@ from app.core.mdp import StochasticMDP
 from app.envs.kinds.grid.model import make_grid, slippery
 from app.rl import expected
 from app.solvers.common import NoPathError, Objective, Policy, SolverOptions
-from app.solvers.stochastic import exact_stochastic, exact_stochastic_many
-from app.solvers.stochastic_sources import (
-    gpi_stochastic,
-    greedy_k_stochastic,
-    transfer_stochastic,
-)
+from app.solvers.exact import exact_stochastic, exact_stochastic_many
+from app.solvers.gpi import gpi_stochastic
+from app.solvers.greedy_k import greedy_k_stochastic
+from app.solvers.transfer import transfer_stochastic
 from tests.stochastic_mdps import (
     Problem,
     Reference,

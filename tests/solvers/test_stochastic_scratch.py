@@ -1,4 +1,4 @@
-"""``scratch`` on a stochastic model (app/solvers/stochastic_scratch.py): Q-learning in the env's
+"""``scratch`` on a stochastic model (app/solvers/scratch.py): Q-learning in the env's
 own P (or in P̂ without one), its greedy policy scored on P̂."""
 
 from __future__ import annotations
@@ -13,8 +13,8 @@ from app.envs.registry import build
 from app.envs.true_model import true_edges
 from app.rl.expected import optimal, policy_table, policy_value
 from app.solvers.common import Objective, SolverOptions
+from app.solvers.exact import exact_stochastic
 from app.solvers.registry import REGISTRY
-from app.solvers.stochastic import exact_stochastic
 
 
 def slip_grid_graph(episodes: int):
