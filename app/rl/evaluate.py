@@ -102,7 +102,7 @@ def true_optimum(
     horizon: int | None = None,
 ) -> Solution:
     """The best path of the env itself (not of a stored graph): the yardstick for regret."""
-    # imported here: app.solvers (its baselines) imports this module
+    # imported here: app.solvers (scratch) imports this module
     from app.solvers.common import Objective
     from app.solvers.exact import exact
 

@@ -1,4 +1,4 @@
-"""Solver work estimates (app/solvers/work.py, named by each registry entry): upper bounds
+"""Solver work estimates (app/solvers/work.py, named by each solver's SPEC): upper bounds
 from the graph's shape."""
 
 from __future__ import annotations
