@@ -337,6 +337,7 @@ def warm_up() -> None:
         follow(indptr, outptr, dst, prob, np.array([[1.5]]), np.ones(1), goal, 0.9, 3, 0, table,
                record)
     _rows(table, np.zeros(2, dtype=np.int64), np.ones(table.shape, dtype=np.bool_))
-    path = rollout(indptr, outptr, dst, prob, goal, 0, 3, table, 0)
-    score_steps(path, np.array([0, len(path)], dtype=np.int64), np.array([[1.5]]),
-                np.ones((1, 1)), 0.9)
+    rollout(indptr, outptr, dst, prob, goal, 0, 3, table, 0)
+    # scored by choice (the model's one), as answer() scores a rollout's outcomes
+    score_steps(np.zeros(2, dtype=np.int64), np.array([0, 2], dtype=np.int64),
+                np.array([[1.5]]), np.ones((1, 1)), 0.9)
