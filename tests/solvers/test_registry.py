@@ -12,7 +12,14 @@ from app.envs.kinds.grid.model import make_grid
 from app.rl.evaluate import full_graph
 from app.service.schemas import ComposeRequest
 from app.solvers import NoPathError, Objective, SolverLimitError, SolverOptions
-from app.solvers.registry import NEEDS_ENV, READS_REWARDS_ONLY, REGISTRY, REPRODUCED, SOLVERS
+from app.solvers.registry import (
+    NEEDS_ENV,
+    READS_REWARDS_ONLY,
+    REGISTRY,
+    REPRODUCED,
+    SOLVERS,
+    SolverSpec,
+)
 from tests.randgraphs import random_problem
 
 
@@ -110,3 +117,15 @@ def test_on_a_stochastic_model_a_solver_answers_a_policy_or_refuses_saying_why(
     assert answered > 10
     assert spec.supports_stochastic == (
         name in {"exact", "gpi", "transfer", "greedy-k", "scratch"})
+
+
+def test_a_stochastic_version_comes_with_its_stats_type_and_only_then() -> None:
+    exact_spec = REGISTRY["exact"]
+    with pytest.raises(ValueError, match="stats type"):
+        SolverSpec("x", exact_spec.solve, reads_q=False, needs_env=False, stats=exact_spec.stats,
+                   stochastic=exact_spec.stochastic)
+    with pytest.raises(ValueError, match="stats type"):
+        SolverSpec("x", exact_spec.solve, reads_q=False, needs_env=False, stats=exact_spec.stats,
+                   stochastic_stats=exact_spec.stochastic_stats)
+    with pytest.raises(ValueError, match="no version for a stochastic model"):
+        REGISTRY["ccs"].check_stats({"method": "ccs"}, stochastic=True)
