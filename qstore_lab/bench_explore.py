@@ -151,7 +151,7 @@ def _front_score(published: Any, ref: Any, registered: dict[str, Any]
                  for i in range(rewards.shape[1])]
         graph = build_graph(terms, env.n_actions, int(registered["start"]), goals)
         try:
-            front = pareto_front(graph, objective, max_points=10**6, max_vectors=10**8)
+            front = pareto_front(graph, objective, max_points=10**6, max_work=10**12)
         except NoPathError:
             return 0.0, False
         found = np.array([p.returns for p in front.points], dtype=np.float64)

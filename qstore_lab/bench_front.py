@@ -111,10 +111,10 @@ def bench_fronts(repeats: int = 5) -> list[dict[str, Any]]:
         graph = full_graph(mdp, tasks)
         for gamma in gammas:
             objective = Objective((1.0,) * len(tasks), mdp.goals, mdp.horizon, gamma)
-            pareto = pareto_front(graph, objective, max_points=10**6, max_vectors=10**8)
+            pareto = pareto_front(graph, objective, max_points=10**6, max_work=10**12)
             convex = convex_front(graph, objective, None, max_points=10**6, max_calls=10**7)
             pareto_s = median_time(partial(pareto_front, graph, objective, max_points=10**6,
-                                           max_vectors=10**8), repeats)
+                                           max_work=10**12), repeats)
             convex_s = median_time(partial(convex_front, graph, objective, None,
                                            max_points=10**6, max_calls=10**7), repeats)
             rows.append({

@@ -437,6 +437,7 @@ def build_objective(
         deadline=time.monotonic() + settings.solver_timeout,
         max_front_points=settings.max_front_points,
         max_oracle_calls=settings.max_oracle_calls,
+        max_front_work=settings.max_front_work,
         seed=request.seed,
         **({} if request.max_candidates is None else {"max_candidates": request.max_candidates}),
     )
@@ -491,7 +492,7 @@ def refusals() -> Iterator[None]:
     except NoPathError as exc:
         raise Invalid(str(exc), reason="no-path") from exc
     except SolverLimitError as exc:
-        raise Invalid(str(exc), limit=exc.limit) from exc
+        raise Invalid(str(exc), limit=exc.limit, **exc.extra) from exc
 
 
 def _require_q(graph: AnyGraph, solver: str) -> None:

@@ -111,18 +111,23 @@ class Settings(BaseSettings):
     before any JSON is made, and once what is made passes it (:mod:`app.service.response_size`)."""
     max_front_points: int = Field(default=10_000, ge=1)
     """Points of one front, and the largest ``max_points`` a front may ask for (422)."""
-    max_front_work: int = Field(default=10_000_000, ge=1)
-    """Return vectors the Pareto front's dynamic program may store, and a 64th of the dominance
-    checks it may make (422)."""
+    max_front_work: int = Field(default=100_000_000, ge=1)
+    """Units of work one front may do before it is refused (422), counted as it runs, so that
+    a refusal comes within about two seconds on a 2-core machine: the Pareto front's states
+    visited, edges scanned, candidate vectors and dominance checks (and a 64th of it in stored
+    vectors, its memory); the convex coverage set's edge relaxations of its exact solves
+    (each ``horizon × edges`` on a graph with cycles) and its corner weights, checked before
+    each round of solves."""
     max_oracle_calls: int = Field(default=100_000, ge=1)
-    """Exact solves OLS may make for one convex coverage set (422)."""
+    """Exact solves OLS may make for one convex coverage set (422 ``max_oracle_calls``)."""
     max_solve_work: int = Field(default=1_000_000_000, ge=1)
     """The most work a compose's solver may be estimated to do before it starts (horizon ×
     edges for backward induction, the candidates budget for enumeration, episodes × steps
     for scratch): past it, a 422 naming the estimate instead of a long stall."""
     solver_timeout: float = Field(default=60.0, gt=0)
     """Seconds a solver may run before it is stopped with a 422 (checked inside the
-    enumeration of ex-nonzero-discount and the training of scratch, and between phases)."""
+    enumeration of ex-nonzero-discount, the training of scratch and the Pareto front's
+    kernel, between OLS's rounds, and between phases)."""
     max_page_size: int = Field(default=10_000, ge=1)
     """The largest ``limit`` of a paginated listing (422)."""
     max_subgraph_edges: int = Field(default=100_000, ge=1)

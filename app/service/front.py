@@ -20,6 +20,8 @@ from app.contract.fronts import (
     FrontStep,
 )
 from app.core.graph import Graph
+from app.envs.registry import BuiltEnv
+from app.envs.true_model import reached_shape
 from app.service.compose import (
     LoadedGraph,
     Resolved,
@@ -39,8 +41,9 @@ from app.service.response_size import Budget
 from app.service.store.subgraph import GraphCache
 from app.solvers import SolverLimitError, SolverOptions
 from app.solvers.fronts.ccs import cached_ccs
+from app.solvers.fronts.convex import first_round_work
 from app.solvers.fronts.metrics import front_metrics
-from app.solvers.fronts.pareto import Front, FrontPoint
+from app.solvers.fronts.pareto import Front, FrontPoint, least_work
 from app.solvers.fronts.utility import exact_front
 
 MAX_OBJECTIVES = 8
@@ -72,17 +75,43 @@ def _check(request: FrontRequest, settings: Settings) -> int:
     return max_points
 
 
+def _check_true_shape(request: FrontRequest, resolved: Resolved, built: BuiltEnv,
+                      settings: Settings) -> None:
+    """A front on a deterministic env's own model is refused from the shape of its graph
+    (one compiled pass over the env's transitions) before the graph is built, where the
+    least work it must do — the Pareto kernel's first pass, OLS's first round of exact
+    solves — is past ``QSTORE_MAX_FRONT_WORK``."""
+    if built.stochastic:
+        return
+    shape = reached_shape(built, resolved.start)
+    if request.kind == "pareto":
+        floor, what = least_work(shape.states, shape.edges), "the Pareto kernel's first pass"
+    else:
+        floor = first_round_work(len(request.terms), shape.edges, shape.max_depth,
+                                 resolved.horizon)
+        floor_of = "horizon × edges" if shape.max_depth is None else "edges"
+        what = f"OLS's first {len(request.terms)} exact solves ({floor_of} each)"
+    if floor > settings.max_front_work:
+        raise Invalid(
+            f"env {resolved.env.name!r}'s own model reaches {shape.states} states and "
+            f"{shape.edges} edges from state {resolved.start}: {what} alone is {floor} units "
+            f"of work, past QSTORE_MAX_FRONT_WORK = {settings.max_front_work}; ask for a "
+            "shorter horizon or fewer objectives, use the recorded edges, or raise the setting",
+            limit="max_front_work", cap=settings.max_front_work, estimate=floor)
+
+
 def _compute(resolved: Resolved, loaded: LoadedGraph, request: FrontRequest, settings: Settings,
              max_points: int) -> tuple[Front, dict[str, Any]]:
     objective = objective_of(resolved, [1.0] * len(request.terms), request.gamma)
     graph = loaded.graph
+    deadline = time.monotonic() + settings.solver_timeout
     if request.kind == "pareto":
         front = exact_front(graph, objective, max_points=max_points,
-                            max_vectors=settings.max_front_work)
+                            max_work=settings.max_front_work, deadline=deadline)
         return front, dict(front.stats)
-    options = SolverOptions(deadline=time.monotonic() + settings.solver_timeout,
-                            max_front_points=settings.max_front_points,
-                            max_oracle_calls=settings.max_oracle_calls)
+    options = SolverOptions(deadline=deadline, max_front_points=settings.max_front_points,
+                            max_oracle_calls=settings.max_oracle_calls,
+                            max_front_work=settings.max_front_work)
     front, cached = cached_ccs(graph, objective, options)
     if len(front.points) > max_points:
         raise SolverLimitError(f"the convex coverage set has {len(front.points)} points, more "
@@ -122,7 +151,8 @@ def front(
     t0 = time.perf_counter()
     max_points = _check(request, settings)
     resolved = resolve_terms(session, cache, request, settings)
-    loaded = get_graph(session, cache, resolved, request.dynamics)
+    loaded = get_graph(session, cache, resolved, request.dynamics,
+                       lambda built: _check_true_shape(request, resolved, built, settings))
     t_solve = time.perf_counter()
     with refusals():
         result, stats = _compute(resolved, loaded, request, settings, max_points)

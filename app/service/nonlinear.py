@@ -326,7 +326,8 @@ def _solve_utilities(request: ComposeRequest, resolved: Resolved, graph: AnyGrap
     objective = objective_of(resolved, [1.0] * graph.n_terms, request.gamma)
     with refusals():
         front = exact_front(graph, objective, max_points=settings.max_front_points,
-                            max_vectors=settings.max_front_work)
+                            max_work=settings.max_front_work,
+                            deadline=time.monotonic() + settings.solver_timeout)
     stats = {**front.stats, "method": "pareto-utility", "front_method": front.stats["method"],
              "front_points": len(front.points)}
     return [_maximise(graph, front, objective, u, text, f, stats)

@@ -20,11 +20,13 @@ class NoPathError(ValueError):
 
 
 class SolverLimitError(ValueError):
-    """The solver would exceed one of its work limits; ``limit`` names it."""
+    """The solver would exceed one of its work limits; ``limit`` names it, ``extra`` holds
+    the problem's other members (the cap's value, the work done)."""
 
-    def __init__(self, message: str, limit: str) -> None:
+    def __init__(self, message: str, limit: str, **extra: int | float | str) -> None:
         super().__init__(message)
         self.limit = limit
+        self.extra = extra
 
 
 class SolverTimeout(SolverLimitError):
@@ -76,6 +78,9 @@ class SolverOptions:
     """Front solvers (and ``ccs``): the most points a front may have before refusing."""
     max_oracle_calls: int = 100_000
     """OLS (and ``ccs``): the most exact solves it may make before refusing."""
+    max_front_work: int = 100_000_000
+    """OLS (and ``ccs``): the most work, in edge relaxations of its exact solves, it may do
+    before refusing (the Pareto front's kernel takes it as an argument)."""
     seed: int = 0
     """A stochastic model's answer samples one rollout of its policy with this seed."""
     deadline: float | None = None

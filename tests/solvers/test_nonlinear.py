@@ -74,7 +74,7 @@ def test_utilities_are_optimal_over_every_path(seed) -> None:
             continue
         m = len(p.weights)
         graph, objective = graph_and_objective(p)
-        front = exact_front(graph, objective, max_points=10_000, max_vectors=10_000_000)
+        front = exact_front(graph, objective, max_points=10_000, max_work=10**12)
         vectors = np.array([r for _, r in paths])
         w = rng.dirichlet(np.ones(m))
         ref = vectors.max(axis=0) + rng.uniform(-3, 3, m)

@@ -34,6 +34,8 @@ from app.solvers.common import Objective, Policy, SolverLimitError, SolverOption
 from app.solvers.exact import exact_many
 from app.solvers.fronts.pareto import REL_TOL, BoolArray, Front, FrontPoint
 from app.solvers.stochastic import exact_stochastic_many
+from app.solvers.stochastic import work as stochastic_work
+from app.solvers.work import dp_work
 
 CONVEX_GUARANTEE = (
     "exact over the stored graph: the convex coverage set (every vector of per-term returns "
@@ -43,8 +45,16 @@ CONVEX_GUARANTEE = (
 )
 
 
+ADVICE = ("ask for fewer objectives (terms) or a shorter horizon (each exact solve costs "
+          "horizon × edges on a graph with cycles)")
+
 SAME_WEIGHT = 1e-9
 """Two corner weights within this on every coordinate are one corner."""
+
+CORNER_WORK = 4096
+"""Units of work (edge relaxations of the oracle) a corner weight costs to compute: Qhull
+spends 10–40 µs a vertex in 3–8 objectives on this project's machine, an oracle's relaxation
+about 10 ns."""
 
 
 STOCHASTIC_CONVEX_GUARANTEE = (
@@ -202,15 +212,37 @@ def warm_up() -> None:
     _admit(rows, rows, np.empty((3, 2)), 0, REL_TOL)
 
 
+def first_round_work(m: int, n_edges: int, max_depth: int | None, horizon: int) -> int:
+    """The work of OLS's first round, the ``m`` vertices of the weight simplex, on a
+    deterministic graph of this shape: a floor decided before any solve."""
+    return m * dp_work(n_edges, max_depth, horizon)
+
+
+def oracle_work(graph: AnyGraph, objective: Objective) -> int:
+    """An oracle call's work, from the graph's shape: the exact solve's edge relaxations (on a
+    stochastic model its outcomes', with a value column a term)."""
+    if isinstance(graph, Graph):
+        return dp_work(graph.n_edges, graph.max_depth, int(objective.horizon))
+    return stochastic_work(graph, objective, graph.n_terms)
+
+
 def convex_front(
     graph: AnyGraph, objective: Objective, options: SolverOptions | None, *, max_points: int,
     max_calls: int,
 ) -> Front:
     """The CCS (``objective.weights`` are not used). Raises
     :class:`~app.solvers.NoPathError` if no path reaches a goal, :class:`SolverLimitError`
-    (``limit`` ``max_front_work`` or ``max_points``) past a cap — never a partial front."""
+    past a cap — never a partial front: ``max_oracle_calls``; ``max_front_work`` before a
+    round whose oracle calls (each :func:`oracle_work` units) would take the work past
+    ``options.max_front_work``, or once the corner weights computed (:data:`CORNER_WORK`
+    each) do — one Qhull call, which is not interrupted;
+    ``solver_timeout`` (``options.deadline``, checked between rounds and inside the oracle's
+    batches); ``max_points``."""
     t0 = time.perf_counter()
     m = graph.n_terms
+    per_call = oracle_work(graph, objective)
+    cap = (options or SolverOptions()).max_front_work
+    work = 0
     found: list[tuple[FloatArray, FloatArray, IntArray]] = []  # (returns, weight, edges)
     policies: list[Policy | None] = []  # a stochastic model's point is a policy's
     values = np.empty((0, m))  # found's returns, with room for a round's admissions
@@ -221,12 +253,23 @@ def convex_front(
         if calls + len(pending) > max_calls:
             raise SolverLimitError(
                 f"OLS would call the exact oracle more than {max_calls} times "
-                "(QSTORE_MAX_FRONT_WORK) before the convex coverage set is complete",
-                limit="max_front_work")
+                f"(QSTORE_MAX_ORACLE_CALLS) before the convex coverage set is complete, after "
+                f"{calls} calls and {len(found)} points: {ADVICE}", limit="max_oracle_calls",
+                cap=max_calls, work=work, oracle_calls=calls)
+        if work + len(pending) * per_call > cap:
+            raise SolverLimitError(
+                f"OLS would pass its work cap, QSTORE_MAX_FRONT_WORK = {cap} units, with its "
+                f"next {len(pending)} exact solves of {per_call} units each (edge relaxations "
+                f"of the oracle), after {work} units, {calls} "
+                f"solves and {len(found)} points: {ADVICE}, or raise the setting",
+                limit="max_front_work", cap=cap, work=work, oracle_calls=calls)
+        if options is not None and rounds:
+            options.check_deadline("convex (OLS)", f"after {calls} exact solves")
         rounds += 1
         solutions = (exact_many(graph, pending, objective, options) if isinstance(graph, Graph)
                      else exact_stochastic_many(graph, pending, objective, options))
         calls += len(pending)
+        work += len(pending) * per_call
         # a stochastic model's oracle answers a policy: its expected returns
         answers = np.array([sol.term_returns if sol.policy is None
                             else sol.policy.expected_returns for sol in solutions],
@@ -239,6 +282,14 @@ def convex_front(
         if not len(admitted):
             break
         corners = corner_weights(values[: len(found)])
+        work += len(corners) * CORNER_WORK
+        if work > cap:
+            raise SolverLimitError(
+                f"OLS passed its work cap, QSTORE_MAX_FRONT_WORK = {cap} units, computing the "
+                f"{len(corners)} corner weights of its {len(found)} points ({CORNER_WORK} "
+                f"units each), after {calls} exact solves: {ADVICE}, or raise the setting",
+                limit="max_front_work", cap=cap, work=work, oracle_calls=calls,
+                corners=len(corners))
         pending = corners[~_near_any(corners, checked, SAME_WEIGHT)]
     # the last corners are the found set's: they grew, or no corner was left unchecked
     kept = convex_indices(values[: len(found)], corners)
@@ -256,7 +307,8 @@ def convex_front(
         guarantee=(CONVEX_GUARANTEE if isinstance(graph, Graph)
                    else STOCHASTIC_CONVEX_GUARANTEE).format(h=int(objective.horizon)),
         stats={"method": "ols", "oracle_calls": calls, "rounds": rounds,
-               "found": len(found), "solve_ms": (time.perf_counter() - t0) * 1000.0},
+               "found": len(found), "work": work,
+               "solve_ms": (time.perf_counter() - t0) * 1000.0},
     )
 
 

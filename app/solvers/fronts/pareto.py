@@ -33,6 +33,7 @@ from numba import njit
 from numpy.typing import NDArray
 
 from app.core.graph import AnyInt, FloatArray, Graph, IntArray
+from app.solvers.clock import monotonic
 from app.solvers.common import NoPathError, Objective, Policy, SolverLimitError
 
 BoolArray = NDArray[np.bool_]
@@ -40,10 +41,14 @@ BoolArray = NDArray[np.bool_]
 REL_TOL = 1e-9
 """Two return vectors within this relative distance on every objective are one."""
 
-DONE, NO_PATH, OVER_CAP = 0, 1, 2
+DONE, NO_PATH, OVER_CAP, OVER_TIME = 0, 1, 2, 3
 
-COMPARES_PER_VECTOR = 64
-"""The dominance checks the program may make, per vector it may store: its work cap."""
+WORK_PER_VECTOR = 64
+"""Units of work the program may do per vector it may store: the store holds at most
+``max_work // WORK_PER_VECTOR`` vectors, so its memory is bounded by the same setting."""
+
+CLOCK_EVERY = 1 << 16
+"""Units of work between two looks at the clock (tens of nanoseconds each)."""
 
 
 @njit(nogil=True, cache=True)
@@ -76,14 +81,23 @@ def _grow_int(arr: IntArray, need: int) -> IntArray:
 @njit(nogil=True, cache=True)
 def _pareto(
     indptr: IntArray, dst: AnyInt, reward: FloatArray, goal: BoolArray, gamma: float,
-    horizon: int, start: int, one_pass: bool, max_vectors: int, max_compares: int, tol: float,
-) -> tuple[int, FloatArray, IntArray, IntArray, IntArray, int, int, int]:
-    """Returns ``(status, values, edge, child, start_ids, layers, stored, candidates)``:
+    horizon: int, start: int, one_pass: bool, max_vectors: int, max_work: int, tol: float,
+    time_left: float,
+) -> tuple[int, FloatArray, IntArray, IntArray, IntArray, int, int, int, int]:
+    """Returns ``(status, values, edge, child, start_ids, layers, stored, candidates, work)``:
     ``values[i]`` a stored vector, reached by ``edge[i]`` then ``child[i]`` (``-1`` at a goal);
     ``start_ids`` the front's entries. ``one_pass``: the DAG pass (the graph's state ids are a
-    reverse topological order); else the (state, steps left) recursion."""
+    reverse topological order); else the (state, steps left) recursion.
+
+    ``work`` counts what the program spends: one unit a state visited in a layer, an out-edge
+    scanned, a candidate vector formed, a dominance check of two vectors. A step that would
+    take it past ``max_work`` is not done: the program stops with ``OVER_CAP`` (``work`` is
+    what was done, never more than the cap); past ``time_left`` seconds (the clock read
+    every :data:`CLOCK_EVERY` units) with ``OVER_TIME``."""
     m, _ = reward.shape
     n = indptr.shape[0] - 1
+    end = monotonic() + time_left if time_left < np.inf else np.inf
+    next_clock = CLOCK_EVERY
     # every goal's {0} is stored before the pass: the store starts with room for all of them
     cap = max(1024, int(np.count_nonzero(goal)))
     values = np.empty((cap, m))
@@ -107,7 +121,7 @@ def _pareto(
     cand_c = np.empty(64, dtype=np.int64)
     cand_l = np.empty(64, dtype=np.int64)
     kept = np.empty(64, dtype=np.int64)
-    candidates = compares = 0
+    candidates = work = 0
     layers = 1 if one_pass else 0
     steps = 1 if one_pass else horizon
     for _k in range(steps):
@@ -118,6 +132,18 @@ def _pareto(
         new_changed = np.zeros(n, dtype=np.bool_)
         any_change = False
         for s in range(n):
+            # a state and its out-edges, twice (the dirty check, the count); each step's
+            # work is checked against the cap before it is done
+            step = 1 + 2 * (indptr[s + 1] - indptr[s])
+            if work + step > max_work:
+                return (OVER_CAP, values[:stored], edge[:stored], child[:stored],
+                        np.empty(0, dtype=np.int64), layers, stored, candidates, work)
+            work += step
+            if work >= next_clock:
+                next_clock = work + CLOCK_EVERY
+                if end < np.inf and monotonic() > end:
+                    return (OVER_TIME, values[:stored], edge[:stored], child[:stored],
+                            np.empty(0, dtype=np.int64), layers, stored, candidates, work)
             if goal[s]:
                 continue
             if not one_pass:
@@ -135,9 +161,10 @@ def _pareto(
             if c == 0:
                 continue
             candidates += c
-            if c > max_vectors:
+            if c > max_vectors or work + c > max_work:
                 return (OVER_CAP, values[:stored], edge[:stored], child[:stored],
-                        np.empty(0, dtype=np.int64), layers, stored, candidates)
+                        np.empty(0, dtype=np.int64), layers, stored, candidates, work)
+            work += c
             if c > cand_v.shape[0]:
                 cand_v = np.empty((2 * c, m))
                 cand_e = np.empty(2 * c, dtype=np.int64)
@@ -156,10 +183,16 @@ def _pareto(
             nk = 0
             for oi in range(c):
                 x = order[oi]
-                compares += nk
-                if compares > max_compares:
+                # at most 2·nk checks: against the kept, then the kept against it
+                if work + 2 * nk > max_work:
                     return (OVER_CAP, values[:stored], edge[:stored], child[:stored],
-                            np.empty(0, dtype=np.int64), layers, stored, candidates)
+                            np.empty(0, dtype=np.int64), layers, stored, candidates, work)
+                work += 2 * nk
+                if work >= next_clock:
+                    next_clock = work + CLOCK_EVERY
+                    if end < np.inf and monotonic() > end:
+                        return (OVER_TIME, values[:stored], edge[:stored], child[:stored],
+                                np.empty(0, dtype=np.int64), layers, stored, candidates, work)
                 beaten = False
                 for q in range(nk):
                     if _weakly_dominates(cand_v[kept[q]], cand_v[x], tol):
@@ -190,7 +223,7 @@ def _pareto(
                 continue
             if stored + nk > max_vectors:
                 return (OVER_CAP, values[:stored], edge[:stored], child[:stored],
-                        np.empty(0, dtype=np.int64), layers, stored, candidates)
+                        np.empty(0, dtype=np.int64), layers, stored, candidates, work)
             values = _grow(values, stored + nk)
             edge = _grow_int(edge, stored + nk)
             child = _grow_int(child, stored + nk)
@@ -214,7 +247,13 @@ def _pareto(
     ids = np.arange(first[start], first[start] + count[start])
     status = DONE if count[start] > 0 else NO_PATH
     return (status, values[:stored], edge[:stored], child[:stored], ids, layers, stored,
-            candidates)
+            candidates, work)
+
+
+def least_work(n_states: int, n_edges: int) -> int:
+    """The work of the kernel's first pass over the states, which every front does (a state
+    each, its out-edges twice): a floor the graph's shape decides before any of it."""
+    return n_states + 2 * n_edges
 
 
 def warm_up() -> None:
@@ -223,7 +262,7 @@ def warm_up() -> None:
     dst, reward = np.array([0], dtype=np.int32), np.array([[1.0], [2.0]])  # a build's
     goal = np.array([True, False])
     for one_pass in (True, False):
-        _pareto(indptr, dst, reward, goal, 1.0, 2, 1, one_pass, 100, 6400, REL_TOL)
+        _pareto(indptr, dst, reward, goal, 1.0, 2, 1, one_pass, 100, 6400, REL_TOL, np.inf)
 
 
 @dataclass(frozen=True)
@@ -256,41 +295,56 @@ PARETO_GUARANTEE = (
 
 
 def pareto_front(
-    graph: Graph, objective: Objective, *, max_points: int, max_vectors: int
+    graph: Graph, objective: Objective, *, max_points: int, max_work: int,
+    deadline: float | None = None,
 ) -> Front:
     """Every Pareto-optimal return vector (``objective.weights`` are not used). Raises
-    :class:`NoPathError` if no path reaches a goal, :class:`SolverLimitError` (``limit``
-    ``max_front_work`` or ``max_points``) past a cap — never a partial front."""
+    :class:`NoPathError` if no path reaches a goal, :class:`SolverLimitError` past a cap —
+    ``limit`` ``max_front_work`` (``max_work`` units of the kernel's work, or a 64th of them
+    in stored vectors), ``solver_timeout`` (past ``deadline``, a :func:`time.monotonic`
+    instant) or ``max_points`` — never a partial front."""
     t0 = time.perf_counter()
     goal = objective.goal_mask(graph)
     h = int(objective.horizon)
     one_pass = bool(graph.is_dag and graph.max_depth is not None and graph.max_depth <= h)
-    status, values, edge, child, ids, layers, stored, candidates = _pareto(
+    time_left = np.inf if deadline is None else max(deadline - time.monotonic(), 0.0)
+    max_vectors = max(max_work // WORK_PER_VECTOR, 1)
+    status, values, edge, child, ids, layers, stored, candidates, work = _pareto(
         graph.indptr, graph.dst, np.ascontiguousarray(graph.reward), goal,
-        float(objective.gamma), h, graph.start, one_pass, max_vectors,
-        COMPARES_PER_VECTOR * max_vectors, REL_TOL,
+        float(objective.gamma), h, graph.start, one_pass, max_vectors, max_work, REL_TOL,
+        time_left,
     )
+    done = (f"after {work} units of work (a unit: a state visited at one number of steps "
+            f"left, an edge scanned, a candidate vector formed, a dominance check), "
+            f"{stored} return vectors stored over {layers} layers of steps left")
+    advice = ("ask for fewer objectives (terms), a shorter horizon, or kind 'convex' (the "
+              "convex coverage set, whose work grows with its corner weights, not with every "
+              "trade-off)")
     if status == OVER_CAP:
         raise SolverLimitError(
-            f"the Pareto front's dynamic program would store more than {max_vectors} return "
-            f"vectors, or compare more than {COMPARES_PER_VECTOR} times as many "
-            "(QSTORE_MAX_FRONT_WORK), over (state, steps left): lower the horizon or use kind "
-            "'convex'", limit="max_front_work")
+            f"the Pareto front's dynamic program reached its work cap, QSTORE_MAX_FRONT_WORK "
+            f"= {max_work} units (and at most {max_vectors} stored vectors), {done}: "
+            f"{advice}, or raise the setting", limit="max_front_work", cap=max_work, work=work)
+    if status == OVER_TIME:
+        raise SolverLimitError(
+            f"the Pareto front's dynamic program ran out of its time budget "
+            f"(QSTORE_SOLVER_TIMEOUT) {done}: {advice}", limit="solver_timeout", work=work)
     if status == NO_PATH:
         raise NoPathError(
             f"no path of at most {h} steps from the start reaches a goal over the "
             f"{graph.n_edges} edges every term recorded")
     if len(ids) > max_points:
         raise SolverLimitError(
-            f"the Pareto front has {len(ids)} points, more than max_points = {max_points}",
-            limit="max_points")
+            f"the Pareto front has {len(ids)} points, more than max_points = {max_points}: "
+            "ask for a larger max_points (up to QSTORE_MAX_FRONT_POINTS), fewer objectives or "
+            "a shorter horizon", limit="max_points")
     points = tuple(FrontPoint(returns=tuple(values[i].tolist()), edges=_path(edge, child, int(i)))
                    for i in ids)
     return Front(
         points=points, kind="pareto", guarantee=PARETO_GUARANTEE.format(h=h),
         stats={"method": "dag" if one_pass else "backward-induction", "layers": int(layers),
                "vectors_stored": int(stored), "candidates": int(candidates),
-               "solve_ms": (time.perf_counter() - t0) * 1000.0},
+               "work": int(work), "solve_ms": (time.perf_counter() - t0) * 1000.0},
     )
 
 

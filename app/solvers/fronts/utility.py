@@ -63,12 +63,13 @@ class Maximum:
     ref: tuple[float, ...] | None
 
 
-def exact_front(graph: AnyGraph, objective: Objective, *, max_points: int,
-                max_vectors: int) -> Front:
+def exact_front(graph: AnyGraph, objective: Objective, *, max_points: int, max_work: int,
+                deadline: float | None = None) -> Front:
     """The exact Pareto front of the graph's terms: over its paths, or over a stochastic
     model's deterministic stationary policies."""
     if isinstance(graph, Graph):
-        return pareto_front(graph, objective, max_points=max_points, max_vectors=max_vectors)
+        return pareto_front(graph, objective, max_points=max_points, max_work=max_work,
+                            deadline=deadline)
     return stochastic_pareto_front(graph, objective, SolverOptions(), max_points=max_points)
 
 

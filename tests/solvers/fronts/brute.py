@@ -6,7 +6,10 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import linprog
 
+from app.core.graph import Graph, ModelEdges, build_graph
+from app.solvers import Objective
 from tests.randgraphs import Problem, make_problem
+from tests.shapes import Shape
 
 TOL = 1e-7
 
@@ -86,3 +89,18 @@ def check_paths(p: Problem, graph, front) -> None:
             states.append(d)
         assert states[-1] in goals
         assert close(ret, point.returns), (ret, point.returns)
+
+
+def shape_graph(shape: Shape, horizon: int | None = None) -> tuple[Graph, Objective]:
+    """A shape's graph (one term an objective) and the objective of its front."""
+    order = sorted(range(len(shape.edges)), key=lambda i: shape.edges[i][:2])
+    src, action, dst = (np.array([shape.edges[i][c] for i in order], dtype=np.int64)
+                        for c in range(3))
+    terms = [ModelEdges(src=src, action=action, dst=dst, q=np.zeros(len(src)),
+                        reward=np.array([shape.rewards[i][k] for i in order]),
+                        visits=np.ones(len(src), dtype=np.int64), gamma=1.0)
+             for k in range(shape.m)]
+    goals = np.array(shape.goals, dtype=np.int64)
+    graph = build_graph(terms, shape.n_actions, shape.start, goals)
+    return graph, Objective((1.0,) * shape.m, goals,
+                            shape.horizon if horizon is None else horizon, 1.0)

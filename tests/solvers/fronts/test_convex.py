@@ -73,7 +73,7 @@ def test_too_many_oracle_calls_is_a_422_limit() -> None:
             break
     with pytest.raises(SolverLimitError) as info:
         convex_front(graph, objective, None, max_points=10**6, max_calls=3)
-    assert info.value.limit == "max_front_work"
+    assert info.value.limit == "max_oracle_calls"
     with pytest.raises(SolverLimitError) as info:
         convex_front(graph, objective, None, max_points=len(expected) - 1, max_calls=10**6)
     assert info.value.limit == "max_points"

@@ -22,7 +22,7 @@ def fronts(env_id: str, gamma: float, **kwargs):
     mdp = built.mdp
     graph = full_graph(mdp, list(mdp.tasks))
     objective = Objective((1.0,) * len(mdp.tasks), mdp.goals, mdp.horizon, gamma)
-    pareto = pareto_front(graph, objective, max_points=10**5, max_vectors=10**8)
+    pareto = pareto_front(graph, objective, max_points=10**5, max_work=10**12)
     convex = convex_front(graph, objective, None, max_points=10**5, max_calls=10**6)
     published = [tuple(map(float, p)) for p in
                  mo_gymnasium.make(env_id, **kwargs).unwrapped.pareto_front(gamma=gamma)]

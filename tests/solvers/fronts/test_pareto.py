@@ -30,9 +30,9 @@ def test_pareto_equals_brute_force(dag: bool, m: int) -> None:
         paths = all_paths(p)
         if not paths:
             with pytest.raises(NoPathError):
-                pareto_front(graph, objective, max_points=10**6, max_vectors=10**7)
+                pareto_front(graph, objective, max_points=10**6, max_work=10**12)
             continue
-        front = pareto_front(graph, objective, max_points=10**6, max_vectors=10**7)
+        front = pareto_front(graph, objective, max_points=10**6, max_work=10**12)
         expected = pareto_subset([r for _, r in paths])
         assert same_sets([pt.returns for pt in front.points], expected), (
             [pt.returns for pt in front.points], expected)
@@ -52,10 +52,10 @@ def test_caps_are_422s_not_partial_fronts() -> None:
         if len(expected) >= 3:
             break
     with pytest.raises(SolverLimitError) as info:
-        pareto_front(graph, objective, max_points=len(expected) - 1, max_vectors=10**7)
+        pareto_front(graph, objective, max_points=len(expected) - 1, max_work=10**12)
     assert info.value.limit == "max_points"
     with pytest.raises(SolverLimitError) as info:
-        pareto_front(graph, objective, max_points=10**6, max_vectors=2)
+        pareto_front(graph, objective, max_points=10**6, max_work=2)
     assert info.value.limit == "max_front_work"
 
 
@@ -78,6 +78,6 @@ def test_more_goals_than_the_first_table_holds(branching: int, depth: int, loop:
     goals = np.array(shape.goals, dtype=np.int64)
     graph = build_graph(terms, branching + 1, shape.start, goals)
     objective = Objective((1.0, 1.0), goals, depth + 1, 1.0)
-    front = pareto_front(graph, objective, max_points=10**6, max_vectors=10**7)
+    front = pareto_front(graph, objective, max_points=10**6, max_work=10**12)
     assert front.stats["method"] == ("backward-induction" if loop else "dag")
     assert {pt.returns for pt in front.points} == non_dominated(path_returns(shape))
