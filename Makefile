@@ -46,7 +46,7 @@ test-all: lint
 BOUNDSCHECK_TESTS := tests/solvers tests/core/test_graph.py tests/core/test_graph_build.py \
 	tests/core/test_graph_stochastic.py tests/service/api/test_compose.py \
 	tests/service/api/test_fronts_api.py tests/service/api/test_kernel_shapes.py \
-	tests/service/api/test_boundscheck_server.py
+	tests/service/api/test_boundscheck_server.py tests/service/api/test_front_caps.py
 test-boundscheck: $(STAMP)
 	@cache="$$(mktemp -d)"; \
 	echo "test-boundscheck: NUMBA_BOUNDSCHECK=1 NUMBA_CACHE_DIR=$$cache pytest -q -n 2 $(BOUNDSCHECK_TESTS)"; \
