@@ -239,6 +239,8 @@ def path_returns(shape: Shape, gamma: float = 1.0, limit: int = 20_000
 def non_dominated(vectors: list[tuple[float, ...]]) -> set[tuple[float, ...]]:
     """The distinct vectors no other weakly dominates (exact: the shapes' returns are
     integers); numpy, a block of rows at a time, since the shapes have up to 10⁴."""
+    if not vectors:  # no path reaches a goal
+        return set()
     v = np.unique(np.asarray(vectors, dtype=float).reshape(len(vectors), -1), axis=0)
     keep = np.ones(len(v), dtype=bool)
     for lo in range(0, len(v), 512):

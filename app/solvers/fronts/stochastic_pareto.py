@@ -89,7 +89,9 @@ def stochastic_pareto_front(graph: StochasticGraph, objective: Objective,
     tables: list[IntArray] = []
     values: list[np.ndarray] = []
     digits = np.zeros(len(free), dtype=np.int64)
-    for _ in range(count):
+    for k in range(count):
+        if options is not None and k and k % 64 == 0:
+            options.check_deadline("pareto", f"after {k} of {count} policies")
         table = np.full((1, graph.n_states), -1, dtype=np.int64)
         table[0, free] = graph.indptr[free] + digits
         status, _, rets, *_ = follow(graph.indptr, graph.outptr, graph.dst, graph.prob,

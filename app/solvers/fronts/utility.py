@@ -70,7 +70,8 @@ def exact_front(graph: AnyGraph, objective: Objective, *, max_points: int, max_w
     if isinstance(graph, Graph):
         return pareto_front(graph, objective, max_points=max_points, max_work=max_work,
                             deadline=deadline)
-    return stochastic_pareto_front(graph, objective, SolverOptions(), max_points=max_points)
+    return stochastic_pareto_front(graph, objective, SolverOptions(deadline=deadline),
+                                   max_points=max_points)
 
 
 def _chebyshev(utility: Chebyshev, values: FloatArray) -> tuple[FloatArray, FloatArray]:

@@ -190,8 +190,8 @@ SMALL: dict[str, tuple[Callable[[np.random.Generator, int], Shape], list[int]]] 
     "every-state-a-goal": (every_state_a_goal, [1, 2, 8]),
     "random-dag": (random_dag, [1, 2, 3, 8]), "tree-3x3": (lambda rng, m: tree(rng, m, 3, 3),
                                                           [2, 3, 8]),
-    # on cycles a front over 3 or more objectives grows to the work cap (10–30 s): 1 or 2
-    "cyclic-chain": (cyclic_chain, [1, 2]),
+    # on cycles a front over 3 or more objectives grows to the work cap: a 422 within ~1 s
+    "cyclic-chain": (cyclic_chain, [1, 2, 3, 8]),
 }
 """Each shape and the numbers of objectives it is drawn with."""
 
