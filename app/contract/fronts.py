@@ -85,8 +85,9 @@ class FrontStats(GraphReport):
     method: str
     points: int
     solver_stats: dict[str, float | int | str | bool | None] = Field(default_factory=dict)
-    """``convex``: ``oracle_calls`` (exact solves), ``rounds``, ``found``; ``pareto``:
-    ``layers`` (steps of the recursion), ``vectors_stored``, ``candidates``; ``pareto`` on a
+    """``convex``: ``oracle_calls`` (exact solves), ``rounds``, ``found``, ``work`` (units
+    counted against ``QSTORE_MAX_FRONT_WORK``); ``pareto``: ``layers`` (steps of the
+    recursion), ``vectors_stored``, ``candidates``, ``work``; ``pareto`` on a
     stochastic env (``method: "policy-enumeration"``): ``policies`` (enumerated), ``known``
     (those that stay on recorded ``(s, a)``)."""
 
