@@ -438,6 +438,7 @@ def build_objective(
         deadline=time.monotonic() + settings.solver_timeout,
         max_front_points=settings.max_front_points,
         max_oracle_calls=settings.max_oracle_calls,
+        max_front_work=settings.max_front_work,
         seed=request.seed,
         **({} if request.max_candidates is None else {"max_candidates": request.max_candidates}),
     )
@@ -492,7 +493,7 @@ def refusals() -> Iterator[None]:
     except NoPathError as exc:
         raise Invalid(str(exc), reason="no-path") from exc
     except SolverLimitError as exc:
-        raise Invalid(str(exc), limit=exc.limit) from exc
+        raise Invalid(str(exc), limit=exc.limit, **exc.extra) from exc
 
 
 _REWARDS_ONLY = " or ".join(repr(n) for n in [n for n in SOLVER_NAMES
