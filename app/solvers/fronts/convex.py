@@ -31,11 +31,9 @@ from scipy.spatial import HalfspaceIntersection, QhullError
 from app.core.graph import FloatArray, Graph, IntArray
 from app.core.graph_stochastic import AnyGraph
 from app.solvers.common import Objective, Policy, SolverLimitError, SolverOptions
-from app.solvers.exact import exact_many
+from app.solvers.exact import exact_many, exact_stochastic_many
 from app.solvers.fronts.pareto import REL_TOL, BoolArray, Front, FrontPoint
-from app.solvers.stochastic import exact_stochastic_many
-from app.solvers.stochastic import work as stochastic_work
-from app.solvers.work import dp_work
+from app.solvers.work import dp_work, stochastic_dp
 
 CONVEX_GUARANTEE = (
     "exact over the stored graph: the convex coverage set (every vector of per-term returns "
@@ -223,7 +221,7 @@ def oracle_work(graph: AnyGraph, objective: Objective) -> int:
     stochastic model its outcomes', with a value column a term)."""
     if isinstance(graph, Graph):
         return dp_work(graph.n_edges, graph.max_depth, int(objective.horizon))
-    return stochastic_work(graph, objective, graph.n_terms)
+    return stochastic_dp(graph, objective, graph.n_terms)
 
 
 def convex_front(

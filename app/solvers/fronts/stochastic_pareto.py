@@ -6,7 +6,7 @@ On a deterministic graph the front is a dynamic program over sets of path return
 every branch at once, so a state's vectors are not the non-dominated sums of its successors'
 (that would mix policies). What is exact is to evaluate every deterministic stationary policy
 — an action per state, whatever the steps left — on P̂ (the forward pass of
-:mod:`app.solvers.stochastic`, exact expectations) and keep the non-dominated vectors. Their
+:mod:`app.solvers.policy_table`, exact expectations) and keep the non-dominated vectors. Their
 number is the product of each state's choices, so past ``max_policies`` the front is refused
 (``limit: "stochastic_policies"``) rather than approximated.
 
@@ -30,7 +30,7 @@ from app.core.graph import IntArray
 from app.core.graph_stochastic import StochasticGraph
 from app.solvers.common import NoPathError, Objective, SolverLimitError, SolverOptions
 from app.solvers.fronts.pareto import REL_TOL, Front, FrontPoint
-from app.solvers.stochastic import answer, follow
+from app.solvers.policy_table import answer, follow
 
 MAX_POLICIES = 4096
 """The most deterministic stationary policies a stochastic Pareto front enumerates."""
