@@ -21,10 +21,11 @@ from pathlib import Path
 from typing import Any
 
 from app.core.mdp import TabularMDP
+from app.envs.kinds.grid.picture import grid_text
 from app.envs.kinds.query.corpus import Review
 from app.envs.kinds.query.model import GOAL_BONUS, QueryEnv, build_query
 from app.envs.registry import build
-from app.plots.render import grid_png, grid_text
+from app.plots.render import grid_png
 from app.rl.agents import TabularConfig
 from app.rl.evaluate import ScratchResult, train_from_scratch, true_optimum
 from app.sdk.client import Client
@@ -238,3 +239,15 @@ def run_query_demo(
     transcript = Path(out_dir) / "demo-query.txt"
     transcript.write_text("\n".join(lines) + "\n", encoding="utf-8")
     print(f"transcript: {transcript}")
+
+
+def run_named(env: str, *, size: int, query: dict[str, Any], out_dir: str, episodes: int,
+              seed: int, epsilon_decay: float | None) -> None:
+    """``qstore demo --env grid | query``: :func:`run_demo` on a ``size`` grid, or
+    :func:`run_query_demo` on the env ``query`` sets (the query kind's options)."""
+    if env == "query":
+        run_query_demo(out_dir=out_dir, episodes=episodes, seed=seed,
+                       epsilon_decay=epsilon_decay, **query)
+    else:
+        run_demo(size=size, out_dir=out_dir, episodes=episodes, seed=seed,
+                 epsilon_decay=epsilon_decay)

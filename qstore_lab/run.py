@@ -19,7 +19,7 @@ from qstore_lab.reproduce import run_grid
 
 BENCHES = ("all", "compose", "graph", "ingest", "latency", "vector", "front", "scale",
            "partitions", "import", "stochastic", "explore")
-"""The same names as ``app.cli.commands.BENCHES`` (a test keeps them equal)."""
+"""The same names as ``app.cli.lab.BENCHES`` (a test keeps them equal)."""
 """What ``run_bench`` runs; ``graph`` and ``ingest`` include PostgreSQL when it is reachable
 (``QSTORE_BENCH_POSTGRES_URL``), ``latency`` and ``scale`` run on both databases, ``vector`` on
 SQLite and, when it is reachable, PostgreSQL, ``partitions`` on PostgreSQL. ``all`` is every

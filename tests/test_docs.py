@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from app.cli.commands import build_parser
+from app.cli import build_parser
 from app.service.config import Settings
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -123,7 +123,7 @@ def test_every_field_the_rest_table_names_is_one_the_schemas_have(openapi):
 
 
 def test_the_benchmarks_line_names_every_benchmark():
-    from app.cli.commands import BENCHES
+    from app.cli.lab import BENCHES
 
     listed = re.search(r"`qstore bench \[([a-z|]+)\]", doc("benchmarks.md"))
     assert listed is not None

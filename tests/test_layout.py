@@ -139,7 +139,7 @@ def test_the_client_side_loads_no_numba_and_no_solver():
 def toy_server(databases: Databases) -> Iterator[str]:
     """``qstore serve`` in a process that imported ``tests.toys`` first."""
     port = free_port()
-    script = "import tests.toys\nfrom app.cli.commands import main\nmain()\n"
+    script = "import tests.toys\nfrom app.cli import main\nmain()\n"
     proc = subprocess.Popen(
         [sys.executable, "-c", script, "serve", "--database-url", databases.new("toys"),
          "--host", "127.0.0.1", "--port", str(port), "--log-level", "warning"],

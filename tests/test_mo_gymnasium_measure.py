@@ -19,7 +19,7 @@ mo_gymnasium = pytest.importorskip("mo_gymnasium", reason="the extra 'gym' is no
 pytest.importorskip("app.envs.kinds.farama.importer",
                     reason="the importer of envs by id is not on this branch")
 
-from app.cli.commands import main as cli  # noqa: E402
+from app.cli import main as cli  # noqa: E402
 from app.sdk.client import Client  # noqa: E402
 
 ENVS = [

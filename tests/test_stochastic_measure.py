@@ -18,7 +18,7 @@ import pytest
 
 pytest.importorskip("gymnasium", reason="the extra 'gym' is not installed")
 
-from app.cli.commands import main as cli
+from app.cli import main as cli
 from app.core.mdp import StochasticMDP
 from app.envs.registry import build
 from app.rl.expected import optimal, policy_table, policy_value

@@ -6,7 +6,10 @@ from __future__ import annotations
 import json
 import textwrap
 from collections.abc import Iterable, Mapping, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from app.envs.registry import EnvKind
 
 SHOWN = 6
 """Goals, action names and the like listed before the rest is counted."""
@@ -100,16 +103,22 @@ def policy_rows(policy: Sequence[Mapping[str, Any]], max_rows: int
     return headers, rows
 
 
-def grid_picture(env: Mapping[str, Any] | None, path: Sequence[Mapping[str, Any]]) -> str | None:
-    """The grid with the path drawn, for a Grid World env; ``None`` for any other env."""
-    if not env or env.get("kind") != "grid" or not path:
-        return None
-    size = (env.get("params") or {}).get("size")
-    if not isinstance(size, int):
-        return None
-    from app.plots.render import grid_text
+def _kind(env: Mapping[str, Any] | None) -> EnvKind[Any] | None:
+    """The env's kind where this side knows it (a kind only the server has: ``None``)."""
+    from app.envs.registry import get_kind, is_known
 
-    return grid_text(size, [path[0]["state"], *(s["next_state"] for s in path)])
+    kind = None if env is None else env.get("kind")
+    return get_kind(kind) if kind is not None and is_known(kind) else None
+
+
+def path_picture(env: Mapping[str, Any] | None, path: Sequence[Mapping[str, Any]]
+                 ) -> str | None:
+    """The path drawn as its env's kind draws one (a Grid World: the grid), or ``None``."""
+    kind = _kind(env)
+    if env is None or kind is None or not path:
+        return None
+    return kind.text_picture(env.get("params") or {},
+                             [path[0]["state"], *(s["next_state"] for s in path)])
 
 
 def _objective(result: Mapping[str, Any]) -> str:
@@ -210,7 +219,7 @@ def compose_summary(result: Mapping[str, Any], env: Mapping[str, Any] | None = N
         if policy is not None:
             headers[headers.index("reward")] = "expected reward"
         lines += ["", table(headers, rows)]
-    picture = grid_picture(env, path)
+    picture = path_picture(env, path)
     if picture is not None:
         lines += ["", picture]
     stats = result["stats"]
@@ -245,14 +254,9 @@ def env_summary(env: Mapping[str, Any], models: Sequence[Mapping[str, Any]]) -> 
     """``GET /envs/{name}`` as a person reads it: where it comes from, its shape, its goals
     (the first few), its reward components, and its models as a table."""
     params = env.get("params") or {}
-    source = env.get("kind") or "registered by hand"
-    if params.get("id"):
-        source += f" {params['id']}"
-    if params.get("kwargs"):
-        source += " " + json.dumps(params["kwargs"], separators=(",", ":"))
-    elif env.get("kind") in ("grid", "query"):
-        source += " " + json.dumps({k: v for k, v in params.items() if v is not None},
-                                   separators=(",", ":"))
+    kind = _kind(env)
+    described = "" if kind is None else kind.describe(params)
+    source = " ".join(filter(None, [env.get("kind") or "registered by hand", described]))
     reached = params.get("reachable_states")
     states = f"{env['n_states']} states" + (f" ({reached} reachable)" if reached else "")
     actions = f"{env['n_actions']} actions"

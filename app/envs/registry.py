@@ -23,16 +23,20 @@ import threading
 import time
 from abc import ABC, abstractmethod
 from collections import OrderedDict
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, fields
 from functools import lru_cache
 from pathlib import Path
-from typing import Any, ClassVar, Generic, Literal, TypeVar
+from typing import TYPE_CHECKING, Any, ClassVar, Generic, Literal, TypeVar
 
 from pydantic import TypeAdapter, ValidationError
 
 from app.core.mdp import EnvModel, FloatArray, StochasticMDP, TabularMDP
 from app.envs.codec import Codec
+from app.envs.options import CliOptions
+
+if TYPE_CHECKING:
+    import gymnasium
 
 log = logging.getLogger(__name__)
 
@@ -111,6 +115,9 @@ class EnvKind(ABC, Generic[P]):
     derived: ClassVar[frozenset[str]] = frozenset()
     """Keys a built env's ``params`` report beside the settings (counts, digests): accepted,
     and ignored, when the stored params are read back."""
+    cli: ClassVar[CliOptions | None] = None
+    """Its options of ``qstore train --env`` (:mod:`app.envs.options`); none: it is built
+    from its default params there."""
 
     def parse(self, params: Mapping[str, Any] | None) -> P:
         """The settings from JSON (unknown keys, wrong types: :class:`EnvBuildError`)."""
@@ -150,6 +157,27 @@ class EnvKind(ABC, Generic[P]):
         """``[n_states, d]``: a vector per state for a neural network's input (DQN's
         ``embedding`` observation), or ``None`` where the kind has none."""
         del mdp, cache_dir
+        return None
+
+    # what the command line and the recorder need of a kind, from the env's stored params
+    # (``GET /envs/{name}``'s, derived keys included), so that none of them names a kind
+
+    def describe(self, params: Mapping[str, Any]) -> str:
+        """The env's params as ``qstore env show`` prints them after the kind: its settings
+        as JSON."""
+        return json.dumps({k: v for k, v in params.items() if v is not None},
+                          separators=(",", ":"))
+
+    def text_picture(self, params: Mapping[str, Any], states: Sequence[int]) -> str | None:
+        """A path through the env (its states in order) drawn as text under ``qstore
+        compose``'s summary, or ``None`` where the kind draws none."""
+        del params, states
+        return None
+
+    def gym_env(self, params: Mapping[str, Any]) -> gymnasium.Env[Any, Any] | None:
+        """The Gymnasium env ``qstore record`` runs, where the kind has its own (one imported
+        by id); ``None``: the recorder steps the model :func:`build` makes."""
+        del params
         return None
 
 

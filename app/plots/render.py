@@ -1,9 +1,9 @@
-"""Drawing a Grid World path: as text for the terminal, as a PNG for a person to look at."""
+"""Drawing a Grid World path as a PNG for a person to look at (as text:
+:mod:`app.envs.kinds.grid.picture`)."""
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from itertools import pairwise
 from pathlib import Path
 
 import matplotlib
@@ -12,37 +12,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
 from app.envs.kinds.grid.model import cell_of
-
-_ARROWS = {(0, 1): "→", (1, 0): "↓", (0, -1): "←", (-1, 0): "↑"}
-
-
-def _golds(size: int) -> set[tuple[int, int]]:
-    return {(i, i) for i in range(1, size - 1)}
-
-
-def grid_text(size: int, states: Sequence[int]) -> str:
-    """The grid with the path drawn: S start, T target, G gold, $ gold collected, arrows."""
-    cells = [cell_of(s, size) for s in states]
-    moves = {a: (b[0] - a[0], b[1] - a[1]) for a, b in pairwise(cells)}
-    golds = _golds(size)
-    rows = []
-    for r in range(size):
-        line = []
-        for c in range(size):
-            here = (r, c)
-            if here == (0, 0):
-                ch = "S"
-            elif here == (size - 1, size - 1):
-                ch = "T"
-            elif here in golds:
-                ch = "$" if here in moves else "G"
-            elif here in moves:
-                ch = _ARROWS[moves[here]]
-            else:
-                ch = "·"
-            line.append(ch)
-        rows.append(" ".join(line))
-    return "\n".join(rows)
+from app.envs.kinds.grid.picture import golds as gold_cells
 
 
 def grid_png(size: int, states: Sequence[int], path: Path, title: str) -> Path:
@@ -57,7 +27,7 @@ def grid_png(size: int, states: Sequence[int], path: Path, title: str) -> Path:
     ax.set_yticks([y - 0.5 for y in range(size + 1)], minor=True)
     ax.grid(which="minor", color="#cccccc", linewidth=0.8)
     ax.tick_params(which="minor", length=0)
-    golds = sorted(_golds(size))
+    golds = sorted(gold_cells(size))
     taken = set(cells)
     ax.scatter([c for _, c in golds], [r for r, _ in golds], s=260, marker="o",
                c=["#f2b705" if g in taken else "#f7e3a1" for g in golds], edgecolors="#a07800",

@@ -355,25 +355,22 @@ def _run_cover(env: RecordEdges, config: RecordConfig, horizon: int | None, prog
 
 
 def gym_env_of(env: dict[str, Any]) -> gymnasium.Env[Any, Any]:
-    """A registered env (``GET /envs/{name}``) as a Gymnasium env: the one it was imported
-    from (kinds ``gymnasium``, ``mo-gymnasium``), or for a built-in kind (``grid``, with or
-    without ``slip``; ``query``) :class:`~app.rl.gym_env.TabularEnv` over the model the server
-    builds from its params, each step's reward the vector of the env's ``reward_names`` (its
-    tasks), its start, goals and horizon the registered ones."""
+    """A registered env (``GET /envs/{name}``) as a Gymnasium env: the one its kind makes
+    (:meth:`~app.envs.registry.EnvKind.gym_env`: the env it was imported from by id), or
+    else :class:`~app.rl.gym_env.TabularEnv` over the model the kind builds from its params,
+    each step's reward the vector of the env's ``reward_names`` (its tasks), its start, goals
+    and horizon the registered ones."""
     kind = env.get("kind")
     params = env.get("params") or {}
-    if kind in ("gymnasium", "mo-gymnasium"):
-        from app.envs.kinds.farama.importer import make_env
-
-        made: gymnasium.Env[Any, Any] = make_env(params["id"], params.get("kwargs") or {},
-                                                 kind == "mo-gymnasium")
-        return made
-    from app.envs.registry import build, is_known
+    from app.envs.registry import build, get_kind, is_known
 
     if kind is None or not is_known(kind):
         raise ValueError(f"env {env['name']} is of kind {kind or 'none (registered by hand)'}: "
                          "qstore record runs an env whose kind qstore knows (imported by id, "
                          "or built in), whose model it can step")
+    made = get_kind(kind).gym_env(params)
+    if made is not None:
+        return made
     from app.rl.gym_env import TabularEnv
 
     model = build(kind, params).outcomes

@@ -8,13 +8,14 @@ from collections.abc import Iterator
 
 import pytest
 
-from app.cli import commands as cli
+import app.cli as cli
+from app.cli import lab
 from app.sdk.client import ApiError
 from qstore_lab import run
 
 
 def test_bench_names_match_what_bench_runs() -> None:
-    assert cli.BENCHES == run.BENCHES
+    assert lab.BENCHES == run.BENCHES
 
 
 def test_every_verb_has_help(capsys: pytest.CaptureFixture[str]) -> None:
@@ -68,32 +69,6 @@ def test_every_option_of_every_command_has_a_help_line() -> None:
     assert all(c.help for c in subs._choices_actions)
 
 
-@pytest.mark.parametrize(("text", "term"), [
-    ("7", {"model": 7}),
-    ("path@latest:2", {"model": "path@latest", "weight": 2.0}),
-    ("7/time:-1", {"model": 7, "weight": -1.0, "component": "time"}),
-    ("explore@v1.2/treasure", {"model": "explore@v1.2", "component": "treasure"}),
-    ("cost=explore@latest/time", {"model": "explore@latest", "component": "time",
-                                  "name": "cost"}),
-])
-def test_a_term_may_name_a_component(text: str, term: dict[str, object]) -> None:
-    assert cli._parse_term(text) == term
-
-
-@pytest.mark.parametrize("text", ["x", "7/", "7/time:w", "/time", "=7"])
-def test_bad_terms_are_refused(text: str) -> None:
-    with pytest.raises(argparse.ArgumentTypeError, match="COMPONENT"):
-        cli._parse_term(text)
-
-
-def test_a_front_term_may_name_a_component() -> None:
-    assert cli._parse_model("explore@latest/time") == {"model": "explore@latest",
-                                                       "component": "time"}
-    assert cli._parse_model("7") == {"model": 7}
-    with pytest.raises(argparse.ArgumentTypeError, match="COMPONENT"):
-        cli._parse_model("7/")
-
-
 def test_a_server_that_cannot_be_reached_is_one_line_not_a_traceback(monkeypatch) -> None:
     import app.sdk.client
 
@@ -109,9 +84,9 @@ def test_a_reader_that_goes_away_ends_the_command_quietly() -> None:
     import subprocess
     import sys
 
-    script = ("from app.cli import commands as cli\n"
-              "cli._models = lambda args: [print('row', i) for i in range(200_000)]\n"
-              "cli.main(['models'])\n")
+    script = ("import app.cli, app.cli.models\n"
+              "app.cli.models._models = lambda args: [print('row', i) for i in range(200_000)]\n"
+              "app.cli.main(['models'])\n")
     proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE)
     assert proc.stdout is not None and proc.stderr is not None
@@ -128,8 +103,6 @@ def test_a_reader_that_goes_away_ends_the_command_quietly() -> None:
     (["--slip", "1.5"], "qstore train: bad grid: slip must be in [0, 1)"),
 ])
 def test_train_refuses_a_slip_it_cannot_train_before_any_request(extra, message) -> None:
-    from app.cli import commands as cli
-
     with pytest.raises(SystemExit) as stopped:  # the discard port: a request would fail
         cli.main(["train", "--server", "http://127.0.0.1:9", "--size", "4", "--task", "path",
                   *extra])

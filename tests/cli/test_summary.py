@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from app.cli.commands import main as cli
+from app.cli import main as cli
 from app.cli.summary import compose_summary, path_rows, problem_text
 from app.envs.kinds.grid.model import grid_name, make_grid
 from app.rl.agents import TabularConfig

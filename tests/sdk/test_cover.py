@@ -9,7 +9,7 @@ import pytest
 
 pytest.importorskip("gymnasium", reason="the extra 'gym' is not installed")
 
-from app.cli.commands import main as cli
+from app.cli import main as cli
 from app.contract.envs import EnvCreate
 from app.envs.registry import build
 

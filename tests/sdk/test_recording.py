@@ -226,7 +226,7 @@ def test_qstore_record_makes_one_vector_model_of_an_imported_env(client, server,
     pytest.importorskip("mo_gymnasium", reason="the extra 'gym' is not installed")
     pytest.importorskip("app.envs.kinds.farama.importer",
                         reason="the importer of envs by id is not on this branch")
-    from app.cli.commands import main as cli
+    from app.cli import main as cli
 
     name = new_name("fruit")
     client.request("POST", "/envs", json={"name": name, "kind": "mo-gymnasium",
@@ -254,7 +254,7 @@ def test_qstore_record_makes_one_vector_model_of_an_imported_env(client, server,
 
 
 def test_qstore_record_refuses_what_it_cannot_run(client, server, lake, capsys):
-    from app.cli.commands import main as cli
+    from app.cli import main as cli
 
     with pytest.raises(SystemExit, match=r"qstore record: env \S+ is of kind none \(registered "
                                          r"by hand\)"):
@@ -277,7 +277,7 @@ def test_qstore_record_on_a_built_in_slip_grid(client, server, new_name, capsys)
     """A built-in kind steps the model the server builds: every outcome with its count, each
     reward the vector of the env's tasks, no unavailable action (the env's action mask); the
     counts estimate P, and the compose on them is near the true optimum on the true P."""
-    from app.cli.commands import main as cli
+    from app.cli import main as cli
     from app.envs.registry import build
     from app.rl.expected import optimal, policy_table, policy_value
     from tests.test_stochastic_measure import empirical

@@ -17,7 +17,7 @@ from urllib.parse import quote
 import numpy as np
 import pytest
 
-from app.cli.commands import main as cli
+from app.cli import main as cli
 from app.sdk.client import Client
 from tests.service.api.store_helpers import grid, sealed_true_model, server_with
 

@@ -239,7 +239,7 @@ def test_front_bad_inputs(client, server, dag) -> None:
 
 
 def test_cli_front_prints_the_table_and_draws_it(client, server, dag, tmp_path, capsys) -> None:
-    from app.cli import commands as cli
+    import app.cli as cli
 
     env, a, _ = dag
     png = tmp_path / "front.png"

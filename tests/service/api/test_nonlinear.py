@@ -10,7 +10,7 @@ import json
 import numpy as np
 import pytest
 
-from app.cli.commands import main as cli
+from app.cli import main as cli
 from app.contract.compose import BatchComposeResponse, ComposeResponse
 from app.core.expressions import parse
 from app.sdk.client import Client

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import pytest
 
-from app.cli.commands import main as cli
+from app.cli import main as cli
 from tests.helpers import assert_problem, ndjson, post_edges
 from tests.service.api.store_helpers import new_model, register
 

@@ -8,7 +8,7 @@ from collections.abc import Iterator
 import httpx
 import pytest
 
-from app.cli.commands import main as cli
+from app.cli import main as cli
 from app.sdk.client import ApiError, Client
 from tests.helpers import Server, assert_problem, ndjson, stored_counts, unique_name
 from tests.service.api.store_helpers import server_with

@@ -9,7 +9,7 @@ import struct
 import numpy as np
 import pytest
 
-from app.cli.commands import main as cli
+from app.cli import main as cli
 from tests.helpers import assert_problem, ndjson, post_edges, query, stored_counts
 
 N_STATES, N_ACTIONS = 10, 3

@@ -228,7 +228,7 @@ def test_a_model_deleted_while_its_edges_stream_in_keeps_none(client, server, en
 def test_cli_compose_names_models_by_alias(client, server, env, capsys):
     import json
 
-    from app.cli.commands import main as cli
+    from app.cli import main as cli
 
     v1 = trained(client, env, "path", [1, 0, 1, 0])
     client.http.put(f"/models/{v1}/aliases/champion")

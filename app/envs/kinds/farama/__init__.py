@@ -7,11 +7,17 @@
 
 from __future__ import annotations
 
+import json
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from app.envs.codec import Codec
+from app.envs.kinds.farama.cli import OPTIONS
 from app.envs.registry import BuiltEnv, EnvKind, register
+
+if TYPE_CHECKING:
+    import gymnasium
 
 
 @dataclass(frozen=True)
@@ -23,6 +29,7 @@ class FaramaParams:
 
 class FaramaKind(EnvKind[FaramaParams]):
     params_type = FaramaParams
+    cli = OPTIONS
     derived = frozenset({"method", "reachable_states", "observation_space"})
 
     def __init__(self, name: str, mo: bool) -> None:
@@ -44,6 +51,20 @@ class FaramaKind(EnvKind[FaramaParams]):
             return env_codec(env)
         finally:
             env.close()
+
+    def describe(self, params: Mapping[str, Any]) -> str:
+        """Its id, and its ``gymnasium.make`` kwargs where it has any."""
+        kwargs = params.get("kwargs")
+        return " ".join([str(params.get("id", "")),
+                         *([json.dumps(kwargs, separators=(",", ":"))] if kwargs else [])])
+
+    def gym_env(self, params: Mapping[str, Any]) -> gymnasium.Env[Any, Any]:
+        """The env it was imported from, made again by its id."""
+        from app.envs.kinds.farama.importer import make_env
+
+        made: gymnasium.Env[Any, Any] = make_env(params["id"], params.get("kwargs") or {},
+                                                 self.mo)
+        return made
 
 
 register(FaramaKind("gymnasium", mo=False))

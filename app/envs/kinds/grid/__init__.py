@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from app.core.mdp import EnvModel, FloatArray
 from app.envs.codec import Codec, DiscreteCodec
+from app.envs.kinds.grid.cli import OPTIONS
 from app.envs.kinds.grid.model import make_grid, slippery
 from app.envs.registry import BuiltEnv, EnvBuildError, EnvKind, TooManyStates, register
 
@@ -27,6 +30,7 @@ class GridParams:
 class GridKind(EnvKind[GridParams]):
     name = "grid"
     params_type = GridParams
+    cli = OPTIONS
 
     @staticmethod
     def _n_states(params: GridParams) -> int:
@@ -65,6 +69,16 @@ class GridKind(EnvKind[GridParams]):
         bits = (mask[:, None] >> np.arange(n_bits, dtype=np.int64)[None, :]) & 1
         scale = max(size - 1, 1)
         return np.column_stack([row / scale, col / scale, bits]).astype(np.float64)
+
+
+    def text_picture(self, params: Mapping[str, Any], states: Sequence[int]) -> str | None:
+        """The grid with the path drawn (:func:`app.envs.kinds.grid.picture.grid_text`)."""
+        size = params.get("size")
+        if not isinstance(size, int):
+            return None
+        from app.envs.kinds.grid.picture import grid_text
+
+        return grid_text(size, states)
 
 
 register(GridKind())

@@ -10,6 +10,7 @@ import numpy as np
 
 from app.core.mdp import EnvModel, FloatArray
 from app.envs.codec import DiscreteCodec
+from app.envs.kinds.query.cli import OPTIONS
 from app.envs.kinds.query.model import GOAL_BONUS, ActionSet, Start, build_query
 from app.envs.registry import BuiltEnv, EnvBuildError, EnvKind, TooManyStates, register
 
@@ -35,6 +36,7 @@ class QueryParams:
 class QueryKind(EnvKind[QueryParams]):
     name = "query"
     params_type = QueryParams
+    cli = OPTIONS
     local_files = frozenset({"corpus"})
     derived = frozenset({"n_reviews", "target_asin", "target_reviewer", "is_dag",
                          "reachable_states", "n_goals"})
