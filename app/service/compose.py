@@ -145,6 +145,9 @@ def _check_limits(request: TermsRequest, settings: Settings) -> None:
                       f"{settings.max_terms} terms a compose", limit="max_terms", field="terms")
     if not isinstance(request, ComposeRequest):
         return
+    # the names a request gives, whatever its objective: a weighted sum echoes them, and a
+    # reward or a utility calls the terms by them (with their defaults: nonlinear.term_names)
+    refuse_repeated_names([t.name for t in request.terms])
     if request.k is not None and request.k > settings.max_k:
         raise Invalid(f"k = {request.k} exceeds this server's limit of {settings.max_k}",
                       limit="max_k", field="k")
@@ -152,6 +155,20 @@ def _check_limits(request: TermsRequest, settings: Settings) -> None:
         raise Invalid(f"max_candidates = {request.max_candidates} exceeds this server's limit "
                       f"of {settings.max_candidates}", limit="max_candidates",
                       field="max_candidates")
+
+
+def refuse_repeated_names(names: Sequence[str | None]) -> None:
+    """Names are unique in a request: a term named as an earlier one is a 422 naming its
+    field and the name (``None``: a term without one)."""
+    first: dict[str, int] = {}
+    for i, name in enumerate(names):
+        if name is None:
+            continue
+        if name in first:
+            raise Invalid(f"term {i} is named {name!r}, as term {first[name]} is: give the "
+                          "terms distinct names ('name')", field=f"terms.{i}.name", term=i,
+                          name=name)
+        first[name] = i
 
 
 def _check_work(solver: str, graph: AnyGraph, objective: Objective, options: SolverOptions,

@@ -34,6 +34,7 @@ from app.service.compose import (
     n_policy_rows,
     objective_of,
     refusals,
+    refuse_repeated_names,
     resolve_terms,
     shape_batch_response,
     shape_response,
@@ -138,13 +139,9 @@ def _utility(spec: ChebyshevUtility | str, field: str, m: int, monotone: bool
 
 def term_names(request: ComposeRequest, resolved: Resolved) -> list[str]:
     """Each term's name (its own, else its component, else its model's task), unique."""
-    names: list[str] = []
-    for i, (term, model) in enumerate(zip(request.terms, resolved.models, strict=True)):
-        name = term.name or term.component or model.task
-        if name in names:
-            raise Invalid(f"term {i} is named {name!r}, as term {names.index(name)} is: give "
-                          "the terms distinct names ('name')", field=f"terms.{i}.name", term=i)
-        names.append(name)
+    names = [term.name or term.component or model.task
+             for term, model in zip(request.terms, resolved.models, strict=True)]
+    refuse_repeated_names(names)
     return names
 
 

@@ -206,6 +206,32 @@ def test_bad_input_is_a_422_naming_the_field(client, server, dag) -> None:  # no
     assert problem["errors"][0]["field"] == "terms.0.name"
 
 
+def test_a_name_given_twice_is_a_422_under_every_objective_before_the_graph_loads(
+        client, server, dag) -> None:  # noqa: F811
+    env, a, b = dag
+    twice = [{"model": a, "name": "x"}, {"model": b, "name": "x"}]
+    objectives = [
+        {"terms": [{**t, "weight": 1.0} for t in twice]},  # a weighted sum echoes the names
+        {"terms": twice, "weights": [[1.0, 0.0], [0.0, 1.0]]},
+        {"terms": twice, "reward": "x"},
+        {"terms": twice, "reward": ["x", "2 * x"]},
+        {"terms": twice, "utility": {"kind": "chebyshev", "weights": [1.0, 1.0]}},
+        {"terms": twice, "utility": ["x"], "monotone": True},
+    ]
+    for extra in objectives:
+        problem = bad(client, server, "/compose", 422, {"env": env, **extra},
+                      field="terms.1.name", term=1, name="x")
+        assert "term 1 is named 'x', as term 0 is" in problem["detail"], extra
+    # none of them loaded the env's graph: the first compose that runs loads it
+    body = {"env": env, "terms": [{"model": a, "name": "x"}, {"model": b, "name": "y"}]}
+    first = ok(client, "/compose", body)
+    assert first["stats"]["cache_hit"] is False
+    assert [t["name"] for t in first["term_returns"]] == ["x", "y"]
+    # a weighted sum names no term by default: one model twice, unnamed, still composes
+    again = ok(client, "/compose", {"env": env, "terms": [{"model": a}, {"model": a}]})
+    assert [t["name"] for t in again["term_returns"]] == [None, None]
+
+
 def test_names_default_to_the_task_and_a_division_out_of_a_goal_is_never_taken(
         client, new_name) -> None:
     env = new_name("goalout")
