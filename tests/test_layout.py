@@ -135,6 +135,84 @@ def test_the_client_side_loads_no_numba_and_no_solver():
     assert json.loads(done.stdout.replace("'", '"')) == []
 
 
+KIND_BLIND = ("app.cli", "app.sdk", "app.service")
+"""What serves every env kind alike: none of it compares anything with a kind's name."""
+
+
+def kind_comparisons(source: str, kinds: frozenset[str]) -> list[str]:
+    """Each comparison of a kind's name (a string literal, or one in a literal tuple, list or
+    set) with something of a kind or an env — an operand naming ``kind`` or ``env`` (a
+    variable, an attribute, a key) — as source text; ``loc in ("body", "query")`` is none."""
+    found = []
+    for node in ast.walk(ast.parse(source)):
+        if not isinstance(node, ast.Compare):
+            continue
+        named, other = False, []
+        for side in (node.left, *node.comparators):
+            items = side.elts if isinstance(side, ast.Tuple | ast.List | ast.Set) else [side]
+            if any(isinstance(i, ast.Constant) and i.value in kinds for i in items):
+                named = True
+            else:
+                other.append(side)
+        words = {w for side in other for n in ast.walk(side)
+                 for w in [n.id if isinstance(n, ast.Name) else n.attr
+                           if isinstance(n, ast.Attribute) else n.value
+                           if isinstance(n, ast.Constant) and isinstance(n.value, str) else ""]}
+        if named and any("kind" in w or w == "env" for w in words):
+            found.append(ast.unparse(node))
+    return found
+
+
+def test_the_kind_comparison_finder_finds_one():
+    kinds = frozenset({"grid", "query"})
+    assert kind_comparisons('if args.env == "query": pass\n'
+                            'x = env.get("kind") != "grid"\n'
+                            'y = kind in ("grid", "query")\n'
+                            'z = p not in ("body", "query", "path")\n'
+                            'w = "grid" == spec.kind_name\n', kinds) == [
+        "args.env == 'query'", "env.get('kind') != 'grid'", "kind in ('grid', 'query')",
+        "'grid' == spec.kind_name"]
+
+
+def test_nothing_outside_the_kinds_compares_a_kind_name():
+    from app.envs.registry import kind_names
+
+    kinds = frozenset(kind_names())
+    assert {"grid", "query"} <= kinds
+    found = {f"{name}: {text}" for name, path in modules().items() if under(name, *KIND_BLIND)
+             for text in kind_comparisons(path.read_text(encoding="utf-8"), kinds)}
+    assert found == set()
+
+
+def test_a_kind_from_the_test_tree_brings_its_options_and_its_picture_to_the_cli():
+    # in a process of its own: the toys stay out of this one (the last test here)
+    script = (
+        "import contextlib, io, json\n"
+        "import tests.toys\n"
+        "from app.cli import build_parser, main\n"
+        "from app.cli.summary import env_summary, path_picture\n"
+        "from app.cli.train import env_params\n"
+        "args = build_parser().parse_args(['train', '--env', 'toy-chain', '--length', '3',"
+        " '--task', 'near'])\n"
+        "shown = io.StringIO()\n"
+        "with contextlib.redirect_stdout(shown), contextlib.suppress(SystemExit):\n"
+        "    main(['train', '--help'])\n"
+        "env = {'name': 'c', 'kind': 'toy-chain', 'params': {'length': 5}, 'n_states': 5,"
+        " 'n_actions': 2, 'dynamics': 'deterministic', 'start': 0, 'horizon': 5,"
+        " 'goals': [4]}\n"
+        "path = [{'state': 0, 'next_state': 2}, {'state': 2, 'next_state': 4}]\n"
+        "print(json.dumps({'params': env_params(args), 'help': shown.getvalue(),"
+        " 'picture': path_picture(env, path), 'summary': env_summary(env, [])}))\n")
+    done = subprocess.run([sys.executable, "-c", script], cwd=ROOT, capture_output=True,
+                          text=True, check=True)
+    seen = json.loads(done.stdout)
+    assert seen["params"] == {"length": 3}
+    assert "toy chain (--env toy-chain):\n  --length LENGTH" in seen["help"]
+    assert "toy-chain: near, far" in " ".join(seen["help"].split())
+    assert seen["picture"] == "* · * · *"
+    assert seen["summary"].startswith('c: toy-chain {"length":5}\n')
+
+
 @pytest.fixture(scope="module")
 def toy_server(databases: Databases) -> Iterator[str]:
     """``qstore serve`` in a process that imported ``tests.toys`` first."""

@@ -5,13 +5,17 @@
 lowest action on a tie) until a goal, the horizon or a dead end: myopic, so on ``toy-chain`` it
 answers a path ``exact`` beats. ``toy-chain`` is a line of ``length`` states: ``step`` moves one
 state on (``near`` 1, ``far`` 0), ``leap`` two (``near`` 0, ``far`` 1.5); the last state is the
-goal.
+goal. It brings its own ``qstore train --env toy-chain`` option (``--length``) and its own
+picture of a path under ``qstore compose``'s summary, as a kind's folder does.
 """
 
 from __future__ import annotations
 
+import argparse
 import time
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from pydantic import ConfigDict, with_config
@@ -20,6 +24,7 @@ from typing_extensions import TypedDict  # pydantic validates only its TypedDict
 from app.core.graph import Graph
 from app.core.mdp import TabularMDP
 from app.envs.codec import DiscreteCodec
+from app.envs.options import CliOptions
 from app.envs.registry import BuiltEnv, EnvKind
 from app.envs.registry import register as register_kind
 from app.solvers.common import Objective, Solution, SolverOptions, composed_rewards, score_path
@@ -59,9 +64,23 @@ class ChainParams:
     length: int = 5
 
 
+def _chain_options(g: argparse._ArgumentGroup) -> None:
+    g.add_argument("--length", type=int, default=5, help="states on the line (default 5)")
+
+
+CHAIN_OPTIONS = CliOptions(title="toy chain (--env toy-chain)", tasks="toy-chain: near, far",
+                           add=_chain_options, params=lambda args: {"length": args.length},
+                           order=9)
+
+
 class ChainKind(EnvKind[ChainParams]):
     name = "toy-chain"
     params_type = ChainParams
+    cli = CHAIN_OPTIONS
+
+    def text_picture(self, params: Mapping[str, Any], states: Sequence[int]) -> str:
+        """The line, ``*`` on each state the path visits: ``* · * · *``."""
+        return " ".join("*" if s in states else "·" for s in range(int(params["length"])))
 
     def build(self, params: ChainParams, max_states: int | None = None) -> BuiltEnv:
         n = params.length
