@@ -70,12 +70,12 @@ def add_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Non
 
 
 def _terms_args(p: argparse.ArgumentParser, parse: Callable[[str], Term], metavar: str,
-                help: str) -> None:
+                term_help: str) -> None:
     """The server, the env and its terms: what a compose and a front begin with."""
     server_arg(p)
     p.add_argument("--env", required=True, help="the registered env's name")
     p.add_argument("--term", type=parse, action="append", required=True, metavar=metavar,
-                   help=help)
+                   help=term_help)
 
 
 def _objective_args(p: argparse.ArgumentParser) -> None:

@@ -189,9 +189,10 @@ def compose_summary(result: Mapping[str, Any], env: Mapping[str, Any] | None = N
                     max_steps: int = 50, steps_left: bool = False,
                     dynamics: str = "recorded") -> str:
     """A ``POST /compose`` response as a person reads it: the return and each term's, the
-    guarantee, the path by action names (and observations), the grid for a grid env, and
-    what the solver ran on. ``env`` is ``GET /envs/{name}``'s answer; ``dynamics`` the
-    request's (on the env's own model nothing was recorded, and nothing is said to be);
+    guarantee, the path by action names (and observations) and as its env's kind draws it
+    (a Grid World: the grid), and what the solver ran on. ``env`` is ``GET /envs/{name}``'s
+    answer; ``dynamics`` the request's (on the env's own model nothing was recorded, and
+    nothing is said to be);
     ``steps_left`` lists a stochastic policy's rows for few steps left."""
     path = result["path"]
     policy = result.get("policy")
