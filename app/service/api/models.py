@@ -8,7 +8,6 @@ from starlette.concurrency import run_in_threadpool
 
 from app.contract.common import MAX_INT32, MAX_INT64
 from app.contract.models import (
-    EdgeOut,
     EdgePage,
     IngestResult,
     ModelCreate,
@@ -20,7 +19,7 @@ from app.service.api import cursors
 from app.service.api.deps import CacheDep, EngineDep, SessionDep, SettingsDep, WriteSessionDep
 from app.service.api.docs import problems
 from app.service.api.envs import require_env
-from app.service.api.render import json_bytes
+from app.service.api.render import edge_page, json_bytes
 from app.service.api.spool import spool
 from app.service.compose import simulator
 from app.service.config import Settings
@@ -275,19 +274,15 @@ def list_edges(
     """A model's edges in ``(src, action, dst)`` order, filtered by ``src`` and/or ``dst``; a
     page at a time."""
     _page_limit(limit, settings)
-    _require_model(session, model_id)
+    model, _env = _require_model(session, model_id)
     after = None if cursor is None else cursors.decode(cursor, "e", 3)
-    rows = edge_repo.page_edges(session, model_id, src=src, dst=dst,
+    rows = edge_repo.page_edges(session, model_id, bool(model.components), src=src, dst=dst,
                                 after=None if after is None else (after[0], after[1], after[2]),
                                 limit=limit + 1)
-    more = len(rows) > limit
     # The connection goes back to the pool now, not after the answer is sent: FastAPI ends
     # the session only once a slow client has read the whole page, and 64 such readers
     # would hold every pooled connection (503 db_pool_timeout) while threads sit idle.
     session.close()
-    items = [EdgeOut(src=s, action=a, dst=d, q=q, reward=r, visits=v)
-             for s, a, d, q, r, v in rows[:limit]]
-    last = items[-1] if more else None
-    return json_bytes(EdgePage(model=model_id, items=items,
-                               next_cursor=None if last is None else cursors.encode(
-                                   "e", [last.src, last.action, last.dst])))
+    last = rows[limit - 1] if len(rows) > limit else None
+    return edge_page(model_id, rows[:limit], None if last is None else cursors.encode(
+        "e", [last[0], last[1], last[2]]))

@@ -12,7 +12,7 @@ from itertools import chain
 from typing import Any
 
 import numpy as np
-from sqlalchemy import func, select, tuple_
+from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
 from app.core.graph import FloatArray, ModelEdges, TermMeta
@@ -202,27 +202,50 @@ def _reward(scalar: float | None, packed: bytes | None) -> Reward:
     return vectors.decode(packed) if packed is not None else scalar
 
 
+def page_query(p: str, model_id: int, vector: bool, *, src: int | None = None,
+               dst: int | None = None, after: tuple[int, int, int] | None = None,
+               limit: int = 1000) -> tuple[str, tuple[int, ...]]:
+    """The SQL of :func:`page_edges` with the driver's placeholder ``p``, and its parameters:
+    the key's order, past ``after`` on the key itself (a row value), so that a page is one
+    range of the key, never a sort."""
+    where, params = ["e.model_id = {p}"], [model_id]
+    for column, value in (("src", src), ("dst", dst)):
+        if value is not None:
+            where.append(f"e.{column} = {{p}}")
+            params.append(value)
+    if after is not None:
+        where.append("(e.src, e.action, e.dst) > ({p}, {p}, {p})")
+        params.extend(after)
+    reward = "e.rewards" if vector else "e.reward"
+    sql = (f"SELECT e.src, e.action, e.dst, e.q, {reward}, e.visits FROM edges e"
+           f" WHERE {' AND '.join(where)} ORDER BY e.src, e.action, e.dst LIMIT {{p}}")
+    return sql.format(p=p), (*params, limit)
+
+
 def page_edges(
-    session: Session, model_id: int, *, src: int | None = None, dst: int | None = None,
-    after: tuple[int, int, int] | None = None, limit: int = 1000,
-) -> list[EdgeRow]:
+    session: Session, model_id: int, vector: bool, *, src: int | None = None,
+    dst: int | None = None, after: tuple[int, int, int] | None = None, limit: int = 1000,
+) -> Sequence[EdgeRow]:
     """A model's edges ``(src, action, dst, q, reward, visits)`` in ``(src, action, dst)``
     order (the key's: a stochastic env's ``(src, action)`` has a row per successor), past
-    ``after``, at most ``limit``."""
-    stmt = (
-        select(Edge.src, Edge.action, Edge.dst, Edge.q, Edge.reward, Edge.rewards, Edge.visits)
-        .where(Edge.model_id == model_id)
-        .order_by(Edge.src, Edge.action, Edge.dst)
-        .limit(limit)
-    )
-    if src is not None:
-        stmt = stmt.where(Edge.src == src)
-    if dst is not None:
-        stmt = stmt.where(Edge.dst == dst)
-    if after is not None:
-        stmt = stmt.where(tuple_(Edge.src, Edge.action, Edge.dst) > tuple_(*after))
-    return [(s, a, d, q, _reward(r, packed), v)
-            for s, a, d, q, r, packed, v in session.execute(stmt).all()]
+    ``after``, at most ``limit``; ``vector``: the model has reward components (its rewards
+    come as lists).
+
+    On the driver's own cursor, as the driver's tuples, which the page is rendered from
+    (:func:`app.service.api.render.edge_page`): a Row object and a model object per edge
+    made a 10 000-edge page cost a median 250–300 ms of the GIL against ~45 ms this way (both
+    databases, this project's 2-core host at a load average of ~10; issue 18)."""
+    sql, params = page_query(placeholder(session), model_id, vector, src=src, dst=dst,
+                             after=after, limit=limit)
+    cursor = session.connection().connection.cursor()
+    try:
+        cursor.execute(sql, params)
+        rows: Sequence[Any] = cursor.fetchall()
+    finally:
+        cursor.close()
+    if vector:
+        return [(s, a, d, q, vectors.decode(r), v) for s, a, d, q, r, v in rows]
+    return rows
 
 
 class TooManyEdges(Exception):

@@ -203,11 +203,11 @@ def test_the_key_and_indexes_serve_every_query_of_the_edges(engine):
         staging.merge_staged(conn, model_id, False)
         staging.staged_contradiction(conn, model_id)
         staging.staged_count_decrease(conn, model_id)
-        with Session(bind=conn) as session:
-            edge_repo.page_edges(session, model_id, after=(0, 0, 1), limit=2)
-            edge_repo.page_edges(session, model_id, dst=7, limit=2)
         event.remove(conn, "before_cursor_execute", keep)
-        seen += [(edge_repo._WHOLE_MODEL.format(p="?", **null), (model_id,)),
+        # pages, like loads, run on the driver's cursor: their SQL as it would run
+        seen += [edge_repo.page_query("?", model_id, False, after=(0, 0, 1), limit=2),
+                 edge_repo.page_query("?", model_id, True, dst=7, limit=2),
+                 (edge_repo._WHOLE_MODEL.format(p="?", **null), (model_id,)),
                  (edge_repo._REACHABLE.format(p="?", **null), (0, model_id, model_id))]
         plans = {sql: [r[-1] for r in conn.exec_driver_sql("EXPLAIN QUERY PLAN " + sql,
                                                             params).all()]
