@@ -55,6 +55,15 @@ class Settings(BaseSettings):
     """Threads that run the sync routes (database reads and writes) at once; more requests
     wait their turn. Each one busy is one more contender for the GIL the event loop (and so
     ``/health``) needs: fewer answer the probes sooner under a load of large reads."""
+    large_reads: int = Field(default=2, ge=1)
+    """Large reads (``GET /models/{id}/edges``, ``GET /models``, ``GET /envs/{name}``) built
+    at once, each in a worker thread; more wait their turn on the event loop, holding no
+    thread, for up to ``db_pool_timeout`` seconds, then get a 503 with ``Retry-After``. Each
+    one building holds the GIL that the event loop (and so ``/health``) needs."""
+    switch_interval: float = Field(default=0.005, gt=0)
+    """Seconds a thread holding the GIL runs before it must offer it to another that waits
+    (:func:`sys.setswitchinterval`; Python's default 0.005): shorter, the event loop (and so
+    ``/health``) gets it back sooner from threads rendering large pages."""
     ready_timeout: float = Field(default=2.0, gt=0)
     """Seconds ``GET /ready`` waits for the database to answer its query (on a connection of
     its own, outside the pool) before it answers 503."""

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import os
+import sys
 import threading
 import time
 from collections.abc import AsyncIterator
@@ -20,6 +21,7 @@ from app.envs.true_model import warm_up as warm_up_true_model
 from app.service import memory, offload
 from app.service.api import aliases, compose, docs, envs, fronts, health, models, problems
 from app.service.api.guard import DOCS_ASSETS, Guard
+from app.service.api.large_reads import LargeReads
 from app.service.config import MiB, Settings, get_settings
 from app.service.inflight import NOTES_DIR, NoteRequests
 from app.service.store.db import make_engine, session_factory
@@ -56,6 +58,7 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
                      daemon=True).start()
     # the threads sync routes run in: each one more contender for the GIL the event loop needs
     to_thread.current_default_thread_limiter().total_tokens = app.state.settings.worker_threads
+    sys.setswitchinterval(app.state.settings.switch_interval)
     yield
     offload.shutdown()
     app.state.probe.close()
@@ -82,6 +85,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                                    settings.db_max_overflow, settings.db_pool_timeout)
     app.state.sessions = session_factory(app.state.engine)
     app.state.probe = health.Probe(settings)
+    app.state.large_reads = LargeReads(settings)
     app.state.cache = GraphCache(settings.cache_max_edges)
     app.state.compose_pool = memory.GiveBackWhenIdle(settings.compose_workers,
                                                      settings.malloc_idle_s,

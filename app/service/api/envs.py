@@ -23,8 +23,9 @@ from app.contract.envs import (
     SubgraphNode,
 )
 from app.envs import registry
-from app.service.api.deps import SessionDep, SettingsDep
+from app.service.api.deps import SessionDep, SessionFactoryDep, SettingsDep
 from app.service.api.docs import example_content, problems
+from app.service.api.large_reads import large_read
 from app.service.api.render import json_bytes
 from app.service.errors import Conflict, Invalid, NotFound
 from app.service.store import edges as edge_repo
@@ -132,12 +133,15 @@ def list_envs(session: SessionDep) -> list[EnvOut]:
     return [EnvOut.model_validate(e) for e in env_repo.list_envs(session)]
 
 
-@router.get("/{name}", response_model=EnvOut, responses=problems(404))
-def get_env(name: str, session: SessionDep) -> Response:
-    # an env may list hundreds of thousands of goals: rendered here, off the event loop
-    env = EnvOut.model_validate(require_env(session, name))
-    session.close()  # back to the pool before the answer is sent (see models.list_edges)
-    return json_bytes(env)
+@router.get("/{name}", response_model=EnvOut, responses=problems(404, 503))
+async def get_env(name: str, request: Request, sessions: SessionFactoryDep) -> Response:
+    # an env may list hundreds of thousands of goals: a large read (app/service/api/large_reads.py)
+    def read() -> Response:
+        with sessions() as session:  # back to the pool before the answer is rendered and sent
+            env = EnvOut.model_validate(require_env(session, name))
+        return json_bytes(env)
+
+    return await large_read(request, read)
 
 
 @router.get("/{name}/subgraph", responses=problems(404, 422))

@@ -16,9 +16,17 @@ from app.contract.models import (
     QTableJson,
 )
 from app.service.api import cursors
-from app.service.api.deps import CacheDep, EngineDep, SessionDep, SettingsDep, WriteSessionDep
+from app.service.api.deps import (
+    CacheDep,
+    EngineDep,
+    SessionDep,
+    SessionFactoryDep,
+    SettingsDep,
+    WriteSessionDep,
+)
 from app.service.api.docs import problems
 from app.service.api.envs import require_env
+from app.service.api.large_reads import large_read
 from app.service.api.render import edge_page, json_bytes
 from app.service.api.spool import spool
 from app.service.compose import simulator
@@ -217,9 +225,10 @@ def seal(
     return full_model_out(session, model, env)
 
 
-@router.get("/models", response_model=ModelPage, responses=problems(422))
-def list_models(
-    session: SessionDep,
+@router.get("/models", response_model=ModelPage, responses=problems(422, 503))
+async def list_models(
+    request: Request,
+    sessions: SessionFactoryDep,
     settings: SettingsDep,
     env: str | None = None,
     task: str | None = None,
@@ -230,17 +239,21 @@ def list_models(
     """Models by id, filtered; a page at a time (pass ``next_cursor`` back as ``cursor``)."""
     _page_limit(limit, settings)
     after = None if cursor is None else cursors.decode(cursor, "m", 1)[0]
-    rows = model_repo.page_models(session, env=env, task=task, status=status, after=after,
-                               limit=limit + 1)
-    more = len(rows) > limit
-    rows = rows[:limit]
-    ids = [m.id for m, _ in rows]
-    counts = model_repo.edge_counts(session, [m for m, _ in rows])
-    aliases = alias_repo.aliases_of(session, ids) if ids else {}
-    items = [model_out(m, e, counts[m.id], aliases[m.id]) for m, e in rows]
-    session.close()  # back to the pool before the page is sent (see list_edges)
-    return json_bytes(ModelPage(items=items,
-                                next_cursor=cursors.encode("m", [ids[-1]]) if more else None))
+
+    def read() -> Response:
+        with sessions() as session:  # back to the pool before the page is rendered and sent
+            rows = model_repo.page_models(session, env=env, task=task, status=status,
+                                          after=after, limit=limit + 1)
+            more = len(rows) > limit
+            rows = rows[:limit]
+            ids = [m.id for m, _ in rows]
+            counts = model_repo.edge_counts(session, [m for m, _ in rows])
+            aliases = alias_repo.aliases_of(session, ids) if ids else {}
+            items = [model_out(m, e, counts[m.id], aliases[m.id]) for m, e in rows]
+        return json_bytes(ModelPage(
+            items=items, next_cursor=cursors.encode("m", [ids[-1]]) if more else None))
+
+    return await large_read(request, read)
 
 
 @router.get("/models/{model_id}", responses=problems(404, 422))
@@ -261,10 +274,12 @@ def delete_model(model_id: ModelId, session: WriteSessionDep, cache: CacheDep) -
     return Response(status_code=status.HTTP_204_NO_CONTENT)
 
 
-@router.get("/models/{model_id}/edges", response_model=EdgePage, responses=problems(404, 422))
-def list_edges(
+@router.get("/models/{model_id}/edges", response_model=EdgePage,
+            responses=problems(404, 422, 503))
+async def list_edges(
+    request: Request,
     model_id: ModelId,
-    session: SessionDep,
+    sessions: SessionFactoryDep,
     settings: SettingsDep,
     src: StateQuery = None,
     dst: StateQuery = None,
@@ -274,15 +289,19 @@ def list_edges(
     """A model's edges in ``(src, action, dst)`` order, filtered by ``src`` and/or ``dst``; a
     page at a time."""
     _page_limit(limit, settings)
-    model, _env = _require_model(session, model_id)
     after = None if cursor is None else cursors.decode(cursor, "e", 3)
-    rows = edge_repo.page_edges(session, model_id, bool(model.components), src=src, dst=dst,
-                                after=None if after is None else (after[0], after[1], after[2]),
-                                limit=limit + 1)
-    # The connection goes back to the pool now, not after the answer is sent: FastAPI ends
-    # the session only once a slow client has read the whole page, and 64 such readers
-    # would hold every pooled connection (503 db_pool_timeout) while threads sit idle.
-    session.close()
-    last = rows[limit - 1] if len(rows) > limit else None
-    return edge_page(model_id, rows[:limit], None if last is None else cursors.encode(
-        "e", [last[0], last[1], last[2]]))
+
+    def read() -> Response:
+        # the connection goes back to the pool before the page is rendered and sent: a slow
+        # client reading a large page holds no connection
+        with sessions() as session:
+            model, _env = _require_model(session, model_id)
+            rows = edge_repo.page_edges(
+                session, model_id, bool(model.components), src=src, dst=dst,
+                after=None if after is None else (after[0], after[1], after[2]),
+                limit=limit + 1)
+        last = rows[limit - 1] if len(rows) > limit else None
+        return edge_page(model_id, rows[:limit], None if last is None else cursors.encode(
+            "e", [last[0], last[1], last[2]]))
+
+    return await large_read(request, read)
