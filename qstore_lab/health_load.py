@@ -40,14 +40,15 @@ def seed_chain(base_url: str, n_edges: int) -> int:
     return model
 
 
-Measured = tuple[Counter[int], list[float]]
-"""The statuses a client process got (0: no answer) and the wall times it measured."""
+Measured = tuple[Counter[int | str], list[float]]
+"""The statuses a client process got (for a request with no answer, the error's name) and the
+wall times it measured."""
 
 
 def _read(base_url: str, model: int, threads: int, stop: float) -> Measured:
     """``threads`` readers paging the model's edges until ``stop`` (monotonic): each 200's
     wall time."""
-    statuses: Counter[int] = Counter()
+    statuses: Counter[int | str] = Counter()
     times: list[float] = []
     lock = threading.Lock()
 
@@ -61,9 +62,9 @@ def _read(base_url: str, model: int, threads: int, stop: float) -> Measured:
                 t0 = time.monotonic()
                 try:
                     r = c.get(f"/models/{model}/edges", params=params)
-                except httpx.TransportError:
+                except httpx.TransportError as exc:
                     with lock:
-                        statuses[0] += 1
+                        statuses[type(exc).__name__] += 1
                     continue
                 took = time.monotonic() - t0
                 cursor = r.json().get("next_cursor") if r.status_code == 200 else None
@@ -83,15 +84,15 @@ def _read(base_url: str, model: int, threads: int, stop: float) -> Measured:
 def _probe(base_url: str, every: float, stop: float) -> Measured:
     """``GET /health`` every ``every`` seconds until ``stop`` (monotonic): each probe's wall
     time."""
-    statuses: Counter[int] = Counter()
+    statuses: Counter[int | str] = Counter()
     times: list[float] = []
     with httpx.Client(base_url=base_url, timeout=60) as c:
         while time.monotonic() < stop:
             t0 = time.monotonic()
             try:
                 statuses[c.get("/health").status_code] += 1
-            except httpx.TransportError:
-                statuses[0] += 1
+            except httpx.TransportError as exc:
+                statuses[type(exc).__name__] += 1
             times.append(time.monotonic() - t0)
             time.sleep(every)
     return statuses, times
@@ -113,10 +114,10 @@ def _quantile(sorted_times: list[float], q: float) -> float:
 @dataclass
 class LoadResult:
     seconds: float
-    probe_statuses: Counter[int] = field(default_factory=Counter)
+    probe_statuses: Counter[int | str] = field(default_factory=Counter)
     probe_times: list[float] = field(default_factory=list)
     """Sorted."""
-    read_statuses: Counter[int] = field(default_factory=Counter)
+    read_statuses: Counter[int | str] = field(default_factory=Counter)
     read_times: list[float] = field(default_factory=list)
     """Sorted, of the reads answered 200."""
 

@@ -15,6 +15,8 @@ probes' p50/p99/max and the page reads' statuses. Server settings are passed as
 from __future__ import annotations
 
 import argparse
+import json
+import sys
 import tempfile
 from pathlib import Path
 
@@ -30,6 +32,8 @@ def main() -> None:
     parser.add_argument("settings", nargs="*", metavar="NAME=value")
     parser.add_argument("--database", choices=KINDS, default="sqlite")
     parser.add_argument("--workers", type=int, default=1, help="server processes")
+    parser.add_argument("--out", type=Path, metavar="FILE.json",
+                        help="append the measurement to this JSON list (bench/results/…)")
     args = parser.parse_args()
     env = dict(a.split("=", 1) for a in args.settings)
     with tempfile.TemporaryDirectory() as tmp:
@@ -46,6 +50,12 @@ def main() -> None:
           f"reads={dict(r.read_statuses)} reads/s={r.reads_per_s:.1f} "
           f"read_p50={r.read_ms(0.5):.0f} ms probe_statuses={dict(r.probe_statuses)} "
           f"load={r.row()['load']}")
+    if args.out:
+        rows = json.loads(args.out.read_text()) if args.out.exists() else []
+        rows.append({"database": args.database, "settings": env, "workers": args.workers,
+                     "command": " ".join(["scripts/health_under_reads.py", *sys.argv[1:]]),
+                     **r.row()})
+        args.out.write_text(json.dumps(rows, indent=1) + "\n")
 
 
 if __name__ == "__main__":

@@ -55,7 +55,7 @@ class Settings(BaseSettings):
     """Threads that run the sync routes (database reads and writes) at once; more requests
     wait their turn. Each one busy is one more contender for the GIL the event loop (and so
     ``/health``) needs: fewer answer the probes sooner under a load of large reads."""
-    large_reads: int = Field(default=2, ge=1)
+    large_reads: int = Field(default=1, ge=1)
     """Large reads (``GET /models/{id}/edges``, ``GET /models``, ``GET /envs/{name}``) built
     at once, each in a worker thread; more wait their turn on the event loop, holding no
     thread, for up to ``db_pool_timeout`` seconds, then get a 503 with ``Retry-After``. Each

@@ -3,8 +3,8 @@
 Each such read holds the GIL for most of its work (the driver's rows, the JSON), and the event
 loop, which answers ``/health`` and ``/ready``, needs the GIL too: with every one of the 40
 worker threads building a page, the loop waited on each of them in turn (issue 18). A read
-waits for one of ``QSTORE_LARGE_READS`` slots on the event loop, holding no thread, no
-connection and no GIL; past ``QSTORE_DB_POOL_TIMEOUT`` of waiting it is a 503 with
+waits for one of ``QSTORE_LARGE_READS`` slots (one by default) on the event loop, holding no
+thread, no connection and no GIL; past ``QSTORE_DB_POOL_TIMEOUT`` of waiting it is a 503 with
 ``Retry-After``, as a wait for a pooled connection is.
 """
 
