@@ -35,8 +35,8 @@ test: lint
 # start on a fresh kernel cache): what CI runs — the rest on two workers as `test` does, then
 # the slow tests by themselves
 test-all: lint
-	$(BIN)/pytest -q -n 2 -m "not slow"
-	QSTORE_TEST_SLOW=1 $(BIN)/pytest -q -m slow
+	$(BIN)/pytest -q -n 2 -m "not slow" --durations=25
+	QSTORE_TEST_SLOW=1 $(BIN)/pytest -q -m slow --durations=0
 
 # the kernels' tests with numba's bounds checks compiled in, into a cache of their own (the
 # default cache would hand back kernels compiled without them): an index out of bounds is then
