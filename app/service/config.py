@@ -120,9 +120,11 @@ class Settings(BaseSettings):
     before any JSON is made, and once what is made passes it (:mod:`app.service.response_size`)."""
     max_front_points: int = Field(default=10_000, ge=1)
     """Points of one front, and the largest ``max_points`` a front may ask for (422)."""
-    max_front_work: int = Field(default=100_000_000, ge=1)
+    max_front_work: int = Field(default=300_000_000, ge=1)
     """Units of work one front may do before it is refused (422), counted as it runs, so that
-    a refusal comes within about two seconds on a 2-core machine: the Pareto front's states
+    a refusal comes within about two seconds on a quiet 2-core machine (six under load), and
+    the largest front ``max_front_points`` allows, 10⁴ points over a star of as many goals
+    (10⁸ dominance checks), answers: the Pareto front's states
     visited, edges scanned, candidate vectors and dominance checks (and a 64th of it in stored
     vectors, its memory); the convex coverage set's edge relaxations of its exact solves
     (each ``horizon × edges`` on a graph with cycles) and its corner weights, checked before

@@ -78,7 +78,7 @@ class SolverOptions:
     """Front solvers (and ``ccs``): the most points a front may have before refusing."""
     max_oracle_calls: int = 100_000
     """OLS (and ``ccs``): the most exact solves it may make before refusing."""
-    max_front_work: int = 100_000_000
+    max_front_work: int = 300_000_000
     """OLS (and ``ccs``): the most work, in edge relaxations of its exact solves, it may do
     before refusing (the Pareto front's kernel takes it as an argument)."""
     seed: int = 0

@@ -40,5 +40,20 @@ def test_a_read_past_the_slots_waits_then_gets_a_503():
         assert await first == "slow"
         assert await waiting == "fast"
 
-    asyncio.run(main())
+    # on a loop of its own thread: a test before it on the same xdist worker may leave a loop
+    # running on this one (Playwright's sync API does), and asyncio.run refuses to nest
+    failed: list[BaseException] = []
+
+    def run() -> None:
+        try:
+            asyncio.run(main())
+        except BaseException as exc:  # raised below, in the test's thread
+            failed.append(exc)
+
+    thread = threading.Thread(target=run)
+    thread.start()
+    thread.join(30)
+    assert not thread.is_alive()
+    if failed:
+        raise failed[0]
     assert running == ["slow", "fast"]
