@@ -22,6 +22,7 @@ from multiprocessing.synchronize import Barrier
 from typing import Any
 
 import httpx
+import orjson
 
 PAGE = 10_000
 
@@ -67,7 +68,7 @@ def _read(base_url: str, model: int, threads: int, stop: float) -> Measured:
                         statuses[type(exc).__name__] += 1
                     continue
                 took = time.monotonic() - t0
-                cursor = r.json().get("next_cursor") if r.status_code == 200 else None
+                cursor = _next_cursor(r.content) if r.status_code == 200 else None
                 with lock:
                     statuses[r.status_code] += 1
                     if r.status_code == 200:
@@ -96,6 +97,13 @@ def _probe(base_url: str, every: float, stop: float) -> Measured:
             times.append(time.monotonic() - t0)
             time.sleep(every)
     return statuses, times
+
+
+def _next_cursor(page: bytes) -> str | None:
+    """The page's ``next_cursor``, read from its tail: decoding a whole 10 000-edge page costs
+    the load's own processes the cores the server needs on a shared host."""
+    tail = page[page.rindex(b'"next_cursor":') + 14:].rstrip(b"} \n")
+    return None if tail == b"null" else str(orjson.loads(tail))
 
 
 def _client(job: Callable[..., Measured], args: tuple[Any, ...], seconds: float,

@@ -51,11 +51,12 @@ def main() -> None:
           f"read_p50={r.read_ms(0.5):.0f} ms probe_statuses={dict(r.probe_statuses)} "
           f"load={r.row()['load']}")
     if args.out:
-        rows = json.loads(args.out.read_text()) if args.out.exists() else []
+        doc = json.loads(args.out.read_text()) if args.out.exists() else []
+        rows = doc["runs"] if isinstance(doc, dict) else doc  # the results file keeps its header
         rows.append({"database": args.database, "settings": env, "workers": args.workers,
                      "command": " ".join(["scripts/health_under_reads.py", *sys.argv[1:]]),
                      **r.row()})
-        args.out.write_text(json.dumps(rows, indent=1) + "\n")
+        args.out.write_text(json.dumps(doc, indent=1) + "\n")
 
 
 if __name__ == "__main__":
